@@ -1,0 +1,106 @@
+"""The `shine` command line.
+
+    shine data check [--data-dir D]          verify the ETH/UCY files (presence, SHA256, parsing)
+    shine data fetch [--dest D] [--url-base URL]   download and verify them
+
+User errors print one line `shine: error: ...` to stderr and exit non-zero, without a traceback.
+Heavy imports (jax, the planner) happen inside the subcommands, so `--help` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+
+class UserError(Exception):
+    """An error the user can fix; printed as one line."""
+
+
+def _data_check(args: argparse.Namespace) -> int:
+    from train import eth_ucy
+
+    root = eth_ucy.resolve_data_dir(args.data_dir)
+    problems, counts = eth_ucy.check(root)
+    for problem in problems:
+        print(problem, file=sys.stderr)
+    if problems:
+        print(f"shine: error: {len(problems)} problem(s) in {root}", file=sys.stderr)
+        return 1
+    summary = eth_ucy.scene_summary(root)
+    print(f"{root}: all {len(counts)} files present, checksums match, "
+          f"{sum(counts.values())} rows parse")
+    print(f"{'scene':<8}{'rows':>8}{'frames':>8}{'tracks':>8}{'seconds':>9}")
+    for scene, s in summary.items():
+        print(f"{scene:<8}{s['rows']:>8}{s['frames']:>8}{s['tracks']:>8}{s['seconds']:>9.1f}")
+    return 0
+
+
+def _data_fetch(args: argparse.Namespace) -> int:
+    from train import eth_ucy, fetch
+
+    dest = eth_ucy.resolve_data_dir(args.dest)
+    status = fetch.fetch(dest, args.url_base, timeout=args.timeout,
+                         show_progress=sys.stderr.isatty())
+    kept = sum(v == "kept" for v in status.values())
+    print(f"{dest}: {len(status) - kept} downloaded, {kept} already present; all verified")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from train.fetch import DEFAULT_URL_BASE
+
+    parser = argparse.ArgumentParser(
+        prog="shine",
+        description="SHINE social navigation in JAX: data, training, evaluation, benchmarks.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    data = sub.add_parser("data", help="ETH/UCY data: check or fetch",
+                          description="Manage the ETH/UCY pedestrian data (never shipped with "
+                          "the package). The data directory is --data-dir / --dest, else "
+                          "$SHINE_DATA, else ~/.cache/shine-jax/eth_ucy.")
+    data_sub = data.add_subparsers(dest="data_command", metavar="ACTION", required=True)
+
+    check = data_sub.add_parser(
+        "check", help="verify presence, SHA256 and parsing of the eight files",
+        description="Check that every expected ETH/UCY file is present, has its known SHA256 and "
+        "that every line parses; print scene sizes. On failure: one line per problem (file and "
+        "line number) and exit status 1.")
+    check.add_argument("--data-dir", metavar="D", help="data directory (default: $SHINE_DATA, "
+                       "else ~/.cache/shine-jax/eth_ucy)")
+    check.set_defaults(func=_data_check)
+
+    fetch = data_sub.add_parser(
+        "fetch", help="download the eight files from a public mirror and verify them",
+        description="Download the missing ETH/UCY files, verify each SHA256 and move them into "
+        "place atomically; on any failure nothing is left behind. Files already present and "
+        "valid are kept (no network needed).")
+    fetch.add_argument("--dest", metavar="D", help="destination directory (default: "
+                       "$SHINE_DATA, else ~/.cache/shine-jax/eth_ucy)")
+    fetch.add_argument("--url-base", metavar="URL", default=DEFAULT_URL_BASE,
+                       help="mirror holding the files (http(s):// or file://); default: "
+                       "%(default)s")
+    fetch.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                       help="per-file network timeout in seconds (default: %(default)s)")
+    fetch.set_defaults(func=_data_fetch)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from train.eth_ucy import DataError
+
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, DataError, ValueError) as e:
+        print(f"shine: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("shine: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""Unicycle model of the robot with acceleration input, integrated with RK4.
+
+State [x, y, psi, v] (m, m, rad, m/s); control [a, omega] (m/s^2, rad/s);
+x' = v cos psi, y' = v sin psi, psi' = omega, v' = a (REFERENCE.md section 6).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def unicycle(state: jax.Array, control: jax.Array) -> jax.Array:
+    """Time derivative of state (..., 4) under control (..., 2)."""
+    _, _, psi, v = jnp.moveaxis(state, -1, 0)
+    a, omega = jnp.moveaxis(control, -1, 0)
+    return jnp.stack([v * jnp.cos(psi), v * jnp.sin(psi), omega, a], axis=-1)
+
+
+def rk4_step(state: jax.Array, control: jax.Array, dt: float) -> jax.Array:
+    """One RK4 step of length dt (s) with the control held constant."""
+    k1 = unicycle(state, control)
+    k2 = unicycle(state + 0.5 * dt * k1, control)
+    k3 = unicycle(state + 0.5 * dt * k2, control)
+    k4 = unicycle(state + dt * k3, control)
+    return state + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rollout(state: jax.Array, controls: jax.Array, dt: float) -> jax.Array:
+    """States (N+1, 4) from the initial state (4,) under controls (N, 2), each held for dt (s)."""
+
+    def step(s, u):
+        s_next = rk4_step(s, u, dt)
+        return s_next, s_next
+
+    _, states = jax.lax.scan(step, state, controls)
+    return jnp.concatenate([state[None], states], axis=0)

@@ -1,0 +1,125 @@
+"""Reference H-signatures of space-time paths around moving pedestrians.
+
+A path tau is sampled at t_k = k dt, k = 0..T; pedestrian i is a wire sampled at the same times.
+The reference path tau_ref is the straight constant-velocity line from tau's first to its last
+point. For each pedestrian,
+
+    h_i = (W_i(tau_ref) - W_i(tau)) / (2 pi),   W_i(x) = sum_k wrap(theta_{k+1} - theta_k),
+
+with theta_k the angle of x_k - o_{i,k}. Between samples both path and wire are linear in t, so the
+relative position is linear and the angle it sweeps over one step is exactly the wrapped difference
+of its end angles: this equals the Gauss linking number of the loop "tau_ref, then tau backwards"
+with the wire (the Biot-Savart H-signature of the reference planner) to floating-point precision.
+h_i = 0 when tau passes pedestrian i on the same side as tau_ref, +1 / -1 otherwise. Worked sign
+example: tau_ref from (0, 0) to (10, 0) passes above a static pedestrian at (5, -1); a path that
+dips to y = -3 and passes below it has h = -1.
+
+Degenerate cases (a path or the reference exactly through a pedestrian at the same instant, as in
+every exact head-on encounter, or a pedestrian on the start) are resolved deterministically: the
+pedestrian wires are displaced by WIRE_OFFSET metres to the right of the start-to-goal direction
+before the angles are taken. The loop stays closed, nothing farther than WIRE_OFFSET from a
+pedestrian changes class, and a pedestrian exactly on the straight line counts as passed with the
+pedestrian on the right (h = 0 for the reference itself). Remaining measure-zero ties are handled
+inside the angle sum (exactly anti-parallel steps sweep -pi, a zero relative position sweeps 0) and
+the total is rounded to the nearest integer. Results are integers stored as floats, never NaN;
+gradients are finite everywhere (and zero, since h is piecewise constant).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+#: Shift (m) of the pedestrian wires to the right of start-to-goal that resolves exact encounters.
+WIRE_OFFSET = 1e-4
+_TINY = 1e-12
+
+
+def _swept_angle(rel: jax.Array) -> jax.Array:
+    """Total wrapped angle swept by relative positions rel (..., T+1, 2) -> (...)."""
+    a, b = rel[..., :-1, :], rel[..., 1:, :]
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    norm2 = jnp.sum(a * a, -1) * jnp.sum(b * b, -1)
+    zero = norm2 <= _TINY * _TINY
+    antiparallel = (cross == 0.0) & (dot < 0.0) & ~zero
+    # Double-where: arctan2 sees safe arguments where the angle is undefined, so gradients stay finite.
+    safe_cross = jnp.where(zero | antiparallel, 0.0, cross)
+    safe_dot = jnp.where(zero | antiparallel, 1.0, dot)
+    step = jnp.arctan2(safe_cross, safe_dot)
+    step = jnp.where(antiparallel, -jnp.pi, jnp.where(zero, 0.0, step))
+    return jnp.sum(step, axis=-1)
+
+
+def reference_path(path: jax.Array) -> jax.Array:
+    """Straight constant-velocity line from path[..., 0, :] to path[..., -1, :], same sampling.
+
+    path: (..., T+1, 2) -> (..., T+1, 2).
+    """
+    steps = path.shape[-2] - 1
+    start, end = path[..., :1, :], path[..., -1:, :]
+    frac = jnp.linspace(0.0, 1.0, steps + 1, dtype=path.dtype)[:, None]
+    return start + frac * (end - start)
+
+
+def _right_normal(path: jax.Array) -> jax.Array:
+    """Unit vector (..., 2) to the right of start-to-goal; -y when start and goal coincide."""
+    d = path[..., -1, :] - path[..., 0, :]
+    length = jnp.sqrt(jnp.sum(d * d, -1, keepdims=True))
+    safe = jnp.where(length > 1e-9, length, 1.0)
+    return jnp.where(length > 1e-9, jnp.stack([d[..., 1], -d[..., 0]], -1) / safe,
+                     jnp.array([0.0, -1.0], path.dtype))
+
+
+def h_signature(path: jax.Array, obstacles: jax.Array) -> jax.Array:
+    """Reference H-signature of path with respect to each obstacle.
+
+    path: (..., T+1, 2) positions at t_k = k dt; obstacles: (..., M, T+1, 2) at the same times
+    (leading dimensions broadcast). Returns (..., M) floats in {..., -1, 0, 1, ...}.
+    """
+    path = jnp.asarray(path)
+    obstacles = jnp.asarray(obstacles)
+    dtype = jnp.result_type(path.dtype, obstacles.dtype, jnp.float32)
+    path = path.astype(dtype)
+    obstacles = obstacles.astype(dtype)
+    wires = obstacles + WIRE_OFFSET * _right_normal(path)[..., None, None, :]
+    ref = reference_path(path)
+    w_ref = _swept_angle(ref[..., None, :, :] - wires)
+    w_path = _swept_angle(path[..., None, :, :] - wires)
+    return jnp.round((w_ref - w_path) / (2.0 * jnp.pi))
+
+
+def same_class(h_a: jax.Array, h_b: jax.Array, mask: jax.Array | None = None) -> jax.Array:
+    """True where two H vectors (..., M) name the same class (equal after rounding).
+
+    mask (..., M) bool: obstacles that count; masked entries are ignored.
+    """
+    equal = jnp.round(h_a) == jnp.round(h_b)
+    if mask is not None:
+        equal = equal | ~mask
+    return jnp.all(equal, axis=-1)
+
+
+def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None) -> jax.Array:
+    """Fixed-size deduplication: marks the first valid member of each class.
+
+    h: (K, M) H vectors; valid: (K,) bool; mask: (M,) bool obstacles that count.
+    Returns (K,) bool, True for valid entries with no earlier valid entry of the same class.
+    """
+    k = h.shape[-2]
+    m = None if mask is None else mask[..., None, None, :]
+    eq = same_class(h[..., :, None, :], h[..., None, :, :], m)  # (K, K): eq[i, j] class i == j
+    earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
+    duplicate = jnp.any(eq & earlier & valid[..., None, :], axis=-1)
+    return valid & ~duplicate
+
+
+def match_class(h_query: jax.Array, h: jax.Array, valid: jax.Array,
+                mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Index of the first valid row of h (K, M) in the class of h_query (M,).
+
+    Returns (index, found): index is 0 when nothing matches (then found is False).
+    """
+    hit = same_class(h, h_query[..., None, :], None if mask is None else mask[..., None, :])
+    hit = hit & valid
+    return jnp.argmax(hit, axis=-1), jnp.any(hit, axis=-1)

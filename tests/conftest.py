@@ -1,0 +1,26 @@
+"""Shared fixtures: the ETH/UCY data directory ($SHINE_DATA, ../shared/data/eth_ucy, the cache)."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _data_dir() -> Path | None:
+    from train.eth_ucy import cache_dir
+
+    for candidate in (os.environ.get("SHINE_DATA"), REPO.parent / "shared" / "data" / "eth_ucy",
+                      cache_dir()):
+        if candidate and (Path(candidate) / "biwi_eth.txt").is_file():
+            return Path(candidate)
+    return None
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    found = _data_dir()
+    if found is None:
+        pytest.skip("ETH/UCY data not found: set SHINE_DATA or run `shine data fetch`")
+    return found
