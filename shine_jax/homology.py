@@ -43,7 +43,7 @@ def _swept_angle(rel: jax.Array) -> jax.Array:
     norm2 = jnp.sum(a * a, -1) * jnp.sum(b * b, -1)
     zero = norm2 <= _TINY * _TINY
     antiparallel = (cross == 0.0) & (dot < 0.0) & ~zero
-    # Double-where: arctan2 sees safe arguments where the angle is undefined, so gradients stay finite.
+    # Double-where: arctan2 gets safe arguments where the angle is undefined (finite gradients).
     safe_cross = jnp.where(zero | antiparallel, 0.0, cross)
     safe_dot = jnp.where(zero | antiparallel, 1.0, dot)
     step = jnp.arctan2(safe_cross, safe_dot)
