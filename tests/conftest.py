@@ -21,6 +21,8 @@ def _data_dir() -> Path | None:
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     found = _data_dir()
+    if found is None and os.environ.get("CI"):
+        pytest.fail("ETH/UCY data not found in CI: SHINE_DATA must point at it")
     if found is None:
         pytest.skip("ETH/UCY data not found: set SHINE_DATA or run `shine data fetch`")
     return found
