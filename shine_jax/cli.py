@@ -2,6 +2,8 @@
 
     shine data check [--data-dir D]          verify the ETH/UCY files (presence, SHA256, parsing)
     shine data fetch [--dest D] [--url-base URL]   download and verify them
+    shine train --test-scene SCENE | --all    train the SHINE network (clean leave-one-out)
+    shine evaluate-prediction [--scenes ...]  Table I: accuracy of every cost per scene
 
 User errors print one line `shine: error: ...` to stderr and exit non-zero, without a traceback.
 Heavy imports (jax, the planner) happen inside the subcommands, so `--help` is instant.
@@ -13,8 +15,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from shine_jax.errors import ShineError
 
-class UserError(Exception):
+
+class UserError(ShineError):
     """An error the user can fix; printed as one line."""
 
 
@@ -45,6 +49,71 @@ def _data_fetch(args: argparse.Namespace) -> int:
                          show_progress=sys.stderr.isatty())
     kept = sum(v == "kept" for v in status.values())
     print(f"{dest}: {len(status) - kept} downloaded, {kept} already present; all verified")
+    return 0
+
+
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+
+
+def _scene_list(text: str) -> list[str]:
+    scenes = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in scenes if s not in SCENES]
+    if bad or not scenes:
+        raise argparse.ArgumentTypeError(f"unknown scene(s) {', '.join(bad) or text!r}; "
+                                         f"choose from {','.join(SCENES)}")
+    return scenes
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _train(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from shine_jax import checkpoint
+    from train import eth_ucy, fit
+
+    if not eth_ucy.resolve_data_dir(args.data_dir).is_dir():
+        raise UserError(f"data directory {eth_ucy.resolve_data_dir(args.data_dir)} not found "
+                        "(set --data-dir or SHINE_DATA, or run `shine data fetch`)")
+    scene = None if args.all else args.test_scene
+    config = fit.TrainConfig(learning_rate=1e-3 if args.all else 1e-4)
+    overrides = {k: v for k, v in {
+        "epochs": args.epochs, "batch_size": args.batch_size, "learning_rate": args.lr,
+        "max_problems": args.max_problems, "candidate_sets": args.candidate_sets,
+        "seed": args.seed, "label_kind": args.label}.items() if v is not None}
+    if args.quick:
+        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": 128, **overrides}
+    config = dataclasses.replace(config, **overrides)
+    out = args.out or f"checkpoints/{scene or 'all'}.msgpack"
+    params, meta = fit.train(scene, config, args.data_dir, progress=sys.stderr.isatty())
+    from shine_jax.network import NetworkConfig
+
+    path = checkpoint.save(out, params, NetworkConfig(), meta)
+    print(f"saved {path} (best val accuracy {meta['val_accuracy']:.3f} at epoch "
+          f"{meta['best_epoch']}, {meta['seconds']:.0f} s on {meta['device']})")
+    return 0
+
+
+def _evaluate_prediction(args: argparse.Namespace) -> int:
+    from train import eth_ucy, evaluate
+
+    if not eth_ucy.resolve_data_dir(args.data_dir).is_dir():
+        raise UserError(f"data directory {eth_ucy.resolve_data_dir(args.data_dir)} not found "
+                        "(set --data-dir or SHINE_DATA, or run `shine data fetch`)")
+    ckpts = evaluate.load_checkpoints(args.scenes, args.checkpoint_dir)
+    result = evaluate.table(args.scenes, ckpts, args.data_dir, args.max_samples, args.seed,
+                            progress=sys.stderr.isatty())
+    js, md = evaluate.write(result, args.out)
+    print(evaluate.markdown(result))
+    print(f"wrote {js} and {md}")
     return 0
 
 
@@ -84,17 +153,58 @@ def build_parser() -> argparse.ArgumentParser:
     fetch.add_argument("--timeout", type=float, default=60.0, metavar="S",
                        help="per-file network timeout in seconds (default: %(default)s)")
     fetch.set_defaults(func=_data_fetch)
+
+    tr = sub.add_parser(
+        "train", help="train the SHINE network on ETH/UCY (leave-one-out or all scenes)",
+        description="Train the SHINE cost network with optax on planning problems from every "
+        "ETH/UCY file outside the test scene (a clean leave-one-out: the test scene is never "
+        "seen), with candidates from the guidance planner. Writes a checkpoint with its config.")
+    which = tr.add_mutually_exclusive_group(required=True)
+    which.add_argument("--test-scene", choices=SCENES, help="held-out scene of the fold")
+    which.add_argument("--all", action="store_true", help="train on every scene (deployment "
+                       "model, learning rate 1e-3)")
+    tr.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
+    tr.add_argument("--out", metavar="FILE", help="checkpoint path (default: "
+                    "checkpoints/SCENE.msgpack)")
+    tr.add_argument("--epochs", type=_positive_int, help="epochs (default 10)")
+    tr.add_argument("--batch-size", type=_positive_int, help="batch size (default 32)")
+    tr.add_argument("--lr", type=float, help="initial learning rate (default 1e-4; --all 1e-3)")
+    tr.add_argument("--max-problems", type=_positive_int, help="cap on training problems")
+    tr.add_argument("--candidate-sets", type=_positive_int, metavar="N", help="plan N candidate "
+                    "sets once and cycle through them (default: regenerate every epoch)")
+    tr.add_argument("--label", choices=("mse", "sqrt_l1"), help="label: the paper's MSE of H "
+                    "vectors (default) or the public code's sqrt-L1")
+    tr.add_argument("--seed", type=int, help="random seed (default 0)")
+    tr.add_argument("--quick", action="store_true", help="a tiny smoke run (1 epoch, 256 "
+                    "problems)")
+    tr.set_defaults(func=_train)
+
+    ev = sub.add_parser(
+        "evaluate-prediction", help="Table I: homology-class prediction accuracy per scene",
+        description="Evaluate J_len, J_acc, J_mix and the network J_theta on the same candidate "
+        "sets of each test scene (full 8/12 windows, more than one class), each network being "
+        "the fold that never saw that scene. Writes DIR/table1.json and DIR/table1.md and prints "
+        "the table beside the paper's.")
+    ev.add_argument("--scenes", type=_scene_list, default=list(SCENES), metavar="LIST",
+                    help="comma-separated scenes (default: %(default)s)")
+    ev.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
+    ev.add_argument("--out", metavar="DIR", default="out/table1", help="output directory "
+                    "(default: %(default)s)")
+    ev.add_argument("--checkpoint-dir", metavar="D", help="fold checkpoints SCENE.msgpack "
+                    "(default: the ones shipped in the package)")
+    ev.add_argument("--max-samples", type=_positive_int, metavar="N", help="evaluate a random "
+                    "subset of N problems per scene")
+    ev.add_argument("--seed", type=int, default=0, help="candidate planning seed (default 0)")
+    ev.set_defaults(func=_evaluate_prediction)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from train.eth_ucy import DataError
-
     try:
         return int(args.func(args) or 0)
-    except (UserError, DataError, ValueError) as e:
+    except (ShineError, ValueError) as e:
         print(f"shine: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

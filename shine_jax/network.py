@@ -193,7 +193,7 @@ def init_params(key: jax.Array, config: NetworkConfig = NetworkConfig(), n_neigh
                      jnp.zeros((n_neighbours, h, STATE_DIM)),
                      jnp.zeros((n_neighbours,), jnp.int32), jnp.zeros((n_neighbours,), bool),
                      jnp.zeros((n_candidates, n_neighbours)), jnp.ones((n_candidates,), bool))
-    return ShineNetwork(config).init(key, dummy)["params"]
+    return jax.jit(ShineNetwork(config).init)(key, dummy)["params"]
 
 
 def cost(params, features: Features, config: NetworkConfig = NetworkConfig(),

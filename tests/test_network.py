@@ -87,8 +87,9 @@ def test_no_neighbours_and_batches(params):
 
 def test_dropout_only_with_a_key_and_finite_gradients(params):
     f = net.featurize(*scene())
-    a = cost_jit(params, f, dropout_key=jax.random.PRNGKey(1))
-    b = cost_jit(params, f, dropout_key=jax.random.PRNGKey(2))
+    train_cost = jax.jit(lambda p, f, k: net.cost(p, f, dropout_key=k))
+    a = train_cost(params, f, jax.random.PRNGKey(1))
+    b = train_cost(params, f, jax.random.PRNGKey(2))
     assert not np.allclose(a[:3], b[:3])
-    grads = jax.grad(lambda p: jnp.sum(net.cost(p, f)[:3]))(params)
+    grads = jax.jit(jax.grad(lambda p: jnp.sum(net.cost(p, f)[:3])))(params)
     assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shine_jax.errors import ShineError
+
 DT = 0.4  #: seconds between frames
 FRAME_STEP = 10  #: frame-id increment between consecutive samples
 
@@ -59,7 +61,7 @@ SPLIT_FRAME: dict[str, int] = {
 }
 
 
-class DataError(Exception):
+class DataError(ShineError):
     """A problem with the data files; str() is one line naming file (and line)."""
 
 

@@ -1,0 +1,116 @@
+"""Network checkpoints: one msgpack file with the parameters, their config and metadata.
+
+Layout: {"format": "shine-jax-network", "version": 1, "config": NetworkConfig fields,
+"meta": free JSON-able dict (test scene, epochs, metrics), "params": the parameter tree}.
+`load` validates the format, the config and every parameter's shape against a freshly initialised
+network, and raises CheckpointError with one line on any mismatch or a corrupt file. `save`
+writes to a temporary file and renames it, so a checkpoint is never half-written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import jax
+import numpy as np
+from flax import serialization
+from flax.traverse_util import flatten_dict
+
+from shine_jax import network
+from shine_jax.errors import ShineError
+
+FORMAT = "shine-jax-network"
+VERSION = 1
+SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
+
+
+class CheckpointError(ShineError):
+    """A checkpoint that cannot be used; str() is one line."""
+
+
+def save(path: str | os.PathLike, params, config: network.NetworkConfig, meta: dict | None = None
+         ) -> Path:
+    path = Path(path)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": json.dumps(dataclasses.asdict(config)),
+        "meta": json.dumps(meta or {}),
+        "params": serialization.to_state_dict(jax.tree.map(np.asarray, params)),
+    }
+    data = serialization.msgpack_serialize(payload)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _config_from(text: str, where: str) -> network.NetworkConfig:
+    try:
+        fields = json.loads(text)
+        if "mlp" in fields:
+            fields["mlp"] = tuple(fields["mlp"])
+        return network.NetworkConfig(**fields)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{where}: bad network config ({e})") from None
+
+
+def load(path: str | os.PathLike):
+    """(params, config, meta) from a checkpoint file; CheckpointError on any problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        payload = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # msgpack raises several types on corrupt data
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not "
+                              f"supported (expected {VERSION})")
+    config = _config_from(payload.get("config", ""), str(path))
+    try:
+        meta = json.loads(payload.get("meta", "{}"))
+    except ValueError:
+        raise CheckpointError(f"{path}: bad metadata") from None
+    template = jax.eval_shape(lambda: network.init_params(jax.random.PRNGKey(0), config))
+    expected = flatten_dict(serialization.to_state_dict(template))
+    got = payload.get("params")
+    got = flatten_dict(got) if isinstance(got, dict) else {}
+    for name, leaf in expected.items():
+        if name not in got:
+            raise CheckpointError(f"{path}: parameter {'/'.join(name)} is missing")
+        if np.shape(got[name]) != np.shape(leaf):
+            raise CheckpointError(f"{path}: parameter {'/'.join(name)} has shape "
+                                  f"{np.shape(got[name])}, expected {np.shape(leaf)}")
+    extra = sorted(set(got) - set(expected))
+    if extra:
+        raise CheckpointError(f"{path}: unexpected parameter {'/'.join(extra[0])}")
+    params = jax.tree.map(lambda x: np.asarray(x, np.float32), payload["params"])
+    if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params)):
+        raise CheckpointError(f"{path}: parameters contain NaN or inf")
+    return params, config, meta
+
+
+def shipped_path(name: str) -> Path:
+    """Path of a checkpoint shipped in the package: a test scene of Table I, or 'all'."""
+    if name not in SHIPPED:
+        raise CheckpointError(f"no shipped checkpoint {name!r} (expected one of "
+                              f"{', '.join(SHIPPED)})")
+    return Path(str(resources.files("shine_jax") / "weights" / f"{name}.msgpack"))
+
+
+def load_shipped(name: str):
+    return load(shipped_path(name))

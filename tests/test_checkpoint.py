@@ -1,0 +1,65 @@
+"""Checkpoints: round trip, validation on load, atomic writes, shipped weights."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+from flax import serialization
+
+from shine_jax import checkpoint, network
+from shine_jax.checkpoint import CheckpointError
+
+
+@pytest.fixture(scope="module")
+def params():
+    return network.init_params(jax.random.PRNGKey(3))
+
+
+def test_round_trip(params, tmp_path):
+    path = checkpoint.save(tmp_path / "a" / "eth.msgpack", params, network.NetworkConfig(),
+                           {"test_scene": "eth", "epochs": 2})
+    loaded, config, meta = checkpoint.load(path)
+    assert config == network.NetworkConfig() and meta == {"test_scene": "eth", "epochs": 2}
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(loaded), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), b)
+    assert [p.name for p in path.parent.iterdir()] == ["eth.msgpack"]  # no temporary left
+
+
+def test_corrupt_missing_and_foreign_files(params, tmp_path):
+    path = checkpoint.save(tmp_path / "c.msgpack", params, network.NetworkConfig())
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        checkpoint.load(path)
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        checkpoint.load(tmp_path / "nope.msgpack")
+    other = tmp_path / "o.msgpack"
+    other.write_bytes(serialization.msgpack_serialize({"weights": np.zeros(3)}))
+    with pytest.raises(CheckpointError, match="not a shine-jax-network checkpoint"):
+        checkpoint.load(other)
+
+
+def test_wrong_shapes_and_config(params, tmp_path):
+    small = dataclasses.replace(network.NetworkConfig(), mlp=(64, 32))
+    path = checkpoint.save(tmp_path / "s.msgpack", params, small)  # params do not fit the config
+    with pytest.raises(CheckpointError, match=r"parameter \S+ has shape \(\d+, \d+\), "
+                       r"expected \(\d+, \d+\)"):
+        checkpoint.load(path)
+    bad = jax.tree.map(lambda x: x, params)
+    bad = {**bad, "cost": {**bad["cost"], "bias": np.zeros(2, np.float32)}}
+    path = checkpoint.save(tmp_path / "b.msgpack", bad, network.NetworkConfig())
+    with pytest.raises(CheckpointError, match="parameter cost/bias has shape"):
+        checkpoint.load(path)
+
+
+def test_nan_parameters_are_rejected(params, tmp_path):
+    bad = {**params, "cost": {**params["cost"], "bias": np.full(1, np.nan, np.float32)}}
+    path = checkpoint.save(tmp_path / "n.msgpack", bad, network.NetworkConfig())
+    with pytest.raises(CheckpointError, match="NaN"):
+        checkpoint.load(path)
+
+
+def test_unknown_shipped_name():
+    with pytest.raises(CheckpointError, match="no shipped checkpoint"):
+        checkpoint.shipped_path("atlantis")

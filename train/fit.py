@@ -1,0 +1,191 @@
+"""Training the SHINE network with optax on ETH/UCY planning problems (clean leave-one-out).
+
+The test scene's files never enter training, validation or candidate generation. Loss: mean
+squared error between the network's cost and the label y_g over the valid candidates of each
+problem. Optimiser (REFERENCE.md section 4): gradients clipped by value (0.909), L2 weight decay
+1e-5 added to the gradients (PyTorch Adam's weight_decay), Adam with learning rate 1e-4 (1e-3
+for the all-scene model) decayed by x0.9999 per step, batch 32, 10 epochs. Training adds Gaussian
+noise (std 0.57 m by default) to every past position but the current one, robot and neighbours.
+
+Candidates: regenerated every epoch with fresh keys by default (the reference's choice: fresh
+guidance samples act as augmentation); `candidate_sets=n` instead plans n sets once and cycles
+through them, which is cheaper on a CPU. The parameters with the best validation accuracy are kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from shine_jax import network
+from train import candidates as cand
+from train import eth_ucy, problems
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 10
+    batch_size: int = 32
+    learning_rate: float = 1e-4
+    lr_decay: float = 0.9999  #: multiplied into the learning rate every step
+    weight_decay: float = 1e-5
+    clip_value: float = 0.909
+    history_noise: float = 0.57  #: m, Gaussian noise on past positions (not the current one)
+    label_kind: str = "mse"
+    candidate_sets: int | None = None  #: None: regenerate every epoch
+    max_problems: int | None = None  #: cap on training problems (quick runs)
+    max_val_problems: int | None = 2000
+    seed: int = 0
+
+
+def load_problems(ranges, data_dir=None, max_problems: int | None = None, seed: int = 0
+                  ) -> problems.Problems:
+    """Problems of (file, first frame, stop frame) ranges, optionally a random subset."""
+    parts = []
+    for i, (name, lo, hi) in enumerate(ranges):
+        rec = eth_ucy.load_recording(name, data_dir)
+        parts.append(problems.from_recording(rec, index=eth_ucy.FILES.index(name),
+                                             frames=(lo, hi)))
+        del i
+    out = problems.Problems.concatenate(parts)
+    if max_problems is not None and len(out) > max_problems:
+        pick = np.sort(np.random.default_rng(seed).choice(len(out), max_problems, replace=False))
+        out = out.take(pick)
+    return out
+
+
+def batch_features(p: dict, c: dict, noise_key: jax.Array | None, noise: float):
+    """Network features for a batch of problems (dicts of arrays with a leading batch axis)."""
+    hist, nhist = p["robot_history"], p["neighbour_history"]
+    present = jnp.ones(hist.shape[:2], bool)
+    if noise_key is not None and noise > 0:
+        k1, k2 = jax.random.split(noise_key)
+        past = (jnp.arange(hist.shape[1]) < hist.shape[1] - 1)[:, None]
+        hist = hist + noise * past * jax.random.normal(k1, hist.shape)
+        nhist = nhist + noise * past * jax.random.normal(k2, nhist.shape)
+    return jax.vmap(network.featurize, (0, 0, 0, 0, 0, 0, None))(
+        hist, present, nhist, p["neighbour_present"], c["h"], c["valid"], 0.4)
+
+
+def _loss(params, feats, labels, valid, dropout_key, net_config):
+    keys = jax.random.split(dropout_key, labels.shape[0])
+    costs = jax.vmap(lambda f, k: network.cost(params, f, net_config, k))(feats, keys)
+    err = jnp.where(valid, costs - labels, 0.0)
+    n = jnp.maximum(jnp.sum(valid), 1)
+    return jnp.sum(err**2) / n
+
+
+def accuracy(costs, labels, valid) -> tuple[np.ndarray, np.ndarray]:
+    """Per problem: (correct, counted). Counted: more than one valid class. Correct: the lowest
+    cost candidate has the lowest label (the human's class, or the closest one to it)."""
+    costs = np.where(valid, costs, np.inf)
+    chosen = np.argmin(costs, -1)
+    best = np.min(np.where(valid, labels, np.inf), -1)
+    correct = np.take_along_axis(labels, chosen[:, None], -1)[:, 0] <= best + 1e-6
+    return correct, valid.sum(-1) > 1
+
+
+def _as_dicts(p: problems.Problems, c: cand.Candidates, index):
+    pd = {k: jnp.asarray(getattr(p, k)[index]) for k in
+          ("robot_history", "neighbour_history", "neighbour_present")}
+    cd = {k: jnp.asarray(getattr(c, k)[index]) for k in ("h", "valid", "labels")}
+    return pd, cd
+
+
+def predict(params, p: problems.Problems, c: cand.Candidates,
+            net_config: network.NetworkConfig, batch: int = 512) -> np.ndarray:
+    """Network costs (B, K) for problems and their candidates (deterministic)."""
+    fn = jax.jit(lambda prm, pd, cd: jax.vmap(lambda f: network.cost(prm, f, net_config))(
+        batch_features(pd, cd, None, 0.0)))
+    out = []
+    for lo in range(0, len(p), batch):
+        idx = np.arange(lo, min(lo + batch, len(p)))
+        pad = np.resize(idx, batch)
+        pd, cd = _as_dicts(p, c, pad)
+        out.append(np.asarray(fn(params, pd, cd))[:len(idx)])
+    return np.concatenate(out) if out else np.zeros((0, c.valid.shape[1]), np.float32)
+
+
+def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=None,
+          net_config: network.NetworkConfig = network.NetworkConfig(),
+          guidance_config=None, progress: bool = True, log=print):
+    """Train on every file outside test_scene (None: all scenes). Returns (params, meta)."""
+    split = eth_ucy.leave_one_out(test_scene)
+    t0 = time.time()
+    train_p = load_problems(split.train, data_dir, config.max_problems, config.seed)
+    val_p = load_problems(split.val, data_dir, config.max_val_problems, config.seed + 1)
+    log(f"problems: {len(train_p)} train, {len(val_p)} val (test scene {test_scene or 'none'})")
+    key = jax.random.PRNGKey(config.seed)
+    key, k_init, k_val = jax.random.split(key, 3)
+    gcfg = guidance_config or cand.training_config()
+    val_c = cand.generate(k_val, val_p, gcfg, label_kind=config.label_kind, progress=progress)
+    pool = []
+    if config.candidate_sets:
+        for i in range(config.candidate_sets):
+            pool.append(cand.generate(jax.random.fold_in(key, 10_000 + i), train_p, gcfg,
+                                      label_kind=config.label_kind, progress=progress))
+
+    params = network.init_params(k_init, net_config)
+    schedule = optax.exponential_decay(config.learning_rate, 1, config.lr_decay)
+    optimiser = optax.chain(optax.clip(config.clip_value),
+                            optax.add_decayed_weights(config.weight_decay),
+                            optax.adam(schedule))
+    opt_state = optimiser.init(params)
+
+    @jax.jit
+    def step(params, opt_state, pd, cd, k):
+        k_noise, k_drop = jax.random.split(k)
+        feats = batch_features(pd, cd, k_noise, config.history_noise)
+        loss, grads = jax.value_and_grad(_loss)(params, feats, cd["labels"], cd["valid"], k_drop,
+                                                net_config)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    best = (-1.0, params, 0)
+    history = []
+    n_batches = len(train_p) // config.batch_size
+    if n_batches == 0:
+        raise ValueError(f"only {len(train_p)} training problems: fewer than one batch")
+    for epoch in range(config.epochs):
+        key, k_epoch, k_cand = jax.random.split(key, 3)
+        c = pool[epoch % len(pool)] if pool else cand.generate(
+            k_cand, train_p, gcfg, label_kind=config.label_kind, progress=progress)
+        usable = np.flatnonzero(c.valid.any(-1))
+        order = np.random.default_rng(config.seed + epoch).permutation(usable)
+        n_batches = max(1, len(order) // config.batch_size)
+        losses = []
+        batches = range(n_batches)
+        if progress:
+            from tqdm import tqdm
+            batches = tqdm(batches, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch",
+                           leave=False)
+        for b in batches:
+            idx = np.resize(order[b * config.batch_size:(b + 1) * config.batch_size],
+                            config.batch_size)
+            pd, cd = _as_dicts(train_p, c, idx)
+            params, opt_state, loss = step(params, opt_state, pd, cd,
+                                           jax.random.fold_in(k_epoch, b))
+            losses.append(float(loss))
+            if progress and b % 20 == 0:
+                batches.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+        val_costs = predict(params, val_p, val_c, net_config)
+        correct, counted = accuracy(val_costs, val_c.labels, val_c.valid)
+        val_acc = float(correct[counted].mean()) if counted.any() else float("nan")
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)),
+                        "val_accuracy": val_acc})
+        log(f"epoch {epoch + 1}/{config.epochs}: loss {np.mean(losses):.4f}, "
+            f"val accuracy {val_acc:.3f} ({int(counted.sum())} problems)")
+        if not np.isnan(val_acc) and val_acc > best[0]:
+            best = (val_acc, params, epoch + 1)
+    meta = {
+        "test_scene": test_scene, "train_files": sorted({n for n, _, _ in split.train}),
+        "n_train": len(train_p), "n_val": len(val_p), "best_epoch": best[2],
+        "val_accuracy": best[0], "history": history, "seconds": round(time.time() - t0, 1),
+        "device": jax.devices()[0].device_kind, "config": dataclasses.asdict(config),
+    }
+    return (best[1] if best[0] >= 0 else params), meta
