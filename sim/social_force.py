@@ -1,0 +1,319 @@
+"""Social Force pedestrians in JAX (REFERENCE.md section 7), vmappable over episodes.
+
+Default model (the corridor benchmark's): Helbing's social force with the elliptical
+specification II of the pedestrian interaction (Johansson, Helbing and Shukla 2007), explicit
+Euler at 20 Hz. Per pedestrian a (position r_a, velocity v_a, goal g_a, desired speed v0_a):
+
+    dv_a/dt = (v0_a e_a - v_a) / tau                 goal, e_a = (g_a - r_a) / |g_a - r_a|
+            + sum_b w_ab f_ab                         other pedestrians and the robot
+            + sum_walls (U0 / R) exp(-d_aW / R) n_aW  walls
+
+- f_ab = -grad_d V(b), V = A B exp(-b / B), with d = r_a - r_b and the ellipse semi-minor axis
+  b = 0.5 sqrt((|d| + |d - y|)^2 - |y|^2); y = (v_b - v_a) dt_e is the relative displacement over
+  the step time dt_e = 0.05 s (spec II; d - y is then the relative position one step ahead). In
+  closed form f_ab = A exp(-b / B) (|d| + |d - y|) / (4 b) (d/|d| + (d - y)/|d - y|), whose
+  magnitude is about A exp(-b / B); A = 3.0 m/s^2, B = 0.5 m.
+- Anisotropy (textbook sign: people ahead weigh more): w = lambda + (1 - lambda)(1 + cos phi) / 2,
+  cos phi = e_a . (r_b - r_a) / |r_b - r_a|, lambda = 0.7; e_a is the desired direction.
+- The robot is one more source b (its velocity enters y like a pedestrian's); pedestrians do not
+  move it.
+- Walls: segments (default the corridor, y = +-3.5 for x in [-6.5, 39.5]); d_aW is the distance
+  to the closest point of the segment, n_aW the unit vector from it to the pedestrian; the
+  exponential wall potential U0 exp(-d / R) of Helbing & Molnar 1995 with U0 = 10 m^2/s^2,
+  R = 0.2 m (a pedestrian pushed at the wall by a goal force of 2.8 m/s^2 stays ~0.6 m away).
+- Integration (explicit Euler): r += dt v; v = cap(v + dt F) with |v| <= 1.3 v0; a pedestrian
+  within `stop_radius` (0.5 m) of its goal stops (v = 0); inside `goal_threshold` (0.2 m) the goal
+  force is -v / tau.
+
+Selectable variants, for cross-checks against pysocialforce 1.1.2 (tests/test_social_force.py):
+`ped_model="elliptic1"` (Helbing & Molnar 1995, y = |v_b| dt_e e_b, the other's step along its
+desired direction; pysocialforce's PedRepulsiveForce with v0 = A B, sigma = B),
+`anisotropy="fov"` (weight 1 inside a +-100 deg field of view of the force's source, 0.5
+outside), `ped_model="moussaid"` (Moussaid et al. 2009 as pysocialforce's SocialForce has it),
+`wall_model="points"` (pysocialforce's ObstacleForce on walls sampled at 10 points/m) and
+`integrator="semi_implicit"` (r += dt v_new). `SocialForceConfig.pysocialforce()` is that
+simulator's default set (the caller sets desired_speed = 1.3 x initial speed, as it does).
+
+Shapes: P pedestrians (fixed, padded; `mask` marks the present ones). Masked pedestrians exert no
+force, feel none and do not move. All norms are safe: coincident positions give finite forces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+CORRIDOR_WALLS = ((-6.5, -3.5, 39.5, -3.5), (-6.5, 3.5, 39.5, 3.5))  # (x0, y0, x1, y1) m
+
+
+@dataclasses.dataclass(frozen=True)
+class SocialForceConfig:
+    """Social force parameters (SI units); defaults are the corridor benchmark's."""
+
+    dt: float = 0.05  # s, integration step (20 Hz)
+    tau: float = 0.5  # s, relaxation time of the goal force
+    ped_model: str = "elliptic2"  # "elliptic2" | "elliptic1" | "moussaid"
+    strength: float = 3.0  # A, m/s^2 (elliptic)
+    range: float = 0.5  # B, m (elliptic)
+    ellipse_dt: float = 0.05  # dt_e, s: step time inside the ellipse
+    b_floor: float = 1e-3  # m, lower bound of b in the 1/b factor (finite force when b -> 0)
+    anisotropy: str = "cosine"  # "cosine" | "fov" | "none"
+    anisotropy_lambda: float = 0.7
+    fov_phi_deg: float = 100.0  # half-angle of the field of view ("fov")
+    fov_factor: float = 0.5  # weight outside the field of view ("fov")
+    moussaid_factor: float = 5.1  # m/s^2 ("moussaid", pysocialforce's social_force.factor)
+    moussaid_lambda: float = 2.0
+    moussaid_gamma: float = 0.35
+    moussaid_n: float = 2.0
+    moussaid_n_prime: float = 3.0
+    moussaid_wrap_angle: bool = True  # False: pysocialforce's unwrapped angle difference
+    walls: tuple[tuple[float, float, float, float], ...] = CORRIDOR_WALLS
+    wall_model: str = "exponential"  # "exponential" | "points"
+    wall_u0: float = 10.0  # m^2/s^2 ("exponential")
+    wall_r: float = 0.2  # m ("exponential")
+    wall_factor: float = 10.0  # m/s^2 ("points")
+    wall_sigma: float = 0.2  # m ("points")
+    wall_threshold: float = 3.0  # m ("points"; plus agent_radius)
+    wall_resolution: float = 10.0  # points per m ("points")
+    agent_radius: float = 0.35  # m ("points")
+    goal_threshold: float = 0.2  # m: inside, the goal force only brakes
+    stop_radius: float = 0.5  # m: inside, the pedestrian stops
+    max_speed_factor: float = 1.3  # |v| <= factor x desired speed
+    integrator: str = "euler"  # "euler" (explicit) | "semi_implicit"
+
+    @classmethod
+    def pysocialforce(cls, dt: float = 0.05, **overrides) -> SocialForceConfig:
+        """pysocialforce 1.1.2's default simulator (Moussaid social force, point walls)."""
+        params = dict(dt=dt, ellipse_dt=dt, ped_model="moussaid", moussaid_wrap_angle=False,
+                      anisotropy="none", wall_model="points", max_speed_factor=1.0,
+                      integrator="semi_implicit")
+        params.update(overrides)
+        return cls(**params)
+
+
+@struct.dataclass
+class CrowdState:
+    """positions, velocities, goals (P, 2) m, m/s, m; desired_speed (P,) m/s; mask (P,) bool."""
+
+    positions: jax.Array
+    velocities: jax.Array
+    goals: jax.Array
+    desired_speed: jax.Array
+    mask: jax.Array
+
+
+@struct.dataclass
+class ForceTerms:
+    """Accelerations (P, 2) m/s^2 per term; `total` is their sum (zero for masked pedestrians)."""
+
+    goal: jax.Array
+    social: jax.Array
+    walls: jax.Array
+
+    @property
+    def total(self) -> jax.Array:
+        return self.goal + self.social + self.walls
+
+
+def _norm(v: jax.Array) -> jax.Array:
+    """|v| over the last axis, with a finite gradient at 0."""
+    sq = jnp.sum(v * v, axis=-1)
+    pos = sq > 0.0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def _unit(v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(v / |v|, |v|), 0 where |v| = 0."""
+    n = _norm(v)
+    return v / jnp.where(n > 0.0, n, 1.0)[..., None], n
+
+
+def _angle(u: jax.Array) -> jax.Array:
+    """atan2 of unit-or-zero vectors (..., 2); 0 for the zero vector, with a finite gradient."""
+    zero = jnp.all(u == 0.0, axis=-1)
+    safe = jnp.where(zero[..., None], jnp.array([1.0, 0.0], u.dtype), u)
+    return jnp.arctan2(safe[..., 1], safe[..., 0])
+
+
+def goal_force(state: CrowdState, config: SocialForceConfig) -> jax.Array:
+    """(v0 e - v) / tau, or -v / tau within goal_threshold of the goal; (P, 2)."""
+    e, dist = _unit(state.goals - state.positions)
+    desired = jnp.where((dist > config.goal_threshold)[:, None],
+                        state.desired_speed[:, None] * e, 0.0)
+    return (desired - state.velocities) / config.tau
+
+
+def _elliptic_pair(d, y, config):
+    """Force on a from b (..., 2) for d = r_a - r_b and ellipse displacement y (..., 2)."""
+    d_hat, n1 = _unit(d)
+    dy_hat, n2 = _unit(d - y)
+    ny = _norm(y)
+    q = (n1 + n2) ** 2 - ny**2  # >= 0 by the triangle inequality, up to rounding
+    pos = q > 0.0
+    b = jnp.where(pos, 0.5 * jnp.sqrt(jnp.where(pos, q, 1.0)), 0.0)
+    scale = config.strength * jnp.exp(-b / config.range) * (n1 + n2)
+    scale = scale / (4.0 * jnp.maximum(b, config.b_floor))
+    return scale[..., None] * (d_hat + dy_hat)
+
+
+def _moussaid_pair(d, dv, config):
+    """pysocialforce's SocialForce pair term for d = r_a - r_b, dv = v_b - v_a; (..., 2)."""
+    diff_dir, dist = _unit(d)
+    inter = config.moussaid_lambda * dv + diff_dir
+    t, t_len = _unit(inter)
+    theta = _angle(t) - _angle(diff_dir)
+    if config.moussaid_wrap_angle:
+        theta = jnp.arctan2(jnp.sin(theta), jnp.cos(theta))
+    big_b = jnp.maximum(config.moussaid_gamma * t_len, 1e-9)
+    amount_v = jnp.exp(-dist / big_b - (config.moussaid_n_prime * big_b * theta) ** 2)
+    amount_a = -jnp.sign(theta) * jnp.exp(-dist / big_b - (config.moussaid_n * big_b * theta) ** 2)
+    left = jnp.stack([-t[..., 1], t[..., 0]], axis=-1)
+    return config.moussaid_factor * (amount_v[..., None] * t + amount_a[..., None] * left)
+
+
+def social_force(state: CrowdState, robot_position, robot_velocity, config: SocialForceConfig,
+                 robot_mask=True) -> jax.Array:
+    """Sum of pedestrian and robot repulsions on each pedestrian; (P, 2) m/s^2.
+
+    robot_position, robot_velocity: (2,) or None (no robot); robot_mask: bool, robot present.
+    """
+    pos, vel, mask = state.positions, state.velocities, state.mask
+    e, _ = _unit(state.goals - pos)
+    src_pos, src_vel, src_mask, src_dir = pos, vel, mask, e
+    if robot_position is not None:
+        rp = jnp.asarray(robot_position, pos.dtype).reshape(1, 2)
+        rv = (jnp.zeros_like(rp) if robot_velocity is None
+              else jnp.asarray(robot_velocity, pos.dtype).reshape(1, 2))
+        src_pos = jnp.concatenate([pos, rp])
+        src_vel = jnp.concatenate([vel, rv])
+        src_mask = jnp.concatenate([mask, jnp.asarray(robot_mask, bool).reshape(1)])
+        src_dir = jnp.concatenate([e, _unit(rv)[0]])
+    n_peds, n_src = pos.shape[0], src_pos.shape[0]
+    d = pos[:, None, :] - src_pos[None, :, :]  # (P, S, 2), r_a - r_b
+    dv = src_vel[None, :, :] - vel[:, None, :]  # v_b - v_a
+    if config.ped_model == "elliptic2":
+        f = _elliptic_pair(d, config.ellipse_dt * dv, config)
+    elif config.ped_model == "elliptic1":
+        speed = _norm(src_vel)
+        y = config.ellipse_dt * (speed[:, None] * src_dir)[None, :, :]
+        f = _elliptic_pair(d, jnp.broadcast_to(y, d.shape), config)
+    elif config.ped_model == "moussaid":
+        f = _moussaid_pair(d, dv, config)
+    else:
+        raise ValueError(f"unknown ped_model {config.ped_model!r}")
+
+    if config.anisotropy == "cosine":
+        to_src, _ = _unit(-d)
+        cos_phi = jnp.sum(e[:, None, :] * to_src, axis=-1)
+        lam = config.anisotropy_lambda
+        w = lam + (1.0 - lam) * 0.5 * (1.0 + cos_phi)
+    elif config.anisotropy == "fov":
+        toward = -f  # direction of the force's source, as pysocialforce's FieldOfView
+        in_sight = jnp.sum(e[:, None, :] * toward, axis=-1) > _norm(toward) * math.cos(
+            math.radians(config.fov_phi_deg))
+        w = jnp.where(in_sight, 1.0, config.fov_factor)
+    elif config.anisotropy == "none":
+        w = jnp.ones(d.shape[:2], pos.dtype)
+    else:
+        raise ValueError(f"unknown anisotropy {config.anisotropy!r}")
+
+    pair = mask[:, None] & src_mask[None, :]
+    pair = pair & ~jnp.eye(n_peds, n_src, dtype=bool)
+    return jnp.sum(jnp.where(pair[..., None], w[..., None] * f, 0.0), axis=1)
+
+
+def _wall_points(config: SocialForceConfig) -> np.ndarray:
+    """Points sampled along the walls as pysocialforce does (int(length x resolution) each)."""
+    pts = []
+    for x0, y0, x1, y1 in config.walls:
+        n = int(np.linalg.norm((x0 - x1, y0 - y1)) * config.wall_resolution)
+        pts.append(np.stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)], axis=-1))
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def wall_force(state: CrowdState, config: SocialForceConfig) -> jax.Array:
+    """Repulsion from the wall segments; (P, 2) m/s^2."""
+    pos = state.positions
+    if not config.walls:
+        return jnp.zeros_like(pos)
+    if config.wall_model == "exponential":
+        seg = jnp.asarray(config.walls, pos.dtype)  # (W, 4)
+        a, b = seg[:, :2], seg[:, 2:]
+        ab = b - a
+        rel = pos[:, None, :] - a[None]  # (P, W, 2)
+        s = jnp.clip(jnp.sum(rel * ab, -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+        n, dist = _unit(rel - s[..., None] * ab)
+        mag = config.wall_u0 / config.wall_r * jnp.exp(-dist / config.wall_r)
+        return jnp.sum(mag[..., None] * n, axis=1)
+    if config.wall_model == "points":
+        pts = jnp.asarray(_wall_points(config), pos.dtype)  # (K, 2)
+        n, dist = _unit(pos[:, None, :] - pts[None])
+        dist = dist - config.agent_radius
+        near = dist < config.wall_threshold + config.agent_radius
+        contrib = jnp.where(near[..., None], n * jnp.exp(-dist / config.wall_sigma)[..., None], 0.)
+        return config.wall_factor * jnp.sum(contrib, axis=1)
+    raise ValueError(f"unknown wall_model {config.wall_model!r}")
+
+
+def force_terms(state: CrowdState, robot_position=None, robot_velocity=None,
+                config: SocialForceConfig = SocialForceConfig(), robot_mask=True) -> ForceTerms:
+    """Goal, social (pedestrians + robot) and wall accelerations; masked rows are zero."""
+    m = state.mask[:, None]
+    zero = lambda f: jnp.where(m, f, 0.0)
+    return ForceTerms(
+        goal=zero(goal_force(state, config)),
+        social=zero(social_force(state, robot_position, robot_velocity, config, robot_mask)),
+        walls=zero(wall_force(state, config)),
+    )
+
+
+def forces(state: CrowdState, robot_position=None, robot_velocity=None,
+           config: SocialForceConfig = SocialForceConfig(), robot_mask=True) -> jax.Array:
+    """Total acceleration (P, 2) m/s^2 on every pedestrian (0 for masked ones)."""
+    return force_terms(state, robot_position, robot_velocity, config, robot_mask).total
+
+
+def step(state: CrowdState, robot_position=None, robot_velocity=None,
+         config: SocialForceConfig = SocialForceConfig(), robot_mask=True) -> CrowdState:
+    """One integration step of config.dt; masked pedestrians are left unchanged."""
+    acc = forces(state, robot_position, robot_velocity, config, robot_mask)
+    v_new = state.velocities + config.dt * acc
+    v_max = config.max_speed_factor * state.desired_speed
+    speed = _norm(v_new)
+    v_new = v_new * jnp.where(speed > v_max, v_max / jnp.where(speed > 0, speed, 1.0), 1.0)[:, None]
+    arrived = _norm(state.goals - state.positions) < config.stop_radius
+    v_new = jnp.where(arrived[:, None], 0.0, v_new)
+    if config.integrator == "euler":
+        p_new = state.positions + config.dt * state.velocities
+    elif config.integrator == "semi_implicit":
+        p_new = state.positions + config.dt * v_new
+    else:
+        raise ValueError(f"unknown integrator {config.integrator!r}")
+    m = state.mask[:, None]
+    return state.replace(positions=jnp.where(m, p_new, state.positions),
+                         velocities=jnp.where(m, v_new, state.velocities))
+
+
+def rollout(state: CrowdState, robot_positions=None, robot_velocities=None,
+            config: SocialForceConfig = SocialForceConfig(), n_steps: int | None = None):
+    """Scan `step` over time; robot_* (T, 2) or None (then n_steps is required).
+
+    Returns (final state, positions (T+1, P, 2)). Not jitted: wrap it (config, n_steps static).
+    """
+    if robot_positions is None:
+        xs = None
+    else:
+        rv = jnp.zeros_like(robot_positions) if robot_velocities is None else robot_velocities
+        xs = (robot_positions, rv)
+
+    def body(s, x):
+        s = step(s, None, None, config) if x is None else step(s, x[0], x[1], config)
+        return s, s.positions
+
+    final, traj = jax.lax.scan(body, state, xs, length=n_steps)
+    return final, jnp.concatenate([state.positions[None], traj], axis=0)
