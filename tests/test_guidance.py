@@ -1,0 +1,330 @@
+"""Guidance planner (shine_jax.guidance): classes found, path validity, bad input, determinism.
+
+All planner calls share one config and one padded shape (M = 8 obstacles, G = 3 goals), so the
+planner compiles once batched and once unbatched; many keys are planned in one vmapped call.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from shine_jax import costs, guidance
+from shine_jax.guidance import GuidanceConfig
+from shine_jax.homology import h_signature
+
+CFG = GuidanceConfig()
+N, DT = CFG.horizon_steps, CFG.dt
+T = np.arange(N + 1) * DT
+M, G = 8, 3
+FIELDS = ("start", "start_velocity", "goals", "goal_costs", "obstacles", "obstacle_radii",
+          "obstacle_mask")
+
+
+def _plan(key, start, start_velocity, goals, goal_costs, obstacles, radii, mask):
+    return guidance.plan(key, start, start_velocity, goals, goal_costs, obstacles, radii, CFG,
+                         obstacle_mask=mask)
+
+
+plan_one = jax.jit(_plan)
+plan_many = jax.jit(jax.vmap(_plan))
+h_many = jax.jit(h_signature)
+
+
+def walker(p0, v):
+    """Positions (N+1, 2) of a pedestrian at constant velocity v from p0."""
+    return np.asarray(p0, float) + np.asarray(v, float) * T[:, None]
+
+
+def make_scene(peds=(), radius=0.3, goal=(6.0, 0.0), start=(0.0, 0.0), v0=(1.0, 0.0)):
+    """A scene dict padded to M obstacles (masked) and G goals (the goal, +-0.5 m lateral)."""
+    obstacles = np.zeros((M, N + 1, 2), np.float32)
+    mask = np.zeros(M, bool)
+    for i, p in enumerate(peds):
+        obstacles[i], mask[i] = p, True
+    goal = np.asarray(goal, np.float32)
+    return {
+        "start": np.asarray(start, np.float32),
+        "start_velocity": np.asarray(v0, np.float32),
+        "goals": (goal + np.array([[0, 0], [0, 0.5], [0, -0.5]])).astype(np.float32),
+        "goal_costs": np.array([0.0, 0.5, 0.5], np.float32),
+        "obstacles": obstacles,
+        "obstacle_radii": np.full(M, radius, np.float32),
+        "obstacle_mask": mask,
+    }
+
+
+def stack(scenes):
+    return {f: np.stack([s[f] for s in scenes]) for f in FIELDS}
+
+
+BATCH = 100  # every batched call has this size (padded), so plan_many compiles once
+
+
+def run_many(keys, scenes):
+    """Plan each (key, scene) pair in one vmapped call; returns numpy results."""
+    n = len(scenes)
+    assert 0 < n <= BATCH
+    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], BATCH - n, axis=0)])
+    batch = stack(list(scenes) + [scenes[-1]] * (BATCH - n))
+    res = plan_many(keys, *(jnp.asarray(batch[f]) for f in FIELDS))
+    take = lambda x: np.asarray(x)[:n]
+    return jax.tree_util.tree_map(take, res), {f: v[:n] for f, v in batch.items()}
+
+
+def run_keys(scene, n_keys, seed=0):
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_keys)
+    return run_many(keys, [scene] * n_keys)
+
+
+HEAD_ON = make_scene([walker((6.0, 0.1), (-1.0, 0.0))])
+CROSSING = make_scene([walker((1.7, -2.2), (0.0, 1.0)), walker((3.3, 3.8), (0.0, -1.0))],
+                      goal=(5.0, 0.0))
+
+
+def assert_valid_results(res, batch):
+    """Every returned path obeys the contract; unused slots are finite copies of the start."""
+    for leaf in jax.tree_util.tree_leaves(res):
+        assert np.all(np.isfinite(leaf))
+    valid, paths = res.valid, res.paths
+    start = batch["start"][:, None, None]
+    goal = np.take_along_axis(batch["goals"], res.goal_index[..., None], axis=1)  # (B, K, 2)
+    np.testing.assert_allclose(np.where(valid[..., None], paths[:, :, 0], 0),
+                               np.where(valid[..., None], batch["start"][:, None], 0), atol=1e-5)
+    np.testing.assert_allclose(np.where(valid[..., None], paths[:, :, -1], 0),
+                               np.where(valid[..., None], goal, 0), atol=1e-4)
+    assert np.all(np.where(valid[..., None, None], 0, paths - start) == 0)
+    # Collision-free at every step against every unmasked obstacle.
+    dist = np.linalg.norm(paths[:, :, None] - batch["obstacles"][:, None], axis=-1)  # (B,K,M,N+1)
+    reach = (batch["obstacle_radii"] + CFG.robot_radius)[:, None, :, None]
+    hit = (dist < reach - 1e-5) & batch["obstacle_mask"][:, None, :, None]
+    assert not np.any(hit & valid[..., None, None])
+    speed = np.linalg.norm(np.diff(paths, axis=2), axis=-1) / DT
+    assert np.all(np.where(valid[..., None], speed, 0) <= CFG.max_velocity * (1 + 1e-3))
+    # h is h_signature of each path (masked obstacles zeroed); classes are distinct.
+    h = np.asarray(h_many(jnp.asarray(paths), jnp.asarray(batch["obstacles"][:, None])))
+    h = h * batch["obstacle_mask"][:, None]
+    np.testing.assert_array_equal(np.where(valid[..., None], h, 0), res.h)
+    for b in range(valid.shape[0]):
+        rows = [tuple(r) for r in res.h[b][valid[b]]]
+        assert len(set(rows)) == len(rows)
+    assert np.all(res.n_valid == valid.sum(-1))
+    np.testing.assert_allclose(res.length, np.where(valid, np.sum(
+        np.linalg.norm(np.diff(paths, axis=2), axis=-1), -1), 0), rtol=1e-4, atol=1e-4)
+    assert np.all(res.acceleration >= 0)
+
+
+# --- classes found -------------------------------------------------------------------------------
+
+
+def test_head_on_yields_both_sides():
+    res, batch = run_keys(HEAD_ON, 100)
+    assert_valid_results(res, batch)
+    sides = [len({float(h) for h in res.h[b, res.valid[b], 0]}) for b in range(100)]
+    assert np.mean(np.array(sides) >= 2) >= 0.95
+
+
+def test_two_crossing_pedestrians_yield_three_classes():
+    res, batch = run_keys(CROSSING, 100, seed=1)
+    assert_valid_results(res, batch)
+    assert np.mean(res.n_valid >= 3) >= 0.90
+
+
+def test_random_crowds_obey_the_contract():
+    rng = np.random.default_rng(7)
+    scenes = []
+    for _ in range(48):
+        m = rng.integers(0, M + 1)
+        peds = [walker(rng.uniform([0, -3], [7, 3]), rng.normal(0, 1, 2)) for _ in range(m)]
+        scenes.append(make_scene(peds, goal=(rng.uniform(4, 8), rng.uniform(-1, 1)),
+                                 v0=rng.normal(0, 0.7, 2)))
+    keys = jax.random.split(jax.random.PRNGKey(3), len(scenes))
+    res, batch = run_many(keys, scenes)
+    assert_valid_results(res, batch)
+    ok = res.status == guidance.STATUS_OK
+    assert np.all(ok == (res.n_valid > 0)) or np.all(res.status[~ok] != guidance.STATUS_OK)
+    assert np.mean(ok) > 0.5
+    # The roadmap's candidates are feasible by construction: every class found up to K is
+    # returned as a valid path.
+    assert np.all(res.n_valid == np.minimum(res.n_classes, CFG.n_paths))
+
+
+# --- determinism and batching ------------------------------------------------------------------
+
+
+def test_same_key_same_result_and_vmap_matches_single():
+    scenes = [HEAD_ON, CROSSING, make_scene(), make_scene([walker((3, 1), (0, -0.5))])]
+    keys = jax.random.split(jax.random.PRNGKey(11), len(scenes))
+    res, _ = run_many(keys, scenes)
+    again, _ = run_many(keys, scenes)
+    for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(again),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    for i, scene in enumerate(scenes):
+        one = plan_one(keys[i], *(jnp.asarray(scene[f]) for f in FIELDS))
+        one = jax.tree_util.tree_map(np.asarray, one)
+        for name in ("valid", "h", "goal_index", "status", "n_valid", "smoothed"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(res, name)[i])
+        np.testing.assert_allclose(one.paths, res.paths[i], atol=1e-5)
+    other, _ = run_many(jax.random.split(jax.random.PRNGKey(12), len(scenes)), scenes)
+    assert not np.array_equal(other.paths, res.paths)
+
+
+# --- special scenes ----------------------------------------------------------------------------
+
+
+def test_no_pedestrians_gives_a_straight_path():
+    scene = make_scene()
+    scene["obstacles"][:] = np.nan  # masked data is ignored, NaN included
+    res, batch = run_many(jax.random.split(jax.random.PRNGKey(0), 1), [scene])
+    assert_valid_results(res, {**batch, "obstacles": np.zeros_like(batch["obstacles"])})
+    assert res.status[0] == guidance.STATUS_OK and res.n_valid[0] == 1
+    path = res.paths[0, np.argmax(res.valid[0])]
+    assert res.goal_index[0, 0] == 0
+    np.testing.assert_allclose(path[:, 1], 0.0, atol=1e-5)  # on the line y = 0
+    assert np.all(np.diff(path[:, 0]) >= -1e-6)
+    assert res.length[0, 0] == pytest.approx(6.0, rel=1e-4)
+
+
+def test_blocked_scenes_give_clear_status():
+    ring = [walker(np.array([6.0, 0.0]) + [np.cos(a), np.sin(a)], (0, 0))
+            for a in np.linspace(0, 2 * np.pi, M, endpoint=False)]
+    surrounded = make_scene(ring)
+    on_goal = make_scene([walker((6.0, 0.0), (0, 0))], radius=1.0)
+    on_start = make_scene([walker((0.2, 0.0), (0, 0))])
+    res, _ = run_many(jax.random.split(jax.random.PRNGKey(0), 3), [surrounded, on_goal, on_start])
+    for leaf in jax.tree_util.tree_leaves(res):
+        assert np.all(np.isfinite(leaf))
+    assert not res.valid.any()
+    assert res.status.tolist() == [guidance.STATUS_NO_PATH, guidance.STATUS_GOAL_IN_COLLISION,
+                                   guidance.STATUS_START_IN_COLLISION]
+
+
+def _bad_scenes():
+    good = make_scene([walker((3.0, 0.5), (0.0, -0.3))])
+    cases = {
+        "start nan": ("start", (0,), np.nan),
+        "start inf": ("start", (1,), np.inf),
+        "velocity nan": ("start_velocity", (0,), np.nan),
+        "goal nan": ("goals", (1, 0), np.nan),
+        "goal cost inf": ("goal_costs", (2,), np.inf),
+        "obstacle nan": ("obstacles", (0, 5, 1), np.nan),
+        "obstacle inf": ("obstacles", (0, 0, 0), -np.inf),
+        "negative radius": ("obstacle_radii", (0,), -0.1),
+        "radius nan": ("obstacle_radii", (0,), np.nan),
+    }
+    scenes = {}
+    for name, (field, index, value) in cases.items():
+        scene = {k: v.copy() for k, v in good.items()}
+        scene[field][index] = value
+        scenes[name] = scene
+    return good, scenes
+
+
+def test_bad_input_is_flagged_never_nan():
+    good, bad = _bad_scenes()
+    masked = {k: v.copy() for k, v in good.items()}
+    masked["obstacles"][5] = np.nan  # a masked obstacle's garbage is ignored
+    masked["obstacle_radii"][5] = -1.0
+    scenes = [*bad.values(), good, masked]
+    keys = jnp.repeat(jax.random.PRNGKey(0)[None], len(scenes), axis=0)
+    res, _ = run_many(keys, scenes)
+    for leaf in jax.tree_util.tree_leaves(res):
+        assert np.all(np.isfinite(leaf))
+    n_bad = len(bad)
+    assert np.all(res.status[:n_bad] == guidance.STATUS_INVALID_INPUT)
+    assert not res.valid[:n_bad].any()
+    assert np.all(res.status[n_bad:] == guidance.STATUS_OK)
+    np.testing.assert_array_equal(res.paths[-1], res.paths[-2])
+
+
+def test_validate_inputs():
+    good, bad = _bad_scenes()
+    guidance.validate_inputs(**good, config=CFG)
+    masked = {k: v.copy() for k, v in good.items()}
+    masked["obstacles"][5] = np.nan
+    guidance.validate_inputs(**masked, config=CFG)
+    for name, scene in bad.items():
+        with pytest.raises(ValueError) as err:
+            guidance.validate_inputs(**scene, config=CFG)
+        assert "\n" not in str(err.value), name
+    on_goal = make_scene([walker((6.0, 0.0), (0, 0))], radius=1.0)
+    with pytest.raises(ValueError, match="inside"):
+        guidance.validate_inputs(**on_goal, config=CFG)
+    with pytest.raises(ValueError, match="obstacles must have shape"):
+        guidance.validate_inputs(**{**good, "obstacles": good["obstacles"][:, :5]}, config=CFG)
+
+
+# --- building blocks ---------------------------------------------------------------------------
+
+
+def test_fan_classes_equal_h_signature():
+    rng = np.random.default_rng(0)
+    obs = jnp.asarray(rng.uniform(-3, 3, (M, 1, 2)) + rng.normal(0, 0.3, (M, N + 1, 2)).cumsum(1),
+                      jnp.float32)
+    ks = np.stack([np.sort(rng.choice(np.arange(1, N), 3, replace=False)) for _ in range(128)])
+    way_k = np.concatenate([np.zeros((128, 1)), ks, np.full((128, 1), N)], 1).astype(np.float32)
+    way_p = rng.uniform(-4, 4, (128, 5, 2)).astype(np.float32)
+    way_p[:, 0], way_p[:, -1] = [-4, 0], [4, 0]
+
+    @jax.jit
+    def both(way_p, way_k):
+        paths = jax.vmap(guidance._resample, in_axes=(0, 0, None))(way_k, way_p, N)
+        return guidance._fan_classes(way_p, way_k, obs), h_signature(paths, obs)
+
+    fan, h = both(jnp.asarray(way_p), jnp.asarray(way_k))
+    np.testing.assert_array_equal(np.asarray(fan), np.asarray(h))
+    assert np.abs(np.asarray(fan)).max() >= 1  # the test exercises nonzero classes
+
+
+def test_segment_visibility_is_exact():
+    rng = np.random.default_rng(1)
+    obs = rng.uniform(-2, 2, (M, 1, 2)) + rng.normal(0, 0.4, (M, N + 1, 2)).cumsum(1)
+    radius = np.full(M, 0.6)
+    n_seg = 256
+    ka = rng.integers(0, N, n_seg)
+    kb = np.minimum(ka + rng.integers(1, 12, n_seg), N)
+    pa, pb = rng.uniform(-4, 4, (n_seg, 2)), rng.uniform(-4, 4, (n_seg, 2))
+    clear = np.asarray(jax.jit(guidance._segment_clear)(
+        jnp.asarray(pa, jnp.float32), ka, jnp.asarray(pb, jnp.float32), kb,
+        jnp.asarray(obs, jnp.float32), jnp.asarray(radius**2, jnp.float32)))
+    fine = np.linspace(0, 1, 801)
+    for i in range(n_seg):
+        t = ka[i] + fine * (kb[i] - ka[i])
+        robot = pa[i] + fine[:, None] * (pb[i] - pa[i])
+        ped = np.stack([np.interp(t, np.arange(N + 1), obs[j, :, d]) for j in range(M)
+                        for d in range(2)]).reshape(M, 2, -1).transpose(0, 2, 1)
+        gap = np.min(np.linalg.norm(robot[None] - ped, axis=-1)) - radius[0]
+        if clear[i]:
+            assert gap >= -1e-4
+        else:
+            assert gap < 1e-2  # the exact check may find a closer approach between samples
+    assert 0.1 < clear.mean() < 0.9
+
+
+def test_training_preset():
+    tr = guidance.TRAINING
+    assert tr == GuidanceConfig.training()
+    assert (tr.horizon_steps, tr.dt, tr.max_velocity, tr.max_acceleration, tr.robot_radius) == (
+        12, 0.4, 3.0, 3.0, 0.0)
+    assert hash(tr) != hash(CFG) and dataclasses.replace(tr) == tr
+    t = np.arange(tr.horizon_steps + 1) * tr.dt
+    peds = np.stack([np.stack([4 + 0 * t, -3 + t], -1), np.stack([8 + 0 * t, 3 - t], -1)])
+    res = jax.jit(guidance.plan, static_argnames="config")(
+        jax.random.PRNGKey(0), jnp.zeros(2), jnp.array([1.0, 0.0]), jnp.array([[12.0, 0.0]]),
+        jnp.zeros(1), jnp.asarray(peds, jnp.float32), jnp.full(2, 0.45), tr)
+    assert int(res.status) == guidance.STATUS_OK and int(res.n_valid) >= 2
+    paths = np.asarray(res.paths)[np.asarray(res.valid)]
+    dist = np.linalg.norm(paths[:, None] - peds[None], axis=-1)
+    assert dist.min() >= 0.45 - 1e-5
+
+
+def test_returned_costs_match_costs_module():
+    res, _ = run_keys(HEAD_ON, 1)
+    k = res.valid[0]
+    path = jnp.asarray(res.paths[0][k])
+    np.testing.assert_allclose(res.length[0][k], np.asarray(costs.path_length(path)), rtol=1e-5)
+    acc = costs.acceleration_cost(path, DT, jnp.asarray(HEAD_ON["start_velocity"]))
+    np.testing.assert_allclose(res.acceleration[0][k], np.asarray(acc), rtol=1e-4, atol=1e-6)
