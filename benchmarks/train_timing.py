@@ -45,19 +45,9 @@ def main(argv=None) -> int:
 
     config = fit.TrainConfig()
     params = network.init_params(key)
-    import optax
-    opt = optax.chain(optax.clip(config.clip_value), optax.add_decayed_weights(config.weight_decay),
-                      optax.adam(optax.exponential_decay(config.learning_rate, 1, 0.9999)))
+    opt = fit.make_optimiser(config)
     state = opt.init(params)
-
-    @jax.jit
-    def step(params, state, pd, cd, k):
-        k1, k2 = jax.random.split(k)
-        feats = fit.batch_features(pd, cd, k1, config.history_noise)
-        loss, g = jax.value_and_grad(fit._loss)(params, feats, cd["labels"], cd["valid"], k2,
-                                                network.NetworkConfig())
-        u, state = opt.update(g, state, params)
-        return optax.apply_updates(params, u), state, loss
+    step = fit.make_step(opt, config, network.NetworkConfig())
 
     usable = np.flatnonzero(c.valid.any(-1))
     n_batches = len(usable) // config.batch_size

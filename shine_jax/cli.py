@@ -90,7 +90,8 @@ def _train(args: argparse.Namespace) -> int:
         "max_problems": args.max_problems, "candidate_sets": args.candidate_sets,
         "seed": args.seed, "label_kind": args.label}.items() if v is not None}
     if args.quick:
-        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": 128, **overrides}
+        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": 128,
+                     "candidate_chunk": 64, "candidate_buckets": (), **overrides}
     config = dataclasses.replace(config, **overrides)
     out = args.out or f"checkpoints/{scene or 'all'}.msgpack"
     params, meta = fit.train(scene, config, args.data_dir, progress=sys.stderr.isatty())

@@ -11,6 +11,7 @@ one jitted vmap: one compilation per (bucket, chunk) shape.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +45,7 @@ def training_config(**overrides) -> guidance.GuidanceConfig:
     return dataclasses.replace(guidance.GuidanceConfig.training(), **overrides)
 
 
+@functools.lru_cache(maxsize=8)
 def _planner(config: guidance.GuidanceConfig):
     goal_costs = jnp.asarray(np.linalg.norm(GOAL_OFFSETS, axis=-1), jnp.float32)
 
@@ -57,8 +59,12 @@ def _planner(config: guidance.GuidanceConfig):
 
 
 def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig | None = None,
-             chunk: int = 256, label_kind: str = "mse", progress: bool = False) -> Candidates:
-    """Candidates for every problem (fresh keys per problem from key)."""
+             chunk: int = 256, label_kind: str = "mse", progress: bool = False,
+             buckets: tuple[int, ...] = BUCKETS) -> Candidates:
+    """Candidates for every problem (fresh keys per problem from key).
+
+    chunk: problems per jitted call; buckets: neighbour-slot capacities (one compilation each).
+    """
     config = config or training_config()
     n, m = problems.neighbour_mask.shape
     k = config.n_paths
@@ -69,7 +75,7 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     planner = _planner(config)
     keys = jax.random.split(key, max(n, 1))
     counts = problems.neighbour_mask.sum(1)
-    buckets = [b for b in BUCKETS if b < m] + [m]
+    buckets = [b for b in buckets if b < m] + [m]
     done = np.zeros(n, bool)
     bar = None
     if progress:

@@ -37,7 +37,9 @@ def evaluate_scene(scene: str, params, net_config, data_dir=None, max_samples: i
                    seed: int = 0, guidance_config=None, progress: bool = False) -> dict:
     split = eth_ucy.leave_one_out(scene)
     p = fit.load_problems(split.test, data_dir, max_samples, seed)
-    c = cand.generate(jax.random.PRNGKey(seed), p, guidance_config, progress=progress)
+    small = len(p) <= 256  # small runs: one compiled shape instead of one per bucket
+    c = cand.generate(jax.random.PRNGKey(seed), p, guidance_config, chunk=64 if small else 256,
+                      progress=progress, buckets=() if small else cand.BUCKETS)
     costs = {
         "J_len": c.length,
         "J_acc": c.acceleration,

@@ -40,6 +40,9 @@ class TrainConfig:
     candidate_sets: int | None = None  #: None: regenerate every epoch
     max_problems: int | None = None  #: cap on training problems (quick runs)
     max_val_problems: int | None = 2000
+    candidate_chunk: int = 256  #: problems per jitted guidance call
+    #: neighbour-slot capacities of candidate generation (one compilation each)
+    candidate_buckets: tuple[int, ...] = cand.BUCKETS
     seed: int = 0
 
 
@@ -111,6 +114,35 @@ def predict(params, p: problems.Problems, c: cand.Candidates,
     return np.concatenate(out) if out else np.zeros((0, c.valid.shape[1]), np.float32)
 
 
+def make_optimiser(config: TrainConfig) -> optax.GradientTransformation:
+    schedule = optax.exponential_decay(config.learning_rate, 1, config.lr_decay)
+    return optax.chain(optax.clip(config.clip_value),
+                       optax.add_decayed_weights(config.weight_decay), optax.adam(schedule))
+
+
+def make_step(optimiser, config: TrainConfig, net_config: network.NetworkConfig):
+    """Jitted (params, opt_state, problems dict, candidates dict, key) -> (params, state, loss)."""
+
+    @jax.jit
+    def step(params, opt_state, pd, cd, k):
+        k_noise, k_drop = jax.random.split(k)
+        feats = batch_features(pd, cd, k_noise, config.history_noise)
+        loss, grads = jax.value_and_grad(_loss)(params, feats, cd["labels"], cd["valid"], k_drop,
+                                                net_config)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    return step
+
+
+def mean_loss(params, p: problems.Problems, c: cand.Candidates,
+              net_config: network.NetworkConfig) -> float:
+    """Deterministic training loss (no noise, no dropout) over valid candidates."""
+    costs = predict(params, p, c, net_config)
+    err = np.where(c.valid, costs - c.labels, 0.0)
+    return float(np.sum(err**2) / max(1, c.valid.sum()))
+
+
 def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=None,
           net_config: network.NetworkConfig = network.NetworkConfig(),
           guidance_config=None, progress: bool = True, log=print):
@@ -123,28 +155,17 @@ def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=
     key = jax.random.PRNGKey(config.seed)
     key, k_init, k_val = jax.random.split(key, 3)
     gcfg = guidance_config or cand.training_config()
-    val_c = cand.generate(k_val, val_p, gcfg, label_kind=config.label_kind, progress=progress)
-    pool = []
-    if config.candidate_sets:
-        for i in range(config.candidate_sets):
-            pool.append(cand.generate(jax.random.fold_in(key, 10_000 + i), train_p, gcfg,
-                                      label_kind=config.label_kind, progress=progress))
+    generate = lambda k, p: cand.generate(  # noqa: E731
+        k, p, gcfg, chunk=config.candidate_chunk, label_kind=config.label_kind,
+        progress=progress, buckets=config.candidate_buckets)
+    val_c = generate(k_val, val_p)
+    pool = [generate(jax.random.fold_in(key, 10_000 + i), train_p)
+            for i in range(config.candidate_sets or 0)]
 
     params = network.init_params(k_init, net_config)
-    schedule = optax.exponential_decay(config.learning_rate, 1, config.lr_decay)
-    optimiser = optax.chain(optax.clip(config.clip_value),
-                            optax.add_decayed_weights(config.weight_decay),
-                            optax.adam(schedule))
+    optimiser = make_optimiser(config)
     opt_state = optimiser.init(params)
-
-    @jax.jit
-    def step(params, opt_state, pd, cd, k):
-        k_noise, k_drop = jax.random.split(k)
-        feats = batch_features(pd, cd, k_noise, config.history_noise)
-        loss, grads = jax.value_and_grad(_loss)(params, feats, cd["labels"], cd["valid"], k_drop,
-                                                net_config)
-        updates, opt_state = optimiser.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
+    step = make_step(optimiser, config, net_config)
 
     best = (-1.0, params, 0)
     history = []
@@ -153,8 +174,7 @@ def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=
         raise ValueError(f"only {len(train_p)} training problems: fewer than one batch")
     for epoch in range(config.epochs):
         key, k_epoch, k_cand = jax.random.split(key, 3)
-        c = pool[epoch % len(pool)] if pool else cand.generate(
-            k_cand, train_p, gcfg, label_kind=config.label_kind, progress=progress)
+        c = pool[epoch % len(pool)] if pool else generate(k_cand, train_p)
         usable = np.flatnonzero(c.valid.any(-1))
         order = np.random.default_rng(config.seed + epoch).permutation(usable)
         n_batches = max(1, len(order) // config.batch_size)
