@@ -1,0 +1,139 @@
+"""Benchmark of the MPC local planner: latency, batched throughput and quality against SLSQP.
+
+    python -m benchmarks.mpc --out DIR [--quick] [--single-thread] [--quality N]
+
+Writes DIR/mpc.json with
+- latency: median and p99 ms per ``shine_jax.mpc.solve`` of one problem (M = 12 pedestrians,
+  N = 30 stages; random crowds from ``mpc.random_problem``) on the CPU after compilation, with the
+  Gauss-Newton iterations used (reference: 40-45 ms budget for the commercial solver; target 5 ms);
+- throughput: solves/s of a vmapped solve at each batch size on the default jax device, with the
+  feasibility rate and iterations of the batch;
+- quality: ``mpc.compare_with_slsqp`` on --quality problems (feasibility rate, optimality gap of
+  SLSQP started from our solution, iterations).
+--single-thread restricts XLA's CPU backend to one thread (set before jax is imported).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.mpc",
+                                description="Benchmark shine_jax.mpc.solve.")
+    p.add_argument("--out", type=Path, required=True, help="output directory (created)")
+    p.add_argument("--quick", action="store_true", help="small sizes, a smoke run")
+    p.add_argument("--single-thread", action="store_true",
+                   help="one XLA CPU thread (set before jax is imported)")
+    p.add_argument("--problems", type=int, default=200, help="timed single solves (distinct)")
+    p.add_argument("--batches", type=int, nargs="+", default=[1000, 16000])
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per batch size")
+    p.add_argument("--quality", type=int, default=100,
+                   help="problems compared with SLSQP (0: skip)")
+    p.add_argument("--half-planes", action="store_true", help="T-MPC half-plane constraints")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if args.quick:
+        args.problems, args.batches, args.repeats = 30, [256], 1
+        args.quality = min(args.quality, 10)
+    return args
+
+
+def _percentiles(ms):
+    import numpy as np
+
+    ms = np.asarray(ms)
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
+            "mean_ms": float(ms.mean())}
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.single_thread:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + " --xla_cpu_multi_thread_eigen=false"
+                                   + " intra_op_parallelism_threads=1")
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from shine_jax import mpc
+
+    config = mpc.MPCConfig(half_planes=args.half_planes)
+    make = jax.jit(lambda k: mpc.random_problem(k, config))
+    make_batch = jax.jit(jax.vmap(lambda k: mpc.random_problem(k, config)))
+    key = jax.random.PRNGKey(args.seed)
+    out = {
+        "jax": jax.__version__, "python": platform.python_version(),
+        "default_device": str(jax.devices()[0]), "single_thread": args.single_thread,
+        "config": dataclasses.asdict(config), "latency": {}, "throughput": [], "quality": None,
+    }
+
+    # Latency of one solve on the CPU (each call a different problem; compile excluded).
+    cpu = jax.devices("cpu")[0]
+    keys = jax.random.split(jax.random.fold_in(key, 0), args.problems)
+    with jax.default_device(cpu):
+        solve = jax.jit(lambda p: mpc.solve(p, config))
+        problems = [jax.device_put(make(k), cpu) for k in keys]
+        jax.block_until_ready(solve(problems[0]))
+        ms, iters, feas = [], [], []
+        for p in problems:
+            t0 = time.perf_counter()
+            s = jax.block_until_ready(solve(p))
+            ms.append(1e3 * (time.perf_counter() - t0))
+            iters.append(int(s.iterations))
+            feas.append(bool(s.feasible))
+    out["latency"] = {"device": str(cpu), "problems": args.problems, **_percentiles(ms),
+                      "iterations_mean": float(np.mean(iters)),
+                      "iterations_max": int(np.max(iters)), "feasible_rate": float(np.mean(feas))}
+    print(f"latency (cpu): median {out['latency']['median_ms']:.2f} ms, "
+          f"p99 {out['latency']['p99_ms']:.2f} ms, {np.mean(iters):.1f} iterations", flush=True)
+
+    # Batched throughput on the default device.
+    solve_batch = jax.jit(jax.vmap(lambda p: mpc.solve(p, config)))
+    for b in args.batches:
+        batch = make_batch(jax.random.split(jax.random.fold_in(key, b), b))
+        t0 = time.perf_counter()
+        sols = jax.block_until_ready(solve_batch(batch))
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(solve_batch(batch))
+            times.append(time.perf_counter() - t0)
+        sec = float(np.median(times))
+        row = {"batch": b, "device": str(jax.devices()[0]), "seconds": sec,
+               "solves_per_s": b / sec, "first_call_s": first,
+               "feasible_rate": float(jnp.mean(sols.feasible)),
+               "iterations_mean": float(jnp.mean(sols.iterations)),
+               "iterations_max": int(jnp.max(sols.iterations))}
+        out["throughput"].append(row)
+        print(f"batch {b}: {row['solves_per_s']:.0f} solves/s, feasible "
+              f"{row['feasible_rate']:.3f}", flush=True)
+
+    # Quality against scipy SLSQP.
+    if args.quality:
+        with jax.default_device(cpu):
+            problems = make_batch(jax.random.split(jax.random.fold_in(key, 1), args.quality))
+            out["quality"] = mpc.compare_with_slsqp(problems, config)
+        q = out["quality"]
+        print(f"quality ({q['n_problems']}): feasible {q['feasible_rate']:.3f}, gap median "
+              f"{q['gap_median']:.4f} max {q['gap_max']:.4f}, iterations "
+              f"{q['iterations_mean']:.1f} (SLSQP {q['slsqp_iterations_mean']:.1f})", flush=True)
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "mpc.json"
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

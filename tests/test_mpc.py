@@ -1,0 +1,214 @@
+"""Tests of shine_jax.mpc: shapes, feasibility, quality against SLSQP, gradients, batching."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from shine_jax import dynamics, homology, mpc
+
+CFG = mpc.MPCConfig()
+N, M = CFG.horizon_steps, CFG.max_obstacles
+C = CFG.n_constraints_per_stage
+
+solve = jax.jit(lambda p: mpc.solve(p, CFG))
+solve_batch = jax.jit(jax.vmap(lambda p: mpc.solve(p, CFG)))
+
+
+random_problem = jax.jit(lambda key: mpc.random_problem(key, CFG))
+
+
+def random_problems(seed, n):
+    problems = [random_problem(k) for k in jax.random.split(jax.random.PRNGKey(seed), n)]
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *problems)
+
+
+def index(tree, i):
+    return jax.tree_util.tree_map(lambda a: a[i], tree)
+
+
+def no_nan(tree):
+    return all(not bool(jnp.any(jnp.isnan(x))) for x in jax.tree_util.tree_leaves(tree)
+               if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+@pytest.fixture(scope="module")
+def batch():
+    problems = random_problems(5, 6)
+    return problems, solve_batch(problems)
+
+
+def test_shapes_bounds_and_command(batch):
+    problems, sols = batch
+    p, s = index(problems, 0), index(sols, 0)
+    assert s.controls.shape == (N, 2) and s.states.shape == (N + 1, 4)
+    assert s.objective.shape == s.max_violation.shape == s.iterations.shape == ()
+    assert s.command.shape == (2,) and s.multipliers.shape == (N * C,)
+    assert mpc.constraints(s.controls, p, CFG).shape == (N * C,)
+    np.testing.assert_allclose(s.states, dynamics.rollout(p.state, s.controls, CFG.dt), atol=1e-5)
+    np.testing.assert_allclose(mpc.rollout(p.state, s.controls, CFG), s.states, atol=1e-6)
+    assert np.all(np.abs(sols.controls[..., 0]) <= CFG.a_max + 1e-6)
+    assert np.all(np.abs(sols.controls[..., 1]) <= CFG.w_max + 1e-6)
+    ok = np.asarray(sols.feasible)
+    np.testing.assert_allclose(sols.command[ok, 0], sols.states[ok, 1, 3], atol=1e-6)
+    np.testing.assert_allclose(sols.command[ok, 1], sols.controls[ok, 0, 1], atol=1e-6)
+    assert np.all(np.asarray(sols.iterations) <= CFG.outer_iterations * CFG.inner_iterations)
+    assert no_nan(sols)
+
+
+def test_quality_against_slsqp(batch):
+    problems, sols = batch
+    report = mpc.compare_with_slsqp(problems, CFG, sols, maxiter=100)
+    assert report["feasible_rate"] == 1.0
+    assert report["max_violation_max"] <= CFG.tolerance
+    assert report["n_compared"] >= 5
+    assert report["gap_max"] <= 0.02  # SLSQP from our solution improves by at most 2 %
+
+
+def test_vmap_equals_loop(batch):
+    problems, sols = batch
+    for i in range(3):
+        s = solve(index(problems, i))
+        np.testing.assert_allclose(s.controls, sols.controls[i], atol=2e-3)
+        np.testing.assert_allclose(s.objective, sols.objective[i], rtol=1e-4)
+        assert bool(s.feasible) == bool(sols.feasible[i])
+
+
+def _gradient_problem():
+    state = jnp.array([0.0, 0.0, 0.0, 1.0])
+    peds = mpc.constant_velocity(jnp.array([[4.0, 0.3], [6.0, -2.0]]),
+                                 jnp.array([[-0.5, 0.0], [0.0, 0.6]]), CFG)
+    return mpc.make_problem(state, jnp.array([8.0, 0.0]), peds, CFG,
+                            weights=mpc.CostWeights.from_config(CFG))
+
+
+def test_gradient_matches_finite_differences():
+    """d J* / d (w_a, w_goal, pedestrian x, pedestrian y) by the envelope theorem vs central FD."""
+    cfg = mpc.MPCConfig(early_stop_rtol=1e-7, outer_iterations=20)
+    p0 = _gradient_problem()
+
+    def value(theta, init):
+        w = p0.weights.replace(w_a=theta[0], w_goal=theta[1])
+        obst = p0.obstacles.at[0].add(theta[2:])
+        return mpc.solve(p0.replace(weights=w, obstacles=obst), cfg, init,
+                         multi_start=False).objective
+
+    theta = jnp.array([0.1, 2.0, 0.0, 0.0])
+    sol = solve(p0)
+    assert float(jnp.max(sol.multipliers)) > 0.1  # a collision constraint is active
+    value_and_grad = jax.jit(jax.value_and_grad(value))  # one compile for both
+    grad = np.asarray(value_and_grad(theta, sol.controls)[1])
+    assert np.all(np.isfinite(grad))
+    h = 1e-2
+    fd = np.array([(float(value_and_grad(theta + h * e, sol.controls)[0])
+                    - float(value_and_grad(theta - h * e, sol.controls)[0])) / (2 * h)
+                   for e in np.eye(4)])
+    np.testing.assert_allclose(grad, fd, rtol=0.05)
+
+
+def _problem(state, goal, positions, velocities):
+    peds = mpc.constant_velocity(jnp.asarray(positions, jnp.float32).reshape(-1, 2),
+                                 jnp.asarray(velocities, jnp.float32).reshape(-1, 2), CFG)
+    return mpc.make_problem(jnp.asarray(state, jnp.float32), jnp.asarray(goal, jnp.float32),
+                            peds, CFG)
+
+
+@pytest.mark.parametrize("name, problem, feasible", [
+    ("no pedestrians", _problem([0, 0, 0, 1.0], [8, 0], np.zeros((0, 2)), np.zeros((0, 2))), True),
+    ("at the goal", _problem([2, 1, 0.3, 0.0], [2, 1], [[4, 2]], [[0, -0.5]]), True),
+    ("at the goal, moving", _problem([2, 1, 0.3, 1.2], [2, 1], [[6, 6]], [[0, 0]]), True),
+    ("zero initial speed", _problem([0, 0, 0, 0.0], [8, 3], [[4, 1.5]], [[-1, 0]]), True),
+    ("pedestrian on the robot", _problem([0, 0, 0, 1.0], [8, 0], [[0.1, 0]], [[0, 0]]), False),
+    ("pedestrian exactly on it", _problem([0, 0, 0, 1.0], [8, 0], [[0, 0]], [[1, 0]]), False),
+])
+def test_edge_cases(name, problem, feasible):
+    s = solve(problem)
+    assert no_nan(s), name
+    assert bool(s.feasible) == feasible and bool(s.fallback) == (not feasible), name
+    if feasible:
+        assert float(s.max_violation) <= CFG.tolerance
+    else:  # brake: v - 3 m/s^2 * 0.05 s, omega = 0
+        np.testing.assert_allclose(s.command, [1.0 - 0.15, 0.0], atol=1e-6)
+    if name == "no pedestrians":
+        assert not bool(jnp.any(problem.obstacle_mask))
+        assert float(s.states[-1, 0]) > 6.0  # drives to the goal
+    if name == "at the goal":
+        np.testing.assert_allclose(s.command, [0.0, 0.0], atol=1e-3)
+        assert float(jnp.max(jnp.abs(s.states[:, :2] - problem.goal))) < 0.02
+
+
+def test_nearest_obstacles_and_padding():
+    state = jnp.array([0.0, 0.0, 0.0, 0.0])
+    pos = jnp.stack([jnp.arange(20.0) + 1.0, jnp.zeros(20)], -1)[::-1]  # farthest first
+    peds = mpc.constant_velocity(pos, jnp.zeros((20, 2)), CFG)
+    p = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds, CFG)
+    assert p.obstacles.shape == (M, N + 1, 2) and bool(jnp.all(p.obstacle_mask))
+    np.testing.assert_allclose(np.sort(p.obstacles[:, 0, 0]), np.arange(1.0, 13.0))
+    few = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds[:3], CFG)
+    assert int(few.obstacle_mask.sum()) == 3
+    c = mpc.constraints(jnp.zeros((N, 2)), few, CFG).reshape(N, C)
+    np.testing.assert_allclose(c[:, :M][:, ~np.asarray(few.obstacle_mask)], -1.0)
+
+
+def test_shift_and_warm_start():
+    u = jnp.stack([jnp.arange(N, dtype=jnp.float32), -jnp.arange(N, dtype=jnp.float32)], -1)
+    np.testing.assert_allclose(mpc.shift(u, CFG, periods=4), jnp.concatenate([u[1:], u[-1:]]))
+    s = mpc.shift(u, CFG)  # a quarter stage: time-average of the old controls
+    np.testing.assert_allclose(s[:-1, 0], np.arange(N - 1) + 0.25, atol=1e-6)
+    np.testing.assert_allclose(s[-1], u[-1])
+    # Warm start from a smooth path: the rollout follows it.
+    state = jnp.array([0.0, 0.0, 0.0, 1.0])
+    t = CFG.dt * jnp.arange(N + 1)
+    path = jnp.stack([1.2 * t, 0.6 * jnp.sin(0.5 * t)], -1)
+    states = mpc.rollout(state, mpc.warm_start_from_path(state, path, CFG), CFG)
+    assert float(jnp.max(jnp.linalg.norm(states[:, :2] - path, axis=-1))) < 0.15
+
+
+def test_solve_classes_selection_and_consistency():
+    cfg = mpc.MPCConfig(half_planes=True)
+    state = jnp.array([0.0, 0.0, 0.0, 1.0])
+    goal = jnp.array([8.0, 0.0])
+    peds = mpc.constant_velocity(jnp.array([[4.0, 0.3]]), jnp.zeros((1, 2)), cfg)
+    p = mpc.make_problem(state, goal, peds, cfg)
+    straight = mpc.straight_reference(state, goal, cfg)
+    bump = jnp.sin(jnp.pi * jnp.clip(straight[:, 0] / 8.0, 0, 1))[:, None] * jnp.array([0.0, 1.2])
+    refs = jnp.stack([straight + bump, straight - bump, straight])  # left, right, invalid
+    valid = jnp.array([True, True, False])
+    h = homology.h_signature(refs, p.obstacles[None])
+    run = jax.jit(lambda prev, found: mpc.solve_classes(p, refs, valid, cfg, h_ref=h,
+                                                        previous_h=prev, previous_found=found))
+    out = run(h[0], False)
+    assert out.solutions.controls.shape == (3, N, 2) and no_nan(out.solutions)
+    assert bool(out.found) and int(out.index) == 1  # passing right (away from y = 0.3) is cheaper
+    assert float(out.objectives[1]) < float(out.objectives[0])
+    assert np.isinf(out.costs[2])  # invalid class never wins
+    # Each class stays on its side of the pedestrian (half-planes).
+    for cls, side in ((0, 1.0), (1, -1.0)):
+        xy = np.asarray(out.solutions.states[cls, :, :2])
+        k = int(np.argmin(np.abs(xy[:, 0] - 4.0)))
+        assert side * (xy[k, 1] - 0.3) > 0.5
+    # Consistency: the previous class's cost is divided by 1.33.
+    kept = run(h[0], True)
+    np.testing.assert_allclose(kept.costs[0], kept.objectives[0] / cfg.consistency, rtol=1e-6)
+    np.testing.assert_allclose(kept.costs[1], kept.objectives[1], rtol=1e-6)
+    assert int(kept.index) == int(np.argmin(np.asarray(kept.costs)))
+    np.testing.assert_array_equal(kept.h, h[int(kept.index)])
+
+
+@pytest.mark.slow
+def test_closed_loop_in_scan():
+    """solve inside lax.scan (no host callbacks): 10 control periods, shifted warm starts."""
+    p = _problem([0, 0, 0, 0.5], [8, 0], [[4, 0.2]], [[0, 0]])
+
+    def step(carry, _):
+        state, u = carry
+        prob = p.replace(state=state)
+        s = mpc.solve(prob, CFG, mpc.shift(u, CFG))
+        v, w = s.command
+        x = dynamics.rk4_step(state, jnp.stack([(v - state[3]) / CFG.control_period, w]),
+                              CFG.control_period)
+        return (x, s.controls), s.feasible
+
+    (x, _), feas = jax.jit(lambda: jax.lax.scan(step, (p.state, jnp.zeros((N, 2))), None,
+                                                length=10))()
+    assert bool(jnp.all(feas)) and float(x[0]) > 0.3
