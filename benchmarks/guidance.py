@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+from benchmarks.common import limit_xla_to_one_thread, write_report
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -84,9 +85,7 @@ def _stack(scenes):
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.single_thread:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + " --xla_cpu_multi_thread_eigen=false"
-                                   + " intra_op_parallelism_threads=1")
+        limit_xla_to_one_thread()
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -176,9 +175,7 @@ def main(argv=None) -> int:
         report["throughput"].append(row)
         print("throughput", row, flush=True)
 
-    path = args.out / "guidance.json"
-    path.write_text(json.dumps(report, indent=2))
-    print(f"wrote {path}")
+    write_report(args.out, "guidance.json", report)
     return 0
 
 

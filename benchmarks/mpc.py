@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+from benchmarks.common import limit_xla_to_one_thread, write_report
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -57,9 +57,7 @@ def _percentiles(ms):
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.single_thread:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + " --xla_cpu_multi_thread_eigen=false"
-                                   + " intra_op_parallelism_threads=1")
+        limit_xla_to_one_thread()
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -128,10 +126,7 @@ def main(argv=None) -> int:
               f"{q['gap_median']:.4f} max {q['gap_max']:.4f}, iterations "
               f"{q['iterations_mean']:.1f} (SLSQP {q['slsqp_iterations_mean']:.1f})", flush=True)
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "mpc.json"
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    write_report(args.out, "mpc.json", out)
     return 0
 
 

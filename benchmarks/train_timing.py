@@ -17,6 +17,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from benchmarks.common import write_report
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -71,9 +73,8 @@ def main(argv=None) -> int:
         "batches": n_batches,
         "fold_estimate_s_10_epochs": round(10 * (t_cand + t_epoch), 1),
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "train_timing.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
+    write_report(args.out, "train_timing.json", result)
     return 0
 
 

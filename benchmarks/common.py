@@ -1,0 +1,23 @@
+"""Helpers shared by the benchmark scripts (import before jax where threads matter)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+
+def limit_xla_to_one_thread() -> None:
+    """One XLA CPU thread, for one-core latency targets; must run before jax is imported."""
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_cpu_multi_thread_eigen=false"
+                               + " intra_op_parallelism_threads=1")
+
+
+def write_report(out_dir: Path, name: str, report: dict) -> Path:
+    """Write report as DIR/name (JSON), creating DIR, and say where."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / name
+    path.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {path}")
+    return path
