@@ -74,15 +74,22 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _require_data_dir(data_dir) -> None:
+    from train import eth_ucy
+
+    root = eth_ucy.resolve_data_dir(data_dir)
+    if not root.is_dir():
+        raise UserError(f"data directory {root} not found (set --data-dir or SHINE_DATA, or run "
+                        "`shine data fetch`)")
+
+
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
     from shine_jax import checkpoint
-    from train import eth_ucy, fit
+    from train import fit
 
-    if not eth_ucy.resolve_data_dir(args.data_dir).is_dir():
-        raise UserError(f"data directory {eth_ucy.resolve_data_dir(args.data_dir)} not found "
-                        "(set --data-dir or SHINE_DATA, or run `shine data fetch`)")
+    _require_data_dir(args.data_dir)
     scene = None if args.all else args.test_scene
     config = fit.TrainConfig(learning_rate=1e-3 if args.all else 1e-4)
     overrides = {k: v for k, v in {
@@ -104,11 +111,9 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate_prediction(args: argparse.Namespace) -> int:
-    from train import eth_ucy, evaluate
+    from train import evaluate
 
-    if not eth_ucy.resolve_data_dir(args.data_dir).is_dir():
-        raise UserError(f"data directory {eth_ucy.resolve_data_dir(args.data_dir)} not found "
-                        "(set --data-dir or SHINE_DATA, or run `shine data fetch`)")
+    _require_data_dir(args.data_dir)
     ckpts = evaluate.load_checkpoints(args.scenes, args.checkpoint_dir)
     result = evaluate.table(args.scenes, ckpts, args.data_dir, args.max_samples, args.seed,
                             progress=sys.stderr.isatty())
