@@ -15,9 +15,11 @@ def limit_xla_to_one_thread() -> None:
 
 
 def write_report(out_dir: Path, name: str, report: dict) -> Path:
-    """Write report as DIR/name (JSON), creating DIR, and say where."""
+    """Write report as DIR/name (JSON, atomically), creating DIR, and say where."""
+    from shine_jax.atomic import write_text
+
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / name
-    path.write_text(json.dumps(report, indent=2) + "\n")
+    write_text(path, json.dumps(report, indent=2) + "\n")
     print(f"wrote {path}")
     return path

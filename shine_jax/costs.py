@@ -160,17 +160,26 @@ def select(costs: jax.Array, valid: jax.Array, h: jax.Array, previous_h: jax.Arr
     costs (K,), valid (K,) bool, h (K, M) candidate H vectors; previous_h (M,) and previous_valid
     () bool: the class selected at the last replan; mask (M,) bool obstacles that count. The valid
     candidate in the previous class (homology.match_class) has its cost favoured by `consistency`
-    (divided by it when >= 0, multiplied when negative). NaN costs rank last. Returns
-    (index, found): index () int32 always names a valid slot when found; found is False (index 0)
-    when no candidate is valid.
+    (see select_favouring). Returns (index, found) as select_favouring does.
     """
-    costs = jnp.asarray(costs)
     valid = jnp.asarray(valid, bool)
     prev_idx, prev_found = match_class(previous_h, h, valid, mask)
     prev_found = prev_found & jnp.asarray(previous_valid, bool)
-    favoured = jnp.where(costs >= 0, costs / consistency, costs * consistency)
-    is_prev = (jnp.arange(costs.shape[-1]) == prev_idx) & prev_found
-    adjusted = jnp.where(is_prev, favoured, costs)
+    is_prev = (jnp.arange(valid.shape[-1]) == prev_idx) & prev_found
+    return select_favouring(costs, valid, is_prev, consistency)
+
+
+def select_favouring(costs: jax.Array, valid: jax.Array, favoured: jax.Array,
+                     consistency: float = 1.33) -> tuple[jax.Array, jax.Array]:
+    """argmin of costs (K,) over valid (K,) candidates, with the favoured (K,) ones (the previous
+    class) having their cost divided by `consistency` (multiplied when the cost is negative).
+    NaN costs rank last. Returns (index, found): index () int32 always names a valid slot when
+    found; found is False (index 0) when no candidate is valid.
+    """
+    costs = jnp.asarray(costs)
+    valid = jnp.asarray(valid, bool)
+    better = jnp.where(costs >= 0, costs / consistency, costs * consistency)
+    adjusted = jnp.where(jnp.asarray(favoured, bool) & valid, better, costs)
     key = jnp.where(valid & ~jnp.isnan(adjusted), adjusted, jnp.inf)
     finite = jnp.any(key < jnp.inf)
     index = jnp.where(finite, jnp.argmin(key), jnp.argmax(valid))

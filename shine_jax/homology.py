@@ -89,6 +89,43 @@ def h_signature(path: jax.Array, obstacles: jax.Array) -> jax.Array:
     return jnp.round((w_ref - w_path) / (2.0 * jnp.pi))
 
 
+def relative_h(path: jax.Array, other: jax.Array, obstacles: jax.Array) -> jax.Array:
+    """H-signature of path relative to another path instead of the straight line.
+
+    path, other: (..., T+1, 2) sampled at the same times t_k = k dt (their ends may differ);
+    obstacles: (..., M, T+1, 2). The loop is other forward, the segment at t = T from other's end
+    to path's end, path backward, and the segment at t = 0 back to other's start; the result is
+    its linking number with each wire, (..., M) integers as floats. Zero for every obstacle means
+    path passes each pedestrian as other does, which is how a class is recognised across replans
+    when the start moves: relative_h(path, reference_path(path)) == h_signature(path), and for
+    shared ends relative_h(a, b) == h_signature(a) - h_signature(b). The same WIRE_OFFSET
+    displacement as in h_signature resolves exact encounters.
+    """
+    path = jnp.asarray(path)
+    other = jnp.asarray(other)
+    obstacles = jnp.asarray(obstacles)
+    dtype = jnp.result_type(path.dtype, other.dtype, obstacles.dtype, jnp.float32)
+    path, other, obstacles = path.astype(dtype), other.astype(dtype), obstacles.astype(dtype)
+    path, other = jnp.broadcast_arrays(path, other)
+    wires = obstacles + WIRE_OFFSET * _right_normal(path)[..., None, None, :]
+    loop = jnp.concatenate([other, path[..., ::-1, :], other[..., :1, :]], axis=-2)
+    loop_wires = jnp.concatenate([wires, wires[..., ::-1, :], wires[..., :1, :]], axis=-2)
+    return jnp.round(_swept_angle(loop[..., None, :, :] - loop_wires) / (2.0 * jnp.pi))
+
+
+def shift_path(path: jax.Array, delay: jax.Array, dt: float) -> jax.Array:
+    """path (..., T+1, 2) sampled at k dt, resampled at k dt + delay (s, >= 0); the last segment
+    is extrapolated at its velocity. Used to compare a previous plan with a new one."""
+    steps = path.shape[-2] - 1
+    s = (jnp.arange(steps + 1, dtype=path.dtype) * dt + jnp.asarray(delay, path.dtype)[..., None]
+         ) / dt
+    i = jnp.clip(jnp.floor(s), 0, steps - 1).astype(jnp.int32)
+    frac = (s - i)[..., None]
+    a = jnp.take_along_axis(path, i[..., None], axis=-2)
+    b = jnp.take_along_axis(path, i[..., None] + 1, axis=-2)
+    return a + frac * (b - a)
+
+
 def same_class(h_a: jax.Array, h_b: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     """True where two H vectors (..., M) name the same class (equal after rounding).
 

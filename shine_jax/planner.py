@@ -31,9 +31,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from shine_jax import costs as costs_lib
-from shine_jax import guidance, mpc, network, prediction
+from shine_jax import guidance, homology, mpc, network, prediction
 
 KINDS = ("lmpcc", "gmpcc", "shine")
+#: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
+CLASS_MATCHES = ("path", "h_ref")
 
 
 @struct.dataclass
@@ -63,7 +65,8 @@ class StepInfo:
     guidance); mpc_feasible () bool; fallback () bool the command is the brake; invalid_input ()
     bool; objective () MPC objective; plan (N+1, 2) the MPC's planned positions; reference
     (N+1, 2) the path the MPC tracked; guidance_paths (K, N+1, 2) and guidance_valid (K,)
-    (K = 1 and all invalid without guidance); class_costs (K,) selection costs (inf where invalid).
+    (K = 1 and all invalid without guidance); class_costs (K,) selection costs (inf where invalid);
+    class_changed () bool: a class is followed, the previous one was known, and they differ.
     """
 
     h: jax.Array
@@ -80,6 +83,7 @@ class StepInfo:
     guidance_paths: jax.Array
     guidance_valid: jax.Array
     class_costs: jax.Array
+    class_changed: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +98,22 @@ class PlannerConfig:
     guidance obstacle radius (the robot radius is added by the guidance config). The network
     reads history_steps positions every history_stride control periods (8 x 0.05 s = 0.4 s, its
     training dt) and neighbours within neighbour_range m.
+
+    class_match: how the class followed at the last replan is found among the new candidates,
+    for the consistency factor and StepInfo.class_changed. "path" (default): a candidate
+    continues it when it passes every pedestrian as the previous guidance path does, shifted by
+    the elapsed time (homology.relative_h == 0); this follows the physical passing sides as the
+    robot moves. "h_ref": equal H_ref (REFERENCE.md section 3 literally); H_ref is relative to
+    the straight line from the robot's current position, which moves with the robot, so the
+    same label can name the other physical side a few replans later (in the head-on switch the
+    label stays 0 while the robot changes side). previous_max_age: control periods a previous
+    path stays comparable while no class is found. min_dwell_steps: for this many control
+    periods after a class change, the new class is kept whenever a candidate continues it (0:
+    the consistency factor alone, as in the reference). The learned cost can differ by orders
+    of magnitude between classes and its H_ref input relabels a physical class when the straight
+    line sweeps over a pedestrian, so without a dwell the followed class can flip back and forth
+    within a few replans (the head-on switch: 3 changes in 0.15 s); 0.5 s is shorter than any
+    human side change.
     """
 
     kind: str = "shine"
@@ -112,12 +132,18 @@ class PlannerConfig:
     history_steps: int = 8
     history_stride: int = 8
     neighbour_range: float = 10.0
+    class_match: str = "path"
+    previous_max_age: int = 20
+    min_dwell_steps: int = 10
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"unknown planner kind {self.kind!r}; expected one of {KINDS}")
         if self.prediction not in ("observed", "kalman"):
             raise ValueError(f"unknown prediction {self.prediction!r}; use observed or kalman")
+        if self.class_match not in CLASS_MATCHES:
+            raise ValueError(f"unknown class_match {self.class_match!r}; expected one of "
+                             f"{CLASS_MATCHES}")
         if self.heuristic not in costs_lib.HEURISTICS:
             raise ValueError(f"unknown heuristic {self.heuristic!r}")
         if self.guidance.horizon_steps != self.mpc.horizon_steps or abs(
@@ -135,8 +161,10 @@ class PlannerState:
     """Everything the step carries between calls (a pytree; shapes fixed by P, N and K).
 
     key: PRNG key for the guidance samples; steps () int32 calls so far; controls (N, 2) the last
-    MPC solution [a, omega] (warm start), controls_valid () bool; previous_h (P,) and
-    previous_valid () bool: the class followed last; robot_buffer (L, 2), robot_present (L,),
+    MPC solution [a, omega] (warm start), controls_valid () bool; previous_h (P,), previous_path
+    (N+1, 2) and previous_valid () bool: H_ref and guidance path of the class followed last,
+    stored previous_age () int32 control periods ago, and followed since dwell () int32 control
+    periods (since the last class change); robot_buffer (L, 2), robot_present (L,),
     pedestrian_buffer (P, L, 2), pedestrian_present (P, L): world positions of the last L control
     periods, oldest first; kalman: the pedestrian tracks.
     """
@@ -146,7 +174,10 @@ class PlannerState:
     controls: jax.Array
     controls_valid: jax.Array
     previous_h: jax.Array
+    previous_path: jax.Array
+    previous_age: jax.Array
     previous_valid: jax.Array
+    dwell: jax.Array
     robot_buffer: jax.Array
     robot_present: jax.Array
     pedestrian_buffer: jax.Array
@@ -223,7 +254,9 @@ class Planner:
         return PlannerState(
             key=key, steps=jnp.zeros((), jnp.int32), controls=jnp.zeros((n, 2), dtype),
             controls_valid=jnp.zeros((), bool), previous_h=jnp.zeros((p,), dtype),
-            previous_valid=jnp.zeros((), bool), robot_buffer=jnp.zeros((ln, 2), dtype),
+            previous_path=jnp.zeros((n + 1, 2), dtype), previous_age=jnp.zeros((), jnp.int32),
+            previous_valid=jnp.zeros((), bool),
+            dwell=jnp.full((), cfg.min_dwell_steps, jnp.int32), robot_buffer=jnp.zeros((ln, 2), dtype),
             robot_present=jnp.zeros((ln,), bool), pedestrian_buffer=jnp.zeros((p, ln, 2), dtype),
             pedestrian_present=jnp.zeros((p, ln), bool),
             kalman=prediction.KalmanState.empty(p))
@@ -282,18 +315,22 @@ class Planner:
             index = jnp.full((), -1, jnp.int32)
             n_classes = jnp.zeros((), jnp.int32)
             status = jnp.full((), -1, jnp.int32)
+            followed_path = problem.reference
+            changed = jnp.zeros((), bool)
         else:
             heading_vec = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
             goals, goal_costs = goal_grid(pose[:2], goal, cfg)
             g = guidance.plan(k_plan, pose[:2], velocity[0] * heading_vec, goals, goal_costs,
                               pred, radii, gcfg, obstacle_mask=ped_mask)
+            g, continues, known = self._previous_class(state, g, pose[:2],
+                                                       velocity[0] * heading_vec, pred, radii,
+                                                       ped_mask)
             class_costs = self._class_costs(g, robot_buffer, robot_present, ped_buffer,
                                             ped_present, pose, ped_mask)
-            index, has_class = costs_lib.select(class_costs, g.valid, g.h, state.previous_h,
-                                                state.previous_valid, cfg.consistency,
-                                                ped_mask)
-            same = has_class & state.previous_valid & state.controls_valid & jnp.all(
-                jnp.round(g.h[index]) == jnp.round(state.previous_h))
+            hold = jnp.any(continues) & (state.dwell < cfg.min_dwell_steps)
+            index, has_class = costs_lib.select_favouring(
+                class_costs, jnp.where(hold, continues, g.valid), continues, cfg.consistency)
+            same = has_class & continues[index] & state.controls_valid
             if cfg.mpc_all_classes:
                 sol, index = self._solve_all(problem, g, class_costs, index, has_class, warm,
                                              same)
@@ -302,6 +339,8 @@ class Planner:
                 init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
                 sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
             reference = jnp.where(has_class, g.paths[index], problem.reference)
+            followed_path = g.paths[index]
+            changed = has_class & known & ~continues[index]
             h = jnp.where(has_class, g.h[index], 0.0)
             paths, g_valid = g.paths, g.valid
             class_costs = jnp.where(g.valid, class_costs, jnp.inf)
@@ -318,8 +357,14 @@ class Planner:
         command = jnp.where(jnp.all(jnp.isfinite(command)), command, brake)
         new_state = PlannerState(
             key=key, steps=state.steps + 1, controls=jnp.where(sol.feasible, sol.controls, 0.0),
-            controls_valid=sol.feasible & robot_ok, previous_h=h,
-            previous_valid=has_class & robot_ok, robot_buffer=robot_buffer,
+            controls_valid=sol.feasible & robot_ok,
+            previous_h=jnp.where(has_class, h, state.previous_h),
+            previous_path=jnp.where(has_class, followed_path, state.previous_path),
+            previous_age=jnp.where(has_class, 0, jnp.minimum(state.previous_age + 1,
+                                                             cfg.previous_max_age + 1)),
+            previous_valid=(has_class | state.previous_valid) & robot_ok,
+            dwell=jnp.where(changed, 0, jnp.minimum(state.dwell + 1, cfg.min_dwell_steps)),
+            robot_buffer=robot_buffer,
             robot_present=robot_present, pedestrian_buffer=ped_buffer,
             pedestrian_present=ped_present, kalman=kalman)
         info = StepInfo(
@@ -327,7 +372,7 @@ class Planner:
             guidance_status=status, mpc_feasible=sol.feasible, fallback=fallback,
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
             reference=reference, guidance_paths=paths, guidance_valid=g_valid,
-            class_costs=class_costs)
+            class_costs=class_costs, class_changed=changed & robot_ok)
         return command, new_state, info
 
     # -- pieces ------------------------------------------------------------------------------------
@@ -345,6 +390,36 @@ class Planner:
                                   cfg.history_stride * cfg.mpc.control_period)
         out = network.cost(self.params, feats, cfg.network)
         return jnp.where(g.valid, out, network.INVALID_COST)
+
+    def _previous_class(self, state: PlannerState, g, position, start_velocity, pred, radii,
+                        ped_mask):
+        """Finds the class followed at the last replan among the candidates.
+
+        Returns (g, continues (K,) bool, known () bool): known when a class was followed within
+        previous_max_age control periods; continues marks the valid candidates in it. With
+        class_match="path", when sampling missed that class but the previous path, shifted by
+        the elapsed time and re-anchored at the robot, is still collision-free, it is added as a
+        candidate (guidance.with_path) so the consistency factor can keep it.
+        """
+        cfg = self.config
+        age = state.previous_age + 1
+        known = state.previous_valid & (age <= cfg.previous_max_age)
+        if cfg.class_match == "h_ref":
+            hit = homology.same_class(g.h, state.previous_h[None], ped_mask[None])
+            return g, hit & g.valid & known, known
+        n = cfg.mpc.horizon_steps
+        before = homology.shift_path(state.previous_path, age * cfg.mpc.control_period,
+                                     cfg.guidance.dt)
+        fade = (1.0 - jnp.arange(n + 1, dtype=before.dtype) / n)[:, None]
+        before = before + fade * (position - before[0])
+        rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
+        hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
+        keep = known & ~jnp.any(hit) & guidance.path_clear(before, pred, radii, cfg.guidance,
+                                                           ped_mask)
+        h = homology.h_signature(before, pred) * ped_mask
+        g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
+        hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
+        return g, hit, known
 
     def _solve_all(self, problem, g, class_costs, index, has_class, warm, same):
         """MPC on every class in parallel; the best-ranked feasible class wins."""

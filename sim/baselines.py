@@ -140,5 +140,6 @@ class SocialForceRobot:
             fallback=jnp.zeros((), bool), invalid_input=~robot_ok,
             objective=jnp.zeros((), dtype), plan=plan, reference=plan,
             guidance_paths=jnp.zeros((1, n + 1, 2), dtype),
-            guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype))
+            guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
+            class_changed=jnp.zeros((), bool))
         return command, SocialForceRobotState(steps=state.steps + 1), info

@@ -78,7 +78,7 @@ class Trajectory:
     robot_pose (T+1, 3); robot_velocity (T+1, 2) [v, omega]; command (T, 2);
     pedestrian_positions, pedestrian_velocities (T+1, P, 2); pedestrian_mask (P,); goal (2,);
     active (T+1,) bool, rows 0..end_step; reached_goal, collided, timed_out () bool;
-    end_step () int32; selected_h (T, P) info.h; has_class, fallback (T,) bool;
+    end_step () int32; selected_h (T, P) info.h; has_class, class_changed, fallback (T,) bool;
     n_classes (T,) int32. Inactive rows hold frozen poses and zero velocities/commands/info.
     """
 
@@ -96,6 +96,7 @@ class Trajectory:
     end_step: jax.Array
     selected_h: jax.Array
     has_class: jax.Array
+    class_changed: jax.Array
     fallback: jax.Array
     n_classes: jax.Array
 
@@ -181,6 +182,7 @@ def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(
             active=running,
             selected_h=_zeros_unless(running, jnp.asarray(info.h, pose.dtype)),
             has_class=running & info.has_class,
+            class_changed=running & info.class_changed,
             fallback=running & info.fallback,
             n_classes=_zeros_unless(running, jnp.asarray(info.n_classes, jnp.int32)))
         return carry, row
@@ -203,7 +205,8 @@ def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(
         pedestrian_mask=crowd0.mask, goal=scenario.goal,
         active=first(jnp.ones((), bool), rows["active"]),
         reached_goal=reached, collided=collided, timed_out=~ended, end_step=end_step,
-        selected_h=rows["selected_h"], has_class=rows["has_class"], fallback=rows["fallback"],
+        selected_h=rows["selected_h"], has_class=rows["has_class"],
+        class_changed=rows["class_changed"], fallback=rows["fallback"],
         n_classes=rows["n_classes"])
 
 

@@ -16,8 +16,9 @@ gives the key of episode e of a seed independently of how many episodes are draw
   first of 64 uniform candidates that keeps the distance (if none does, the candidate farthest
   from the others; only possible for crowds far denser than the benchmark's).
 - `head_on_switch` (paper Fig. 3): one pedestrian walks head-on toward the robot, 0.3 m to its
-  left; at t = 2 s its goal switches from straight ahead to a point 4 m to the robot's right,
-  so it drifts across the robot's line (at t = 3.65 s, x = 7.3) and passes on the other side.
+  left; at t = 2 s its goal switches from straight ahead to a point 12 m to the robot's right,
+  so it sidesteps across the robot's line (at t = 2.9 s, x = 8.3) into the side the robot was
+  heading for, and the robot has to change class once.
 - `crossing_fast_slow` (paper Fig. 4): a fast (1.8 m/s) and a slow (0.8 m/s) pedestrian cross the
   robot's straight path to its goal, the fast one first from its right, the slow one later from
   its left, both timed to meet the robot near its straight path at its nominal speed.
@@ -179,13 +180,15 @@ def corridor(key: jax.Array, n_peds: int = 12, config: CorridorConfig = Corridor
 
 
 def head_on_switch(offset: float = 0.3, switch_time: float = 2.0, speed: float = 1.3,
-                   switch_y: float = -4.0) -> Scenario:
+                   switch_y: float = -12.0) -> Scenario:
     """Fig. 3: one pedestrian head-on, `offset` m to the left, switching sides at switch_time s.
 
     Robot (0, 0) facing +x, goal (14, 0) (radius 0.5 m). The pedestrian starts at (12, offset)
     walking to (-12, offset); at switch_time its goal becomes (-12, switch_y): with the default
-    -4 it drifts to the robot's right (about 0.25 m/s sideways) and crosses the robot's line
-    y = 0 at t = 3.65 s near x = 7.3, when a 1.4 m/s robot is near x = 5.
+    -12 it sidesteps to the robot's right (about 0.65 m/s sideways) and crosses the robot's line
+    y = 0 at t = 2.9 s near x = 8.3 (the Social Force relaxation delays the turn), when the robot
+    is near x = 3.5 and already moving right to pass it. (A gentler -4, about 0.25 m/s
+    sideways, lets a committed robot keep its side.)
     Open space (no walls).
     """
     return build((0.0, 0.0, 0.0), (14.0, 0.0), [[12.0, offset]], [[-12.0, offset]], [speed],

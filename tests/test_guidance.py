@@ -328,3 +328,38 @@ def test_returned_costs_match_costs_module():
     np.testing.assert_allclose(res.length[0][k], np.asarray(costs.path_length(path)), rtol=1e-5)
     acc = costs.acceleration_cost(path, DT, jnp.asarray(HEAD_ON["start_velocity"]))
     np.testing.assert_allclose(res.acceleration[0][k], np.asarray(acc), rtol=1e-4, atol=1e-6)
+
+
+def test_with_path_adds_a_candidate_and_path_clear_checks_it():
+    """A path added to a result takes the first free slot (else the last, most expensive one),
+    with its J_len and J_acc; path_clear is plan's acceptance test."""
+    cfg = guidance.GuidanceConfig(horizon_steps=10, dt=0.2, n_paths=3)
+    t = jnp.arange(11.0)[:, None] * 0.2
+    straight = jnp.concatenate([1.0 * t, 0.0 * t], -1)
+    k, m = 3, 2
+    base = guidance.GuidanceResult(
+        paths=jnp.zeros((k, 11, 2)), valid=jnp.array([True, False, False]),
+        h=jnp.zeros((k, m)), length=jnp.ones(k), acceleration=jnp.ones(k),
+        goal_index=jnp.zeros(k, jnp.int32), goal_cost=jnp.zeros(k), smoothed=jnp.zeros(k, bool),
+        smoothing=jnp.zeros(k), n_valid=jnp.ones((), jnp.int32), status=jnp.zeros((), jnp.int32),
+        n_classes=jnp.ones((), jnp.int32), n_guards=jnp.ones((), jnp.int32),
+        n_connectors=jnp.zeros((), jnp.int32))
+    h = jnp.array([1.0, 0.0])
+    out, slot = guidance.with_path(base, straight, h, jnp.array([1.0, 0.0]), cfg, jnp.array(True))
+    assert int(slot) == 1 and int(out.n_valid) == 2
+    np.testing.assert_array_equal(out.valid, [True, True, False])
+    np.testing.assert_allclose(out.length[1], 2.0, atol=1e-5)
+    np.testing.assert_allclose(out.acceleration[1], 0.0, atol=1e-4)
+    np.testing.assert_array_equal(out.h[1], h)
+    full = base.replace(valid=jnp.ones(k, bool))
+    assert int(guidance.with_path(full, straight, h, jnp.zeros(2), cfg, jnp.array(True))[1]) == 2
+    same, none = guidance.with_path(base, straight, h, jnp.zeros(2), cfg, jnp.array(False))
+    assert int(none) == -1 and bool(jnp.all(same.valid == base.valid))
+
+    peds = jnp.stack([jnp.broadcast_to(jnp.array([1.0, 0.2]), (11, 2)),
+                      jnp.broadcast_to(jnp.array([1.0, 5.0]), (11, 2))])
+    radii = jnp.array([0.3, 0.3])
+    assert not bool(guidance.path_clear(straight, peds, radii, cfg))
+    assert bool(guidance.path_clear(straight, peds, radii, cfg, jnp.array([False, True])))
+    too_fast = straight * 2.0
+    assert not bool(guidance.path_clear(too_fast, peds, radii, cfg, jnp.array([False, True])))

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shine_jax.homology import first_of_class, h_signature, match_class, same_class
+from shine_jax.homology import (first_of_class, h_signature, match_class, reference_path,
+                                relative_h, same_class, shift_path)
 
 h_jit = jax.jit(h_signature)
 
@@ -223,3 +224,58 @@ def test_match_class():
     assert int(idx) == 2 and bool(found)
     idx, found = match_class(jnp.array([0.0, 1.0]), h, jnp.array([True, True, False]))
     assert not bool(found)
+
+
+# --- classes across replans: relative_h and shift_path -------------------------------------------
+
+
+def test_relative_h_matches_gauss_linking_with_different_ends():
+    """The loop "other forward, path backward" (closed at t = 0 and t = T by straight segments)
+    against the independent linking integral, on random pairs with different starts and ends."""
+    rng = np.random.default_rng(7)
+    steps, checked = 12, 0
+    t = np.arange(steps + 1, dtype=np.float64)
+    far, margin = 1e3, 5.0
+    for _ in range(60):
+        path, wires = random_case(rng, steps, n_peds=3)
+        other, _ = random_case(rng, steps, n_peds=1)
+        if np.min(np.linalg.norm(other[None] - wires, axis=-1)) < 0.05:
+            continue
+        got = np.asarray(relative_h(path.astype(np.float32), other.astype(np.float32),
+                                    wires.astype(np.float32)))
+        loop = np.concatenate([np.c_[other, t], np.c_[path, t][::-1]])
+        for i, wire in enumerate(wires):
+            closure = np.array([[*wire[-1], steps + margin], [*(wire[-1] + [far, 0]), steps + margin],
+                                [*(wire[0] + [far, 0]), -margin], [*wire[0], -margin]])
+            want = gauss_linking_number(loop, np.concatenate([np.c_[wire, t], closure]))
+            if abs(want - round(want)) < 1e-6:  # skip wires through a closing segment
+                assert got[i] == round(want)
+                checked += 1
+    assert checked > 100
+
+
+@settings(max_examples=30, deadline=None)
+@given(scene=scenes(), seed=st.integers(0, 2**31 - 1))
+def test_relative_h_generalises_h_ref(scene, seed):
+    path, wires = scene
+    np.testing.assert_array_equal(relative_h(path, reference_path(path), wires),
+                                  h_signature(path, wires))
+    np.testing.assert_array_equal(relative_h(path, path, wires), 0.0)
+    # Shared ends: the difference of the two H_ref (both against the same straight line).
+    rng = np.random.default_rng(seed)
+    bump = np.sin(np.pi * np.linspace(0, 1, len(path)))[:, None] * rng.normal(0, 2, 2)
+    other = (path + bump).astype(np.float32)
+    if np.min(np.linalg.norm(other[None] - wires, axis=-1)) > 0.05:
+        np.testing.assert_array_equal(relative_h(path, other, wires),
+                                      h_signature(path, wires) - h_signature(other, wires))
+
+
+def test_shift_path_resamples_and_extrapolates():
+    t = jnp.arange(13.0) * 0.2
+    line = jnp.stack([1.5 * t, 0.5 - 0.2 * t], -1)
+    np.testing.assert_allclose(shift_path(line, 0.05, 0.2), line + jnp.array([0.075, -0.01]),
+                               atol=1e-6)
+    np.testing.assert_allclose(shift_path(line, 0.0, 0.2), line, atol=1e-6)
+    bent = line.at[6:, 1].set(line[6, 1])
+    np.testing.assert_allclose(shift_path(bent, 0.1, 0.2)[:5], line[:5] + jnp.array([0.15, -0.02]),
+                               atol=1e-6)

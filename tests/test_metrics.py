@@ -56,7 +56,8 @@ def make_traj(xy, psi, vel, peds=None, ped_vel=None, mask=None, end_step=None, r
         active=jnp.asarray(active), reached_goal=jnp.asarray(reached),
         collided=jnp.asarray(collided), timed_out=jnp.asarray(timed_out),
         end_step=jnp.asarray(end, jnp.int32), selected_h=jnp.zeros((t1 - 1, p)),
-        has_class=jnp.zeros(t1 - 1, bool), fallback=jnp.zeros(t1 - 1, bool),
+        has_class=jnp.zeros(t1 - 1, bool), class_changed=jnp.zeros(t1 - 1, bool),
+        fallback=jnp.zeros(t1 - 1, bool),
         n_classes=jnp.zeros(t1 - 1, jnp.int32))
 
 

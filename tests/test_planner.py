@@ -1,5 +1,5 @@
 """The planner step: every kind runs jitted with fixed shapes, vmaps over scenes, handles bad
-input without NaN, and replans without flip-flopping when a pedestrian switches side."""
+input without NaN, and changes class once when a pedestrian switches side."""
 
 import jax
 import jax.numpy as jnp
@@ -84,23 +84,50 @@ def test_nan_input_is_masked_and_flagged(planners, kind):
                    if jnp.issubdtype(x.dtype, jnp.floating))  # inf marks invalid class costs
 
 
-def test_head_on_switch_replans_without_flip_flop():
-    """Fig. 3: the pedestrian switches side; the followed class changes at most once (never
-    back), the robot reaches the goal without collision and the commands stay smooth."""
+@pytest.mark.parametrize("kind", ["gmpcc", "shine"])
+def test_head_on_switch_changes_class_exactly_once(kind):
+    """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
+    side, tracked across replans) changes exactly once, the robot passes on the other side and
+    reaches the goal without collision, and the commands stay smooth."""
+    from shine_jax import checkpoint
     from sim import env, scenarios
 
-    planner = pl.Planner(pl.PlannerConfig(kind="gmpcc"))
+    params = checkpoint.load_shipped("all")[0] if kind == "shine" else None
+    planner = pl.Planner(pl.PlannerConfig(kind=kind), params)
     config = env.EnvConfig(plant="kinematic", timeout_steps=200)
     traj = jax.jit(lambda s: env.run_episode(planner, s, config))(scenarios.head_on_switch())
     assert bool(traj.reached_goal) and not bool(traj.collided)
     n = int(traj.end_step)
-    h = np.round(np.asarray(traj.selected_h)[:n, 0])
-    has = np.asarray(traj.has_class)[:n]
-    seq = h[has]
-    changes = int(np.sum(seq[1:] != seq[:-1]))
-    assert changes <= 1
+    changes = np.nonzero(np.asarray(traj.class_changed)[:n])[0]
+    assert len(changes) == 1, changes
+    assert 1.5 <= changes[0] * 0.05 <= 3.5  # after the switch at 2 s, before the encounter
+    robot = np.asarray(traj.robot_pose)[: n + 1, :2]
+    ped = np.asarray(traj.pedestrian_positions)[: n + 1, 0]
+    closest = np.argmin(np.linalg.norm(robot - ped, axis=-1))
+    assert robot[closest, 1] > ped[closest, 1]  # passed on the pedestrian's new left
     v = np.asarray(traj.command)[:n, 0]
     acc = np.diff(v) / 0.05
     jerk = np.diff(acc) / 0.05
     assert np.max(np.abs(acc)) <= 2.0 + 1e-3
     assert np.percentile(np.abs(jerk), 99) <= 40.0
+
+
+@pytest.mark.slow
+def test_dwell_keeps_the_new_class_and_h_ref_matching_is_the_reference_option():
+    """With the dwell off, the learned cost flips the class back within 0.15 s in the gentle
+    head-on switch; with the default 0.5 s dwell it changes once. class_match="h_ref" (the
+    reference's equal-H_ref rule) never reports a change there: its label stays 0 while the
+    robot's passing side changes."""
+    from shine_jax import checkpoint
+    from sim import env, scenarios
+
+    params = checkpoint.load_shipped("all")[0]
+    config = env.EnvConfig(plant="kinematic", timeout_steps=200)
+    gentle = scenarios.head_on_switch(switch_y=-4.0)
+    counts = {}
+    for name, kwargs in {"dwell": {}, "no_dwell": {"min_dwell_steps": 0},
+                         "h_ref": {"class_match": "h_ref"}}.items():
+        planner = pl.Planner(pl.PlannerConfig(kind="shine", **kwargs), params)
+        traj = jax.jit(lambda s: env.run_episode(planner, s, config))(gentle)
+        counts[name] = int(np.sum(np.asarray(traj.class_changed)[: int(traj.end_step)]))
+    assert counts["dwell"] == 1 and counts["no_dwell"] >= 2 and counts["h_ref"] == 0, counts
