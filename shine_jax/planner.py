@@ -107,13 +107,15 @@ class PlannerConfig:
     the straight line from the robot's current position, which moves with the robot, so the
     same label can name the other physical side a few replans later (in the head-on switch the
     label stays 0 while the robot changes side). previous_max_age: control periods a previous
-    path stays comparable while no class is found. min_dwell_steps: for this many control
-    periods after a class change, the new class is kept whenever a candidate continues it (0:
-    the consistency factor alone, as in the reference). The learned cost can differ by orders
-    of magnitude between classes and its H_ref input relabels a physical class when the straight
-    line sweeps over a pedestrian, so without a dwell the followed class can flip back and forth
-    within a few replans (the head-on switch: 3 changes in 0.15 s); 0.5 s is shorter than any
-    human side change.
+    path stays comparable while no class is found. keep_previous_path (off by default): re-add
+    that path as a candidate when sampling missed its class (see _previous_class); in the
+    corridor it raised Guidance-MPCC's collisions from 0.02 to 0.06 by holding on to closing
+    gaps. min_dwell_steps: for this many control periods after a class change, the new class is
+    kept whenever a candidate continues it (0: the consistency factor alone, as in the
+    reference). The learned cost can differ by orders of magnitude between classes and its
+    H_ref input relabels a physical class when the straight line sweeps over a pedestrian, so
+    without a dwell the followed class can flip back and forth within a few replans (the gentle
+    head-on switch: 3 changes in 0.15 s); 0.5 s is shorter than any human side change.
     """
 
     kind: str = "shine"
@@ -134,6 +136,7 @@ class PlannerConfig:
     neighbour_range: float = 10.0
     class_match: str = "path"
     previous_max_age: int = 20
+    keep_previous_path: bool = False
     min_dwell_steps: int = 10
 
     def __post_init__(self):
@@ -414,8 +417,8 @@ class Planner:
         before = before + fade * (position - before[0])
         rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
         hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
-        keep = known & ~jnp.any(hit) & guidance.path_clear(before, pred, radii, cfg.guidance,
-                                                           ped_mask)
+        keep = (cfg.keep_previous_path & known & ~jnp.any(hit)
+                & guidance.path_clear(before, pred, radii, cfg.guidance, ped_mask))
         h = homology.h_signature(before, pred) * ped_mask
         g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
         hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
