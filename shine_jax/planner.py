@@ -115,7 +115,7 @@ class PlannerConfig:
     reference). The learned cost can differ by orders of magnitude between classes and its
     H_ref input relabels a physical class when the straight line sweeps over a pedestrian, so
     without a dwell the followed class can flip back and forth within a few replans (the gentle
-    head-on switch: 3 changes in 0.15 s); 0.5 s is shorter than any human side change.
+    head-on switch, switch_y=-4: 2 or more changes); 0.5 s is shorter than a human side change.
     """
 
     kind: str = "shine"
@@ -259,7 +259,8 @@ class Planner:
             controls_valid=jnp.zeros((), bool), previous_h=jnp.zeros((p,), dtype),
             previous_path=jnp.zeros((n + 1, 2), dtype), previous_age=jnp.zeros((), jnp.int32),
             previous_valid=jnp.zeros((), bool),
-            dwell=jnp.full((), cfg.min_dwell_steps, jnp.int32), robot_buffer=jnp.zeros((ln, 2), dtype),
+            dwell=jnp.full((), cfg.min_dwell_steps, jnp.int32),
+            robot_buffer=jnp.zeros((ln, 2), dtype),
             robot_present=jnp.zeros((ln,), bool), pedestrian_buffer=jnp.zeros((p, ln, 2), dtype),
             pedestrian_present=jnp.zeros((p, ln), bool),
             kalman=prediction.KalmanState.empty(p))

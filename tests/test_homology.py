@@ -7,8 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shine_jax.homology import (first_of_class, h_signature, match_class, reference_path,
-                                relative_h, same_class, shift_path)
+from shine_jax.homology import (
+    first_of_class,
+    h_signature,
+    match_class,
+    reference_path,
+    relative_h,
+    same_class,
+    shift_path,
+)
 
 h_jit = jax.jit(h_signature)
 
@@ -245,8 +252,9 @@ def test_relative_h_matches_gauss_linking_with_different_ends():
                                     wires.astype(np.float32)))
         loop = np.concatenate([np.c_[other, t], np.c_[path, t][::-1]])
         for i, wire in enumerate(wires):
-            closure = np.array([[*wire[-1], steps + margin], [*(wire[-1] + [far, 0]), steps + margin],
-                                [*(wire[0] + [far, 0]), -margin], [*wire[0], -margin]])
+            end, away = steps + margin, [far, 0]
+            closure = np.array([[*wire[-1], end], [*(wire[-1] + away), end],
+                                [*(wire[0] + away), -margin], [*wire[0], -margin]])
             want = gauss_linking_number(loop, np.concatenate([np.c_[wire, t], closure]))
             if abs(want - round(want)) < 1e-6:  # skip wires through a closing segment
                 assert got[i] == round(want)

@@ -128,6 +128,6 @@ def test_dwell_keeps_the_new_class_and_h_ref_matching_is_the_reference_option():
     for name, kwargs in {"dwell": {}, "no_dwell": {"min_dwell_steps": 0},
                          "h_ref": {"class_match": "h_ref"}}.items():
         planner = pl.Planner(pl.PlannerConfig(kind="shine", **kwargs), params)
-        traj = jax.jit(lambda s: env.run_episode(planner, s, config))(gentle)
+        traj = jax.jit(lambda s, p=planner: env.run_episode(p, s, config))(gentle)
         counts[name] = int(np.sum(np.asarray(traj.class_changed)[: int(traj.end_step)]))
     assert counts["dwell"] == 1 and counts["no_dwell"] >= 2 and counts["h_ref"] == 0, counts
