@@ -418,7 +418,9 @@ class Planner:
         before = before + fade * (position - before[0])
         rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
         hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
-        keep = (cfg.keep_previous_path & known & ~jnp.any(hit)
+        if not cfg.keep_previous_path:
+            return g, hit, known
+        keep = (known & ~jnp.any(hit)
                 & guidance.path_clear(before, pred, radii, cfg.guidance, ped_mask))
         h = homology.h_signature(before, pred) * ped_mask
         g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
