@@ -2,6 +2,7 @@
 
     python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
                                      [--episodes 50 4096] [--plant planar] [--repeats 1]
+                                     [--mpc-schedule auto] [--stage-unroll 1]
 
 For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
 12 pedestrians, 30 s timeout, early exit) run as one batch (one chunk of E on the default jax
@@ -37,13 +38,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--plant", default="planar", choices=("planar", "kinematic", "wheels"))
     p.add_argument("--repeats", type=int, default=1, help="timed calls per row")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mpc-schedule", default="auto", choices=("auto", "adaptive", "fixed"),
+                   help="MPCConfig.schedule; auto: fixed on a GPU, adaptive on the CPU")
+    p.add_argument("--stage-unroll", type=int, default=1, help="MPCConfig.stage_unroll")
+    p.add_argument("--timeout-steps", type=int, default=600,
+                   help="episode length in control periods (600 = 30 s, the corridor's)")
     args = p.parse_args(argv)
     names = [n for n in args.planners.split(",") if n]
     bad = [n for n in names if n not in PLANNERS]
     if bad or not names:
         p.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
-    if min(args.episodes) < 1 or args.repeats < 1:
-        p.error("--episodes and --repeats must be positive")
+    if min(args.episodes) < 1 or args.repeats < 1 or args.stage_unroll < 1 \
+            or args.timeout_steps < 1:
+        p.error("--episodes, --repeats, --stage-unroll and --timeout-steps must be positive")
     args.planners = names
     return args
 
@@ -56,13 +63,18 @@ def main(argv=None) -> int:
     from sim import bench, env
     from sim.scenarios import episode_keys
 
-    config = env.EnvConfig(plant=args.plant, early_exit=True)
+    config = env.EnvConfig(plant=args.plant, early_exit=True, timeout_steps=args.timeout_steps)
+    schedule = args.mpc_schedule
+    if schedule == "auto":
+        schedule = "fixed" if jax.default_backend() == "gpu" else "adaptive"
     out = {"date": date.today().isoformat(), "jax": jax.__version__,
            "python": platform.python_version(), "device": str(jax.devices()[0]),
            "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
-           "timeout_steps": config.timeout_steps, "rows": []}
+           "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
+           "stage_unroll": args.stage_unroll, "rows": []}
     for name in args.planners:
-        planner = bench.make_planner(name)
+        planner = bench.make_planner(name, mpc_schedule=schedule,
+                                     stage_unroll=args.stage_unroll)
         for n in args.episodes:
             scenarios = env.make_scenarios("corridor", args.seed, n, 12)
             keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), n)

@@ -26,12 +26,15 @@ def rk4_step(state: jax.Array, control: jax.Array, dt: float) -> jax.Array:
     return state + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def rollout(state: jax.Array, controls: jax.Array, dt: float) -> jax.Array:
-    """States (N+1, 4) from the initial state (4,) under controls (N, 2), each held for dt (s)."""
+def rollout(state: jax.Array, controls: jax.Array, dt: float, unroll: int | bool = 1
+            ) -> jax.Array:
+    """States (N+1, 4) from the initial state (4,) under controls (N, 2), each held for dt (s).
+
+    unroll: lax.scan's unroll (True: one straight-line program, fastest on a GPU)."""
 
     def step(s, u):
         s_next = rk4_step(s, u, dt)
         return s_next, s_next
 
-    _, states = jax.lax.scan(step, state, controls)
+    _, states = jax.lax.scan(step, state, controls, unroll=unroll)
     return jnp.concatenate([state[None], states], axis=0)

@@ -71,6 +71,7 @@ from shine_jax.homology import match_class
 _EPS = 1e-9  # inside square roots of squared distances (safe norms)
 _MASKED = -1.0  # value of constraints of padding pedestrians (and of degenerate half-planes)
 _ALPHAS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)  # backtracking line-search step sizes
+SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,6 +130,22 @@ class MPCConfig:
     brake_deceleration: float = 3.0
     #: T-MPC / SHINE consistency: the previous class's cost is divided by this factor.
     consistency: float = 1.33
+    #: How the solver's loops run; the iterates are the same either way (up to rounding).
+    #: "adaptive": the outer loop stops at convergence and the line search at the first
+    #: accepted step (while_loops; best for one problem, e.g. on the robot's CPU). "fixed": the
+    #: full outer budget with converged problems frozen and every step size tried at once: no
+    #: data-dependent loop and fewer sequential kernels, for large batches on a GPU (a vmapped
+    #: while_loop runs until its slowest problem anyway). stage_unroll: lax.scan unroll of the
+    #: stage recursions (rollouts, Riccati); larger is fewer GPU kernel launches, longer
+    #: compiles.
+    schedule: str = "adaptive"
+    stage_unroll: int = 1
+
+    def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"unknown MPC schedule {self.schedule!r}; use one of {SCHEDULES}")
+        if self.stage_unroll < 1:
+            raise ValueError("stage_unroll must be at least 1")
 
     @property
     def n_constraints_per_stage(self) -> int:
@@ -189,7 +206,7 @@ class Solution:
 
 def rollout(state: jax.Array, controls: jax.Array, config: MPCConfig) -> jax.Array:
     """States (N+1, 4) from state (4,) under controls (N, 2) (RK4, stage length config.dt)."""
-    return dynamics.rollout(state, controls, config.dt)
+    return dynamics.rollout(state, controls, config.dt, config.stage_unroll)
 
 
 def _weights(problem: Problem, config: MPCConfig) -> CostWeights:
@@ -390,7 +407,7 @@ def warm_start_from_path(state: jax.Array, path: jax.Array, config: MPCConfig) -
         u = jnp.stack([a, omega])
         return dynamics.rk4_step(s, u, dt), u
 
-    _, controls = jax.lax.scan(step, state, path[1:])
+    _, controls = jax.lax.scan(step, state, path[1:], unroll=config.stage_unroll)
     return controls
 
 
@@ -501,7 +518,7 @@ def _inv2(m):
     return jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])]) / det
 
 
-def _riccati(a, b, u, q, hq, lm, r_diag, hi):
+def _riccati(a, b, u, q, hq, lm, r_diag, hi, unroll=1):
     """Backward Riccati recursion of the Gauss-Newton (Levenberg-Marquardt) model.
 
     a (N, 4, 4), b (N, 4, 2): dynamics Jacobians; u (N, 2) controls; q (N, 4), hq (N, 4, 4):
@@ -535,7 +552,8 @@ def _riccati(a, b, u, q, hq, lm, r_diag, hi):
         return (v_new, 0.5 * (vv_new + vv_new.T), g[:4, 1] + aq), (k, gain)
 
     init = (q[-1], hq[-1], q[-1])
-    _, (k, gain) = jax.lax.scan(body, init, (z, zt, u, r, add_q, add_h), reverse=True)
+    _, (k, gain) = jax.lax.scan(body, init, (z, zt, u, r, add_q, add_h), reverse=True,
+                                unroll=unroll)
     return k, gain
 
 
@@ -568,15 +586,11 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
             xn = dynamics.rk4_step(x, un, dt)
             return xn, (xn, un)
 
-        _, (xs, us) = jax.lax.scan(body, states[0], (states[:-1], u, k, gain))
+        _, (xs, us) = jax.lax.scan(body, states[0], (states[:-1], u, k, gain),
+                                   unroll=config.stage_unroll)
         return jnp.concatenate([states[:1], xs], 0), us
 
-    def gn_step(carry, lam, mu):
-        states, u, m0, lm = carry
-        a, b = step_jac(states[:-1], u)
-        q, hq = _stage_model_full(states[1:], st, ctx, lam, mu, config)
-        k, gain = _riccati(a, b, u, q, hq, lm, r_diag, hi)
-
+    def line_search_sequential(states, u, m0, k, gain, lam, mu):
         def try_alpha(c):
             i, _, xs, us, m = c
             xs_new, us_new = forward(alphas[i], states, u, k, gain)
@@ -585,9 +599,29 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
             return (i + 1, ok, jnp.where(ok, xs_new, xs), jnp.where(ok, us_new, us),
                     jnp.where(ok, m_new, m))
 
-        i, ok, states_new, u_new, m_new = jax.lax.while_loop(
-            lambda c: (c[0] < alphas.shape[0]) & ~c[1], try_alpha,
-            (jnp.asarray(0), jnp.asarray(False), states, u, m0))
+        return jax.lax.while_loop(lambda c: (c[0] < alphas.shape[0]) & ~c[1], try_alpha,
+                                  (jnp.asarray(0), jnp.asarray(False), states, u, m0))
+
+    def line_search_parallel(states, u, m0, k, gain, lam, mu):
+        # Every step size at once; the first that lowers the merit wins (as in the sequential
+        # search, which would have stopped there).
+        xs_all, us_all = jax.vmap(lambda a: forward(a, states, u, k, gain))(alphas)
+        m_all = jax.vmap(lambda xs, us: merit(xs, us, lam, mu))(xs_all, us_all)
+        accepted = m_all < m0
+        ok = jnp.any(accepted)
+        first = jnp.argmax(accepted)
+        i = jnp.where(ok, first + 1, alphas.shape[0])
+        return (i, ok, jnp.where(ok, xs_all[first], states), jnp.where(ok, us_all[first], u),
+                jnp.where(ok, m_all[first], m0))
+
+    line_search = line_search_parallel if config.schedule == "fixed" else line_search_sequential
+
+    def gn_step(carry, lam, mu):
+        states, u, m0, lm = carry
+        a, b = step_jac(states[:-1], u)
+        q, hq = _stage_model_full(states[1:], st, ctx, lam, mu, config)
+        k, gain = _riccati(a, b, u, q, hq, lm, r_diag, hi, config.stage_unroll)
+        i, ok, states_new, u_new, m_new = line_search(states, u, m0, k, gain, lam, mu)
         # Levenberg-Marquardt: relax after a full step, stiffen after a shortened or failed one.
         lm = jnp.where(ok & (i == 1), lm * config.lm_decrease,
                        jnp.where(ok, lm * config.lm_increase, lm * config.lm_increase**2))
@@ -619,9 +653,20 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     init = (states0, u0, jnp.asarray(config.lm_init, dtype), lam0,
             jnp.full(lam0.shape, config.mu_init, dtype), jnp.asarray(0), jnp.asarray(False),
             jnp.asarray(jnp.inf, dtype))
-    _, u, _, lam, _, it, _, _ = jax.lax.while_loop(
-        lambda c: (c[5] < config.outer_iterations) & ~c[6], outer, init)
+    if config.schedule == "fixed":  # the whole budget; a converged problem stays frozen
+        def outer_frozen(carry, _):
+            return _where(carry[6], carry, outer(carry)), None
+
+        (_, u, _, lam, _, it, _, _), _ = jax.lax.scan(outer_frozen, init, None,
+                                                     length=config.outer_iterations)
+    else:
+        _, u, _, lam, _, it, _, _ = jax.lax.while_loop(
+            lambda c: (c[5] < config.outer_iterations) & ~c[6], outer, init)
     return u, lam, it * config.inner_iterations
+
+
+def _where(flag, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
 
 
 def _brake_command(state: jax.Array, config: MPCConfig) -> jax.Array:
@@ -636,7 +681,8 @@ def brake_controls(state: jax.Array, config: MPCConfig) -> jax.Array:
         a = jnp.clip((config.v_min - v) / config.dt, -config.a_max, 0.0)
         return v + a * config.dt, jnp.stack([a, jnp.zeros_like(a)])
 
-    return jax.lax.scan(step, state[3], None, length=config.horizon_steps)[1]
+    return jax.lax.scan(step, state[3], None, length=config.horizon_steps,
+                        unroll=config.stage_unroll)[1]
 
 
 def initial_guess(problem: Problem, config: MPCConfig, init_controls=None) -> jax.Array:

@@ -138,6 +138,9 @@ class PlannerConfig:
     previous_max_age: int = 20
     keep_previous_path: bool = False
     min_dwell_steps: int = 10
+    #: Also solve the unguided MPC (LMPCC's straight-line warm start) and send its command when
+    #: the guided one fails (T-MPC++'s non-guided planner); costs a second solve per step.
+    unguided_backup: bool = False
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -342,6 +345,8 @@ class Planner:
                 reference = jnp.where(has_class, g.paths[index], problem.reference)
                 init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
                 sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
+            if cfg.unguided_backup:
+                sol = self._with_backup(sol, problem, mpc_state, warm, state.controls_valid)
             reference = jnp.where(has_class, g.paths[index], problem.reference)
             followed_path = g.paths[index]
             changed = has_class & known & ~continues[index]
@@ -426,6 +431,15 @@ class Planner:
         g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
         hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
         return g, hit, known
+
+    def _with_backup(self, sol, problem, mpc_state, warm, warm_valid):
+        """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
+        mcfg = self.config.mpc
+        init = jnp.where(warm_valid, warm,
+                         mpc.warm_start_from_path(mpc_state, problem.reference, mcfg))
+        backup = mpc.solve(problem, mcfg, init)
+        use = ~sol.feasible & backup.feasible
+        return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
 
     def _solve_all(self, problem, g, class_costs, index, has_class, warm, same):
         """MPC on every class in parallel; the best-ranked feasible class wins."""

@@ -20,10 +20,11 @@ import numpy as np
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 
 
-def make_planner(name: str, weights: str | None = None, samples: int | None = None):
+def make_planner(name: str, weights: str | None = None, samples: int | None = None,
+                 mpc_schedule: str = "adaptive", stage_unroll: int = 1):
     """A planner object with init/step for a benchmark name (shine: the shipped all-scene
-    network, or the checkpoint `weights`)."""
-    from shine_jax import checkpoint, guidance, planner
+    network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's."""
+    from shine_jax import checkpoint, guidance, mpc, planner
 
     if name == "social_force":
         from sim.baselines import SocialForceRobot
@@ -37,7 +38,8 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     params = None
     if name == "shine":
         params = (checkpoint.load(weights) if weights else checkpoint.load_shipped("all"))[0]
-    return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg), params)
+    mcfg = mpc.MPCConfig(schedule=mpc_schedule, stage_unroll=stage_unroll)
+    return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg), params)
 
 
 def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=None,

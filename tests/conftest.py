@@ -5,6 +5,9 @@ from pathlib import Path
 
 import pytest
 
+# Parallel test workers must not each pre-allocate most of a GPU's memory.
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
 REPO = Path(__file__).resolve().parents[1]
 
 

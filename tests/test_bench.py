@@ -60,11 +60,11 @@ def test_bad_flags_one_line(args):
 
 SHARDED = textwrap.dedent("""
     import os
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=8"
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import jax, numpy as np
     from sim import bench, env, metrics
     from train import candidates as cand, eth_ucy, fit
-    assert len(jax.devices()) == 8
+    assert len(jax.devices()) == 2
     planner = bench.make_planner("social_force")
     config = env.EnvConfig(plant="kinematic", timeout_steps=30)
     scen = env.make_scenarios("corridor", seed=0, n_episodes=6, n_peds=4)

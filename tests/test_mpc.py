@@ -84,6 +84,17 @@ def _gradient_problem():
                             weights=mpc.CostWeights.from_config(CFG))
 
 
+def test_fixed_schedule_gives_the_adaptive_solutions(batch):
+    problems, sols = batch
+    fixed = mpc.MPCConfig(schedule="fixed", stage_unroll=2)
+    again = jax.jit(jax.vmap(lambda p: mpc.solve(p, fixed)))(problems)
+    np.testing.assert_array_equal(again.iterations, sols.iterations)
+    np.testing.assert_array_equal(again.feasible, sols.feasible)
+    np.testing.assert_allclose(again.objective, sols.objective, rtol=1e-3, atol=1e-3)
+    with pytest.raises(ValueError, match="schedule"):
+        mpc.MPCConfig(schedule="fast")
+
+
 def test_gradient_matches_finite_differences():
     """d J* / d (w_a, w_goal, pedestrian x, pedestrian y) by the envelope theorem vs central FD."""
     cfg = mpc.MPCConfig(early_stop_rtol=1e-7, outer_iterations=20)
