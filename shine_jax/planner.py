@@ -138,9 +138,11 @@ class PlannerConfig:
     previous_max_age: int = 20
     keep_previous_path: bool = False
     min_dwell_steps: int = 10
-    #: Also solve the unguided MPC (LMPCC's straight-line warm start) and send its command when
-    #: the guided one fails (T-MPC++'s non-guided planner); costs a second solve per step.
-    unguided_backup: bool = False
+    #: When the guided MPC fails, also solve the unguided one (LMPCC's straight-line warm
+    #: start) and follow it if it succeeds, instead of braking (T-MPC++'s non-guided planner).
+    #: A lax.cond: one robot pays the second solve only at failures (under vmap: every step).
+    #: In the corridor it cut SHINE's brake steps from 0.66 to 0.12 per episode (BENCHMARKS.md).
+    unguided_backup: bool = True
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -435,11 +437,14 @@ class Planner:
     def _with_backup(self, sol, problem, mpc_state, warm, warm_valid):
         """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
         mcfg = self.config.mpc
-        init = jnp.where(warm_valid, warm,
-                         mpc.warm_start_from_path(mpc_state, problem.reference, mcfg))
-        backup = mpc.solve(problem, mcfg, init)
-        use = ~sol.feasible & backup.feasible
-        return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
+
+        def rescue(sol):
+            init = jnp.where(warm_valid, warm,
+                             mpc.warm_start_from_path(mpc_state, problem.reference, mcfg))
+            backup = mpc.solve(problem, mcfg, init)
+            return jax.tree.map(lambda b, a: jnp.where(backup.feasible, b, a), backup, sol)
+
+        return jax.lax.cond(sol.feasible, lambda s: s, rescue, sol)
 
     def _solve_all(self, problem, g, class_costs, index, has_class, warm, same):
         """MPC on every class in parallel; the best-ranked feasible class wins."""

@@ -84,6 +84,32 @@ def test_nan_input_is_masked_and_flagged(planners, kind):
                    if jnp.issubdtype(x.dtype, jnp.floating))  # inf marks invalid class costs
 
 
+def test_unguided_backup_replaces_a_failed_guided_solve():
+    """A failed guided solve is replaced by the unguided MPC's when that one succeeds; a
+    feasible guided solve is kept as it is."""
+    from shine_jax import mpc
+
+    planner = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL))
+    cfg = planner.config.mpc
+    state = jnp.array([0.0, 0.0, 0.0, 1.0])
+    far = jnp.full((cfg.max_obstacles, cfg.horizon_steps + 1, 2), 100.0)
+    problem = mpc.make_problem(state, jnp.array([20.0, 0.0]), far, cfg)
+    warm = jnp.zeros((cfg.horizon_steps, 2))
+
+    @jax.jit
+    def run(sol):
+        return planner._with_backup(sol, problem, state, warm, jnp.zeros((), bool))
+
+    shapes = jax.eval_shape(lambda: mpc.solve(problem, cfg))
+    failed = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes).replace(
+        fallback=jnp.ones((), bool), command=jnp.array([0.85, 0.0]))
+    rescued = run(failed)  # feasible=False: the unguided MPC runs
+    assert bool(rescued.feasible) and not bool(rescued.fallback)
+    assert float(rescued.command[0]) > 1.0  # no brake: it keeps going toward the goal
+    kept = run(rescued.replace(controls=rescued.controls + 0.25))  # feasible: returned as is
+    np.testing.assert_array_equal(kept.controls, rescued.controls + 0.25)
+
+
 @pytest.mark.parametrize("kind", ["gmpcc", "shine"])
 def test_head_on_switch_changes_class_exactly_once(kind):
     """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
