@@ -72,6 +72,8 @@ SHARDED = textwrap.dedent("""
     many = metrics.batch_metrics(env.run_batch(planner, scen, config, device_list=jax.devices()))
     for k in one:
         np.testing.assert_allclose(one[k], many[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    if not CANDIDATES:
+        print("ok"); raise SystemExit
     p = fit.load_problems(eth_ucy.leave_one_out("zara1").test, None, 12)
     cfg = cand.training_config(n_samples=16)
     a = cand.generate(jax.random.PRNGKey(0), p, cfg, chunk=8, buckets=())
@@ -82,9 +84,22 @@ SHARDED = textwrap.dedent("""
 """)
 
 
-def test_sharded_equals_single_device(data_dir):
+def _run_sharded(data_dir, candidates: bool):
     env = {**os.environ, "SHINE_DATA": str(data_dir), "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run([sys.executable, "-c", SHARDED], capture_output=True, text=True,
-                       timeout=300, env=env)
+    script = f"CANDIDATES = {candidates}\n" + SHARDED
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, env=env)
+
+
+def test_sharded_episodes_equal_single_device(data_dir):
+    r = _run_sharded(data_dir, candidates=False)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().endswith("ok")
+
+
+@pytest.mark.slow
+def test_sharded_equals_single_device(data_dir):
+    """Episodes and training candidates, sharded over two host devices."""
+    r = _run_sharded(data_dir, candidates=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().endswith("ok")

@@ -27,7 +27,8 @@ def planners():
     params = network.init_params(jax.random.PRNGKey(0))
     out = {}
     for kind in pl.KINDS:
-        planner = pl.Planner(pl.PlannerConfig(kind=kind, guidance=SMALL),
+        # The backup's second solve is tested on its own; without it the step compiles faster.
+        planner = pl.Planner(pl.PlannerConfig(kind=kind, guidance=SMALL, unguided_backup=False),
                              params if kind == "shine" else None)
         out[kind] = (planner, jax.jit(planner.step))
     return out
