@@ -86,7 +86,8 @@ def _train(args: argparse.Namespace) -> int:
         "candidate_buckets": None if args.buckets is None else tuple(args.buckets)}.items()
         if v is not None}
     if args.quick:
-        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": 128,
+        cap = args.max_problems or 256
+        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": min(128, cap),
                      "candidate_sets": 1,
                      "candidate_chunk": 64, "candidate_buckets": (), **overrides}
     if args.regenerate:

@@ -172,6 +172,23 @@ def test_same_key_same_result_and_vmap_matches_single():
     assert not np.array_equal(other.paths, res.paths)
 
 
+def test_masked_obstacle_slots_change_nothing():
+    """Capacity buckets rely on this: extra masked slots, junk inside, leave the plan as is."""
+    key = jax.random.PRNGKey(5)
+    wide = dict(CROSSING)
+    wide["obstacles"] = CROSSING["obstacles"].copy()
+    wide["obstacles"][2:] = np.random.default_rng(0).normal(2.0, 1.0, (M - 2, N + 1, 2))
+    narrow = {f: (v[:2] if f in ("obstacles", "obstacle_radii", "obstacle_mask") else v)
+              for f, v in CROSSING.items()}
+    a = plan_one(key, *(jnp.asarray(wide[f]) for f in FIELDS))
+    b = plan_one(key, *(jnp.asarray(narrow[f]) for f in FIELDS))
+    for name in ("valid", "goal_index", "status", "n_valid"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(np.asarray(a.h)[:, :2], b.h)
+    assert not np.asarray(a.h)[:, 2:].any()
+    np.testing.assert_allclose(a.paths, b.paths, atol=1e-5)
+
+
 # --- special scenes ----------------------------------------------------------------------------
 
 

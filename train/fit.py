@@ -58,18 +58,24 @@ class TrainConfig:
 
 def load_problems(ranges, data_dir=None, max_problems: int | None = None, seed: int = 0
                   ) -> problems.Problems:
-    """Problems of (file, first frame, stop frame) ranges, optionally a random subset."""
-    parts = []
-    for i, (name, lo, hi) in enumerate(ranges):
-        rec = eth_ucy.load_recording(name, data_dir)
+    """Problems of (file, first frame, stop frame) ranges, optionally a random subset.
+
+    With max_problems, only the picked problems are built (the same pick as building all of them
+    and taking a sorted random subset).
+    """
+    recs = [(eth_ucy.load_recording(name, data_dir), name, (lo, hi)) for name, lo, hi in ranges]
+    counts = [problems.count_problems(rec, frames) for rec, _, frames in recs]
+    total = sum(counts)
+    pick = None
+    if max_problems is not None and total > max_problems:
+        pick = np.sort(np.random.default_rng(seed).choice(total, max_problems, replace=False))
+    parts, offset = [], 0
+    for (rec, name, frames), n in zip(recs, counts, strict=True):
+        select = None if pick is None else pick[(pick >= offset) & (pick < offset + n)] - offset
+        offset += n
         parts.append(problems.from_recording(rec, index=eth_ucy.FILES.index(name),
-                                             frames=(lo, hi)))
-        del i
-    out = problems.Problems.concatenate(parts)
-    if max_problems is not None and len(out) > max_problems:
-        pick = np.sort(np.random.default_rng(seed).choice(len(out), max_problems, replace=False))
-        out = out.take(pick)
-    return out
+                                             frames=frames, select=select))
+    return problems.Problems.concatenate(parts)
 
 
 def batch_features(p: dict, c: dict, noise_key: jax.Array | None, noise: float):

@@ -102,17 +102,33 @@ def _heading(history: np.ndarray) -> np.ndarray:
     return np.where(moving.any(1), np.arctan2(d[:, 1], d[:, 0]), 0.0)
 
 
-def from_recording(rec: Recording, index: int = 0, max_neighbours: int = 80,
-                   frames: tuple[int | None, int | None] = (None, None)) -> Problems:
-    """All full-window problems of one recording whose current frame lies in [frames)."""
-    h, f = HISTORY, FUTURE
-    pos, present = rec.positions.astype(np.float64), rec.present
-    windows = full_windows(present, h, f)
+def _windows_in(rec: Recording, frames: tuple[int | None, int | None]) -> np.ndarray:
+    """(T, P) bool: full windows whose current frame lies in [frames)."""
+    windows = full_windows(rec.present, HISTORY, FUTURE)
     lo = 0 if frames[0] is None else int(np.searchsorted(rec.frames, frames[0]))
     hi = rec.n_frames if frames[1] is None else int(np.searchsorted(rec.frames, frames[1]))
     windows[:lo] = False
     windows[hi:] = False
-    t_idx, p_idx = np.nonzero(windows)
+    return windows
+
+
+def count_problems(rec: Recording, frames: tuple[int | None, int | None] = (None, None)) -> int:
+    """How many problems from_recording(rec, frames=frames) gives (cheap: no arrays built)."""
+    return int(_windows_in(rec, frames).sum())
+
+
+def from_recording(rec: Recording, index: int = 0, max_neighbours: int = 80,
+                   frames: tuple[int | None, int | None] = (None, None),
+                   select: np.ndarray | None = None) -> Problems:
+    """All full-window problems of one recording whose current frame lies in [frames).
+
+    select: sorted indices into that list (as from count_problems) to build only those.
+    """
+    h, f = HISTORY, FUTURE
+    pos, present = rec.positions.astype(np.float64), rec.present
+    t_idx, p_idx = np.nonzero(_windows_in(rec, frames))
+    if select is not None:
+        t_idx, p_idx = t_idx[select], p_idx[select]
     n = len(t_idx)
     m = max_neighbours
     out = {
