@@ -9,8 +9,8 @@ Social Force robot: one per episode. Each item is `part:variant`:
   velocity predictions); part `lmpcc` / `gmpcc` / `shine`: the whole planner step, vmapped, from
   the state after one step (warm starts in place).
 - variant `adaptive` (MPCConfig's default), `fixed` or `fixedN` (schedule="fixed" with
-  stage_unroll=N), or `nompc` (one solver iteration, no multi-start: the step without the
-  solver).
+  stage_unroll=N), `nompc` (one solver iteration, no multi-start: the step without the
+  solver) or `nobackup` (adaptive, PlannerConfig.unguided_backup off).
 Per item: the first call (compile + run) and the median of --repeats timed calls, in ms per
 batch. Writes DIR/step_profile.json after every item (partial results survive a timeout).
 """
@@ -45,7 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         part, _, variant = item.partition(":")
         if part not in PARTS or not _variant_ok(variant):
             p.error(f"bad item {item!r}; use part:variant with part in {','.join(PARTS)} and "
-                    "variant adaptive, fixed, fixedN or nompc")
+                    "variant adaptive, fixed, fixedN, nompc or nobackup")
     if args.episodes < 1 or args.repeats < 1:
         p.error("--episodes and --repeats must be positive")
     args.items = items
@@ -53,7 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def _variant_ok(variant: str) -> bool:
-    if variant in ("adaptive", "fixed", "nompc"):
+    if variant in ("adaptive", "fixed", "nompc", "nobackup"):
         return True
     return variant.startswith("fixed") and variant[5:].isdigit() and int(variant[5:]) >= 1
 
@@ -61,7 +61,7 @@ def _variant_ok(variant: str) -> bool:
 def mpc_config(variant: str):
     from shine_jax import mpc
 
-    if variant == "adaptive":
+    if variant in ("adaptive", "nobackup"):
         return mpc.MPCConfig()
     if variant == "nompc":
         return mpc.MPCConfig(outer_iterations=1, inner_iterations=1, warm_start_offsets=(),
@@ -134,7 +134,8 @@ def main(argv=None) -> int:
             continue
         if part == "shine" and params is None:
             params = checkpoint.load_shipped("all")[0]
-        planner = pl.Planner(dataclasses.replace(base, kind=part, mpc=cfg),
+        planner = pl.Planner(dataclasses.replace(base, kind=part, mpc=cfg,
+                                                 unguided_backup=variant != "nobackup"),
                              params if part == "shine" else None)
         step = jax.jit(jax.vmap(planner.step))
         _, state, _ = step(jax.jit(jax.vmap(planner.init))(obs), obs)

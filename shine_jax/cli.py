@@ -146,9 +146,9 @@ def _bench(args: argparse.Namespace) -> int:
 
     if args.distributed:
         sharding.initialize_distributed()
-    if args.scenario != "corridor" and args.n_peds != 12:
-        raise UserError(f"--n-peds applies to the corridor only (scenario {args.scenario} has "
-                        "fixed pedestrians)")
+    if args.scenario not in ("corridor", "crossflow") and args.n_peds != 12:
+        raise UserError(f"--n-peds applies to the corridor and crossflow only (scenario "
+                        f"{args.scenario} has fixed pedestrians)")
     bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
               args.plant, args.chunk, args.devices, args.weights, args.samples,
               args.timeout_steps, progress=sys.stderr.isatty())
@@ -258,15 +258,18 @@ def build_parser() -> argparse.ArgumentParser:
         "lax.scan over time, vmap over episodes). Prints Tables II and III beside the paper's "
         "and writes DIR/metrics.json, metrics.csv, tables.md and figures (trajectories, metric "
         "bars, guidance classes).")
-    be.add_argument("--scenario", choices=("corridor", "crossing", "head_on"),
+    be.add_argument("--scenario", choices=("corridor", "crossflow", "crossing", "head_on"),
                     default="corridor",
-                    help="scenario (default: %(default)s)")
+                    help="corridor: Table II's two streams; crossflow: seeded pedestrians "
+                    "crossing the robot's path (Table III's passing behaviour); crossing, "
+                    "head_on: the fixed scenes of the paper's Figs. 4 and 3 "
+                    "(default: %(default)s)")
     be.add_argument("--episodes", type=_positive_int, default=50, help="episodes per planner "
                     "(default: %(default)s)")
     be.add_argument("--seed", type=int, default=0, help="episode e of seed s is fully "
                     "determined (default: %(default)s)")
-    be.add_argument("--n-peds", type=_positive_int, default=12, help="corridor pedestrians "
-                    "(default: %(default)s)")
+    be.add_argument("--n-peds", type=_positive_int, default=12, help="pedestrians of the "
+                    "corridor or crossflow (default: %(default)s)")
     be.add_argument("--planners", type=_planner_list, default="social_force,lmpcc,gmpcc,shine",
                     metavar="LIST", help="comma-separated planners (default: %(default)s)")
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "

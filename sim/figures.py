@@ -61,11 +61,26 @@ def trajectories(trajs: Mapping[str, Any], path: str | os.PathLike,
     dt (s): control period of the time colour scale. Returns path.
     """
     names = list(trajs)
-    fig = _new_figure(12.0, 0.6 + 2.1 * max(len(names), 1))
-    axes = fig.subplots(max(len(names), 1), 1, squeeze=False)[:, 0]
     rows_of = {name: np.asarray(valid_rows(np.asarray(trajs[name].active),
                                            np.asarray(trajs[name].end_step))) for name in names}
     t_max = max([(int(r.sum()) - 1) * dt for r in rows_of.values()] + [dt])  # shared colour scale
+    # The view: the walls, else the robots' paths and goals (+2 m along, +-5 m across), shared.
+    xs = [w[0] for w in walls] + [w[2] for w in walls]
+    ys = [w[1] for w in walls] + [w[3] for w in walls]
+    if xs:
+        view = (min(xs) - 0.5, max(xs) + 0.5, min(ys) - 0.5, max(ys) + 0.5)
+    elif names:
+        pts = np.concatenate([np.concatenate([np.asarray(trajs[n].robot_pose)[rows_of[n], :2],
+                                              np.asarray(trajs[n].goal).reshape(1, 2)])
+                              for n in names])
+        lo, hi = pts.min(0), pts.max(0)
+        view = (lo[0] - 2.0, hi[0] + 2.0, lo[1] - 5.0, hi[1] + 5.0)
+    else:
+        view = (-1.0, 1.0, -1.0, 1.0)
+    # Row height from the view's aspect (the corridor: 2.1 in per row).
+    row = float(np.clip(0.5 + 11.0 * (view[3] - view[2]) / (view[1] - view[0]), 1.6, 6.0))
+    fig = _new_figure(12.0, 0.6 + row * max(len(names), 1))
+    axes = fig.subplots(max(len(names), 1), 1, squeeze=False)[:, 0]
     mappable = None
     for ax, name in zip(axes, names, strict=False):
         traj, rows = trajs[name], rows_of[name]
@@ -101,11 +116,8 @@ def trajectories(trajs: Mapping[str, Any], path: str | os.PathLike,
         ax.set_title(f"{PLANNER_LABELS.get(name, name)}: {outcome} at t = "
                      f"{(len(xy) - 1) * dt:.2f} s", fontsize=10)
         ax.set_aspect("equal")
-        xs = [w[0] for w in walls] + [w[2] for w in walls]
-        ys = [w[1] for w in walls] + [w[3] for w in walls]
-        if xs:
-            ax.set_xlim(min(xs) - 0.5, max(xs) + 0.5)
-            ax.set_ylim(min(ys) - 0.5, max(ys) + 0.5)
+        ax.set_xlim(view[0], view[1])
+        ax.set_ylim(view[2], view[3])
         ax.set_ylabel("y (m)")
         ax.legend(loc="upper right", fontsize=7, ncol=4)
     axes[-1].set_xlabel("x (m)")

@@ -524,7 +524,10 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
                      for m in TABLE_METRICS}
             columns.append((f"{lab} (ours, n={entry['n_episodes']})", cells))
     metrics = TABLE_METRICS
-    lines = ["Table II: corridor benchmark (rates absolute; other rows / the Social Force "
+    scenario = result.get("config", {}).get("scenario", "corridor")
+    where = ("corridor benchmark" if scenario == "corridor"
+             else f"{scenario} scenario (the paper's columns: its corridor)")
+    lines = [f"Table II: {where} (rates absolute; other rows / the Social Force "
              "robot's mean; ours: value [95% CI]).", "",
              "| metric | " + " | ".join(h for h, _ in columns) + " |",
              "|---|" + "---|" * len(columns)]

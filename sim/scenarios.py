@@ -15,6 +15,14 @@ gives the key of episode e of a seed independently of how many episodes are draw
   the robot and from each other: pedestrians are placed one after the other, each taking the
   first of 64 uniform candidates that keeps the distance (if none does, the candidate farthest
   from the others; only possible for crowds far denser than the benchmark's).
+- `crossflow` (Table III's passing behaviour): open space, robot at (0, 0) facing +x, success when
+  x > 20 m (goal (24, 0)). Each pedestrian crosses the robot's straight path y = 0 at x_c ~
+  U[3, 17] m, at about the time a 1.4 m/s robot gets there (x_c / 1.4 +- U(1.5) s), heading up to
+  25 degrees off the perpendicular; even slots come from the robot's right (y < 0), odd ones from
+  its left, and walk on 20 m past the crossing. Desired speed ~ N(1.3, 0.26) m/s clipped to
+  [0.5, 2.0]. Starts keep >= 2 m from the robot and each other (first fit of 64 candidates, as in
+  the corridor). A crowd that crosses rather than walks along: before/after is well defined for
+  nearly every encounter.
 - `head_on_switch` (paper Fig. 3): one pedestrian walks head-on toward the robot, 0.3 m to its
   left; at t = 2 s its goal switches from straight ahead to a point 12 m to the robot's right,
   so it sidesteps across the robot's line (at t = 2.9 s, x = 8.3) into the side the robot was
@@ -176,6 +184,63 @@ def corridor(key: jax.Array, n_peds: int = 12, config: CorridorConfig = Corridor
                  walls=config.walls)
 
 
+# -- crossflow: pedestrians crossing the robot's path ------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class CrossflowConfig:
+    """Crossing-traffic layout (m, m/s, s, rad): pedestrians cross the robot's straight path."""
+
+    cross_x: tuple[float, float] = (3.0, 17.0)  # where a pedestrian crosses y = 0
+    robot_speed: float = 1.4  # nominal robot speed that times the crossings
+    time_jitter: float = 1.5  # crossing time = cross_x / robot_speed + U(-jitter, jitter)
+    max_angle: float = 0.44  # heading off the perpendicular, U(-max, max) (about 25 degrees)
+    walk_on: float = 20.0  # goal distance beyond the crossing point
+    speed_mean: float = 1.3
+    speed_std: float = 0.26
+    speed_range: tuple[float, float] = (0.5, 2.0)
+    min_separation: float = 2.0  # between starts, and from the robot
+    n_candidates: int = 64
+    robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal: tuple[float, float] = (24.0, 0.0)
+    success_x: float = 20.0
+
+
+def crossflow(key: jax.Array, n_peds: int = 12, config: CrossflowConfig = CrossflowConfig()
+              ) -> Scenario:
+    """Crossing traffic (Table III's passing behaviour); jit/vmap-able over key. Open space."""
+    k_cand, k_speed = jax.random.split(key)
+    k = config.n_candidates
+    u = jax.random.uniform(k_cand, (n_peds, k, 3))
+    speed = jnp.clip(config.speed_mean + config.speed_std * jax.random.normal(k_speed, (n_peds,)),
+                     *config.speed_range)
+    side = jnp.where(jnp.arange(n_peds) % 2 == 0, 1.0, -1.0)  # +1: from the right (y < 0)
+    x_c = config.cross_x[0] + u[..., 0] * (config.cross_x[1] - config.cross_x[0])
+    t_c = x_c / config.robot_speed + config.time_jitter * (2.0 * u[..., 1] - 1.0)
+    t_c = jnp.maximum(t_c, 0.5)
+    angle = config.max_angle * (2.0 * u[..., 2] - 1.0)
+    direction = jnp.stack([jnp.sin(angle), side[:, None] * jnp.cos(angle)], -1)  # (P, K, 2)
+    crossing = jnp.stack([x_c, jnp.zeros_like(x_c)], -1)
+    starts = crossing - direction * (speed[:, None] * t_c)[..., None]
+    robot_xy = jnp.asarray(config.robot_start[:2], jnp.float32)
+
+    def body(i, state):
+        pos, pick = state
+        d_ped = jnp.sqrt(jnp.sum((starts[i][:, None] - pos[None]) ** 2, -1))  # (K, P)
+        d_ped = jnp.where(jnp.arange(n_peds)[None, :] < i, d_ped, jnp.inf)
+        d_robot = jnp.sqrt(jnp.sum((starts[i] - robot_xy) ** 2, -1))
+        d_min = jnp.minimum(jnp.min(d_ped, axis=1), d_robot)
+        ok = d_min >= config.min_separation
+        j = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(d_min))
+        return pos.at[i].set(starts[i, j]), pick.at[i].set(j)
+
+    init = (jnp.zeros((n_peds, 2), jnp.float32), jnp.zeros((n_peds,), jnp.int32))
+    pos, pick = jax.lax.fori_loop(0, n_peds, body, init)
+    rows = jnp.arange(n_peds)
+    goals = crossing[rows, pick] + config.walk_on * direction[rows, pick]
+    return build(config.robot_start, config.goal, pos, goals, speed, success_x=config.success_x)
+
+
 # -- fixed scenarios (paper Figs. 3 and 4) -----------------------------------------------------
 
 
@@ -263,4 +328,5 @@ SCENARIOS = {
     "corridor": corridor,
     "head_on": _fixed(head_on_switch),
     "crossing": _fixed(crossing_fast_slow),
+    "crossflow": crossflow,
 }

@@ -5,6 +5,7 @@
   episode e of a seed is the same whatever the number of episodes drawn.
 - Corridor constraints on 64 episodes: boxes, goals x = +-30 m at the start y, speeds in
   [0.5, 2.0], starts >= 2 m from the robot and from each other; odd crowds split ceil/floor.
+- Crossflow: pedestrians from both sides cross y = 0 inside [3, 17] m, timed to meet the robot.
 - Padding: masked slots stand far away; fixed scenarios pad to a common P and stack.
 - Goal switches: the head-on pedestrian keeps its lane until the switch, then crosses the robot's
   line ahead of the robot's start; the crossing pedestrians keep their speeds and cross y = 0
@@ -83,6 +84,32 @@ def test_corridor_constraints():
 
     odd = _np(corridor(jax.random.PRNGKey(1), 5))
     assert ((odd.crowd.goals[:, 0] > 0).sum(), (odd.crowd.goals[:, 0] < 0).sum()) == (3, 2)
+
+
+def test_crossflow_constraints():
+    cfg = sc.CrossflowConfig()
+    batch = _np(make_scenarios("crossflow", seed=0, n_episodes=64, n_peds=12))
+    c = batch.crowd
+    pos, goals, vel, speed = c.positions, c.goals, c.velocities, c.desired_speed
+    assert pos.shape == (64, 12, 2) and c.mask.all() and batch.walls == ()
+    # Even slots come from the robot's right walking +y, odd ones from its left walking -y.
+    assert (pos[:, 0::2, 1] < 0).all() and (vel[:, 0::2, 1] > 0).all()
+    assert (pos[:, 1::2, 1] > 0).all() and (vel[:, 1::2, 1] < 0).all()
+    # Straight lines from start to goal cross y = 0 inside cross_x, at most 25 degrees off.
+    d = goals - pos
+    x_cross = pos[..., 0] - pos[..., 1] * d[..., 0] / d[..., 1]
+    assert (x_cross >= cfg.cross_x[0] - 1e-3).all() and (x_cross <= cfg.cross_x[1] + 1e-3).all()
+    assert (np.abs(np.arctan2(d[..., 0], np.abs(d[..., 1]))) <= cfg.max_angle + 1e-5).all()
+    # Timed to meet the robot: at the desired speed they reach y = 0 about when it reaches x_cross.
+    t_cross = np.abs(pos[..., 1]) / np.abs(vel[..., 1])
+    lag = t_cross - x_cross / cfg.robot_speed
+    assert (lag >= -cfg.time_jitter - 1e-3).all() and (lag <= cfg.time_jitter + 1e-3).all()
+    assert (speed >= 0.5).all() and (speed <= 2.0).all()
+    dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + 1e3 * np.eye(12)
+    assert dist.min() >= 2.0 and np.linalg.norm(pos, axis=-1).min() >= 2.0
+    assert batch.use_success_x.all() and (batch.success_x == cfg.success_x).all()
+    again = _np(make_scenarios("crossflow", seed=0, n_episodes=2, n_peds=12))
+    _assert_tree_equal(again, jax.tree.map(lambda x: x[:2], batch))
 
 
 def test_padding_and_common_slots():
