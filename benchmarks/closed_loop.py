@@ -3,6 +3,7 @@
     python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
                                      [--episodes 50 4096] [--plant planar] [--repeats 1]
                                      [--mpc-schedule auto] [--stage-unroll 1]
+                                     [--backup-schedule auto]
 
 For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
 12 pedestrians, 30 s timeout, early exit) run as one batch (one chunk of E on the default jax
@@ -41,6 +42,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--mpc-schedule", default="auto", choices=("auto", "adaptive", "fixed"),
                    help="MPCConfig.schedule; auto: fixed on a GPU, adaptive on the CPU")
     p.add_argument("--stage-unroll", type=int, default=1, help="MPCConfig.stage_unroll")
+    p.add_argument("--backup-schedule", default="auto", choices=("auto", "cond", "parallel"),
+                   help="PlannerConfig.backup_schedule; auto: parallel on a GPU, cond on the CPU")
     p.add_argument("--timeout-steps", type=int, default=600,
                    help="episode length in control periods (600 = 30 s, the corridor's)")
     args = p.parse_args(argv)
@@ -64,17 +67,17 @@ def main(argv=None) -> int:
     from sim.scenarios import episode_keys
 
     config = env.EnvConfig(plant=args.plant, early_exit=True, timeout_steps=args.timeout_steps)
-    schedule = args.mpc_schedule
-    if schedule == "auto":
-        schedule = "fixed" if jax.default_backend() == "gpu" else "adaptive"
+    auto = bench.batch_schedules()
+    schedule = auto[0] if args.mpc_schedule == "auto" else args.mpc_schedule
+    backup = auto[1] if args.backup_schedule == "auto" else args.backup_schedule
     out = {"date": date.today().isoformat(), "jax": jax.__version__,
            "python": platform.python_version(), "device": str(jax.devices()[0]),
            "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
            "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
-           "stage_unroll": args.stage_unroll, "rows": []}
+           "backup_schedule": backup, "stage_unroll": args.stage_unroll, "rows": []}
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
-                                     stage_unroll=args.stage_unroll)
+                                     stage_unroll=args.stage_unroll, backup_schedule=backup)
         for n in args.episodes:
             scenarios = env.make_scenarios("corridor", args.seed, n, 12)
             keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), n)

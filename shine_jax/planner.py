@@ -33,6 +33,7 @@ from flax import struct
 from shine_jax import costs as costs_lib
 from shine_jax import guidance, homology, mpc, network, prediction
 
+BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
 KINDS = ("lmpcc", "gmpcc", "shine")
 #: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
 CLASS_MATCHES = ("path", "h_ref")
@@ -143,6 +144,11 @@ class PlannerConfig:
     #: A lax.cond: one robot pays the second solve only at failures (under vmap: every step).
     #: In the corridor it cut SHINE's brake steps from 0.66 to 0.12 per episode (BENCHMARKS.md).
     unguided_backup: bool = True
+    #: How the backup runs. "cond": only where the guided solve failed (a lax.cond; under vmap
+    #: it becomes a select, so a batch pays both solves one after the other). "parallel": the
+    #: guided and the unguided problem as one vmapped solve of two: the same results and twice
+    #: the work for one robot, but half the sequential depth for a batch on a GPU.
+    backup_schedule: str = "cond"
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -152,6 +158,9 @@ class PlannerConfig:
         if self.class_match not in CLASS_MATCHES:
             raise ValueError(f"unknown class_match {self.class_match!r}; expected one of "
                              f"{CLASS_MATCHES}")
+        if self.backup_schedule not in BACKUP_SCHEDULES:
+            raise ValueError(f"unknown backup_schedule {self.backup_schedule!r}; expected one of "
+                             f"{BACKUP_SCHEDULES}")
         if self.heuristic not in costs_lib.HEURISTICS:
             raise ValueError(f"unknown heuristic {self.heuristic!r}")
         if self.guidance.horizon_steps != self.mpc.horizon_steps or abs(
@@ -340,14 +349,19 @@ class Planner:
             index, has_class = costs_lib.select_favouring(
                 class_costs, jnp.where(hold, continues, g.valid), continues, cfg.consistency)
             same = has_class & continues[index] & state.controls_valid
+            parallel_backup = cfg.unguided_backup and cfg.backup_schedule == "parallel"
+            reference = jnp.where(has_class, g.paths[index], problem.reference)
+            init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
             if cfg.mpc_all_classes:
                 sol, index = self._solve_all(problem, g, class_costs, index, has_class, warm,
                                              same)
+                parallel_backup = False
+            elif parallel_backup:
+                sol = self._solve_beside_backup(problem, reference, init, mpc_state, warm,
+                                                state.controls_valid)
             else:
-                reference = jnp.where(has_class, g.paths[index], problem.reference)
-                init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
                 sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
-            if cfg.unguided_backup:
+            if cfg.unguided_backup and not parallel_backup:
                 sol = self._with_backup(sol, problem, mpc_state, warm, state.controls_valid)
             reference = jnp.where(has_class, g.paths[index], problem.reference)
             followed_path = g.paths[index]
@@ -434,17 +448,32 @@ class Planner:
         hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
         return g, hit, known
 
+    def _backup_init(self, problem, mpc_state, warm, warm_valid):
+        return jnp.where(warm_valid, warm,
+                         mpc.warm_start_from_path(mpc_state, problem.reference, self.config.mpc))
+
+    @staticmethod
+    def _rescued(sol, backup):
+        """sol where it is feasible, else backup where that is, else sol."""
+        use = ~sol.feasible & backup.feasible
+        return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
+
     def _with_backup(self, sol, problem, mpc_state, warm, warm_valid):
         """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
-        mcfg = self.config.mpc
-
         def rescue(sol):
-            init = jnp.where(warm_valid, warm,
-                             mpc.warm_start_from_path(mpc_state, problem.reference, mcfg))
-            backup = mpc.solve(problem, mcfg, init)
-            return jax.tree.map(lambda b, a: jnp.where(backup.feasible, b, a), backup, sol)
+            init = self._backup_init(problem, mpc_state, warm, warm_valid)
+            return self._rescued(sol, mpc.solve(problem, self.config.mpc, init))
 
         return jax.lax.cond(sol.feasible, lambda s: s, rescue, sol)
+
+    def _solve_beside_backup(self, problem, reference, init, mpc_state, warm, warm_valid):
+        """The guided solve and the unguided backup as one vmapped solve of two problems."""
+        refs = jnp.stack([reference, problem.reference])
+        inits = jnp.stack([init, self._backup_init(problem, mpc_state, warm, warm_valid)])
+        both = jax.vmap(lambda r, u: mpc.solve(problem.replace(reference=r), self.config.mpc,
+                                               u))(refs, inits)
+        return self._rescued(jax.tree.map(lambda x: x[0], both),
+                             jax.tree.map(lambda x: x[1], both))
 
     def _solve_all(self, problem, g, class_costs, index, has_class, warm, same):
         """MPC on every class in parallel; the best-ranked feasible class wins."""

@@ -20,11 +20,26 @@ import numpy as np
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 
 
+def batch_schedules(backend: str | None = None) -> tuple[str, str]:
+    """(MPCConfig.schedule, PlannerConfig.backup_schedule) for batches on this backend: on a GPU
+    ("fixed", "parallel": no data-dependent loops, half the sequential depth), else
+    ("adaptive", "cond"). The iterates are the same either way (up to rounding)."""
+    import jax
+
+    gpu = (backend or jax.default_backend()) == "gpu"
+    return ("fixed", "parallel") if gpu else ("adaptive", "cond")
+
+
 def make_planner(name: str, weights: str | None = None, samples: int | None = None,
-                 mpc_schedule: str = "adaptive", stage_unroll: int = 1):
+                 mpc_schedule: str = "auto", stage_unroll: int = 1, backup_schedule: str = "auto"):
     """A planner object with init/step for a benchmark name (shine: the shipped all-scene
-    network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's."""
+    network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's,
+    backup_schedule: PlannerConfig's ("auto": `batch_schedules()`)."""
     from shine_jax import checkpoint, guidance, mpc, planner
+
+    auto = batch_schedules()
+    mpc_schedule = auto[0] if mpc_schedule == "auto" else mpc_schedule
+    backup_schedule = auto[1] if backup_schedule == "auto" else backup_schedule
 
     if name == "social_force":
         from sim.baselines import SocialForceRobot
@@ -39,7 +54,8 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     if name == "shine":
         params = (checkpoint.load(weights) if weights else checkpoint.load_shipped("all"))[0]
     mcfg = mpc.MPCConfig(schedule=mpc_schedule, stage_unroll=stage_unroll)
-    return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg), params)
+    return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg,
+                                                 backup_schedule=backup_schedule), params)
 
 
 def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=None,

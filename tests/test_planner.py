@@ -111,6 +111,40 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
     np.testing.assert_array_equal(kept.controls, rescued.controls + 0.25)
 
 
+def test_parallel_backup_gives_the_cond_backups_solutions():
+    """backup_schedule="parallel" (one vmapped solve of two) returns what "cond" does."""
+    from shine_jax import mpc
+
+    cfg = mpc.MPCConfig(outer_iterations=4)  # a short budget: some guided solves fail
+    cond = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL, mpc=cfg))
+    par = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL, mpc=cfg,
+                                      backup_schedule="parallel"))
+    problems = jax.vmap(lambda k: mpc.random_problem(k, cfg, brake_safe=False))(
+        jax.random.split(jax.random.PRNGKey(3), 24))
+    ramp = jnp.minimum(1.0, jnp.arange(cfg.horizon_steps + 1) / 10.0)[:, None]
+    guided = problems.reference + 3.0 * ramp * jnp.array([0.0, 1.0])  # swing 3 m left
+    warm = jnp.zeros((cfg.horizon_steps, 2))
+    no = jnp.zeros((), bool)
+
+    def with_cond(p, ref):
+        init = mpc.warm_start_from_path(p.state, ref, cfg)
+        sol = mpc.solve(p.replace(reference=ref), cfg, init)
+        return sol.feasible, cond._with_backup(sol, p, p.state, warm, no)
+
+    def with_parallel(p, ref):
+        init = mpc.warm_start_from_path(p.state, ref, cfg)
+        return par._solve_beside_backup(p, ref, init, p.state, warm, no)
+
+    first, a = jax.jit(jax.vmap(with_cond))(problems, guided)
+    b = jax.jit(jax.vmap(with_parallel))(problems, guided)
+    assert (~first & a.feasible).any()  # some guided solves failed and were rescued
+    np.testing.assert_array_equal(a.feasible, b.feasible)
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-4)
+    np.testing.assert_allclose(a.command, b.command, atol=1e-4)
+    with pytest.raises(ValueError, match="backup_schedule"):
+        pl.PlannerConfig(backup_schedule="later")
+
+
 @pytest.mark.parametrize("kind", ["gmpcc", "shine"])
 def test_head_on_switch_changes_class_exactly_once(kind):
     """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
