@@ -10,8 +10,9 @@ Social Force robot: one per episode. Each item is `part:variant`:
   the state after one step (warm starts in place).
 - variant `adaptive` (MPCConfig's default), `fixed` or `fixedN` (schedule="fixed" with
   stage_unroll=N), `nompc` (one solver iteration, no multi-start: the step without the
-  solver), `nobackup` (adaptive, PlannerConfig.unguided_backup off) or `parallel` (fixed,
-  with backup_schedule="parallel": what `shine bench` runs on a GPU).
+  solver), `nobackup` (adaptive, PlannerConfig.unguided_backup off) or `parallel` /
+  `parallelN` (fixed, with backup_schedule="parallel": what `shine bench` runs on a GPU;
+  stage_unroll=N).
 Per item: the first call (compile + run) and the median of --repeats timed calls, in ms per
 batch. Writes DIR/step_profile.json after every item (partial results survive a timeout).
 """
@@ -46,7 +47,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         part, _, variant = item.partition(":")
         if part not in PARTS or not _variant_ok(variant):
             p.error(f"bad item {item!r}; use part:variant with part in {','.join(PARTS)} and "
-                    "variant adaptive, fixed, fixedN, nompc, nobackup or parallel")
+                    "variant adaptive, fixed[N], nompc, nobackup or parallel[N]")
     if args.episodes < 1 or args.repeats < 1:
         p.error("--episodes and --repeats must be positive")
     args.items = items
@@ -56,7 +57,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 def _variant_ok(variant: str) -> bool:
     if variant in ("adaptive", "fixed", "nompc", "nobackup", "parallel"):
         return True
-    return variant.startswith("fixed") and variant[5:].isdigit() and int(variant[5:]) >= 1
+    for stem in ("fixed", "parallel"):
+        n = variant[len(stem):]
+        if variant.startswith(stem) and n.isdigit() and int(n) >= 1:
+            return True
+    return False
 
 
 def mpc_config(variant: str):
@@ -67,9 +72,8 @@ def mpc_config(variant: str):
     if variant == "nompc":
         return mpc.MPCConfig(outer_iterations=1, inner_iterations=1, warm_start_offsets=(),
                              warm_start_brake=False)
-    if variant == "parallel":
-        return mpc.MPCConfig(schedule="fixed")
-    return mpc.MPCConfig(schedule="fixed", stage_unroll=int(variant[5:] or 1))
+    digits = variant[len("parallel" if variant.startswith("parallel") else "fixed"):]
+    return mpc.MPCConfig(schedule="fixed", stage_unroll=int(digits or 1))
 
 
 def corridor_observations(n: int, row: int = 40):
@@ -140,7 +144,7 @@ def main(argv=None) -> int:
         planner = pl.Planner(dataclasses.replace(base, kind=part, mpc=cfg,
                                                  unguided_backup=variant != "nobackup",
                                                  backup_schedule="parallel"
-                                                 if variant == "parallel" else "cond"),
+                                                 if variant.startswith("parallel") else "cond"),
                              params if part == "shine" else None)
         step = jax.jit(jax.vmap(planner.step))
         _, state, _ = step(jax.jit(jax.vmap(planner.init))(obs), obs)
