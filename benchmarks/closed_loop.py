@@ -37,7 +37,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=int, nargs="+", default=[50, 4096],
                    help="batch sizes (episodes run as one batch)")
     p.add_argument("--plant", default="planar", choices=("planar", "kinematic", "wheels"))
-    p.add_argument("--repeats", type=int, default=1, help="timed calls per row")
+    p.add_argument("--repeats", type=int, default=1, help="timed calls per row after a first "
+                   "call (compile + run); 0: compile ahead of time, then one timed call")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mpc-schedule", default="auto", choices=("auto", "adaptive", "fixed"),
                    help="MPCConfig.schedule; auto: fixed on a GPU, adaptive on the CPU")
@@ -51,9 +52,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     bad = [n for n in names if n not in PLANNERS]
     if bad or not names:
         p.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
-    if min(args.episodes) < 1 or args.repeats < 1 or args.stage_unroll < 1 \
+    if min(args.episodes) < 1 or args.repeats < 0 or args.stage_unroll < 1 \
             or args.timeout_steps < 1:
-        p.error("--episodes, --repeats, --stage-unroll and --timeout-steps must be positive")
+        p.error("--episodes, --stage-unroll and --timeout-steps must be positive, --repeats "
+                "at least 0")
     args.planners = names
     return args
 
@@ -82,12 +84,16 @@ def main(argv=None) -> int:
             scenarios = env.make_scenarios("corridor", args.seed, n, 12)
             keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), n)
             t0 = time.perf_counter()
-            traj = jax.block_until_ready(env.run_batch(planner, scenarios, config, keys))
+            if args.repeats == 0:  # compile ahead of time, then one timed run
+                run = env.compile_batch(planner, scenarios, config, keys)
+            else:
+                run = lambda s, k, p=planner: env.run_batch(p, s, config, k)  # noqa: E731
+                jax.block_until_ready(run(scenarios, keys))
             first = time.perf_counter() - t0
             times = []
-            for _ in range(args.repeats):
+            for _ in range(max(args.repeats, 1)):
                 t0 = time.perf_counter()
-                traj = jax.block_until_ready(env.run_batch(planner, scenarios, config, keys))
+                traj = jax.block_until_ready(run(scenarios, keys))
                 times.append(time.perf_counter() - t0)
             sec = float(np.median(times))
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),

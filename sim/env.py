@@ -280,6 +280,15 @@ def run_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig()
     return _jitted(wrapped, config)(scenarios, keys)
 
 
+def compile_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig(),
+                  keys: jax.Array | None = None):
+    """run_batch compiled ahead of time for these shapes: returns f(scenarios, keys)."""
+    make_plant(config.plant, config.plant_config)
+    n = jax.tree.leaves(scenarios)[0].shape[0]
+    keys = episode_keys(0, n) if keys is None else keys
+    return _jitted(_ByIdentity(planner), config).lower(scenarios, keys).compile()
+
+
 @functools.cache
 def _batched_generator(name: str, n_peds: int):
     make = SCENARIOS[name]
