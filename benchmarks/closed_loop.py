@@ -2,7 +2,7 @@
 
     python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
                                      [--episodes 50 4096] [--plant planar] [--repeats 1]
-                                     [--mpc-schedule auto] [--stage-unroll 1]
+                                     [--mpc-schedule auto] [--stage-unroll N]
                                      [--backup-schedule auto]
 
 For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
@@ -42,7 +42,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mpc-schedule", default="auto", choices=("auto", "adaptive", "fixed"),
                    help="MPCConfig.schedule; auto: fixed on a GPU, adaptive on the CPU")
-    p.add_argument("--stage-unroll", type=int, default=1, help="MPCConfig.stage_unroll")
+    p.add_argument("--stage-unroll", type=int, help="MPCConfig.stage_unroll (default: 5 on a "
+                   "GPU, 1 on the CPU)")
     p.add_argument("--backup-schedule", default="auto", choices=("auto", "cond", "parallel"),
                    help="PlannerConfig.backup_schedule; auto: parallel on a GPU, cond on the CPU")
     p.add_argument("--timeout-steps", type=int, default=600,
@@ -52,7 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     bad = [n for n in names if n not in PLANNERS]
     if bad or not names:
         p.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
-    if min(args.episodes) < 1 or args.repeats < 0 or args.stage_unroll < 1 \
+    if min(args.episodes) < 1 or args.repeats < 0 or (args.stage_unroll or 1) < 1 \
             or args.timeout_steps < 1:
         p.error("--episodes, --stage-unroll and --timeout-steps must be positive, --repeats "
                 "at least 0")
@@ -72,14 +73,15 @@ def main(argv=None) -> int:
     auto = bench.batch_schedules()
     schedule = auto[0] if args.mpc_schedule == "auto" else args.mpc_schedule
     backup = auto[1] if args.backup_schedule == "auto" else args.backup_schedule
+    unroll = auto[2] if args.stage_unroll is None else args.stage_unroll
     out = {"date": date.today().isoformat(), "jax": jax.__version__,
            "python": platform.python_version(), "device": str(jax.devices()[0]),
            "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
            "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
-           "backup_schedule": backup, "stage_unroll": args.stage_unroll, "rows": []}
+           "backup_schedule": backup, "stage_unroll": unroll, "rows": []}
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
-                                     stage_unroll=args.stage_unroll, backup_schedule=backup)
+                                     stage_unroll=unroll, backup_schedule=backup)
         for n in args.episodes:
             scenarios = env.make_scenarios("corridor", args.seed, n, 12)
             keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), n)

@@ -20,27 +20,31 @@ import numpy as np
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 
 
-def batch_schedules(backend: str | None = None) -> tuple[str, str]:
-    """(MPCConfig.schedule, PlannerConfig.backup_schedule) for batches on this backend: on a GPU
-    ("fixed", "parallel": no data-dependent loops, half the sequential depth), else
-    ("adaptive", "cond"). The iterates are the same either way (up to rounding)."""
+def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
+    """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll) for batches
+    on this backend. On a GPU ("fixed", "parallel", 5): no data-dependent loops, half the
+    sequential depth, fewer kernel launches (one H100, 4,096 corridor scenes, 2026-12-14: a SHINE
+    step of 139 ms with the cond backup, 106 ms parallel, 84 ms unrolled by 5). Else
+    ("adaptive", "cond", 1): on the CPU the fixed schedule costs 2x. The iterates are the same
+    either way (up to rounding)."""
     import jax
 
     gpu = (backend or jax.default_backend()) == "gpu"
-    return ("fixed", "parallel") if gpu else ("adaptive", "cond")
+    return ("fixed", "parallel", 5) if gpu else ("adaptive", "cond", 1)
 
 
 def make_planner(name: str, weights: str | None = None, samples: int | None = None,
-                 mpc_schedule: str = "auto", stage_unroll: int = 1, backup_schedule: str = "auto"):
+                 mpc_schedule: str = "auto", stage_unroll: int | None = None,
+                 backup_schedule: str = "auto"):
     """A planner object with init/step for a benchmark name (shine: the shipped all-scene
     network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's,
-    backup_schedule: PlannerConfig's ("auto": `batch_schedules()`)."""
+    backup_schedule: PlannerConfig's ("auto" / None: `batch_schedules()`)."""
     from shine_jax import checkpoint, guidance, mpc, planner
 
     auto = batch_schedules()
     mpc_schedule = auto[0] if mpc_schedule == "auto" else mpc_schedule
     backup_schedule = auto[1] if backup_schedule == "auto" else backup_schedule
-
+    stage_unroll = auto[2] if stage_unroll is None else stage_unroll
     if name == "social_force":
         from sim.baselines import SocialForceRobot
 
@@ -168,7 +172,8 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
     result["config"] = {"scenario": scenario, "episodes": episodes, "seed": seed,
                         "n_peds": n_peds, "plant": plant, "reference": reference,
                         "device": jax.devices()[0].device_kind, "devices": n_dev,
-                        "timeout_steps": env_config.timeout_steps}
+                        "timeout_steps": env_config.timeout_steps,
+                        "batch_schedules": list(batch_schedules())}
     result["timing"] = timing
     out.mkdir(parents=True, exist_ok=True)
     metrics.write_json(result, out / "metrics.json")

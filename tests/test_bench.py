@@ -103,3 +103,13 @@ def test_sharded_equals_single_device(data_dir):
     r = _run_sharded(data_dir, candidates=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().endswith("ok")
+
+
+def test_batch_schedules_per_backend():
+    from sim import bench
+
+    assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5)
+    assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1)
+    planner = bench.make_planner("lmpcc", backup_schedule="parallel", stage_unroll=2)
+    assert planner.config.backup_schedule == "parallel" and planner.config.mpc.stage_unroll == 2
+    assert bench.make_planner("gmpcc").config.mpc.schedule == bench.batch_schedules()[0]
