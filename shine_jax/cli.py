@@ -151,7 +151,7 @@ def _bench(args: argparse.Namespace) -> int:
                         f"{args.scenario} has fixed pedestrians)")
     bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
               args.plant, args.chunk, args.devices, args.weights, args.samples,
-              args.timeout_steps, progress=sys.stderr.isatty())
+              args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes)
     return 0
 
 
@@ -289,6 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "plan (default 64)")
     be.add_argument("--timeout-steps", type=_positive_int, metavar="T", help="episode length "
                     "in 0.05 s steps (default 600 = 30 s)")
+    be.add_argument("--half-planes", action="store_true", help="hold the guided MPC to its "
+                    "class's side of every pedestrian (T-MPC's half-plane constraints); the "
+                    "reference SHINE guided the MPC through its warm start only")
     be.set_defaults(func=_bench)
 
     from shine_jax import latency

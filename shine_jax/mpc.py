@@ -182,6 +182,8 @@ class Problem:
     obstacle_radii: jax.Array  # (M,) pedestrian radii (m), without the robot radius
     obstacle_mask: jax.Array  # (M,) bool, True for real pedestrians
     weights: CostWeights | None = None  # None: the config's defaults
+    #: (M,) bool: pedestrians whose half-plane applies (config.half_planes); None: all of them
+    plane_mask: jax.Array | None = None
 
 
 @struct.dataclass
@@ -264,6 +266,8 @@ def _context(problem: Problem, config: MPCConfig, margin: float) -> _Context:
     n = _norm(d, keepdims=True)
     normal = d / jnp.where(n > 1e-6, n, 1.0)
     plane_on = (n[..., 0] > 1e-6) & problem.obstacle_mask[None, :]
+    if problem.plane_mask is not None:
+        plane_on = plane_on & problem.plane_mask[None, :]
     stages = _Stages(ref=ref, tangent=_tangents(problem.reference)[1:], obst=obst,
                      normal=normal, plane_on=plane_on)
     dtype = problem.obstacles.dtype

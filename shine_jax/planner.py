@@ -458,11 +458,17 @@ class Planner:
         use = ~sol.feasible & backup.feasible
         return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
 
+    @staticmethod
+    def _unguided(problem):
+        """The backup's problem: the straight reference, no half-planes (T-MPC++'s non-guided
+        planner)."""
+        return problem.replace(plane_mask=jnp.zeros(problem.obstacle_mask.shape, bool))
+
     def _with_backup(self, sol, problem, mpc_state, warm, warm_valid):
         """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
         def rescue(sol):
             init = self._backup_init(problem, mpc_state, warm, warm_valid)
-            return self._rescued(sol, mpc.solve(problem, self.config.mpc, init))
+            return self._rescued(sol, mpc.solve(self._unguided(problem), self.config.mpc, init))
 
         return jax.lax.cond(sol.feasible, lambda s: s, rescue, sol)
 
@@ -470,8 +476,10 @@ class Planner:
         """The guided solve and the unguided backup as one vmapped solve of two problems."""
         refs = jnp.stack([reference, problem.reference])
         inits = jnp.stack([init, self._backup_init(problem, mpc_state, warm, warm_valid)])
-        both = jax.vmap(lambda r, u: mpc.solve(problem.replace(reference=r), self.config.mpc,
-                                               u))(refs, inits)
+        planes = jnp.stack([jnp.ones_like(problem.obstacle_mask), jnp.zeros_like(
+            problem.obstacle_mask)])  # the guided solve keeps its half-planes, the backup none
+        both = jax.vmap(lambda r, u, m: mpc.solve(problem.replace(reference=r, plane_mask=m),
+                                                  self.config.mpc, u))(refs, inits, planes)
         return self._rescued(jax.tree.map(lambda x: x[0], both),
                              jax.tree.map(lambda x: x[1], both))
 

@@ -206,6 +206,12 @@ def test_solve_classes_selection_and_consistency():
     np.testing.assert_allclose(kept.costs[1], kept.objectives[1], rtol=1e-6)
     assert int(kept.index) == int(np.argmin(np.asarray(kept.costs)))
     np.testing.assert_array_equal(kept.h, h[int(kept.index)])
+    # plane_mask off: the half-planes drop out (the same solution as without them).
+    free = p.replace(reference=refs[0], plane_mask=jnp.zeros((cfg.max_obstacles,), bool))
+    a = jax.jit(lambda q: mpc.solve(q, cfg, multi_start=False))(free)
+    b = jax.jit(lambda q: mpc.solve(q, mpc.MPCConfig(), multi_start=False))(
+        free.replace(plane_mask=None))
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-5)
 
 
 @pytest.mark.slow
