@@ -355,6 +355,7 @@ class Planner:
             if cfg.mpc_all_classes:
                 sol, index = self._solve_all(problem, g, class_costs, index, has_class, warm,
                                              same)
+                reference = jnp.where(has_class, g.paths[index], problem.reference)
                 parallel_backup = False
             elif parallel_backup:
                 sol = self._solve_beside_backup(problem, reference, init, mpc_state, warm,
@@ -363,7 +364,6 @@ class Planner:
                 sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
             if cfg.unguided_backup and not parallel_backup:
                 sol = self._with_backup(sol, problem, mpc_state, warm, state.controls_valid)
-            reference = jnp.where(has_class, g.paths[index], problem.reference)
             followed_path = g.paths[index]
             changed = has_class & known & ~continues[index]
             h = jnp.where(has_class, g.h[index], 0.0)

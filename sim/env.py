@@ -268,10 +268,7 @@ def run_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig()
     keys (E,) planner keys (default: episode_keys(0, E), the same for every planner);
     device_list: split the episodes over these devices (shine_jax.sharding; same results).
     """
-    make_plant(config.plant, config.plant_config)  # build (and cache) outside the trace
-    n = jax.tree.leaves(scenarios)[0].shape[0]
-    keys = episode_keys(0, n) if keys is None else keys
-    wrapped = _ByIdentity(planner)
+    wrapped, keys = _prepare(planner, scenarios, config, keys)
     if device_list is not None and len(device_list) > 1:
         from shine_jax import sharding
 
@@ -283,10 +280,15 @@ def run_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig()
 def compile_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig(),
                   keys: jax.Array | None = None):
     """run_batch compiled ahead of time for these shapes: returns f(scenarios, keys)."""
-    make_plant(config.plant, config.plant_config)
+    wrapped, keys = _prepare(planner, scenarios, config, keys)
+    return _jitted(wrapped, config).lower(scenarios, keys).compile()
+
+
+def _prepare(planner: Any, scenarios: Scenario, config: EnvConfig, keys):
+    """(hashable planner wrapper, keys) for run_batch / compile_batch."""
+    make_plant(config.plant, config.plant_config)  # build (and cache) outside the trace
     n = jax.tree.leaves(scenarios)[0].shape[0]
-    keys = episode_keys(0, n) if keys is None else keys
-    return _jitted(_ByIdentity(planner), config).lower(scenarios, keys).compile()
+    return _ByIdentity(planner), (episode_keys(0, n) if keys is None else keys)
 
 
 @functools.cache

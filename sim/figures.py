@@ -77,7 +77,7 @@ def trajectories(trajs: Mapping[str, Any], path: str | os.PathLike,
         view = (lo[0] - 2.0, hi[0] + 2.0, lo[1] - 5.0, hi[1] + 5.0)
     else:
         view = (-1.0, 1.0, -1.0, 1.0)
-    # Row height from the view's aspect (the corridor: 2.1 in per row).
+    # Row height from the view's aspect (the corridor: about 2.4 in per row).
     row = float(np.clip(0.5 + 11.0 * (view[3] - view[2]) / (view[1] - view[0]), 1.6, 6.0))
     fig = _new_figure(12.0, 0.6 + row * max(len(names), 1))
     axes = fig.subplots(max(len(names), 1), 1, squeeze=False)[:, 0]
