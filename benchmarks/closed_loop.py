@@ -3,15 +3,19 @@
     python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
                                      [--episodes 50 4096] [--plant planar] [--repeats 1]
                                      [--mpc-schedule auto] [--stage-unroll N]
-                                     [--backup-schedule auto]
+                                     [--backup-schedule auto] [--outer-iterations 16]
+                                     [--stream [--stream-steps 1200]]
 
 For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
 12 pedestrians, 30 s timeout, early exit) run as one batch (one chunk of E on the default jax
 device): the first call compiles and runs, then --repeats timed calls give the steady rate
 60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
-minute, success rate and the steps the batch ran) and prints one line per row. The reference ran
-one episode at real time in Gazebo: at most about 2 episodes per minute (25 m at ~1 m/s).
+minute, success rate and the steps the batch ran) and prints one line per row. --stream: the
+E episodes are E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps
+control periods; the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
+The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
+(25 m at ~1 m/s).
 """
 
 from __future__ import annotations
@@ -46,6 +50,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "GPU, 1 on the CPU)")
     p.add_argument("--backup-schedule", default="auto", choices=("auto", "cond", "parallel"),
                    help="PlannerConfig.backup_schedule; auto: parallel on a GPU, cond on the CPU")
+    p.add_argument("--outer-iterations", type=int, help="MPCConfig.outer_iterations (solver "
+                   "budget; default 16: with the fixed schedule every solve runs 16 x 3 steps)")
+    p.add_argument("--stream", action="store_true", help="refill the batch: E slots draw "
+                   "episodes from a pool of 6 E (sim.stream) for --stream-steps control periods; "
+                   "the rate counts finished episodes")
+    p.add_argument("--stream-steps", type=int, default=1200, help="control periods of a "
+                   "--stream run (default: %(default)s = 60 s)")
     p.add_argument("--timeout-steps", type=int, default=600,
                    help="episode length in control periods (600 = 30 s, the corridor's)")
     args = p.parse_args(argv)
@@ -54,11 +65,31 @@ def parse_args(argv=None) -> argparse.Namespace:
     if bad or not names:
         p.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
     if min(args.episodes) < 1 or args.repeats < 0 or (args.stage_unroll or 1) < 1 \
-            or args.timeout_steps < 1:
-        p.error("--episodes, --stage-unroll and --timeout-steps must be positive, --repeats "
-                "at least 0")
+            or args.timeout_steps < 1 or (args.outer_iterations or 1) < 1 \
+            or args.stream_steps < 1:
+        p.error("--episodes, --stage-unroll, --outer-iterations, --stream-steps and "
+                "--timeout-steps must be positive, --repeats at least 0")
     args.planners = names
     return args
+
+
+def _runner(args, config, planner, slots, scenarios, keys):
+    """f(scenarios, keys) for one row, called once already (or compiled: --repeats 0)."""
+    import jax
+
+    from sim import env, stream
+
+    if args.stream:
+        kw = {"slots": slots, "max_steps": args.stream_steps}
+        if args.repeats == 0:
+            return stream.compile_stream(planner, scenarios, config, keys, **kw)
+        run = lambda s, k: stream.run_stream(planner, s, config, k, **kw)  # noqa: E731
+    else:
+        if args.repeats == 0:
+            return env.compile_batch(planner, scenarios, config, keys)
+        run = lambda s, k: env.run_batch(planner, s, config, k)  # noqa: E731
+    jax.block_until_ready(run(scenarios, keys))
+    return run
 
 
 def main(argv=None) -> int:
@@ -78,34 +109,42 @@ def main(argv=None) -> int:
            "python": platform.python_version(), "device": str(jax.devices()[0]),
            "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
            "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
-           "backup_schedule": backup, "stage_unroll": unroll, "rows": []}
+           "backup_schedule": backup, "stage_unroll": unroll,
+           "outer_iterations": args.outer_iterations or 16,
+           "mode": "stream" if args.stream else "batch", "rows": []}
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
-                                     stage_unroll=unroll, backup_schedule=backup)
+                                     stage_unroll=unroll, backup_schedule=backup,
+                                     outer_iterations=args.outer_iterations)
         for n in args.episodes:
-            scenarios = env.make_scenarios("corridor", args.seed, n, 12)
-            keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), n)
+            pool = 6 * n if args.stream else n
+            scenarios = env.make_scenarios("corridor", args.seed, pool, 12)
+            keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), pool)
             t0 = time.perf_counter()
-            if args.repeats == 0:  # compile ahead of time, then one timed run
-                run = env.compile_batch(planner, scenarios, config, keys)
-            else:
-                run = lambda s, k, p=planner: env.run_batch(p, s, config, k)  # noqa: E731
-                jax.block_until_ready(run(scenarios, keys))
+            run = _runner(args, config, planner, n, scenarios, keys)
             first = time.perf_counter() - t0
             times = []
             for _ in range(max(args.repeats, 1)):
                 t0 = time.perf_counter()
-                traj = jax.block_until_ready(run(scenarios, keys))
+                result = jax.block_until_ready(run(scenarios, keys))
                 times.append(time.perf_counter() - t0)
             sec = float(np.median(times))
+            if args.stream:
+                done = np.asarray(result.finished)
+                finished, steps = int(done.sum()), int(result.steps)
+                success = float(np.asarray(result.reached_goal)[done].mean()) if finished else 0.0
+            else:
+                finished, steps = n, int(np.max(np.asarray(result.end_step)))
+                success = float(np.mean(np.asarray(result.reached_goal)))
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),
-                   "run_s": round(sec, 3), "episodes_per_minute": round(60.0 * n / sec, 1),
-                   "success_rate": float(np.mean(np.asarray(traj.reached_goal))),
-                   "steps_run": int(np.max(np.asarray(traj.end_step)))}
+                   "run_s": round(sec, 3), "finished": finished,
+                   "episodes_per_minute": round(60.0 * finished / sec, 1),
+                   "success_rate": success, "steps_run": steps}
             out["rows"].append(row)
-            print(f"{name} x{n}: {row['episodes_per_minute']:.0f} episodes/min "
-                  f"({sec:.1f} s; first call {first:.1f} s; success {row['success_rate']:.2f}; "
-                  f"{row['steps_run']} steps)", flush=True)
+            what = f"{n} slots, {finished} finished" if args.stream else f"x{n}"
+            print(f"{name} {what}: {row['episodes_per_minute']:.0f} episodes/min "
+                  f"({sec:.1f} s; first call {first:.1f} s; success {success:.2f}; "
+                  f"{steps} steps)", flush=True)
             write_report(args.out, "closed_loop.json", out)  # keep partial results
     return 0
 

@@ -151,7 +151,8 @@ def _bench(args: argparse.Namespace) -> int:
                         f"{args.scenario} has fixed pedestrians)")
     bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
               args.plant, args.chunk, args.devices, args.weights, args.samples,
-              args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes)
+              args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes,
+              outer_iterations=args.solver_iterations)
     return 0
 
 
@@ -292,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--half-planes", action="store_true", help="hold the guided MPC to its "
                     "class's side of every pedestrian (T-MPC's half-plane constraints); the "
                     "reference SHINE guided the MPC through its warm start only")
+    be.add_argument("--solver-iterations", type=_positive_int, metavar="N", help="MPC budget: "
+                    "N multiplier updates of 3 Gauss-Newton steps each (default 16; on a GPU "
+                    "every solve runs all of them)")
     be.set_defaults(func=_bench)
 
     from shine_jax import latency

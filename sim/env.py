@@ -136,39 +136,58 @@ def _zeros_unless(flag, x):
     return jnp.where(flag, x, jnp.zeros_like(x))
 
 
-def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(),
-                key: jax.Array | None = None) -> Trajectory:
-    """Simulate one (unbatched) scenario for config.timeout_steps steps; pure and traceable.
-
-    key: the planner's random stream (guidance samples) for this episode; None: PRNGKey(0).
-    """
+def episode_start(planner: Any, scenario: Scenario, config: EnvConfig, key: jax.Array | None
+                  = None):
+    """Row 0 of an episode: (plant state, crowd, planner state, collision, success)."""
     plant = make_plant(config.plant, config.plant_config)
-    sf_config = scenario.social_force_config(config.social_force)
-    dt = config.control_dt
     start = scenario.robot_start
     plant0 = plant.reset(start[0], start[1], start[2])
     crowd0 = scenario.crowd
     obs0 = observe(plant0, crowd0, scenario.goal)
     planner0 = planner.init(obs0) if key is None else planner.init(obs0, key)
     coll0, goal0 = check_events(plant0.pose, crowd0, scenario, config)
+    return plant0, crowd0, planner0, coll0, goal0
+
+
+def advance(planner: Any, scenario: Scenario, config: EnvConfig, plant_s, crowd: sf.CrowdState,
+            pstate, running: jax.Array, t: jax.Array):
+    """One control period of one episode from row t: the planner's command, the plant and the
+    crowd; nothing moves unless `running`. Returns (plant state, crowd, planner state, command,
+    info, collision, success) of row t + 1."""
+    plant = make_plant(config.plant, config.plant_config)
+    sf_config = scenario.social_force_config(config.social_force)
+    obs = observe(plant_s, crowd, scenario.goal)
+    command, pstate_next, info = planner.step(pstate, obs)
+    command = _zeros_unless(running, jnp.asarray(command, plant_s.pose.dtype))
+    pose = plant_s.pose
+    robot_vel = plant_s.velocity[0] * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
+    crowd_t = crowd.replace(goals=apply_goal_switches(scenario, crowd.goals,
+                                                      t * config.control_dt))
+    crowd_next = sf.step(crowd_t, pose[:2], robot_vel, sf_config,
+                         robot_mask=config.pedestrians_react_to_robot)
+    plant_next = plant.step(plant_s, command)
+    plant_next = _where(running, plant_next, plant_s)
+    crowd_next = _where(running, crowd_next, crowd)
+    pstate_next = _where(running, pstate_next, pstate)
+    coll, success = check_events(plant_next.pose, crowd_next, scenario, config)
+    return plant_next, crowd_next, pstate_next, command, info, coll, success
+
+
+def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(),
+                key: jax.Array | None = None) -> Trajectory:
+    """Simulate one (unbatched) scenario for config.timeout_steps steps; pure and traceable.
+
+    key: the planner's random stream (guidance samples) for this episode; None: PRNGKey(0).
+    """
+    plant0, crowd0, planner0, coll0, goal0 = episode_start(planner, scenario, config, key)
     ended0 = coll0 | goal0
 
     def body(carry, t):
         plant_s, crowd, pstate, ended, end_step, collided, reached = carry
         running = ~ended
-        obs = observe(plant_s, crowd, scenario.goal)
-        command, pstate_next, info = planner.step(pstate, obs)
-        command = _zeros_unless(running, jnp.asarray(command, plant_s.pose.dtype))
+        plant_next, crowd_next, pstate_next, command, info, coll, success = advance(
+            planner, scenario, config, plant_s, crowd, pstate, running, t)
         pose = plant_s.pose
-        robot_vel = plant_s.velocity[0] * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
-        crowd_t = crowd.replace(goals=apply_goal_switches(scenario, crowd.goals, t * dt))
-        crowd_next = sf.step(crowd_t, pose[:2], robot_vel, sf_config,
-                             robot_mask=config.pedestrians_react_to_robot)
-        plant_next = plant.step(plant_s, command)
-        plant_next = _where(running, plant_next, plant_s)
-        crowd_next = _where(running, crowd_next, crowd)
-        pstate_next = _where(running, pstate_next, pstate)
-        coll, success = check_events(plant_next.pose, crowd_next, scenario, config)
         new_end = running & (coll | success)
         carry = (plant_next, crowd_next, pstate_next, ended | new_end,
                  jnp.where(new_end, t + 1, end_step), collided | (new_end & coll),

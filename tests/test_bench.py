@@ -50,7 +50,8 @@ def test_same_seed_same_metrics():
 
 @pytest.mark.parametrize("args", [["--planners", "shine,foo"], ["--episodes", "0"],
                                   ["--plant", "legs"], ["--scenario", "maze"],
-                                  ["--scenario", "head_on", "--n-peds", "3"]])
+                                  ["--scenario", "head_on", "--n-peds", "3"],
+                                  ["--solver-iterations", "0"]])
 def test_bad_flags_one_line(args):
     r = subprocess.run([sys.executable, "-m", "shine_jax.cli", "bench", *args],
                        capture_output=True, text=True, timeout=120)
@@ -113,3 +114,5 @@ def test_batch_schedules_per_backend():
     planner = bench.make_planner("lmpcc", backup_schedule="parallel", stage_unroll=2)
     assert planner.config.backup_schedule == "parallel" and planner.config.mpc.stage_unroll == 2
     assert bench.make_planner("gmpcc").config.mpc.schedule == bench.batch_schedules()[0]
+    assert bench.make_planner("lmpcc").config.mpc.outer_iterations == 16
+    assert bench.make_planner("lmpcc", outer_iterations=6).config.mpc.outer_iterations == 6

@@ -1,0 +1,43 @@
+"""sim.stream: a refilled batch gives every episode the outcome run_batch gives it."""
+
+import numpy as np
+import pytest
+
+FIELDS = ("end_step", "collided", "reached_goal", "timed_out")
+
+
+@pytest.fixture(scope="module")
+def setup():
+    from sim import bench, env
+
+    planner = bench.make_planner("social_force")
+    config = env.EnvConfig(plant="kinematic", timeout_steps=200, early_exit=True)
+    pool = env.make_scenarios("corridor", seed=0, n_episodes=9, n_peds=12)
+    return planner, config, pool, env.run_batch(planner, pool, config)
+
+
+def test_stream_outcomes_equal_run_batch(setup):
+    from sim import stream
+
+    planner, config, pool, batch = setup
+    assert len(set(np.asarray(batch.end_step).tolist())) > 2  # episodes end at different steps
+    result = stream.run_stream(planner, pool, config, slots=4, max_steps=5000)
+    assert np.asarray(result.finished).all() and np.asarray(result.started).all()
+    for f in FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(result, f)),
+                                      np.asarray(getattr(batch, f)), err_msg=f)
+    # The slots were refilled: fewer steps than three rounds of the slowest episode.
+    assert int(result.steps) < 3 * config.timeout_steps
+
+
+def test_stream_stops_after_max_steps(setup):
+    from sim import stream
+
+    planner, config, pool, batch = setup
+    result = stream.run_stream(planner, pool, config, slots=4, max_steps=150)
+    assert int(result.steps) == 150
+    started, finished = np.asarray(result.started), np.asarray(result.finished)
+    assert started[:4].all() and not started[4:].any()  # nothing ends before step 150
+    assert not finished.any()
+    with pytest.raises(ValueError, match="positive"):
+        stream.run_stream(planner, pool, config, slots=0)
