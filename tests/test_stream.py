@@ -16,18 +16,23 @@ def setup():
     return planner, config, pool, env.run_batch(planner, pool, config)
 
 
-def test_stream_outcomes_equal_run_batch(setup):
+@pytest.mark.parametrize("slots", [1, 4, 12])  # 12: more slots than episodes (some stay idle)
+def test_stream_outcomes_equal_run_batch(setup, slots):
     from sim import stream
 
     planner, config, pool, batch = setup
     assert len(set(np.asarray(batch.end_step).tolist())) > 2  # episodes end at different steps
-    result = stream.run_stream(planner, pool, config, slots=4, max_steps=5000)
+    result = stream.run_stream(planner, pool, config, slots=slots, max_steps=5000)
     assert np.asarray(result.finished).all() and np.asarray(result.started).all()
     for f in FIELDS:
         np.testing.assert_array_equal(np.asarray(getattr(result, f)),
                                       np.asarray(getattr(batch, f)), err_msg=f)
-    # The slots were refilled: fewer steps than three rounds of the slowest episode.
-    assert int(result.steps) < 3 * config.timeout_steps
+    # One slot runs the episodes back to back; more slots refill as episodes end.
+    steps = np.asarray(batch.end_step)
+    if slots == 1:
+        assert int(result.steps) == steps.sum()
+    else:
+        assert steps.max() <= int(result.steps) < 3 * config.timeout_steps
 
 
 def test_stream_stops_after_max_steps(setup):
