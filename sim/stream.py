@@ -5,12 +5,13 @@
     rate = 60 * result.finished.sum() / seconds
 
 `env.run_batch` runs E episodes side by side until the slowest one ends, so every slot idles
-after its own episode has finished (the corridor: about 350 steps on average, the batch about
-450). Here S slots draw episodes from a pool of N in order: when a slot's episode ends (collision,
-success or timeout, as in `env.run_episode`) the next episode of the pool starts in that slot at
-the following step. The loop stops after max_steps control periods or once the pool is used up
-and every slot is idle. Nothing but each episode's outcome is kept (no trajectories), so memory
-does not grow with the pool.
+after its own episode has finished (the corridor: about 350 steps on average; a batch runs as
+long as its slowest episode, up to the 600-step timeout). Here S slots draw episodes from a pool
+of N in order: when a slot's episode ends (collision, success or timeout, as in
+`env.run_episode`) the next episode of the pool starts in that slot at the following step. The
+loop stops after max_steps control periods or once the pool is used up and every slot is idle.
+Nothing but each episode's outcome is kept (no trajectories), so memory does not grow with the
+pool.
 
 Each episode's outcome depends only on its scenario and planner key, not on its slot or start
 step: the same (reached_goal, collided, timed_out, end_step) as `run_batch` gives for it.
@@ -19,7 +20,7 @@ step: the same (reached_goal, collided, timed_out, end_step) as `run_batch` give
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +45,22 @@ class StreamResult:
     steps: jax.Array
 
 
+class _Slots(NamedTuple):
+    """The stream's carry: per slot (leading S axis) its scenario, plant, crowd and planner
+    state, step t within its episode, pool index (-1: idle) and whether it runs; the pool's next
+    index and the outcomes so far (dict of (N,) arrays, StreamResult's fields)."""
+
+    scenario: Any
+    plant: Any
+    crowd: Any
+    planner: Any
+    t: jax.Array
+    index: jax.Array
+    alive: jax.Array
+    next_index: jax.Array
+    results: dict
+
+
 def _take(tree, index):
     return jax.tree.map(lambda x: x[index], tree)
 
@@ -55,61 +72,59 @@ def _stream(planner: Any, pool: Scenario, keys: jax.Array, config: EnvConfig, sl
     start = jax.vmap(lambda s, k: episode_start(planner, s, config, k))
     step = jax.vmap(lambda s, p, c, q, r, t: advance(planner, s, config, p, c, q, r, t))
 
-    def record(results, where, idx, reached, collided, timed_out, end_step):
-        target = jnp.where(where, idx, n)  # index n: dropped
-        fields = ("finished", "reached_goal", "collided", "timed_out", "end_step")
-        values = (jnp.ones_like(where), reached, collided, timed_out, end_step)
+    def record(results, where, index, **values):
+        """Outcomes of the slots flagged `where` into their pool entries."""
+        target = jnp.where(where, index, n)  # index n: dropped
         return {**results, **{f: results[f].at[target].set(v, mode="drop")
-                              for f, v in zip(fields, values, strict=True)}}
+                              for f, v in values.items()}}
 
-    def load(carry, free):
+    def load(c: _Slots, free) -> _Slots:
         """Start the pool's next episodes in the `free` slots (in slot order)."""
-        scen, plant_s, crowd, pstate, t, idx, alive, counter, results = carry
-        new_idx = counter + jnp.cumsum(free) - 1
-        take = free & (new_idx < n)
-        safe = jnp.clip(new_idx, 0, n - 1)
-        new_scen = _take(pool, safe)
-        plant0, crowd0, pstate0, coll0, goal0 = start(new_scen, keys[safe])
-        ended0 = coll0 | goal0
-        results = record(results, take & ended0, new_idx, goal0 & ~coll0, coll0,
-                         jnp.zeros_like(coll0), jnp.zeros_like(new_idx))
-        results = {**results, "started": results["started"].at[
-            jnp.where(take, new_idx, n)].set(True, mode="drop")}
+        new_index = c.next_index + jnp.cumsum(free) - 1
+        take = free & (new_index < n)
+        safe = jnp.clip(new_index, 0, n - 1)
+        scen = _take(pool, safe)
+        plant0, crowd0, pstate0, coll0, goal0 = start(scen, keys[safe])
+        ended0 = coll0 | goal0  # ended at row 0: recorded now, the slot is free again
+        results = record(c.results, take, new_index, started=take)
+        results = record(results, take & ended0, new_index, finished=ended0,
+                         reached_goal=goal0 & ~coll0, collided=coll0,
+                         timed_out=jnp.zeros_like(coll0), end_step=jnp.zeros_like(new_index))
         keep = lambda new, old: _where_slots(take, new, old)  # noqa: E731
-        carry = (keep(new_scen, scen), keep(plant0, plant_s), keep(crowd0, crowd),
-                 keep(pstate0, pstate), jnp.where(take, 0, t),
-                 jnp.where(take, new_idx, jnp.where(free, -1, idx)),
-                 jnp.where(take, ~ended0, alive & ~free),
-                 jnp.minimum(counter + jnp.sum(free), n), results)
-        return carry
+        return _Slots(keep(scen, c.scenario), keep(plant0, c.plant), keep(crowd0, c.crowd),
+                      keep(pstate0, c.planner), jnp.where(take, 0, c.t),
+                      jnp.where(take, new_index, jnp.where(free, -1, c.index)),
+                      jnp.where(take, ~ended0, c.alive & ~free),
+                      jnp.minimum(c.next_index + jnp.sum(free), n), results)
 
     def body(state):
-        k, carry = state
-        scen, plant_s, crowd, pstate, t, idx, alive, counter, results = carry
-        plant_n, crowd_n, pstate_n, _, _, coll, success = step(scen, plant_s, crowd, pstate,
-                                                               alive, t)
-        t_n = t + 1
-        end = alive & (coll | success | (t_n >= t_max))
-        results = record(results, end, idx, success & ~coll, coll, ~coll & ~success,
-                         jnp.where(coll | success, t_n, t_max))
-        carry = (scen, plant_n, crowd_n, pstate_n, t_n, idx, alive & ~end, counter, results)
-        return k + 1, load(carry, ~carry[6])
+        k, c = state
+        plant_n, crowd_n, pstate_n, _, _, coll, success = step(c.scenario, c.plant, c.crowd,
+                                                               c.planner, c.alive, c.t)
+        t_n = c.t + 1
+        end = c.alive & (coll | success | (t_n >= t_max))
+        results = record(c.results, end, c.index, finished=end, reached_goal=success & ~coll,
+                         collided=coll, timed_out=~coll & ~success,
+                         end_step=jnp.where(coll | success, t_n, t_max))
+        c = c._replace(plant=plant_n, crowd=crowd_n, planner=pstate_n, t=t_n,
+                       alive=c.alive & ~end, results=results)
+        return k + 1, load(c, ~c.alive)
 
     def running(state):
-        k, carry = state
-        return (k < max_steps) & (jnp.any(carry[6]) | (carry[7] < n))
+        k, c = state
+        return (k < max_steps) & (jnp.any(c.alive) | (c.next_index < n))
 
     results = {f: jnp.zeros((n,), bool) for f in ("started", "finished", "reached_goal",
                                                     "collided", "timed_out")}
     results["end_step"] = jnp.zeros((n,), jnp.int32)
-    first = _take(pool, jnp.zeros((slots,), jnp.int32))
-    plant0, crowd0, pstate0, _, _ = start(first, keys[jnp.zeros((slots,), jnp.int32)])
-    carry = (first, plant0, crowd0, pstate0, jnp.zeros((slots,), jnp.int32),
-             jnp.full((slots,), -1, jnp.int32), jnp.zeros((slots,), bool),
-             jnp.zeros((), jnp.int32), results)
-    carry = load(carry, jnp.ones((slots,), bool))
-    k, carry = jax.lax.while_loop(running, body, (jnp.zeros((), jnp.int32), carry))
-    return StreamResult(steps=k, **carry[-1])
+    zeros = jnp.zeros((slots,), jnp.int32)
+    first = _take(pool, zeros)  # placeholders of the right shapes, replaced by load
+    plant0, crowd0, pstate0, _, _ = start(first, keys[zeros])
+    c = _Slots(first, plant0, crowd0, pstate0, zeros, zeros - 1, zeros.astype(bool),
+               jnp.zeros((), jnp.int32), results)
+    k, c = jax.lax.while_loop(running, body, (jnp.zeros((), jnp.int32),
+                                              load(c, jnp.ones((slots,), bool))))
+    return StreamResult(steps=k, **c.results)
 
 
 def _where_slots(flag, new, old):
