@@ -97,6 +97,7 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
+    from shine_jax.mpc import MPCConfig
     from sim import bench, env
     from sim.scenarios import episode_keys
 
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
            "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
            "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
            "backup_schedule": backup, "stage_unroll": unroll,
-           "outer_iterations": args.outer_iterations or 16,
+           "outer_iterations": args.outer_iterations or MPCConfig.outer_iterations,
            "mode": "stream" if args.stream else "batch", "rows": []}
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
