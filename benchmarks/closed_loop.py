@@ -11,7 +11,9 @@ For each planner and each episode count E, the E episodes of `shine bench`'s cor
 device): the first call compiles and runs, then --repeats timed calls give the steady rate
 60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
-minute, success rate and the steps the batch ran) and prints one line per row. --stream: the
+minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
+passing figures of `sim.metrics.summarize`, computed after the timing) and prints one line per
+row. --stream: the
 E episodes are E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps
 control periods; the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
 The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
@@ -92,6 +94,24 @@ def _runner(args, config, planner, slots, scenarios, keys):
     return run
 
 
+def _outcomes(reached, collided) -> dict:
+    """Success and collision rates of finished episodes (0 where there are none)."""
+    n = max(reached.size, 1)
+    return {"success_rate": float((reached & ~collided).sum() / n),
+            "collision_rate": float(collided.sum() / n)}
+
+
+def _batch_quality(traj, dt: float) -> dict:
+    """Outcomes, motion means over successful episodes and passing fractions of one batch."""
+    from sim import metrics
+
+    summary = metrics.summarize(metrics.batch_metrics(traj, dt))
+    mean = summary["mean"]
+    return {"success_rate": mean["success_rate"], "collision_rate": mean["collision_rate"],
+            **{k: mean[k] for k in ("avg_speed", "avg_acceleration", "avg_jerk")},
+            "passing": summary["passing"], "n_encounters": summary["n_encounters"]}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import jax
@@ -133,18 +153,23 @@ def main(argv=None) -> int:
             if args.stream:
                 done = np.asarray(result.finished)
                 finished, steps = int(done.sum()), int(result.steps)
-                success = float(np.asarray(result.reached_goal)[done].mean()) if finished else 0.0
+                quality = _outcomes(np.asarray(result.reached_goal)[done],
+                                    np.asarray(result.collided)[done])
             else:
                 finished, steps = n, int(np.max(np.asarray(result.end_step)))
-                success = float(np.mean(np.asarray(result.reached_goal)))
+                quality = _batch_quality(result, config.control_dt)
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),
                    "run_s": round(sec, 3), "finished": finished,
                    "episodes_per_minute": round(60.0 * finished / sec, 1),
-                   "success_rate": success, "steps_run": steps}
+                   "ms_per_step": round(1e3 * sec / max(steps, 1), 2), **quality,
+                   "steps_run": steps}
+            success = quality["success_rate"]
             out["rows"].append(row)
             what = f"{n} slots, {finished} finished" if args.stream else f"x{n}"
+            extra = "" if args.stream else (f"; jerk {row['avg_jerk']:.3f}; "
+                                             f"behind {row['passing']['after']:.3f}")
             print(f"{name} {what}: {row['episodes_per_minute']:.0f} episodes/min "
-                  f"({sec:.1f} s; first call {first:.1f} s; success {success:.2f}; "
+                  f"({sec:.1f} s; first call {first:.1f} s; success {success:.2f}{extra}; "
                   f"{steps} steps)", flush=True)
             write_report(args.out, "closed_loop.json", out)  # keep partial results
     return 0

@@ -15,11 +15,12 @@ def limit_xla_to_one_thread() -> None:
 
 
 def write_report(out_dir: Path, name: str, report: dict) -> Path:
-    """Write report as DIR/name (JSON, atomically), creating DIR, and say where."""
+    """Write report as DIR/name (strict JSON: NaN -> null; atomically), creating DIR; say where."""
     from shine_jax.atomic import write_text
+    from sim.metrics import json_safe
 
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / name
-    write_text(path, json.dumps(report, indent=2) + "\n")
+    write_text(path, json.dumps(json_safe(report), indent=2, allow_nan=False) + "\n")
     print(f"wrote {path}")
     return path

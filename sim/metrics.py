@@ -405,12 +405,12 @@ def table2(results: Mapping[str, Mapping[str, Any]],
     return out
 
 
-def _clean(x: Any) -> Any:
-    """Floats with NaN/inf -> None; tuples -> lists; numpy scalars -> Python."""
+def json_safe(x: Any) -> Any:
+    """JSON-ready copy: floats with NaN/inf -> None; tuples -> lists; numpy scalars -> Python."""
     if isinstance(x, Mapping):
-        return {k: _clean(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, np.generic):
         x = x.item()
     if isinstance(x, float) and not math.isfinite(x):
@@ -436,7 +436,7 @@ def results_json(results: Mapping[str, Mapping[str, Any]],
         entry["relative"] = dict(rel[name]["relative"])
         entry["n_episodes"] = int(summary["n_episodes"])
         planners[name] = entry
-    return _clean({"planners": planners})
+    return json_safe({"planners": planners})
 
 
 # ----------------------------------------------------------------------------- files
@@ -449,7 +449,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], binary: 
 
 def write_json(result: Mapping[str, Any], path: str | os.PathLike) -> str:
     """Write `results_json` output atomically (strict JSON: NaN written as null)."""
-    text = json.dumps(_clean(result), indent=2, allow_nan=False) + "\n"
+    text = json.dumps(json_safe(result), indent=2, allow_nan=False) + "\n"
     return atomic_write(path, lambda f: f.write(text))
 
 
@@ -475,7 +475,7 @@ def csv_rows(result: Mapping[str, Any]) -> tuple[list[str], list[dict[str, Any]]
 
 def to_csv(result: Mapping[str, Any], path: str | os.PathLike) -> str:
     """Write the result as CSV (one row per planner, flat columns, empty cells for null)."""
-    columns, rows = csv_rows(_clean(result))
+    columns, rows = csv_rows(json_safe(result))
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
@@ -509,7 +509,7 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
     Ours: the relative value [95% interval] (rates absolute). Paper-only columns (DRL) and our
     planners without a paper column are shown as they are.
     """
-    result = _clean(result)
+    result = json_safe(result)
     planners = result["planners"]
     label = lambda name: PLANNER_LABELS.get(name, name)
     columns = []  # (header, values {metric: text})
