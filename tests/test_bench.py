@@ -116,3 +116,29 @@ def test_batch_schedules_per_backend():
     assert bench.make_planner("gmpcc").config.mpc.schedule == bench.batch_schedules()[0]
     assert bench.make_planner("lmpcc").config.mpc.outer_iterations == 16
     assert bench.make_planner("lmpcc", outer_iterations=6).config.mpc.outer_iterations == 6
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_closed_loop_report_is_strict_json(tmp_path, stream):
+    """benchmarks.closed_loop: one row per planner and size, its outcomes; no NaN in the file."""
+    out = tmp_path / "cl"
+    extra = ["--stream", "--stream-steps", "20"] if stream else []
+    r = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--out", str(out),
+                        "--planners", "social_force", "--episodes", "2", "--repeats", "0",
+                        "--plant", "kinematic", "--timeout-steps", "30", *extra],
+                       capture_output=True, text=True, timeout=300,
+                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert r.returncode == 0, r.stderr[-2000:]
+
+    def no_nan(token):
+        raise AssertionError(f"non-standard JSON constant {token}")
+
+    doc = json.loads((out / "closed_loop.json").read_text(), parse_constant=no_nan)
+    assert doc["mode"] == ("stream" if stream else "batch")
+    (row,) = doc["rows"]
+    assert {"episodes_per_minute", "ms_per_step", "success_rate", "collision_rate",
+            "steps_run"} <= set(row)
+    assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["collision_rate"] <= 1.0
+    if not stream:  # 30 steps: no episode succeeds, so the motion means are null, not NaN
+        assert row["steps_run"] == 30 and row["avg_jerk"] is None
+        assert set(row["passing"]) == {"left", "right", "before", "after"}
