@@ -13,9 +13,9 @@ device): the first call compiles and runs, then --repeats timed calls give the s
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
 passing figures of `sim.metrics.summarize`, computed after the timing) and prints one line per
-row. --stream: the
-E episodes are E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps
-control periods; the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
+row. --stream: the E episodes are E slots refilled from a pool of 6 E (`sim.stream`), run for
+--stream-steps control periods; the rate is 60 x finished episodes / seconds (no slot waits for
+the slowest).
 The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
 (25 m at ~1 m/s).
 """
