@@ -202,6 +202,14 @@ def _passing_one(robot_xy, robot_psi, ped_xy, ped_vel, present, rows, config: Me
     return encountered, left & encountered, before & encountered
 
 
+def _passing_all(robot_xy, robot_psi, ped_xy, ped_vel, ped_mask, rows, config):
+    """_passing_one over pedestrians: ped_xy / ped_vel (T+1, P, 2), ped_mask (P,) -> dict."""
+    fn = jax.vmap(partial(_passing_one, config=config), in_axes=(None, None, 1, 1, 0, None))
+    enc, left, before = fn(robot_xy, robot_psi, ped_xy, ped_vel, jnp.asarray(ped_mask, bool), rows)
+    return {"encountered": enc, "left": left, "right": enc & ~left, "before": before,
+            "after": enc & ~before}
+
+
 def passing(traj: Any, config: MetricsConfig = MetricsConfig()) -> dict[str, jax.Array]:
     """Per-pedestrian passing behaviour of one episode: dict of (P,) bool arrays.
 
@@ -209,12 +217,27 @@ def passing(traj: Any, config: MetricsConfig = MetricsConfig()) -> dict[str, jax
     """
     rows = valid_rows(traj.active, traj.end_step)
     pose = jnp.asarray(traj.robot_pose)
-    fn = jax.vmap(partial(_passing_one, config=config), in_axes=(None, None, 1, 1, 0, None))
-    enc, left, before = fn(pose[:, :2], pose[:, 2], jnp.asarray(traj.pedestrian_positions),
-                           jnp.asarray(traj.pedestrian_velocities),
-                           jnp.asarray(traj.pedestrian_mask, bool), rows)
-    return {"encountered": enc, "left": left, "right": enc & ~left, "before": before,
-            "after": enc & ~before}
+    return _passing_all(pose[:, :2], pose[:, 2], jnp.asarray(traj.pedestrian_positions),
+                        jnp.asarray(traj.pedestrian_velocities), traj.pedestrian_mask, rows, config)
+
+
+def path_passing(path: jax.Array, pedestrians: jax.Array, mask: jax.Array, dt: float,
+                 config: MetricsConfig = MetricsConfig()) -> dict[str, jax.Array]:
+    """Passing behaviour of a sampled path against pedestrians sampled at the same times.
+
+    path (T+1, 2) m; pedestrians (P, T+1, 2) m; mask (P,) bool; dt s between samples. Headings
+    and pedestrian velocities come from forward differences (the last sample repeats the one
+    before). Same keys and rules as `passing`; every row counts.
+    """
+    def forward(x):
+        d = jnp.diff(x, axis=-2)
+        return jnp.concatenate([d, d[..., -1:, :]], -2) / dt
+
+    heading = forward(path)
+    psi = jnp.arctan2(heading[:, 1], heading[:, 0])
+    rows = jnp.ones(path.shape[0], bool)
+    return _passing_all(path, psi, jnp.swapaxes(pedestrians, 0, 1),
+                        jnp.swapaxes(forward(pedestrians), 0, 1), mask, rows, config)
 
 
 def episode_metrics(traj: Any, dt: float = 0.05,

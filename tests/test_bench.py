@@ -142,3 +142,25 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     if not stream:  # 30 steps: no episode succeeds, so the motion means are null, not NaN
         assert row["steps_run"] == 30 and row["avg_jerk"] is None
         assert set(row["passing"]) == {"left", "right", "before", "after"}
+
+
+def test_passing_data_report(tmp_path, data_dir):
+    """benchmarks.passing_data: every source and row, fractions in [0, 1]; bad scene: one line."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "pd"
+    r = subprocess.run([sys.executable, "-m", "benchmarks.passing_data", "--out", str(out),
+                        "--scenes", "eth", "--per-scene", "24", "--data-dir", str(data_dir)],
+                       capture_output=True, text=True, timeout=300, cwd=root)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads((out / "passing_data.json").read_text())
+    assert set(doc["scenes"]) == {"eth"} and set(doc["pooled"]) == {"human", "J_len", "network"}
+    for per in doc["pooled"].values():
+        assert set(per) >= {"all", "crossing", "head-on", "human != J_len"}
+        assert per["all"]["n"] > 0 and 0.0 <= per["all"]["after"] <= 1.0
+    assert "| pooled | all |" in (out / "passing_data.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "benchmarks.passing_data", "--out",
+                          str(tmp_path / "bad"), "--scenes", "mars"],
+                         capture_output=True, text=True, timeout=120, cwd=root)
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
+    assert bad.stderr.strip().splitlines()[-1].startswith("error: unknown scene")
+    assert not (tmp_path / "bad").exists()

@@ -149,6 +149,18 @@ def test_passing_left_before_and_mirrored_right_after():
     assert (out["n_right"], out["n_after"]) == (0, 0)
 
 
+@pytest.mark.parametrize("before", [True, False])
+def test_path_passing_matches_episode_passing(before):
+    """Sampled paths (headings and velocities from differences) classify like the episode."""
+    traj = crossing(before=before)
+    want = passing(traj)
+    got = M.path_passing(jnp.asarray(traj.robot_pose[:, :2]),
+                         jnp.swapaxes(jnp.asarray(traj.pedestrian_positions), 0, 1),
+                         jnp.asarray(traj.pedestrian_mask), DT)
+    for key in M.PASSING_KEYS + ("encountered",):
+        assert np.asarray(got[key]).tolist() == np.asarray(want[key]).tolist(), key
+
+
 def test_passing_head_on_side_and_static_pedestrian():
     """Head-on: the robot (+x) passes a pedestrian walking -x at y = +0.8 -> on its left."""
     t = T

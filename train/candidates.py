@@ -26,7 +26,8 @@ BUCKETS = (8, 16, 32, 80)
 @dataclasses.dataclass(frozen=True)
 class Candidates:
     """Candidate classes of B problems: h (B, K, M), valid (B, K), length (B, K), acceleration
-    (B, K) (J_len, J_acc), human_h (B, M), labels (B, K) (0 for the human's class; padded slots 0).
+    (B, K) (J_len, J_acc), human_h (B, M), labels (B, K) (0 for the human's class; padded slots 0);
+    paths (B, K, N+1, 2) m, the guidance paths, only when generated with keep_paths (else None).
     """
 
     h: np.ndarray
@@ -35,10 +36,11 @@ class Candidates:
     acceleration: np.ndarray
     human_h: np.ndarray
     labels: np.ndarray
+    paths: np.ndarray | None = None
 
     def take(self, index) -> Candidates:
-        return Candidates(**{f.name: getattr(self, f.name)[index]
-                             for f in dataclasses.fields(self)})
+        return Candidates(**{f.name: None if getattr(self, f.name) is None
+                             else getattr(self, f.name)[index] for f in dataclasses.fields(self)})
 
 
 def training_config(**overrides) -> guidance.GuidanceConfig:
@@ -58,18 +60,20 @@ def _batched(config: guidance.GuidanceConfig):
         radii = jnp.full(obstacles.shape[0], RADIUS, jnp.float32)
         r = guidance.plan(key, jnp.zeros(2), start_velocity, goals, goal_costs, obstacles, radii,
                           config, obstacle_mask=mask)
-        return r.h, r.valid, r.length, r.acceleration
+        return r.h, r.valid, r.length, r.acceleration, r.paths
 
     return jax.vmap(one)
 
 
 def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig | None = None,
              chunk: int = 256, label_kind: str = "mse", progress: bool = False,
-             buckets: tuple[int, ...] = BUCKETS, device_list=None) -> Candidates:
+             buckets: tuple[int, ...] = BUCKETS, device_list=None,
+             keep_paths: bool = False) -> Candidates:
     """Candidates for every problem (fresh keys per problem from key).
 
     chunk: problems per jitted call; buckets: neighbour-slot capacities (one compilation each);
     device_list: split every chunk over these devices (shine_jax.sharding; same result).
+    keep_paths: also return the guidance paths (Candidates.paths; about 100 floats per problem).
     """
     config = config or training_config()
     n, m = problems.neighbour_mask.shape
@@ -78,6 +82,7 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     out_valid = np.zeros((n, k), bool)
     out_len = np.zeros((n, k), np.float32)
     out_acc = np.zeros((n, k), np.float32)
+    out_paths = np.zeros((n, k, config.horizon_steps + 1, 2), np.float32) if keep_paths else None
     if device_list is not None and len(device_list) > 1:
         from shine_jax import sharding
 
@@ -99,7 +104,7 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
         for lo in range(0, len(idx), chunk):
             part = idx[lo:lo + chunk]
             pad = np.resize(part, chunk)  # fixed chunk shape: repeat indices, drop them after
-            h, valid, length, acc = planner(
+            h, valid, length, acc, paths = planner(
                 keys[pad], jnp.asarray(problems.start_velocity[pad]),
                 jnp.asarray(problems.goals[pad]),
                 jnp.asarray(problems.neighbour_future[pad, :cap]),
@@ -109,6 +114,8 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
             out_valid[part] = np.asarray(valid)[:q]
             out_len[part] = np.asarray(length)[:q]
             out_acc[part] = np.asarray(acc)[:q]
+            if keep_paths:
+                out_paths[part] = np.asarray(paths)[:q]
             if bar is not None:
                 bar.update(q)
     if bar is not None:
@@ -117,4 +124,4 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     labels = np.asarray(class_labels(jnp.asarray(out_h), jnp.asarray(hh),
                                      jnp.asarray(problems.neighbour_mask), label_kind))
     labels = np.where(out_valid, labels, 0.0).astype(np.float32)
-    return Candidates(out_h, out_valid, out_len, out_acc, hh, labels)
+    return Candidates(out_h, out_valid, out_len, out_acc, hh, labels, out_paths)

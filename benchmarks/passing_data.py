@@ -1,0 +1,180 @@
+"""Table III on the training data: do ETH/UCY pedestrians pass behind others more than the
+shortest class does, and does the network's choice follow them?
+
+    python -m benchmarks.passing_data --out DIR [--scenes eth hotel univ zara1 zara2]
+        [--per-scene 1500] [--weights loo|all] [--seed 0]
+
+For each scene, a random subset of its full-window problems (each pedestrian in turn plays the
+robot, 4.8 s ahead at 0.4 s, as in training) is planned with the training preset. Among the
+problems with more than one class, three paths are classified against every neighbour's recorded
+future with Table III's rules (`sim.metrics.path_passing`, encounter radius 2 m): the human's own
+future, the class of lowest J_len (Guidance-MPCC's choice) and the class of lowest network cost
+(SHINE's choice; by default the leave-one-out checkpoint that never saw the scene). Rows give the
+fraction passed behind ("after") with its 95% Wilson interval, pooled and split by the encounter's
+geometry: the angle between the two displacements over the window (same direction < 30 degrees,
+head-on > 150 degrees, crossing in between; standing: the neighbour moves less than
+min_pedestrian_speed). Two more rows keep only the encounters where two choices differ in
+class on that neighbour (human vs J_len, network vs J_len): there the behind fraction is the
+preference itself (0.5: none). Writes DIR/passing_data.json (after every scene) and
+DIR/passing_data.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from benchmarks.common import write_report
+
+SOURCES = ("human", "J_len", "network")
+GEOMETRIES = ("all", "crossing", "head-on", "same direction", "standing")
+#: Encounters where two choices pass the neighbour in different classes (H values differ).
+DISAGREEMENTS = ("human != J_len", "network != J_len")
+
+
+def encounter_geometry(human_future, neighbour_future, min_speed: float, dt: float):
+    """Geometry masks (B, M) bool per GEOMETRIES name from futures (B, T+1, 2), (B, M, T+1, 2)."""
+    import numpy as np
+
+    hv = human_future[:, -1] - human_future[:, 0]
+    nv = neighbour_future[:, :, -1] - neighbour_future[:, :, 0]
+    norm_h = np.linalg.norm(hv, axis=-1)[:, None]
+    norm_n = np.linalg.norm(nv, axis=-1)
+    cos = np.sum(hv[:, None] * nv, -1) / np.maximum(norm_h * norm_n, 1e-9)
+    moving = norm_n >= min_speed * dt * (human_future.shape[1] - 1)
+    limit = np.cos(np.pi / 6)
+    return {"all": np.ones_like(moving), "crossing": moving & (np.abs(cos) <= limit),
+            "head-on": moving & (cos < -limit), "same direction": moving & (cos > limit),
+            "standing": ~moving}
+
+
+def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
+    """{source: {geometry: [behind, encounters]}} over the multi-class problems of one scene."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sim.metrics import path_passing
+
+    multi = candidates.valid.sum(-1) > 1
+    rows = np.arange(len(multi))
+    chosen = {"J_len": np.argmin(np.where(candidates.valid, candidates.length, np.inf), -1),
+              "network": np.argmin(np.where(candidates.valid, costs, np.inf), -1)}
+    paths = {"human": problems.robot_future}
+    paths.update({k: candidates.paths[rows, i] for k, i in chosen.items()})
+    classify = jax.jit(jax.vmap(lambda p, o, m: path_passing(p, o, m, dt, config)))
+    geometry = encounter_geometry(problems.robot_future, problems.neighbour_future,
+                                  config.min_pedestrian_speed, dt)
+    h_len = candidates.h[rows, chosen["J_len"]]
+    geometry["human != J_len"] = candidates.human_h != h_len
+    geometry["network != J_len"] = candidates.h[rows, chosen["network"]] != h_len
+    out = {}
+    for source, path in paths.items():
+        r = classify(jnp.asarray(path), jnp.asarray(problems.neighbour_future),
+                     jnp.asarray(problems.neighbour_mask))
+        enc = np.asarray(r["encountered"]) & multi[:, None]
+        after = np.asarray(r["after"])
+        out[source] = {g: [int((enc & m & after).sum()), int((enc & m).sum())]
+                       for g, m in geometry.items()}
+    return out
+
+
+def fractions(counts: dict) -> dict:
+    """{source: {geometry: {"after", "ci95", "n"}}} from scene_counts' [behind, n] pairs."""
+    from sim.metrics import wilson_interval
+
+    def one(k, n):
+        return {"after": k / n if n else None, "n": n,
+                "ci95": list(wilson_interval(k, n)) if n else None}
+
+    return {s: {g: one(k, n) for g, (k, n) in per.items()} for s, per in counts.items()}
+
+
+def markdown(report: dict) -> str:
+    lines = ["| scene | geometry | " + " | ".join(f"{s} behind" for s in SOURCES) + " |",
+             "|---|---|" + "---|" * len(SOURCES)]
+    for scene, per in [*report["scenes"].items(), ("pooled", report["pooled"])]:
+        for g in GEOMETRIES + DISAGREEMENTS:
+            cells = []
+            for s in SOURCES:
+                e = per[s][g]
+                cells.append("-" if e["after"] is None else
+                             f"{e['after']:.3f} [{e['ci95'][0]:.3f}, {e['ci95'][1]:.3f}] "
+                             f"(n={e['n']})")
+            lines.append(f"| {scene} | {g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.passing_data", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="report directory")
+    p.add_argument("--scenes", nargs="+", default=["eth", "hotel", "univ", "zara1", "zara2"],
+                   help="ETH/UCY scenes (default: all five)")
+    p.add_argument("--per-scene", type=int, default=1500, help="problems per scene (random subset)")
+    p.add_argument("--weights", choices=("loo", "all"), default="loo",
+                   help="loo: each scene's leave-one-out checkpoint (default); all: the "
+                        "all-scene checkpoint the planner ships with")
+    p.add_argument("--seed", type=int, default=0, help="problem subset and guidance sampling")
+    p.add_argument("--chunk", type=int, default=256, help="problems per jitted guidance call")
+    p.add_argument("--data-dir", default=None, help="ETH/UCY directory (default: SHINE_DATA)")
+    args = p.parse_args(argv)
+    if args.per_scene < 1:
+        p.error("--per-scene must be at least 1")
+
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from shine_jax import checkpoint
+    from shine_jax.errors import ShineError
+    from sim.metrics import MetricsConfig
+    from train import candidates as cand
+    from train import eth_ucy, fit
+
+    config = MetricsConfig()
+    guidance_config = cand.training_config()
+    dt = guidance_config.dt
+    try:
+        for scene in args.scenes:
+            if scene not in eth_ucy.SCENES:
+                raise eth_ucy.DataError(f"unknown scene {scene!r} (expected one of "
+                                        f"{', '.join(eth_ucy.SCENES)})")
+        weights = {s: checkpoint.load_shipped(s if args.weights == "loo" else "all")
+                   for s in args.scenes}
+    except ShineError as e:
+        raise SystemExit(f"error: {e}") from None
+
+    report = {"device": jax.devices()[0].device_kind, "weights": args.weights,
+              "per_scene": args.per_scene, "seed": args.seed, "scenes": {}}
+    pooled = {s: {g: [0, 0] for g in GEOMETRIES + DISAGREEMENTS} for s in SOURCES}
+    for scene in tqdm(args.scenes, desc="scenes", unit="scene"):
+        try:
+            probs = fit.load_problems(eth_ucy.leave_one_out(scene).test, args.data_dir,
+                                      args.per_scene, seed=args.seed)
+        except ShineError as e:
+            raise SystemExit(f"error: {e}") from None
+        c = cand.generate(jax.random.PRNGKey(args.seed), probs, guidance_config,
+                          chunk=min(args.chunk, len(probs)), keep_paths=True)
+        params, net_config, _ = weights[scene]
+        costs = fit.predict(params, probs, c, net_config, batch=min(512, len(probs)))
+        counts = scene_counts(probs, c, np.asarray(costs), config, dt)
+        for s in SOURCES:
+            for g in GEOMETRIES + DISAGREEMENTS:
+                pooled[s][g][0] += counts[s][g][0]
+                pooled[s][g][1] += counts[s][g][1]
+        report["scenes"][scene] = fractions(counts)
+        report["pooled"] = fractions(pooled)
+        report["multi_class_problems"] = report.get("multi_class_problems", 0) + int(
+            (c.valid.sum(-1) > 1).sum())
+        write_report(args.out, "passing_data.json", report)
+    table = markdown(report)
+    from shine_jax.atomic import write_text
+
+    write_text(args.out / "passing_data.md", table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
