@@ -15,8 +15,8 @@ geometry: the angle between the two displacements over the window (same directio
 head-on > 150 degrees, crossing in between; standing: the neighbour moves less than
 min_pedestrian_speed). Two more rows keep only the encounters where two choices differ in
 class on that neighbour (human vs J_len, network vs J_len): there the behind fraction is the
-preference itself (0.5: none). Writes DIR/passing_data.json (after every scene) and
-DIR/passing_data.md.
+preference itself (0.5: none). Writes DIR/passing_data.json (after every scene),
+DIR/passing_data.md and the bar chart DIR/passing_data.png (pooled rows).
 """
 
 from __future__ import annotations
@@ -128,6 +128,7 @@ def main(argv=None) -> int:
 
     from shine_jax import checkpoint
     from shine_jax.errors import ShineError
+    from sim.figures import passing_bars
     from sim.metrics import MetricsConfig
     from train import candidates as cand
     from train import eth_ucy, fit
@@ -172,7 +173,10 @@ def main(argv=None) -> int:
     from shine_jax.atomic import write_text
 
     write_text(args.out / "passing_data.md", table)
+    figure = passing_bars(report["pooled"], args.out / "passing_data.png",
+                          f"ETH/UCY, pooled over {', '.join(args.scenes)}: who passes behind")
     print(table)
+    print(f"wrote {args.out / 'passing_data.md'} and {figure}")
     return 0
 
 

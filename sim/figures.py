@@ -4,6 +4,8 @@
   start / goal / collision markers and the corridor walls (episode rows as in `sim.metrics`).
 - `metric_bars`: Table II as bar charts (rates absolute, other metrics relative to the reference
   planner) with the 95% intervals of `sim.metrics.results_json` as error bars.
+- `passing_bars`: fractions passed behind, grouped bars per encounter group and one bar per
+  source (e.g. human / J_len / network), 95% error bars, a dashed line at 0.5.
 - `guidance_classes`: a Fig. 1-style picture of one planning problem: the space-time (x, y, t)
   view with the pedestrians as tubes and the K guidance paths coloured by homology class, and a
   top-down (x, y) panel.
@@ -172,6 +174,41 @@ def metric_bars(result_json: Mapping[str, Any], path: str | os.PathLike) -> str:
         ax.set_xticks(x, [PLANNER_LABELS.get(n, n) for n in names], fontsize=8, rotation=15)
     for ax in axes[len(metrics):]:
         ax.set_visible(False)
+    return _save(fig, path)
+
+
+def passing_bars(rows: Mapping[str, Mapping[str, Mapping[str, Any]]],
+                 path: str | os.PathLike, title: str = "") -> str:
+    """Grouped bars of behind fractions; returns path.
+
+    rows: {source: {group: {"after": fraction or None, "ci95": [lo, hi] or None, "n": int}}}
+    (benchmarks.passing_data's report["pooled"]); groups in the first source's order.
+    """
+    sources = list(rows)
+    groups = list(rows[sources[0]])
+    fig = _new_figure(1.3 * len(groups) + 2.0, 3.4)
+    ax = fig.subplots()
+    width = 0.8 / len(sources)
+    x = np.arange(len(groups))
+    for i, source in enumerate(sources):
+        vals, err = [], [[], []]
+        for g in groups:
+            e = rows[source][g]
+            v = np.nan if e["after"] is None else e["after"]
+            lo, hi = (v, v) if e["ci95"] is None else e["ci95"]
+            vals.append(v)
+            err[0].append(v - lo)
+            err[1].append(hi - v)
+        ax.bar(x + (i - (len(sources) - 1) / 2) * width, np.nan_to_num(vals), width,
+               yerr=np.nan_to_num(np.asarray(err, float)), capsize=2, color=_colour(i),
+               label=source)
+    ax.axhline(0.5, color="k", ls="--", lw=0.8)
+    ax.set_xticks(x, [f"{g}\n(n={rows[sources[0]][g]['n']})" for g in groups], fontsize=8)
+    ax.set_ylim(0.0, 1.0)
+    ax.set_ylabel("fraction passed behind")
+    ax.legend(fontsize=8, ncols=len(sources), loc="upper left")
+    if title:
+        ax.set_title(title, fontsize=9)
     return _save(fig, path)
 
 

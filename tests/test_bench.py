@@ -158,6 +158,7 @@ def test_passing_data_report(tmp_path, data_dir):
         assert set(per) >= {"all", "crossing", "head-on", "human != J_len"}
         assert per["all"]["n"] > 0 and 0.0 <= per["all"]["after"] <= 1.0
     assert "| pooled | all |" in (out / "passing_data.md").read_text()
+    assert (out / "passing_data.png").read_bytes()[:4] == b"\x89PNG"
     bad = subprocess.run([sys.executable, "-m", "benchmarks.passing_data", "--out",
                           str(tmp_path / "bad"), "--scenes", "mars"],
                          capture_output=True, text=True, timeout=120, cwd=root)
