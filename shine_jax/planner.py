@@ -34,6 +34,7 @@ from shine_jax import costs as costs_lib
 from shine_jax import guidance, homology, mpc, network, prediction
 
 BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
+MATMUL_PRECISIONS = (None, "default", "high", "highest")  # PlannerConfig.matmul_precision
 KINDS = ("lmpcc", "gmpcc", "shine")
 #: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
 CLASS_MATCHES = ("path", "h_ref")
@@ -149,6 +150,11 @@ class PlannerConfig:
     #: guided and the unguided problem as one vmapped solve of two: the same results and twice
     #: the work for one robot, but half the sequential depth for a batch on a GPU.
     backup_schedule: str = "cond"
+    #: Matmul precision inside the step (jax.default_matmul_precision while tracing it):
+    #: "highest" keeps float32 matmuls (guidance interpolation, the network) on GPUs, whose
+    #: default is TF32 (a 10-bit mantissa: about 2 cm at 40 m), so a GPU plans as the CPU does;
+    #: None leaves the platform default. No effect on CPUs.
+    matmul_precision: str | None = "highest"
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -161,6 +167,9 @@ class PlannerConfig:
         if self.backup_schedule not in BACKUP_SCHEDULES:
             raise ValueError(f"unknown backup_schedule {self.backup_schedule!r}; expected one of "
                              f"{BACKUP_SCHEDULES}")
+        if self.matmul_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"unknown matmul_precision {self.matmul_precision!r}; expected one "
+                             f"of {MATMUL_PRECISIONS}")
         if self.heuristic not in costs_lib.HEURISTICS:
             raise ValueError(f"unknown heuristic {self.heuristic!r}")
         if self.guidance.horizon_steps != self.mpc.horizon_steps or abs(
@@ -283,6 +292,14 @@ class Planner:
     def step(self, state: PlannerState, observation: Observation
              ) -> tuple[jax.Array, PlannerState, StepInfo]:
         """One control period: returns (command (2,) [v, omega], next state, StepInfo)."""
+        precision = self.config.matmul_precision
+        if precision is None:
+            return self._step(state, observation)
+        with jax.default_matmul_precision(precision):
+            return self._step(state, observation)
+
+    def _step(self, state: PlannerState, observation: Observation
+              ) -> tuple[jax.Array, PlannerState, StepInfo]:
         cfg = self.config
         mcfg, gcfg = cfg.mpc, cfg.guidance
         n = mcfg.horizon_steps

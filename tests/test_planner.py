@@ -1,6 +1,8 @@
 """The planner step: every kind runs jitted with fixed shapes, vmaps over scenes, handles bad
 input without NaN, and changes class once when a pedestrian switches side."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -192,3 +194,23 @@ def test_dwell_keeps_the_new_class_and_h_ref_matching_is_the_reference_option():
         traj = jax.jit(lambda s, p=planner: env.run_episode(p, s, config))(gentle)
         counts[name] = int(np.sum(np.asarray(traj.class_changed)[: int(traj.end_step)]))
     assert counts["dwell"] == 1 and counts["no_dwell"] >= 2 and counts["h_ref"] == 0, counts
+
+
+def test_matmul_precision_is_fixed_in_the_step(planners):
+    """Every matmul of the step is traced at PlannerConfig.matmul_precision (float32 on GPUs)."""
+    planner, _ = planners["shine"]
+    obs = observation()
+    state = planner.init(obs, jax.random.PRNGKey(0))
+
+    def precisions(p):
+        text = str(jax.make_jaxpr(p.step)(state, obs))
+        return text.count("dot_general"), text.count("Precision.HIGHEST")
+
+    n_dots, n_highest = precisions(planner)
+    assert planner.config.matmul_precision == "highest" and n_dots > 0
+    assert n_highest == 2 * n_dots  # one per operand
+    free = pl.Planner(dataclasses.replace(planner.config, matmul_precision=None), planner.params)
+    free_dots, free_highest = precisions(free)  # a few library dots pin HIGHEST themselves
+    assert free_dots == n_dots and free_highest < n_highest
+    with pytest.raises(ValueError, match="matmul_precision"):
+        pl.PlannerConfig(matmul_precision="tf32-ish")
