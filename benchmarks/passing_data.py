@@ -137,10 +137,7 @@ def main(argv=None) -> int:
     guidance_config = cand.training_config()
     dt = guidance_config.dt
     try:
-        for scene in args.scenes:
-            if scene not in eth_ucy.SCENES:
-                raise eth_ucy.DataError(f"unknown scene {scene!r} (expected one of "
-                                        f"{', '.join(eth_ucy.SCENES)})")
+        splits = {s: eth_ucy.leave_one_out(s) for s in args.scenes}  # checks the names
         weights = {s: checkpoint.load_shipped(s if args.weights == "loo" else "all")
                    for s in args.scenes}
     except ShineError as e:
@@ -151,7 +148,7 @@ def main(argv=None) -> int:
     pooled = {s: {g: [0, 0] for g in GEOMETRIES + DISAGREEMENTS} for s in SOURCES}
     for scene in tqdm(args.scenes, desc="scenes", unit="scene"):
         try:
-            probs = fit.load_problems(eth_ucy.leave_one_out(scene).test, args.data_dir,
+            probs = fit.load_problems(splits[scene].test, args.data_dir,
                                       args.per_scene, seed=args.seed)
         except ShineError as e:
             raise SystemExit(f"error: {e}") from None
