@@ -152,7 +152,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=episodes * len(planners), unit="episode", desc="bench")
-    trajs, summaries, timing = {}, {}, {}
+    trajs, summaries, timing, episodes_by_planner = {}, {}, {}, {}
     for name, obj in objects.items():
         if bar is not None:
             bar.set_postfix(planner=name)
@@ -160,6 +160,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
                                             device_list, bar)
         per_episode = metrics.batch_metrics(traj, env_config.control_dt)
         summaries[name] = metrics.summarize(per_episode)
+        episodes_by_planner[name] = per_episode
         trajs[name] = traj
         n_rest = episodes - min(chunk, episodes)
         timing[name] = {
@@ -184,9 +185,14 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
                         "batch_schedules": list(batch_schedules()), "half_planes": half_planes,
                         "outer_iterations": outer_iterations or mpc_defaults.outer_iterations}
     result["timing"] = timing
+    target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
+    if target is not None and len(summaries) > 1:
+        result["paired"] = {"target": target,
+                            "outcomes": metrics.paired_outcomes(episodes_by_planner, target)}
     out.mkdir(parents=True, exist_ok=True)
     metrics.write_json(result, out / "metrics.json")
     metrics.to_csv(result, out / "metrics.csv")
+    metrics.episodes_csv(episodes_by_planner, out / "episodes.csv")
     tables = metrics.markdown_tables(result, out / "tables.md")
     one = {name: _episode(t, 0) for name, t in trajs.items()}
     walls = () if scenario != "corridor" else figures.CORRIDOR_WALLS
@@ -196,7 +202,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
     if guided is not None:  # the step of episode 0 with the most classes
         guidance_figure(one[guided], int(np.argmax(one[guided].n_classes)), out)
     log(tables)
-    log(f"wrote {out}/metrics.json, metrics.csv, tables.md and figures")
+    log(f"wrote {out}/metrics.json, metrics.csv, episodes.csv, tables.md and figures")
     return result
 
 

@@ -428,6 +428,42 @@ def table2(results: Mapping[str, Mapping[str, Any]],
     return out
 
 
+def mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of b vs c discordant pairs (binomial, p = 1/2)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],
+                    target: str) -> dict[str, dict[str, Any]]:
+    """Success of `target` against each other planner on the same episodes (paired).
+
+    per_episode: {planner: dict of (E,) arrays (EPISODE_KEYS)}, every planner on the same E
+    scenarios in the same order. Returns {other: {"both", "only_<target>", "only_other",
+    "neither" (episode counts), "mcnemar_p" (exact, two-sided, on the discordant pairs)}}; {} if
+    the target is missing. Pairing removes the scenario-to-scenario variance that the unpaired
+    Wilson intervals of the success rates carry.
+    """
+    if target not in per_episode:
+        return {}
+    a = np.asarray(per_episode[target]["success"], bool).reshape(-1)
+    out = {}
+    for name, ep in per_episode.items():
+        if name == target:
+            continue
+        b = np.asarray(ep["success"], bool).reshape(-1)
+        if b.shape != a.shape:
+            raise ValueError(f"paired outcomes need the same episodes: {target} has {a.size}, "
+                             f"{name} has {b.size}")
+        only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
+        out[name] = {"both": int(np.sum(a & b)), f"only_{target}": only_a, "only_other": only_b,
+                     "neither": int(np.sum(~a & ~b)), "mcnemar_p": mcnemar_p(only_a, only_b)}
+    return out
+
+
 def json_safe(x: Any) -> Any:
     """JSON-ready copy: floats with NaN/inf -> None; tuples -> lists; numpy scalars -> Python."""
     if isinstance(x, Mapping):
@@ -506,6 +542,25 @@ def to_csv(result: Mapping[str, Any], path: str | os.PathLike) -> str:
     return atomic_write(path, lambda f: f.write(buf.getvalue()))
 
 
+def episodes_csv(per_episode: Mapping[str, Mapping[str, Any]],
+                 path: str | os.PathLike) -> str:
+    """Write one row per (planner, episode): planner, episode (index into the seeded scenario
+    list), outcome (success / collision / timeout), then the other EPISODE_KEYS."""
+    columns = ["planner", "episode", "outcome", *EPISODE_KEYS[3:]]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for name, ep in per_episode.items():
+        ep = {k: np.asarray(v).reshape(-1) for k, v in ep.items()}
+        outcome = np.where(ep["success"], "success",
+                           np.where(ep["collision"], "collision", "timeout"))
+        for e in range(outcome.size):
+            values = [ep[k][e].item() for k in EPISODE_KEYS[3:]]
+            writer.writerow([name, e, outcome[e],
+                             *(f"{v:.6g}" if isinstance(v, float) else v for v in values)])
+    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+
+
 def _fmt(x: Any, ci: Any = None) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "-"
@@ -570,6 +625,16 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
             cells = [_fmt(entry["passing"][k], entry["ci95"].get(f"passing_{k}"))
                      for k in PASSING_KEYS]
             lines.append(f"| {lab} (ours, n={entry['n_episodes']}) | " + " | ".join(cells) + " |")
+    paired = result.get("paired") or {}
+    if paired.get("outcomes"):
+        target = label(paired["target"])
+        lines += ["", f"Paired success on the same scenarios ({target} against each planner; "
+                  "McNemar's exact test on the episodes where only one succeeds).", "",
+                  f"| against | both succeed | only {target} | only the other | neither | p |",
+                  "|---|---|---|---|---|---|"]
+        for name, row in paired["outcomes"].items():
+            lines.append(f"| {label(name)} | {row['both']} | {row['only_' + paired['target']]}"
+                         f" | {row['only_other']} | {row['neither']} | {row['mcnemar_p']:.3g} |")
     text = "\n".join(lines) + "\n"
     if path is not None:
         atomic_write(path, lambda f: f.write(text))

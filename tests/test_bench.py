@@ -28,7 +28,7 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
         assert set(entry["passing"]) == {"left", "right", "before", "after"}
         assert entry["n_episodes"] == 3
     assert doc["planners"]["social_force"]["relative"]["path_length"] in (1.0, None)
-    for name in ("metrics.csv", "tables.md", "trajectories.png", "metrics.png"):
+    for name in ("metrics.csv", "episodes.csv", "tables.md", "trajectories.png", "metrics.png"):
         assert (out / name).stat().st_size > 0
     assert "Table II" in capsys.readouterr().out
 

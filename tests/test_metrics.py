@@ -346,3 +346,35 @@ def test_csv_and_markdown(tmp_path):
     assert "Guidance-MPCC (paper)" in text and "0.671" in text
     table2_header = text.splitlines()[2]
     assert table2_header.count("|") == len(table2_header.split("|")) - 1
+
+
+def test_mcnemar_exact_values():
+    assert M.mcnemar_p(0, 0) == 1.0
+    assert M.mcnemar_p(3, 3) == 1.0
+    assert M.mcnemar_p(0, 6) == pytest.approx(2 / 64)  # 2 * 0.5**6
+    assert M.mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)
+    assert M.mcnemar_p(9, 1) == M.mcnemar_p(1, 9)
+
+
+def test_paired_outcomes_and_episode_rows(tmp_path):
+    ep = lambda s, c: {**{k: np.zeros(4) for k in M.EPISODE_KEYS},
+                       "success": np.array(s, bool), "collision": np.array(c, bool),
+                       "timeout": ~np.array(s, bool) & ~np.array(c, bool),
+                       "n_encounters": np.array([2, 0, 1, 3])}
+    per = {"lmpcc": ep([1, 0, 1, 0], [0, 1, 0, 0]), "shine": ep([1, 1, 0, 1], [0, 0, 1, 0])}
+    out = M.paired_outcomes(per, "shine")
+    assert out == {"lmpcc": {"both": 1, "only_shine": 2, "only_other": 1, "neither": 0,
+                             "mcnemar_p": 1.0}}
+    assert M.paired_outcomes(per, "gmpcc") == {}
+    with pytest.raises(ValueError, match="same episodes"):
+        M.paired_outcomes({**per, "x": ep([1], [0])}, "shine")
+    path = M.episodes_csv(per, tmp_path / "episodes.csv")
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8 and rows[0]["planner"] == "lmpcc" and rows[4]["planner"] == "shine"
+    assert [r["outcome"] for r in rows[:4]] == ["success", "collision", "success", "timeout"]
+    assert [int(r["n_encounters"]) for r in rows[4:]] == [2, 0, 1, 3]
+    assert [r["episode"] for r in rows[4:]] == ["0", "1", "2", "3"]
+    doc = {**result_doc(), "paired": {"target": "shine", "outcomes": out}}
+    text = M.markdown_tables(doc)
+    assert "Paired success" in text and "| LMPCC | 1 | 2 | 1 | 0 | 1 |" in text
