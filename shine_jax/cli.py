@@ -152,7 +152,7 @@ def _bench(args: argparse.Namespace) -> int:
     bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
               args.plant, args.chunk, args.devices, args.weights, args.samples,
               args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes,
-              outer_iterations=args.solver_iterations)
+              outer_iterations=args.solver_iterations, on_failure=args.on_failure)
     return 0
 
 
@@ -296,6 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--solver-iterations", type=_positive_int, metavar="N", help="MPC budget: "
                     "N multiplier updates of 3 Gauss-Newton steps each (default 16; on a GPU "
                     "every solve runs all of them)")
+    be.add_argument("--on-failure", choices=("brake", "least_violation"), default="brake",
+                    help="MPC planners' command when no feasible plan is found: brake (the "
+                    "reference), or follow the solver's plan where it violates the clearances of "
+                    "the next second less than braking would (default: %(default)s)")
     be.set_defaults(func=_bench)
 
     from shine_jax import latency

@@ -72,6 +72,7 @@ _EPS = 1e-9  # inside square roots of squared distances (safe norms)
 _MASKED = -1.0  # value of constraints of padding pedestrians (and of degenerate half-planes)
 _ALPHAS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)  # backtracking line-search step sizes
 SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
+ON_FAILURE = ("brake", "least_violation")  # MPCConfig.on_failure
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,10 +141,22 @@ class MPCConfig:
     #: compiles.
     schedule: str = "adaptive"
     stage_unroll: int = 1
+    #: The command when no feasible plan is found. "brake" (the reference): decelerate at
+    #: brake_deceleration, omega = 0. "least_violation": follow the solver's infeasible plan
+    #: when its predicted constraint violation over the first failure_stages stages (1 s) is
+    #: smaller than that of braking at a_max, else brake: with v_min = 0 a stopped robot
+    #: cannot get out of a pedestrian's way, and in the corridor most collisions of the MPC
+    #: planners are pedestrians walking into a robot that braked (BENCHMARKS.md).
+    on_failure: str = "brake"
+    failure_stages: int = 5
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
             raise ValueError(f"unknown MPC schedule {self.schedule!r}; use one of {SCHEDULES}")
+        if self.on_failure not in ON_FAILURE:
+            raise ValueError(f"unknown on_failure {self.on_failure!r}; use one of {ON_FAILURE}")
+        if not 1 <= self.failure_stages <= self.horizon_steps:
+            raise ValueError("failure_stages must be in 1..horizon_steps")
         if self.stage_unroll < 1:
             raise ValueError("stage_unroll must be at least 1")
 
@@ -669,6 +682,19 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     return u, lam, it * config.inner_iterations
 
 
+def _failure_command(plan_command, g, problem: Problem, config: MPCConfig) -> jax.Array:
+    """The command of an infeasible solve (config.on_failure): the brake, or the plan's first
+    command where the plan's constraints g (N * C,) are violated less than braking's over the
+    first failure_stages stages."""
+    brake = _brake_command(problem.state, config)
+    if config.on_failure == "brake":
+        return brake
+    c, k = config.n_constraints_per_stage, config.failure_stages
+    g_brake = constraints(brake_controls(problem.state, config), problem, config)
+    near = lambda x: jnp.max(x.reshape(config.horizon_steps, c)[:k])
+    return jnp.where(near(g) < near(g_brake), plan_command, brake)
+
+
 def _where(flag, a, b):
     return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
 
@@ -748,8 +774,8 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     value = objective(u, fixed, config) + lagrangian - jax.lax.stop_gradient(lagrangian)
     v_cmd = jnp.clip(fixed.state[3] + u[0, 0] * config.control_period, config.v_min,
                      config.v_max)
-    command = jnp.where(feasible, jnp.stack([v_cmd, u[0, 1]]),
-                        _brake_command(fixed.state, config))
+    plan_command = jnp.stack([v_cmd, u[0, 1]])
+    command = jnp.where(feasible, plan_command, _failure_command(plan_command, g, fixed, config))
     return Solution(controls=u, states=states, objective=value, max_violation=max_violation,
                     feasible=feasible, fallback=~feasible, iterations=iterations,
                     command=command, multipliers=lam)
@@ -782,7 +808,7 @@ def solve_classes(problem: Problem, references: jax.Array, ref_valid: jax.Array,
     path (or from init_controls (K, N, 2)) and, with config.half_planes, constrained to its side of
     every pedestrian. The class matching previous_h (when previous_found) has its cost divided by
     config.consistency. If no class is valid and feasible, the cheapest valid class's solution is
-    returned with the brake command and fallback set.
+    returned with the failure command (config.on_failure) and fallback set.
     """
     k = references.shape[0]
 
@@ -806,8 +832,9 @@ def solve_classes(problem: Problem, references: jax.Array, ref_valid: jax.Array,
     backup = jnp.argmin(jnp.where(ref_valid, objectives, jnp.inf))
     index = jnp.where(found, jnp.argmin(costs), backup)
     best = jax.tree_util.tree_map(lambda a: a[index], sols)
-    brake = _brake_command(problem.state, config)
-    best = best.replace(command=jnp.where(found, best.command, brake), fallback=~found)
+    failed = (best.command if config.on_failure == "least_violation"  # its own failure rule
+              else _brake_command(problem.state, config))
+    best = best.replace(command=jnp.where(found, best.command, failed), fallback=~found)
     h = (jnp.zeros(problem.obstacle_mask.shape, objectives.dtype) if h_ref is None
          else h_ref[index])
     return ClassSolution(best=best, index=index, found=found, costs=costs, objectives=objectives,

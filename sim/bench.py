@@ -36,12 +36,13 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
 def make_planner(name: str, weights: str | None = None, samples: int | None = None,
                  mpc_schedule: str = "auto", stage_unroll: int | None = None,
                  backup_schedule: str = "auto", half_planes: bool = False,
-                 outer_iterations: int | None = None):
+                 outer_iterations: int | None = None, on_failure: str = "brake"):
     """A planner object with init/step for a benchmark name (shine: the shipped all-scene
     network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's,
     backup_schedule: PlannerConfig's ("auto" / None: `batch_schedules()`); half_planes:
     MPCConfig's (the guided solve held to its class's side of every pedestrian);
-    outer_iterations: MPCConfig's solver budget (None: its default, 16)."""
+    outer_iterations: MPCConfig's solver budget (None: its default, 16); on_failure: MPCConfig's
+    command when no feasible plan is found (brake or least_violation)."""
     from shine_jax import checkpoint, guidance, mpc, planner
 
     auto = batch_schedules()
@@ -61,7 +62,7 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     if name == "shine":
         params = (checkpoint.load(weights) if weights else checkpoint.load_shipped("all"))[0]
     mcfg = mpc.MPCConfig(schedule=mpc_schedule, stage_unroll=stage_unroll,
-                         half_planes=half_planes)
+                         half_planes=half_planes, on_failure=on_failure)
     if outer_iterations is not None:
         mcfg = dataclasses.replace(mcfg, outer_iterations=outer_iterations)
     return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg,
@@ -128,7 +129,8 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
         planners=PLANNERS, out: str | Path = "out/bench", plant: str = "planar",
         chunk: int | None = None, devices: int | None = None, weights: str | None = None,
         samples: int | None = None, timeout_steps: int | None = None, progress: bool = True,
-        log=print, half_planes: bool = False, outer_iterations: int | None = None) -> dict:
+        log=print, half_planes: bool = False, outer_iterations: int | None = None,
+        on_failure: str = "brake") -> dict:
     """Run the benchmark and write its files; returns the metrics document."""
     import jax
 
@@ -145,7 +147,8 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
     env_config = env.EnvConfig(plant=plant, early_exit=True, **(
         {} if timeout_steps is None else {"timeout_steps": timeout_steps}))
     objects = {name: make_planner(name, weights, samples, half_planes=half_planes,
-                                  outer_iterations=outer_iterations) for name in planners}
+                                  outer_iterations=outer_iterations, on_failure=on_failure)
+               for name in planners}
     scenarios = env.make_scenarios(scenario, seed, episodes, n_peds)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
     bar = None
@@ -183,7 +186,8 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
                         "device": jax.devices()[0].device_kind, "devices": n_dev,
                         "timeout_steps": env_config.timeout_steps,
                         "batch_schedules": list(batch_schedules()), "half_planes": half_planes,
-                        "outer_iterations": outer_iterations or mpc_defaults.outer_iterations}
+                        "outer_iterations": outer_iterations or mpc_defaults.outer_iterations,
+                        "on_failure": on_failure}
     result["timing"] = timing
     target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
     if target is not None and len(summaries) > 1:

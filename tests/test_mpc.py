@@ -231,3 +231,30 @@ def test_closed_loop_in_scan():
     (x, _), feas = jax.jit(lambda: jax.lax.scan(step, (p.state, jnp.zeros((N, 2))), None,
                                                 length=10))()
     assert bool(jnp.all(feas)) and float(x[0]) > 0.3
+
+
+def test_failure_command_least_violation():
+    # A pedestrian walking at the robot from 1.5 m: no plan with v >= 0 keeps 0.55 m (the
+    # problem is infeasible), but dodging sideways violates less than braking does.
+    problem = _problem([0, 0, 0, 1.0], [8, 0], [[1.5, 0.2]], [[-1.4, 0.0]])
+    lv = mpc.MPCConfig(on_failure="least_violation")
+    brake_sol = solve(problem)
+    sol = jax.jit(lambda p: mpc.solve(p, lv))(problem)
+    assert not bool(sol.feasible) and bool(sol.fallback) and no_nan(sol)
+    np.testing.assert_allclose(brake_sol.command, [0.85, 0.0], atol=1e-6)
+    plan = jnp.stack([jnp.clip(1.0 + sol.controls[0, 0] * lv.control_period, 0.0, lv.v_max),
+                      sol.controls[0, 1]])
+    g = mpc.constraints(sol.controls, problem, lv).reshape(N, C)[:lv.failure_stages].max()
+    g_brake = mpc.constraints(mpc.brake_controls(problem.state, lv), problem,
+                              lv).reshape(N, C)[:lv.failure_stages].max()
+    assert float(g) < float(g_brake)
+    np.testing.assert_allclose(sol.command, plan, atol=1e-6)
+    assert abs(float(sol.command[1])) > 0.5  # it turns away instead of braking straight on
+    # feasible problems are untouched by the option
+    easy = _problem([0, 0, 0, 1.0], [8, 0], np.zeros((0, 2)), np.zeros((0, 2)))
+    np.testing.assert_allclose(jax.jit(lambda p: mpc.solve(p, lv))(easy).command,
+                               solve(easy).command, atol=1e-6)
+    with pytest.raises(ValueError, match="on_failure"):
+        mpc.MPCConfig(on_failure="swerve")
+    with pytest.raises(ValueError, match="failure_stages"):
+        mpc.MPCConfig(failure_stages=0)
