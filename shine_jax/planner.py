@@ -66,9 +66,9 @@ class StepInfo:
     int32 valid guidance classes; guidance_status () int32 (guidance.STATUS_*, -1 without
     guidance); mpc_feasible () bool; fallback () bool no feasible plan (the command is then
     MPCConfig.on_failure's); invalid_input () bool; objective () MPC objective; plan (N+1, 2)
-    the MPC's planned positions; reference
-    (N+1, 2) the path the MPC tracked; guidance_paths (K, N+1, 2) and guidance_valid (K,)
-    (K = 1 and all invalid without guidance); class_costs (K,) selection costs (inf where invalid);
+    the MPC's planned positions; reference (N+1, 2) the path the MPC tracked; guidance_paths
+    (K, N+1, 2) and guidance_valid (K,) (K = 1 and all invalid without guidance); class_costs
+    (K,) selection costs (inf where invalid);
     class_changed () bool: a class is followed, the previous one was known, and they differ.
     """
 
