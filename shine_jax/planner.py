@@ -38,6 +38,8 @@ MATMUL_PRECISIONS = (None, "default", "high", "highest")  # PlannerConfig.matmul
 KINDS = ("lmpcc", "gmpcc", "shine")
 #: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
 CLASS_MATCHES = ("path", "h_ref")
+#: When the previous path is re-added as a candidate (see PlannerConfig.keep_previous_path).
+KEEP_PREVIOUS = ("never", "dwell", "always")
 
 
 @struct.dataclass
@@ -110,10 +112,12 @@ class PlannerConfig:
     the straight line from the robot's current position, which moves with the robot, so the
     same label can name the other physical side a few replans later (in the head-on switch the
     label stays 0 while the robot changes side). previous_max_age: control periods a previous
-    path stays comparable while no class is found. keep_previous_path (off by default): re-add
-    that path as a candidate when sampling missed its class (see _previous_class); in the
-    corridor it raised Guidance-MPCC's collisions from 0.02 to 0.06 by holding on to closing
-    gaps. min_dwell_steps: for this many control periods after a class change, the new class is
+    path stays comparable while no class is found. keep_previous_path: when to re-add that path
+    as a candidate if sampling missed its class (see _previous_class). "never" (default);
+    "always" raised Guidance-MPCC's corridor collisions from 0.02 to 0.06 by holding on to
+    closing gaps; "dwell" only within min_dwell_steps of a class change, so that the dwell
+    holds a fresh class even on replans whose samples miss it (True / False: "always" /
+    "never"). min_dwell_steps: for this many control periods after a class change, the new class is
     kept whenever a candidate continues it (0: the consistency factor alone, as in the
     reference). The learned cost can differ by orders of magnitude between classes and its
     H_ref input relabels a physical class when the straight line sweeps over a pedestrian, so
@@ -139,7 +143,7 @@ class PlannerConfig:
     neighbour_range: float = 10.0
     class_match: str = "path"
     previous_max_age: int = 20
-    keep_previous_path: bool = False
+    keep_previous_path: str = "never"
     min_dwell_steps: int = 10
     #: When the guided MPC fails, also solve the unguided one (LMPCC's straight-line warm
     #: start) and follow it if it succeeds, instead of braking (T-MPC++'s non-guided planner).
@@ -158,6 +162,12 @@ class PlannerConfig:
     matmul_precision: str | None = "highest"
 
     def __post_init__(self):
+        if isinstance(self.keep_previous_path, bool):
+            object.__setattr__(self, "keep_previous_path",
+                               "always" if self.keep_previous_path else "never")
+        if self.keep_previous_path not in KEEP_PREVIOUS:
+            raise ValueError(f"unknown keep_previous_path {self.keep_previous_path!r}; expected "
+                             f"one of {KEEP_PREVIOUS}")
         if self.kind not in KINDS:
             raise ValueError(f"unknown planner kind {self.kind!r}; expected one of {KINDS}")
         if self.prediction not in ("observed", "kalman"):
@@ -457,10 +467,12 @@ class Planner:
         before = before + fade * (position - before[0])
         rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
         hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
-        if not cfg.keep_previous_path:
+        if cfg.keep_previous_path == "never":
             return g, hit, known
         keep = (known & ~jnp.any(hit)
                 & guidance.path_clear(before, pred, radii, cfg.guidance, ped_mask))
+        if cfg.keep_previous_path == "dwell":
+            keep = keep & (state.dwell < cfg.min_dwell_steps)
         h = homology.h_signature(before, pred) * ped_mask
         g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
         hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
