@@ -152,7 +152,8 @@ def _bench(args: argparse.Namespace) -> int:
     bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
               args.plant, args.chunk, args.devices, args.weights, args.samples,
               args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes,
-              outer_iterations=args.solver_iterations, on_failure=args.on_failure)
+              outer_iterations=args.solver_iterations, on_failure=args.on_failure,
+              keep_previous_path=args.keep_previous_path)
     return 0
 
 
@@ -300,6 +301,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MPC planners' command when no feasible plan is found: brake (the "
                     "reference), or follow the solver's plan where it violates the clearances of "
                     "the next second less than braking would (default: %(default)s)")
+    be.add_argument("--keep-previous-path", choices=("never", "dwell", "always"),
+                    default="never", help="guided planners: when sampling misses the class "
+                    "followed last, re-add its previous path as a candidate: never, only within "
+                    "the 0.5 s dwell after a class change, or always (default: %(default)s)")
     be.set_defaults(func=_bench)
 
     from shine_jax import latency

@@ -36,13 +36,15 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
 def make_planner(name: str, weights: str | None = None, samples: int | None = None,
                  mpc_schedule: str = "auto", stage_unroll: int | None = None,
                  backup_schedule: str = "auto", half_planes: bool = False,
-                 outer_iterations: int | None = None, on_failure: str = "brake"):
+                 outer_iterations: int | None = None, on_failure: str = "brake",
+                 keep_previous_path: str = "never"):
     """A planner object with init/step for a benchmark name (shine: the shipped all-scene
     network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's,
     backup_schedule: PlannerConfig's ("auto" / None: `batch_schedules()`); half_planes:
     MPCConfig's (the guided solve held to its class's side of every pedestrian);
     outer_iterations: MPCConfig's solver budget (None: its default, 16); on_failure: MPCConfig's
-    command when no feasible plan is found (brake or least_violation)."""
+    command when no feasible plan is found (brake or least_violation); keep_previous_path:
+    PlannerConfig's (never, dwell or always)."""
     from shine_jax import checkpoint, guidance, mpc, planner
 
     auto = batch_schedules()
@@ -66,7 +68,8 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     if outer_iterations is not None:
         mcfg = dataclasses.replace(mcfg, outer_iterations=outer_iterations)
     return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg,
-                                                 backup_schedule=backup_schedule), params)
+                                                 backup_schedule=backup_schedule,
+                                                 keep_previous_path=keep_previous_path), params)
 
 
 def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=None,
@@ -130,7 +133,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
         chunk: int | None = None, devices: int | None = None, weights: str | None = None,
         samples: int | None = None, timeout_steps: int | None = None, progress: bool = True,
         log=print, half_planes: bool = False, outer_iterations: int | None = None,
-        on_failure: str = "brake") -> dict:
+        on_failure: str = "brake", keep_previous_path: str = "never") -> dict:
     """Run the benchmark and write its files; returns the metrics document."""
     import jax
 
@@ -147,7 +150,8 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
     env_config = env.EnvConfig(plant=plant, early_exit=True, **(
         {} if timeout_steps is None else {"timeout_steps": timeout_steps}))
     objects = {name: make_planner(name, weights, samples, half_planes=half_planes,
-                                  outer_iterations=outer_iterations, on_failure=on_failure)
+                                  outer_iterations=outer_iterations, on_failure=on_failure,
+                                  keep_previous_path=keep_previous_path)
                for name in planners}
     scenarios = env.make_scenarios(scenario, seed, episodes, n_peds)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
@@ -187,7 +191,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
                         "timeout_steps": env_config.timeout_steps,
                         "batch_schedules": list(batch_schedules()), "half_planes": half_planes,
                         "outer_iterations": outer_iterations or mpc_defaults.outer_iterations,
-                        "on_failure": on_failure}
+                        "on_failure": on_failure, "keep_previous_path": keep_previous_path}
     result["timing"] = timing
     target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
     if target is not None and len(summaries) > 1:

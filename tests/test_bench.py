@@ -51,7 +51,8 @@ def test_same_seed_same_metrics():
 @pytest.mark.parametrize("args", [["--planners", "shine,foo"], ["--episodes", "0"],
                                   ["--plant", "legs"], ["--scenario", "maze"],
                                   ["--scenario", "head_on", "--n-peds", "3"],
-                                  ["--solver-iterations", "0"], ["--on-failure", "swerve"]])
+                                  ["--solver-iterations", "0"], ["--on-failure", "swerve"],
+                                  ["--keep-previous-path", "sometimes"]])
 def test_bad_flags_one_line(args):
     r = subprocess.run([sys.executable, "-m", "shine_jax.cli", "bench", *args],
                        capture_output=True, text=True, timeout=120)
