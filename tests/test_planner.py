@@ -179,10 +179,9 @@ def test_keep_previous_path_dwell_re_adds_the_path_only_within_the_dwell():
     """keep_previous_path="dwell": when no candidate continues the class followed last, its
     clear previous path is re-added (and continues) only within min_dwell_steps of a class
     change; "always" re-adds it at any time, "never" not at all. Booleans map to always/never."""
-    params = network.init_params(jax.random.PRNGKey(0))
     obs = observation(p=2).replace(pedestrian_positions=jnp.array([[5.0, 8.0], [6.0, -8.0]]),
                                    pedestrian_velocities=jnp.zeros((2, 2)))
-    planner = pl.Planner(pl.PlannerConfig(kind="shine", guidance=SMALL), params)
+    planner = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL))
     state = planner.init(obs, jax.random.PRNGKey(0))
     n = planner.config.mpc.horizon_steps
     path = jnp.linspace(jnp.zeros(2), jnp.array([n * 0.2 * 1.0, 0.0]), n + 1)  # 1 m/s
@@ -190,22 +189,26 @@ def test_keep_previous_path_dwell_re_adds_the_path_only_within_the_dwell():
                           previous_age=jnp.zeros((), jnp.int32))
     pred = jnp.broadcast_to(obs.pedestrian_positions[:, None], (2, n + 1, 2))
     radii = jnp.full((2,), 0.3)
-    g = guidance.plan(jax.random.PRNGKey(1), obs.robot_pose[:2], jnp.array([1.0, 0.0]),
-                      jnp.array([[20.0, 0.0]]), jnp.zeros(1), pred, radii, SMALL,
-                      obstacle_mask=obs.pedestrian_mask)
+    g = guidance.plan_jit(jax.random.PRNGKey(1), obs.robot_pose[:2], jnp.array([1.0, 0.0]),
+                          jnp.array([[20.0, 0.0]]), jnp.zeros(1), pred, radii, SMALL,
+                          obstacle_mask=obs.pedestrian_mask)
     g = g.replace(valid=jnp.zeros_like(g.valid))  # sampling missed every class
 
-    def continues(keep, dwell):
-        p = pl.Planner(dataclasses.replace(planner.config, keep_previous_path=keep), params)
-        s = state.replace(dwell=jnp.asarray(dwell, jnp.int32))
-        _, hit, known = p._previous_class(s, g, obs.robot_pose[:2], jnp.array([1.0, 0.0]),
-                                          pred, radii, obs.pedestrian_mask)
-        assert bool(known)
-        return int(jnp.sum(hit))
+    def continues(keep, dwells):
+        p = pl.Planner(dataclasses.replace(planner.config, keep_previous_path=keep))
+
+        def count(dwell):
+            _, hit, known = p._previous_class(state.replace(dwell=dwell), g, obs.robot_pose[:2],
+                                              jnp.array([1.0, 0.0]), pred, radii,
+                                              obs.pedestrian_mask)
+            return jnp.where(known, jnp.sum(hit), -1)
+
+        return [int(c) for c in jax.jit(jax.vmap(count))(jnp.asarray(dwells, jnp.int32))]
 
     dwell = planner.config.min_dwell_steps
-    assert continues("dwell", 3) == 1 and continues("dwell", dwell) == 0
-    assert continues("always", dwell) == 1 and continues("never", 3) == 0
+    assert continues("dwell", [3, dwell]) == [1, 0]
+    assert continues("always", [3, dwell]) == [1, 1]
+    assert continues("never", [3, dwell]) == [0, 0]
     assert pl.PlannerConfig(keep_previous_path=True).keep_previous_path == "always"
     assert pl.PlannerConfig(keep_previous_path=False).keep_previous_path == "never"
     with pytest.raises(ValueError, match="keep_previous_path"):
