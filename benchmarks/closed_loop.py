@@ -12,10 +12,11 @@ device): the first call compiles and runs, then --repeats timed calls give the s
 60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
-passing figures of `sim.metrics.summarize`, computed after the timing) and prints one line per
-row. --stream: the E episodes are E slots refilled from a pool of 6 E (`sim.stream`), run for
---stream-steps control periods; the rate is 60 x finished episodes / seconds (no slot waits for
-the slowest).
+passing figures of `sim.metrics.summarize`, computed after the timing), for one batch also
+DIR/episodes.csv (each episode's outcome and metrics, `sim.metrics.episodes_csv`: runs on the
+same seed pair episode by episode), and prints one line per row. --stream: the E episodes are
+E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps control periods;
+the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
 The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
 (25 m at ~1 m/s).
 """
@@ -101,15 +102,18 @@ def _outcomes(reached, collided) -> dict:
             "collision_rate": float(collided.sum() / n)}
 
 
-def _batch_quality(traj, dt: float) -> dict:
-    """Outcomes, motion means over successful episodes and passing fractions of one batch."""
+def _batch_quality(traj, dt: float) -> tuple[dict, dict]:
+    """(outcomes, motion means over successful episodes and passing fractions; the per-episode
+    metrics) of one batch."""
     from sim import metrics
 
-    summary = metrics.summarize(metrics.batch_metrics(traj, dt))
+    per_episode = metrics.batch_metrics(traj, dt)
+    summary = metrics.summarize(per_episode)
     mean = summary["mean"]
-    return {"success_rate": mean["success_rate"], "collision_rate": mean["collision_rate"],
-            **{k: mean[k] for k in ("avg_speed", "avg_acceleration", "avg_jerk")},
-            "passing": summary["passing"], "n_encounters": summary["n_encounters"]}
+    return ({"success_rate": mean["success_rate"], "collision_rate": mean["collision_rate"],
+             **{k: mean[k] for k in ("avg_speed", "avg_acceleration", "avg_jerk")},
+             "passing": summary["passing"], "n_encounters": summary["n_encounters"]},
+            per_episode)
 
 
 def main(argv=None) -> int:
@@ -118,7 +122,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from shine_jax.mpc import MPCConfig
-    from sim import bench, env
+    from sim import bench, env, metrics
     from sim.scenarios import episode_keys
 
     config = env.EnvConfig(plant=args.plant, early_exit=True, timeout_steps=args.timeout_steps)
@@ -133,6 +137,7 @@ def main(argv=None) -> int:
            "backup_schedule": backup, "stage_unroll": unroll,
            "outer_iterations": args.outer_iterations or MPCConfig.outer_iterations,
            "mode": "stream" if args.stream else "batch", "rows": []}
+    episodes = {}  # "planner" (or "planner@E" with several sizes): per-episode metrics
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
                                      stage_unroll=unroll, backup_schedule=backup,
@@ -157,7 +162,8 @@ def main(argv=None) -> int:
                                     np.asarray(result.collided)[done])
             else:
                 finished, steps = n, int(np.max(np.asarray(result.end_step)))
-                quality = _batch_quality(result, config.control_dt)
+                quality, per_episode = _batch_quality(result, config.control_dt)
+                episodes[name if len(args.episodes) == 1 else f"{name}@{n}"] = per_episode
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),
                    "run_s": round(sec, 3), "finished": finished,
                    "episodes_per_minute": round(60.0 * finished / sec, 1),
@@ -172,6 +178,8 @@ def main(argv=None) -> int:
                   f"({sec:.1f} s; first call {first:.1f} s; success {success:.2f}{extra}; "
                   f"{steps} steps)", flush=True)
             write_report(args.out, "closed_loop.json", out)  # keep partial results
+            if episodes:
+                metrics.episodes_csv(episodes, args.out / "episodes.csv")
     return 0
 
 

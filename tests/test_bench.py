@@ -143,6 +143,11 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     if not stream:  # 30 steps: no episode succeeds, so the motion means are null, not NaN
         assert row["steps_run"] == 30 and row["avg_jerk"] is None
         assert set(row["passing"]) == {"left", "right", "before", "after"}
+        lines = (out / "episodes.csv").read_text().splitlines()  # one row per episode
+        assert lines[0].startswith("planner,episode,outcome") and len(lines) == 3
+        assert all(line.split(",")[2] in ("timeout", "collision") for line in lines[1:])
+    else:
+        assert not (out / "episodes.csv").exists()
 
 
 def test_passing_data_report(tmp_path, data_dir):
