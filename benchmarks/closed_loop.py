@@ -4,6 +4,7 @@
                                      [--episodes 50 4096] [--plant planar] [--repeats 1]
                                      [--mpc-schedule auto] [--stage-unroll N]
                                      [--backup-schedule auto] [--outer-iterations 16]
+                                     [--on-failure brake] [--keep-previous-path never]
                                      [--stream [--stream-steps 1200]]
 
 For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
@@ -31,6 +32,8 @@ from datetime import date
 from pathlib import Path
 
 from benchmarks.common import write_report
+from shine_jax.mpc import ON_FAILURE
+from shine_jax.planner import KEEP_PREVIOUS
 
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 
@@ -55,6 +58,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="PlannerConfig.backup_schedule; auto: parallel on a GPU, cond on the CPU")
     p.add_argument("--outer-iterations", type=int, help="MPCConfig.outer_iterations (solver "
                    "budget; default 16: with the fixed schedule every solve runs 16 x 3 steps)")
+    p.add_argument("--on-failure", choices=ON_FAILURE, default="brake",
+                   help="MPCConfig.on_failure (default: %(default)s, the reference's)")
+    p.add_argument("--keep-previous-path", choices=KEEP_PREVIOUS, default="never",
+                   help="PlannerConfig.keep_previous_path (default: %(default)s)")
     p.add_argument("--stream", action="store_true", help="refill the batch: E slots draw "
                    "episodes from a pool of 6 E (sim.stream) for --stream-steps control periods; "
                    "the rate counts finished episodes")
@@ -136,12 +143,15 @@ def main(argv=None) -> int:
            "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
            "backup_schedule": backup, "stage_unroll": unroll,
            "outer_iterations": args.outer_iterations or MPCConfig.outer_iterations,
+           "on_failure": args.on_failure, "keep_previous_path": args.keep_previous_path,
            "mode": "stream" if args.stream else "batch", "rows": []}
     episodes = {}  # "planner" (or "planner@E" with several sizes): per-episode metrics
     for name in args.planners:
         planner = bench.make_planner(name, mpc_schedule=schedule,
                                      stage_unroll=unroll, backup_schedule=backup,
-                                     outer_iterations=args.outer_iterations)
+                                     outer_iterations=args.outer_iterations,
+                                     on_failure=args.on_failure,
+                                     keep_previous_path=args.keep_previous_path)
         for n in args.episodes:
             pool = 6 * n if args.stream else n
             scenarios = env.make_scenarios("corridor", args.seed, pool, 12)

@@ -126,7 +126,8 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     extra = ["--stream", "--stream-steps", "20"] if stream else []
     r = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--out", str(out),
                         "--planners", "social_force", "--episodes", "2", "--repeats", "0",
-                        "--plant", "kinematic", "--timeout-steps", "30", *extra],
+                        "--plant", "kinematic", "--timeout-steps", "30",
+                        "--keep-previous-path", "dwell", *extra],
                        capture_output=True, text=True, timeout=300,
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert r.returncode == 0, r.stderr[-2000:]
@@ -136,6 +137,7 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
 
     doc = json.loads((out / "closed_loop.json").read_text(), parse_constant=no_nan)
     assert doc["mode"] == ("stream" if stream else "batch")
+    assert doc["keep_previous_path"] == "dwell" and doc["on_failure"] == "brake"
     (row,) = doc["rows"]
     assert {"episodes_per_minute", "ms_per_step", "success_rate", "collision_rate",
             "steps_run"} <= set(row)
