@@ -32,7 +32,7 @@ from datetime import date
 from pathlib import Path
 
 from benchmarks.common import write_report
-from shine_jax.mpc import ON_FAILURE
+from shine_jax.mpc import ON_FAILURE, MPCConfig
 from shine_jax.planner import KEEP_PREVIOUS
 
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
@@ -128,7 +128,6 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from shine_jax.mpc import MPCConfig
     from sim import bench, env, metrics
     from sim.scenarios import episode_keys
 

@@ -48,6 +48,20 @@ def test_same_seed_same_metrics():
         np.testing.assert_array_equal(a[k], b[k])
 
 
+def test_bench_choices_match_the_configs():
+    """The CLI spells its choices out (no jax at --help); they must be the configs' own."""
+    import argparse
+
+    from shine_jax import cli, mpc, planner
+
+    (subparsers,) = [a for a in cli.build_parser()._actions
+                     if isinstance(a, argparse._SubParsersAction)]
+    sub = subparsers.choices["bench"]
+    choices = {a.dest: tuple(a.choices) for a in sub._actions if a.choices}
+    assert choices["on_failure"] == mpc.ON_FAILURE
+    assert choices["keep_previous_path"] == planner.KEEP_PREVIOUS
+
+
 @pytest.mark.parametrize("args", [["--planners", "shine,foo"], ["--episodes", "0"],
                                   ["--plant", "legs"], ["--scenario", "maze"],
                                   ["--scenario", "head_on", "--n-peds", "3"],
