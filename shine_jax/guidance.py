@@ -11,6 +11,12 @@ Algorithm (fixed shapes and capacities, no Python loops over samples or pedestri
    inside the speed cones of the start and of some goal (|p - start| <= v_max k dt,
    |p - goal| <= v_max (N - k) dt); each sample takes the first of sample_retries draws that
    passes, or is dropped. Uniforms come from a counter-based hash of the key (see _uniforms).
+   Seeds (not in the reference PRM; seed_pedestrians=0 turns them off): the first
+   seed_share x n_samples slots draw beside the seed_pedestrians wires that come closest to the
+   straight start-goal line, half on the far side of each wire from the line (where the class
+   of that pedestrian flips) and half on the near side, at random steps around the closest
+   approach and random distances (_seed_draws). Classes split at pedestrians, so uniform samples
+   find them slowly: in a 12-pedestrian crowd most uniform samples lie where nothing splits.
 2. Visibility of two space-time points: different steps, speed <= v_max and the straight segment
    clear of every inflated disk, checked exactly: on each step interval the relative motion is
    linear and its closest approach is the minimum of a quadratic in t. Checked in two vectorised
@@ -30,9 +36,11 @@ Algorithm (fixed shapes and capacities, no Python loops over samples or pedestri
    connectors, beam_width partial and beam_width complete paths by polyline length + goal cost;
    (b) the straight start-goal segment; (c) bridges (not in the reference PRM; bridge_partners=0
    turns them off): start -> sample -> partner -> goal, where the sample sees the start, the
-   partner is a random later sample that sees a goal, and the middle segment is visible. Sorted by
-   cost and deduplicated by class (homology.first_of_class), the n_paths cheapest classes are kept
-   (each by its cheapest member), resampled at every step (exact: waypoints are at integer steps).
+   partner is a random later sample that sees a goal, and the middle segment is visible; each
+   seed also bridges to seed_partners random later seeds beside other pedestrians (so two seeds
+   combine two flips). Sorted by cost and deduplicated by class (homology.first_of_class), the
+   n_paths cheapest classes are kept (each by its cheapest member; candidate_order="longest" is
+   the reference's sort instead), resampled at every step (exact: waypoints are at integer steps).
 5. Smoothing: a cubic spline through spline_knots knots of the path (clamped to the start velocity,
    natural at the end), sampled at every step. The returned path is the strongest blend
    pwl + a (spline - pwl), a in (1, 0.7, 0.4, 0), that is collision-free at every step (distance
@@ -80,6 +88,9 @@ STATUS_START_IN_COLLISION = 3
 STATUS_INVALID_INPUT = 4
 STATUS_NAMES = ("ok", "no_path", "goal_in_collision", "start_in_collision", "invalid_input")
 
+#: GuidanceConfig.candidate_order values.
+CANDIDATE_ORDERS = ("cheapest", "longest")
+_SEED_TURN = 0.5  # rad: a seed's direction from the wire is turned by up to this
 _SPEED_TOL = 1e-4  # relative slack of the speed check on returned paths
 _BLENDS = (1.0, 0.7, 0.4)  # spline weights tried, strongest first
 
@@ -108,6 +119,34 @@ class GuidanceConfig:
     max_hops: int = 3  # connectors per path
     bridge_partners: int = 1  # two-waypoint bridge paths per start-visible sample; 0: pure PRM
     clearance_margin: float = 1e-3  # m of extra inflation while planning (not when checking)
+    #: Pedestrians (those whose wires come closest to the straight start-goal line) that get
+    #: seed samples on both sides where the line passes them; 0: uniform samples only (the
+    #: reference Visibility-PRM). The seeds take the first 2 x seed_pedestrians sample slots.
+    seed_pedestrians: int = 6
+    seed_share: float = 0.75  #: share of n_samples given to seeds (split evenly per side)
+    seed_partners: int = 4  #: bridges from each seed to random later seeds of other pedestrians
+    #: Which member represents a class and which classes are kept: "cheapest" (each class by its
+    #: cheapest candidate, the n_paths cheapest classes) or "longest" (the reference's candidate
+    #: sort, 1000 x goal_cost - length ascending: each class by its longest candidate, classes in
+    #: that order; see docs/reference_quirks.md).
+    candidate_order: str = "cheapest"
+    #: The straight start-goal segment is a candidate (the reference PRM has no such edge).
+    direct_candidate: bool = True
+
+    def __post_init__(self):
+        if self.candidate_order not in CANDIDATE_ORDERS:
+            raise ValueError(f"unknown candidate_order {self.candidate_order!r}; expected one of "
+                             f"{CANDIDATE_ORDERS}")
+        for name in ("horizon_steps", "n_samples", "n_paths", "sample_retries", "spline_knots",
+                     "beam_width", "max_hops"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"GuidanceConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.seed_share <= 1.0:
+            raise ValueError(f"GuidanceConfig.seed_share must be in [0, 1], got {self.seed_share}")
+        for name in ("seed_pedestrians", "seed_partners", "bridge_partners", "max_guards",
+                     "max_connectors"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"GuidanceConfig.{name} must be >= 0, got {getattr(self, name)}")
 
     @classmethod
     def training(cls) -> GuidanceConfig:
@@ -229,6 +268,64 @@ def _first_true(flags: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
         order = jnp.concatenate([order, jnp.zeros((size - flags.shape[0],), order.dtype)])
     on = jnp.arange(size) < jnp.sum(flags)
     return jnp.where(on, order[:size], 0), on
+
+
+def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
+    """Seed samples where homology classes split: beside the wires the straight line passes.
+
+    u (Q, R, 3) uniforms (Q seeds of R draws); start, line_end (2,) m: the straight start-goal
+    line at steps 0 and N; obstacles (M, N+1, 2); plan_r (M,) inflated radii; mask (M,). The
+    seeds go to the (at most n_peds) unmasked pedestrians whose wires come closest to the line
+    (clearance at the step of closest approach k*), Q // (2 P) per side for P such pedestrians:
+    on the far side of the wire from the line (a class that passes that pedestrian the other
+    way) and on the near side (the straight class, for where the line itself is blocked). A
+    seed's draws, tried in order by the sampler, lie at steps k* + U(-1, 1) max(1, N // 3), at
+    (1.1 + 1.4 U) plan_r from the wire, in the seed's direction turned by up to +-_SEED_TURN;
+    the first draw of a pedestrian's first seed per side is exactly at k*, 1.25 plan_r. The
+    layout depends only on the unmasked pedestrians (extra masked slots change nothing).
+    Returns positions (Q, R, 2), steps (Q, R) int32, usable (Q,) bool (False where no
+    pedestrian is left: those slots keep uniform draws) and the pedestrian rank (Q,) int32,
+    closest first; a pedestrian's far seeds come before its near ones.
+    """
+    dtype = obstacles.dtype
+    n = obstacles.shape[1] - 1
+    q, r = u.shape[0], u.shape[1]
+    k_in = jnp.arange(1, n, dtype=dtype)
+    line = start + (line_end - start) * (k_in / n)[:, None]  # (N-1, 2) at steps 1..N-1
+    rel = line[None] - obstacles[:, 1:n]  # (M, N-1, 2): wire -> line
+    dist2 = _sq(rel)
+    k_star = jnp.argmin(dist2, axis=1)  # (M,) index into steps 1..N-1
+    gap = jnp.sqrt(jnp.take_along_axis(dist2, k_star[:, None], 1)[:, 0]) - plan_r
+    gap = jnp.where(mask, gap, jnp.inf)
+    m = gap.shape[0]
+    top_gap, which = jax.lax.top_k(-gap, min(n_peds, m))  # closest first
+    n_real = jnp.maximum(jnp.sum(jnp.isfinite(top_gap)), 1)
+    away = rel[which, k_star[which]]  # (P, 2)
+    norm = jnp.sqrt(_sq(away))
+    d = line_end - start
+    left = jnp.stack([-d[1], d[0]]) / jnp.maximum(jnp.sqrt(_sq(d)), 1e-9)
+    side = jnp.where((norm > 1e-6)[:, None], away / jnp.maximum(norm, 1e-9)[:, None], left)
+    # Seed s: pedestrian rank s // (2 per_side); its first per_side seeds far (-side), then near.
+    per_side = jnp.maximum(q // (2 * n_real), 1)
+    slot = jnp.arange(q)
+    rank = slot // (2 * per_side)
+    usable = rank < n_real
+    rank = jnp.minimum(rank, which.shape[0] - 1)
+    within = slot % (2 * per_side)
+    sign = jnp.where(within < per_side, -1.0, 1.0).astype(dtype)
+    ped = which[rank]
+    exact = ((within % per_side) == 0)[:, None] & (jnp.arange(r) == 0)[None]  # (Q, R)
+    spread = max(1, n // 3)
+    dk = jnp.where(exact, 0, jnp.round((2.0 * u[..., 0] - 1.0) * spread)).astype(jnp.int32)
+    k = jnp.clip(k_star[ped][:, None] + 1 + dk, 1, n - 1)  # (Q, R) steps
+    dist = plan_r[ped][:, None] * jnp.where(exact, 1.25, 1.1 + 1.4 * u[..., 1])
+    turn = jnp.where(exact, 0.0, (2.0 * u[..., 2] - 1.0) * _SEED_TURN)
+    base = sign[:, None] * side[rank]  # (Q, 2)
+    c, s_ = jnp.cos(turn), jnp.sin(turn)
+    direction = jnp.stack([c * base[:, None, 0] - s_ * base[:, None, 1],
+                           s_ * base[:, None, 0] + c * base[:, None, 1]], -1)  # (Q, R, 2)
+    pos = obstacles[ped[:, None], k] + dist[..., None] * direction
+    return pos, k.astype(jnp.int32), usable & jnp.isfinite(gap[ped]), rank.astype(jnp.int32)
 
 
 def _fan(way_p: jax.Array, way_k: jax.Array):
@@ -401,14 +498,26 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     # --- 1. samples ---------------------------------------------------------------------------
     # One draw of uniforms for everything.
     r, n_pb = cfg.sample_retries, cfg.bridge_partners
-    sizes = (n_s * r * 2, n_s * r, n_s * (n_pb + 1))
+    # Seeds: the first n_seed sample slots, beside the pedestrians nearest the straight line.
+    n_seed = 2 * (int(cfg.seed_share * n_s) // 2) if cfg.seed_pedestrians > 0 and m > 0 else 0
+    n_spb = min(cfg.seed_partners, max(n_seed - 1, 0))
+    sizes = (n_s * r * 2, n_s * r, n_s * (n_pb + 1), n_seed * r * 3, n_seed * n_seed)
     u = _uniforms(key, sum(sizes), dtype)
-    u_xy, u_k, u_bridge = jnp.split(u, np.cumsum(sizes)[:-1])
+    u_xy, u_k, u_bridge, u_seed, u_pair = jnp.split(u, np.cumsum(sizes)[:-1])
     anchors = jnp.where(goal_ok[:, None], goals, start)
     lo = jnp.minimum(start, jnp.min(anchors, 0)) - cfg.sample_margin
     hi = jnp.maximum(start, jnp.max(anchors, 0)) + cfg.sample_margin
     draw_p = lo + u_xy.reshape(n_s, r, 2) * (hi - lo)
     draw_k = jnp.clip(1 + jnp.floor(u_k.reshape(n_s, r) * (n - 1)).astype(jnp.int32), 1, n - 1)
+    if n_seed > 0:  # the seeds' draws replace the uniform ones of the first n_seed slots
+        line_goal = jnp.argmin(jnp.where(goal_ok, jnp.sqrt(_sq(goals - start)) + goal_costs,
+                                         jnp.inf))
+        seed_p, seed_k, seed_on, seed_rank = _seed_draws(
+            u_seed.reshape(n_seed, r, 3), start, goals[line_goal], obstacles, plan_r, mask,
+            cfg.seed_pedestrians)
+        draw_p = draw_p.at[:n_seed].set(jnp.where(seed_on[:, None, None], seed_p,
+                                                  draw_p[:n_seed]))
+        draw_k = draw_k.at[:n_seed].set(jnp.where(seed_on[:, None], seed_k, draw_k[:n_seed]))
     at_k = obstacles[:, draw_k]  # (M, S, R, 2)
     draw_free = jnp.all(_sq(draw_p - at_k) >= clear2[:, None, None], axis=0)
     vdt = cfg.max_velocity * cfg.dt
@@ -505,14 +614,30 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     edge_cost = (jnp.sqrt(_sq(sample_p - p_a)) + jnp.sqrt(_sq(end_p - sample_p))
                  + jnp.where(two, 0.0, goal_costs[best_goal]))
 
-    # Bridges: start, sample, partner, partner's best goal.
+    # Bridges: start, sample, partner, partner's best goal; random partners, and every ordered
+    # pair of seeds (the seeds beside two pedestrians combine their two sides).
     b_from = jnp.repeat(order, n_pb)
     b_to = partner.reshape(-1)
+    bridge_on = bridge_on.reshape(-1)
+    if n_spb > 0:  # each seed: seed_partners random later seeds beside other pedestrians
+        seeds = jnp.arange(n_seed)
+        allowed = (can_pair[:n_seed, :n_seed] & (active[:n_seed] & seed_on)[:, None]
+                   & (active[:n_seed] & seed_on)[None]
+                   & (seed_rank[:, None] != seed_rank[None]))
+        pair_score = jnp.where(allowed, u_pair.reshape(n_seed, n_seed), -1.0)
+        top_score, s_to = jax.lax.top_k(pair_score, n_spb)  # (Q, n_spb)
+        s_from, s_to = jnp.repeat(seeds, n_spb), s_to.reshape(-1)
+        s_on = ((top_score.reshape(-1) >= 0)
+                & _visible(sample_p[s_from], k_s[s_from], sample_p[s_to], k_s[s_to], obstacles,
+                           clear2, cfg))
+        b_from = jnp.concatenate([b_from, s_from])
+        b_to = jnp.concatenate([b_to, s_to])
+        bridge_on = jnp.concatenate([bridge_on, s_on])
     b_goal = jnp.argmin(jnp.where(vis_goal[b_to], goal_score[b_to], jnp.inf), axis=1)
     v1 = velocity(start, 0.0, sample_p[b_from], k_s[b_from])
     v2 = velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to])
     v3 = velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n))
-    bridge_ok = (bridge_on.reshape(-1)
+    bridge_ok = (bridge_on
                  & (jnp.sqrt(_sq(v2 - v1)) <= a_lim * k_s[b_to])
                  & (jnp.sqrt(_sq(v3 - v2)) <= a_lim * (n - k_s[b_from])))
     bridge_k = jnp.stack([jnp.zeros_like(k_s[b_from]), k_s[b_from], k_s[b_to],
@@ -616,14 +741,20 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
              pad(bridge_k, bridge_p, width)]
     way_k = jnp.concatenate([p[0] for p in parts])
     way_p = jnp.concatenate([p[1] for p in parts])
-    cand_ok = jnp.concatenate([jnp.any(vis_direct)[None], search_ok, bridge_ok]) & plannable
+    direct_ok = jnp.any(vis_direct) & cfg.direct_candidate
+    cand_ok = jnp.concatenate([direct_ok[None], search_ok, bridge_ok]) & plannable
     cand_cost = jnp.concatenate([direct_score[direct_goal][None],
                                  jnp.where(search_ok, done_cost, 0.0), bridge_cost])
     cand_goal = jnp.concatenate([direct_goal[None], search_goal, b_goal]).astype(jnp.int32)
 
     # --- dedupe by class, cheapest member first; keep the K cheapest classes ------------------
     h_cand = jnp.concatenate([jnp.zeros((1, m), dtype), h_search, h_bridge])  # straight: 0
-    rank = jnp.argsort(jnp.where(cand_ok, cand_cost, jnp.inf))
+    if cfg.candidate_order == "longest":  # the reference: 1000 x goal cost - length, ascending
+        cand_len = jnp.sum(jnp.sqrt(_sq(jnp.diff(way_p, axis=1))), axis=1)
+        sort_key = 1000.0 * goal_costs[cand_goal] - cand_len
+    else:
+        sort_key = cand_cost
+    rank = jnp.argsort(jnp.where(cand_ok, sort_key, jnp.inf))
     rep = first_of_class(h_cand[rank], cand_ok[rank], mask)
     pick, slot_ok = _first_true(rep, n_k)
     chosen = rank[pick]

@@ -126,10 +126,42 @@ def test_head_on_yields_both_sides():
     assert np.mean(np.array(sides) >= 2) >= 0.95
 
 
-def test_two_crossing_pedestrians_yield_three_classes():
+def test_two_crossing_pedestrians_yield_all_four_classes():
+    """Before or after each of two crossing pedestrians: four classes, found at the default
+    budget thanks to the seed samples beside the wires (uniform samples alone: about half)."""
     res, batch = run_keys(CROSSING, 100, seed=1)
     assert_valid_results(res, batch)
-    assert np.mean(res.n_valid >= 3) >= 0.90
+    assert np.all(res.n_valid[:5] == 4)  # a fixed set of keys
+    assert np.mean(res.n_valid >= 3) >= 0.95
+    assert np.mean(res.n_valid == 4) >= 0.85
+
+
+def test_candidate_switches():
+    """direct_candidate=False drops the straight segment; candidate_order="longest" represents
+    a class by its longest member (the reference's sort); bad option values are rejected."""
+    small = GuidanceConfig(horizon_steps=10, n_samples=32, n_paths=2)
+    empty = make_scene(goal=(2.5, 0.0))  # within reach of N = 10 steps
+    obstacles = np.zeros((M, small.horizon_steps + 1, 2), np.float32)
+    args = [jnp.asarray(empty[f]) for f in ("start", "start_velocity")] + [
+        jnp.asarray(empty["goals"][:1]), jnp.zeros(1), jnp.asarray(obstacles),
+        jnp.full(M, 0.3), jnp.zeros(M, bool)]
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+
+    def lengths(**kw):
+        cfg = dataclasses.replace(small, **kw)
+        f = jax.vmap(lambda k: guidance.plan(k, *args[:6], cfg, obstacle_mask=args[6]))
+        res = jax.jit(f)(keys)
+        assert np.all(np.asarray(res.valid[:, 0]))
+        return np.asarray(res.length[:, 0])
+
+    straight = float(np.linalg.norm(empty["goals"][0] - empty["start"]))
+    np.testing.assert_allclose(lengths(), straight, rtol=1e-5)
+    assert np.all(lengths(direct_candidate=False) > straight + 1e-4)  # via a sample
+    assert np.all(lengths(candidate_order="longest") > lengths(direct_candidate=False) - 1e-5)
+    with pytest.raises(ValueError, match="candidate_order"):
+        GuidanceConfig(candidate_order="shortest")
+    with pytest.raises(ValueError, match="seed_share"):
+        GuidanceConfig(seed_share=1.5)
 
 
 def test_random_crowds_obey_the_contract():
