@@ -13,7 +13,9 @@ device): the first call compiles and runs, then --repeats timed calls give the s
 60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
-passing figures of `sim.metrics.summarize`, computed after the timing), for one batch also
+passing figures of `sim.metrics.summarize` and the closed-loop guidance statistics of
+`sim.metrics.summarize_guidance` ("guidance"; null without guidance), computed after the
+timing; --stream rows have neither), for one batch also
 DIR/episodes.csv (each episode's outcome and metrics, `sim.metrics.episodes_csv`: runs on the
 same seed pair episode by episode), and prints one line per row. --stream: the E episodes are
 E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps control periods;
@@ -109,17 +111,19 @@ def _outcomes(reached, collided) -> dict:
             "collision_rate": float(collided.sum() / n)}
 
 
-def _batch_quality(traj, dt: float) -> tuple[dict, dict]:
-    """(outcomes, motion means over successful episodes and passing fractions; the per-episode
-    metrics) of one batch."""
+def _batch_quality(traj, dt: float, guided: bool = False) -> tuple[dict, dict]:
+    """(outcomes, motion means over successful episodes, passing fractions and, if guided, the
+    guidance statistics; the per-episode metrics) of one batch."""
     from sim import metrics
 
     per_episode = metrics.batch_metrics(traj, dt)
     summary = metrics.summarize(per_episode)
     mean = summary["mean"]
+    guidance = metrics.summarize_guidance(metrics.batch_guidance(traj)) if guided else None
     return ({"success_rate": mean["success_rate"], "collision_rate": mean["collision_rate"],
              **{k: mean[k] for k in ("avg_speed", "avg_acceleration", "avg_jerk")},
-             "passing": summary["passing"], "n_encounters": summary["n_encounters"]},
+             "passing": summary["passing"], "n_encounters": summary["n_encounters"],
+             "guidance": guidance},
             per_episode)
 
 
@@ -171,7 +175,8 @@ def main(argv=None) -> int:
                                     np.asarray(result.collided)[done])
             else:
                 finished, steps = n, int(np.max(np.asarray(result.end_step)))
-                quality, per_episode = _batch_quality(result, config.control_dt)
+                quality, per_episode = _batch_quality(result, config.control_dt,
+                                                     bench.uses_guidance(planner))
                 episodes[name if len(args.episodes) == 1 else f"{name}@{n}"] = per_episode
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),
                    "run_s": round(sec, 3), "finished": finished,

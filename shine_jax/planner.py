@@ -71,7 +71,10 @@ class StepInfo:
     the MPC's planned positions; reference (N+1, 2) the path the MPC tracked; guidance_paths
     (K, N+1, 2) and guidance_valid (K,) (K = 1 and all invalid without guidance); class_costs
     (K,) selection costs (inf where invalid);
-    class_changed () bool: a class is followed, the previous one was known, and they differ.
+    class_changed () bool: a class is followed, the previous one was known, and they differ;
+    class_lengths (K,) J_len of each candidate (GuidanceResult.length, m; inf where invalid; (1,)
+    inf without guidance): J_len's choice, without the consistency factor or the dwell, is its
+    argmin. None from planners that do not report it (the Social Force robot of sim.baselines).
     """
 
     h: jax.Array
@@ -89,6 +92,7 @@ class StepInfo:
     guidance_valid: jax.Array
     class_costs: jax.Array
     class_changed: jax.Array
+    class_lengths: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,6 +360,7 @@ class Planner:
             paths = jnp.zeros((k, n + 1, 2), pred.dtype)
             g_valid = jnp.zeros((k,), bool)
             class_costs = jnp.full((k,), jnp.inf, pred.dtype)
+            class_lengths = class_costs
             h = jnp.zeros_like(state.previous_h)
             has_class = jnp.zeros((), bool)
             index = jnp.full((), -1, jnp.int32)
@@ -397,6 +402,7 @@ class Planner:
             h = jnp.where(has_class, g.h[index], 0.0)
             paths, g_valid = g.paths, g.valid
             class_costs = jnp.where(g.valid, class_costs, jnp.inf)
+            class_lengths = jnp.where(g.valid, g.length, jnp.inf).astype(pred.dtype)
             n_classes = g.n_valid.astype(jnp.int32)
             status = g.status.astype(jnp.int32)
             index = jnp.where(has_class, index, -1).astype(jnp.int32)
@@ -425,7 +431,8 @@ class Planner:
             guidance_status=status, mpc_feasible=sol.feasible, fallback=fallback,
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
             reference=reference, guidance_paths=paths, guidance_valid=g_valid,
-            class_costs=class_costs, class_changed=changed & robot_ok)
+            class_costs=class_costs, class_changed=changed & robot_ok,
+            class_lengths=class_lengths)
         return command, new_state, info
 
     # -- pieces ------------------------------------------------------------------------------------

@@ -4,8 +4,12 @@ For each planner, every episode of the scenario runs as `sim.env.run_batch` (lax
 episode, vmap over episodes, optionally sharded over devices), in chunks of `--chunk` episodes
 that share one compiled program (the progress bar advances per chunk). Metrics per episode come
 from `sim.metrics`; Table II is normalised by the Social Force robot when it is among the
-planners. Writes DIR/metrics.json, DIR/metrics.csv, DIR/tables.md, DIR/timing.json and the
-figures DIR/trajectories.png, DIR/metrics.png and DIR/guidance_classes.png.
+planners. Planners with guidance (gmpcc, shine) also get the closed-loop guidance statistics
+(`sim.metrics.summarize_guidance`: classes per replan, how often the followed class differs from
+J_len's and from the straight line, class changes) under metrics.json's planners.NAME.guidance
+(null for the others) and in a table of tables.md. Writes DIR/metrics.json, DIR/metrics.csv,
+DIR/tables.md, DIR/timing.json and the figures DIR/trajectories.png, DIR/metrics.png and
+DIR/guidance_classes.png.
 """
 
 from __future__ import annotations
@@ -70,6 +74,11 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg,
                                                  backup_schedule=backup_schedule,
                                                  keep_previous_path=keep_previous_path), params)
+
+
+def uses_guidance(planner) -> bool:
+    """Whether a benchmark planner chooses among guidance classes (gmpcc, shine)."""
+    return getattr(getattr(planner, "config", None), "kind", None) in ("gmpcc", "shine")
 
 
 def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=None,
@@ -167,6 +176,9 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
                                             device_list, bar)
         per_episode = metrics.batch_metrics(traj, env_config.control_dt)
         summaries[name] = metrics.summarize(per_episode)
+        if uses_guidance(obj):  # else metrics.json's "guidance" is null
+            summaries[name]["guidance"] = metrics.summarize_guidance(
+                metrics.batch_guidance(traj))
         episodes_by_planner[name] = per_episode
         trajs[name] = traj
         n_rest = episodes - min(chunk, episodes)

@@ -79,7 +79,8 @@ class Trajectory:
     pedestrian_positions, pedestrian_velocities (T+1, P, 2); pedestrian_mask (P,); goal (2,);
     active (T+1,) bool, rows 0..end_step; reached_goal, collided, timed_out () bool;
     end_step () int32; selected_h (T, P) info.h; has_class, class_changed, fallback (T,) bool;
-    n_classes (T,) int32. Inactive rows hold frozen poses and zero velocities/commands/info.
+    n_classes (T,) int32; differs_from_len (T,) bool: the followed class is not J_len's choice
+    (`len_choice_differs`). Inactive rows hold frozen poses and zero velocities/commands/info.
     """
 
     robot_pose: jax.Array
@@ -99,6 +100,20 @@ class Trajectory:
     class_changed: jax.Array
     fallback: jax.Array
     n_classes: jax.Array
+    differs_from_len: jax.Array
+
+
+def len_choice_differs(info: Any) -> jax.Array:
+    """() bool: info follows a class (has_class) and it is not J_len's choice, the valid
+    candidate of least info.class_lengths (its first on ties). False where the planner reports
+    no class_lengths (None) or no candidate has a finite length."""
+    lengths = getattr(info, "class_lengths", None)
+    if lengths is None:
+        return jnp.zeros((), bool)
+    lengths = jnp.where(jnp.isnan(lengths), jnp.inf, lengths)
+    choice = jnp.argmin(lengths)
+    return (jnp.asarray(info.has_class, bool) & jnp.isfinite(lengths[choice])
+            & (jnp.asarray(info.class_index) != choice))
 
 
 @functools.cache
@@ -203,7 +218,8 @@ def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(
             has_class=running & info.has_class,
             class_changed=running & info.class_changed,
             fallback=running & info.fallback,
-            n_classes=_zeros_unless(running, jnp.asarray(info.n_classes, jnp.int32)))
+            n_classes=_zeros_unless(running, jnp.asarray(info.n_classes, jnp.int32)),
+            differs_from_len=running & len_choice_differs(info))
         return carry, row
 
     t_max = config.timeout_steps
@@ -226,7 +242,7 @@ def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(
         reached_goal=reached, collided=collided, timed_out=~ended, end_step=end_step,
         selected_h=rows["selected_h"], has_class=rows["has_class"],
         class_changed=rows["class_changed"], fallback=rows["fallback"],
-        n_classes=rows["n_classes"])
+        n_classes=rows["n_classes"], differs_from_len=rows["differs_from_len"])
 
 
 def _loop_until_done(body, init, t_max: int):

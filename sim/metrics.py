@@ -46,6 +46,24 @@ robot - pedestrian) > 0 on the pedestrian's left.
   line in the window (parallel passes: head-on or overtaking), the sign of x' at the closest
   approach decides (near-symmetric for exactly head-on passes).
 
+Guidance statistics (`episode_guidance`, `batch_guidance`, `summarize_guidance`), for planners
+that choose among guidance classes (Guidance-MPCC, SHINE). A replan is a control step taken
+while the episode ran (transition k above, k = 0..n-1); per-step fields of the Trajectory:
+n_classes, has_class, class_changed, differs_from_len (the followed class is not J_len's choice:
+the valid candidate of least guidance length, no consistency factor or dwell) and selected_h
+(the followed class differs from the straight line when some H != 0).
+- classes_per_replan = sum n_classes / replans; multi_class_share = replans with > 1 class /
+  replans; differs_from_len_share, differs_from_straight_share = such replans / replans that
+  follow a class (has_class), all pooled over the episodes' replans;
+  class_changes_per_episode = mean over episodes of the class_changed steps.
+- 95% intervals are clustered by episode (replans of one episode are not independent): the
+  pooled ratios get the ratio estimator's linearised (cluster-robust) standard error over
+  episodes, se = sqrt(sum_e (y_e - R x_e)^2 / (E (E - 1))) / mean_e x_e, with the Student t
+  quantile of E - 1 degrees of freedom (`ratio_interval`), clipped to [0, 1] for shares and at 0
+  for classes per replan; the changes per episode get `mean_interval`. The interval has zero
+  width when every episode has the same ratio (e.g. no replan ever differs): a lower bound on
+  the uncertainty of rare events.
+
 Aggregation (numpy; `summarize`, `table2`, `results_json`, `to_csv`, `markdown_tables`):
 - rates (success, collision, timeout, passing fractions): 95% Wilson score intervals; passing
   fractions pool the encounters of all episodes (all outcomes), so their intervals treat
@@ -86,6 +104,17 @@ PASSING_KEYS = ("left", "right", "before", "after")
 EPISODE_KEYS = ("success", "collision", "timeout", "path_length", "time_to_goal", "avg_speed",
                 "path_irregularity", "avg_angular_velocity", "avg_acceleration", "avg_jerk",
                 "n_encounters", "n_left", "n_right", "n_before", "n_after")
+GUIDANCE_KEYS = ("classes_per_replan", "multi_class_share", "differs_from_len_share",
+                 "differs_from_straight_share", "class_changes_per_episode")
+GUIDANCE_EPISODE_KEYS = ("n_replans", "n_classes_total", "n_multi_class", "n_with_class",
+                         "n_differs_from_len", "n_differs_from_straight", "n_class_changes")
+GUIDANCE_FIELDS = ("active", "end_step", "selected_h", "has_class", "class_changed", "n_classes",
+                   "differs_from_len")
+GUIDANCE_LABELS = {"classes_per_replan": "classes per replan",
+                   "multi_class_share": "replans with > 1 class",
+                   "differs_from_len_share": "differs from J_len",
+                   "differs_from_straight_share": "differs from straight",
+                   "class_changes_per_episode": "class changes per episode"}
 TRAJECTORY_FIELDS = ("robot_pose", "robot_velocity", "command", "pedestrian_positions",
                      "pedestrian_velocities", "pedestrian_mask", "goal", "active",
                      "reached_goal", "collided", "timed_out", "end_step")
@@ -318,6 +347,51 @@ def batch_metrics(trajs: Any, dt: float = 0.05,
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+def guidance_counts(*, replan: jax.Array, n_classes: jax.Array, has_class: jax.Array,
+                    differs_from_len: jax.Array, differs_from_straight: jax.Array,
+                    class_changed: jax.Array) -> dict[str, jax.Array]:
+    """Guidance counts of one episode from per-step arrays (..., T) (leading axes kept).
+
+    replan bool: the steps taken while the episode ran (the only ones counted); n_classes int
+    valid guidance classes; has_class, differs_from_len, differs_from_straight, class_changed
+    bool (the two "differs" counted where has_class). Returns int32 (...) arrays, keys
+    GUIDANCE_EPISODE_KEYS.
+    """
+    replan = jnp.asarray(replan, bool)
+    with_class = replan & jnp.asarray(has_class, bool)
+    count = lambda x: jnp.sum(x, -1).astype(jnp.int32)  # noqa: E731
+    return {"n_replans": count(replan),
+            "n_classes_total": count(jnp.where(replan, jnp.asarray(n_classes, jnp.int32), 0)),
+            "n_multi_class": count(replan & (jnp.asarray(n_classes) > 1)),
+            "n_with_class": count(with_class),
+            "n_differs_from_len": count(with_class & jnp.asarray(differs_from_len, bool)),
+            "n_differs_from_straight": count(with_class
+                                             & jnp.asarray(differs_from_straight, bool)),
+            "n_class_changes": count(replan & jnp.asarray(class_changed, bool))}
+
+
+def episode_guidance(traj: Any) -> dict[str, jax.Array]:
+    """`guidance_counts` of one episode of a Trajectory-like object (fields GUIDANCE_FIELDS;
+    replans: the transitions of `valid_rows`; straight: selected_h (T, P) all zero)."""
+    rows = valid_rows(traj.active, traj.end_step)
+    h = jnp.asarray(traj.selected_h)
+    return guidance_counts(replan=rows[1:] & rows[:-1], n_classes=traj.n_classes,
+                           has_class=traj.has_class, differs_from_len=traj.differs_from_len,
+                           differs_from_straight=jnp.any((h != 0) & jnp.isfinite(h), -1),
+                           class_changed=traj.class_changed)
+
+
+@jax.jit
+def _batch_guidance(fields):
+    return jax.vmap(lambda f: episode_guidance(_Fields(f)))(fields)
+
+
+def batch_guidance(trajs: Any) -> dict[str, np.ndarray]:
+    """`episode_guidance` of a batch (leading axis E): dict of (E,) int32 arrays."""
+    fields = {name: jnp.asarray(getattr(trajs, name)) for name in GUIDANCE_FIELDS}
+    return {k: np.asarray(v) for k, v in _batch_guidance(fields).items()}
+
+
 # ----------------------------------------------------------------------------- statistics
 
 
@@ -362,6 +436,52 @@ def mean_interval(x: np.ndarray, level: float = 0.95) -> tuple[float, tuple[floa
         return mean, (math.nan, math.nan)
     half = t_quantile(0.5 + level / 2, n - 1) * float(np.std(x, ddof=1)) / math.sqrt(n)
     return mean, (mean - half, mean + half)
+
+
+def ratio_interval(num: np.ndarray, den: np.ndarray, level: float = 0.95
+                   ) -> tuple[float, tuple[float, float]]:
+    """(sum num / sum den, interval) of a ratio pooled over E clusters (episodes): num, den (E,).
+
+    The interval is R +- t_{level, E-1} se with the linearised (cluster-robust) standard error
+    se = sqrt(sum_e (num_e - R den_e)^2 / (E (E - 1))) / mean(den). NaN value when sum den = 0,
+    NaN interval when E < 2.
+    """
+    num, den = np.asarray(num, np.float64).reshape(-1), np.asarray(den, np.float64).reshape(-1)
+    n, total = num.size, float(np.sum(den))
+    if n == 0 or total <= 0:
+        return math.nan, (math.nan, math.nan)
+    ratio = float(np.sum(num)) / total
+    if n < 2:
+        return ratio, (math.nan, math.nan)
+    se = math.sqrt(float(np.sum((num - ratio * den) ** 2)) / (n * (n - 1))) / (total / n)
+    half = t_quantile(0.5 + level / 2, n - 1) * se
+    return ratio, (ratio - half, ratio + half)
+
+
+def summarize_guidance(per_episode: Mapping[str, Any], level: float = 0.95) -> dict[str, Any]:
+    """Closed-loop guidance statistics of one planner (module docstring).
+
+    per_episode: dict of (E,) counts (GUIDANCE_EPISODE_KEYS, e.g. from `batch_guidance`).
+    Returns {key: value for GUIDANCE_KEYS, "ci95": {key: (lo, hi)}, "n_episodes", "n_replans",
+    "n_replans_with_class"} (NaN where there is no sample).
+    """
+    ep = {k: np.asarray(per_episode[k], np.float64).reshape(-1) for k in GUIDANCE_EPISODE_KEYS}
+    ratios = {"classes_per_replan": ("n_classes_total", "n_replans", math.inf),
+              "multi_class_share": ("n_multi_class", "n_replans", 1.0),
+              "differs_from_len_share": ("n_differs_from_len", "n_with_class", 1.0),
+              "differs_from_straight_share": ("n_differs_from_straight", "n_with_class", 1.0)}
+    clip = lambda x, hi: x if not math.isfinite(x) else min(max(x, 0.0), hi)  # noqa: E731
+    out, ci = {}, {}
+    for key, (num, den, hi) in ratios.items():
+        out[key], (lo, up) = ratio_interval(ep[num], ep[den], level)
+        ci[key] = (clip(lo, hi), clip(up, hi))
+    out["class_changes_per_episode"], (lo, up) = mean_interval(ep["n_class_changes"], level)
+    ci["class_changes_per_episode"] = (clip(lo, math.inf), up)
+    out["ci95"] = ci
+    out["n_episodes"] = int(ep["n_replans"].size)
+    out["n_replans"] = int(np.sum(ep["n_replans"]))
+    out["n_replans_with_class"] = int(np.sum(ep["n_with_class"]))
+    return out
 
 
 def summarize(per_episode: Mapping[str, Any], motion_over: str = "success") -> dict[str, Any]:
@@ -482,7 +602,9 @@ def results_json(results: Mapping[str, Mapping[str, Any]],
     """The benchmark result document {"planners": {name: {...}}} (JSON-ready, NaN -> None).
 
     Per planner: the TABLE_METRICS means, "passing" {left, right, before, after}, "ci95"
-    {metric or passing_<key>: [lo, hi]}, "relative" {metric: value} (Table II) and "n_episodes".
+    {metric or passing_<key>: [lo, hi]}, "relative" {metric: value} (Table II), "n_episodes"
+    and "guidance": the summary's "guidance" entry (`summarize_guidance`, set by the caller for
+    planners that use guidance), else None.
     """
     rel = table2(results, reference)
     planners = {}
@@ -494,6 +616,7 @@ def results_json(results: Mapping[str, Mapping[str, Any]],
         entry["ci95"] = ci
         entry["relative"] = dict(rel[name]["relative"])
         entry["n_episodes"] = int(summary["n_episodes"])
+        entry["guidance"] = summary.get("guidance")
         planners[name] = entry
     return json_safe({"planners": planners})
 
@@ -519,6 +642,8 @@ def csv_rows(result: Mapping[str, Any]) -> tuple[list[str], list[dict[str, Any]]
     ci_keys = [*TABLE_METRICS, *(f"passing_{k}" for k in PASSING_KEYS)]
     columns += [f"{k}_ci95_{side}" for k in ci_keys for side in ("lo", "hi")]
     columns += [f"relative_{k}" for k in TABLE_METRICS]
+    columns += [f"guidance_{k}{suffix}" for k in GUIDANCE_KEYS
+                for suffix in ("", "_ci95_lo", "_ci95_hi")]
     rows = []
     for name, entry in result["planners"].items():
         row = {"planner": name, "n_episodes": entry["n_episodes"]}
@@ -528,6 +653,11 @@ def csv_rows(result: Mapping[str, Any]) -> tuple[list[str], list[dict[str, Any]]
             lo, hi = entry["ci95"].get(k, (None, None))
             row[f"{k}_ci95_lo"], row[f"{k}_ci95_hi"] = lo, hi
         row.update({f"relative_{k}": entry["relative"].get(k) for k in TABLE_METRICS})
+        guide = entry.get("guidance") or {}
+        for k in GUIDANCE_KEYS:
+            lo, hi = (guide.get("ci95") or {}).get(k, (None, None))
+            row.update({f"guidance_{k}": guide.get(k), f"guidance_{k}_ci95_lo": lo,
+                        f"guidance_{k}_ci95_hi": hi})
         rows.append({k: ("" if v is None else v) for k, v in row.items()})
     return columns, rows
 
@@ -625,6 +755,19 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
             cells = [_fmt(entry["passing"][k], entry["ci95"].get(f"passing_{k}"))
                      for k in PASSING_KEYS]
             lines.append(f"| {lab} (ours, n={entry['n_episodes']}) | " + " | ".join(cells) + " |")
+    guided = [lab for lab in order if lab in ours_by_label
+              and planners[ours_by_label[lab]].get("guidance")]
+    if guided:
+        lines += ["", "Guidance classes in the closed loop (a replan: a control step while the "
+                  "episode runs; differs: share of the replans that follow a class; [95% CI] "
+                  "clustered by episode).", "",
+                  "| method | " + " | ".join(GUIDANCE_LABELS[k] for k in GUIDANCE_KEYS)
+                  + " | replans |", "|---|" + "---|" * (len(GUIDANCE_KEYS) + 1)]
+        for lab in guided:
+            guide = planners[ours_by_label[lab]]["guidance"]
+            cells = [_fmt(guide[k], guide["ci95"].get(k)) for k in GUIDANCE_KEYS]
+            lines.append(f"| {lab} (ours, n={guide['n_episodes']}) | " + " | ".join(cells)
+                         + f" | {guide['n_replans']} |")
     paired = result.get("paired") or {}
     if paired.get("outcomes"):
         target = label(paired["target"])

@@ -16,20 +16,40 @@ KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_t
         "passing"}
 
 
+GUIDANCE_KEYS = {"classes_per_replan", "multi_class_share", "differs_from_len_share",
+                 "differs_from_straight_share", "class_changes_per_episode"}
+
+
 def test_bench_writes_tables_and_figures(tmp_path, capsys):
     out = tmp_path / "bench"
     assert main(["bench", "--episodes", "3", "--chunk", "2", "--timeout-steps", "30",
-                 "--plant", "kinematic", "--planners", "social_force,lmpcc",
+                 "--plant", "kinematic", "--planners", "social_force,lmpcc,gmpcc",
                  "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
-    assert set(doc["planners"]) == {"social_force", "lmpcc"}
+    assert set(doc["planners"]) == {"social_force", "lmpcc", "gmpcc"}
     for entry in doc["planners"].values():
         assert KEYS <= set(entry) and {"relative", "ci95"} <= set(entry)
         assert set(entry["passing"]) == {"left", "right", "before", "after"}
         assert entry["n_episodes"] == 3
     assert doc["planners"]["social_force"]["relative"]["path_length"] in (1.0, None)
-    for name in ("metrics.csv", "episodes.csv", "tables.md", "trajectories.png", "metrics.png"):
+    # Closed-loop guidance statistics: only for the planner with guidance.
+    assert doc["planners"]["social_force"]["guidance"] is None
+    assert doc["planners"]["lmpcc"]["guidance"] is None
+    guide = doc["planners"]["gmpcc"]["guidance"]
+    assert GUIDANCE_KEYS <= set(guide) and set(guide["ci95"]) == GUIDANCE_KEYS
+    assert guide["n_episodes"] == 3 and 3 <= guide["n_replans"] <= 90  # 30 steps at most
+    assert 0.0 <= guide["classes_per_replan"] <= 4.0  # GuidanceConfig.n_paths
+    for key in ("multi_class_share", "differs_from_len_share", "differs_from_straight_share"):
+        assert 0.0 <= guide[key] <= 1.0, key
+        lo, hi = guide["ci95"][key]
+        assert 0.0 <= lo <= guide[key] <= hi <= 1.0, key
+    assert guide["differs_from_len_share"] <= 0.25  # J_len itself, up to consistency and dwell
+    assert guide["class_changes_per_episode"] >= 0.0
+    for name in ("metrics.csv", "episodes.csv", "tables.md", "trajectories.png", "metrics.png",
+                 "guidance_classes.png"):
         assert (out / name).stat().st_size > 0
+    tables = (out / "tables.md").read_text()
+    assert "Guidance classes in the closed loop" in tables and "| Guidance-MPCC (ours" in tables
     assert "Table II" in capsys.readouterr().out
 
 
@@ -158,6 +178,7 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["collision_rate"] <= 1.0
     if not stream:  # 30 steps: no episode succeeds, so the motion means are null, not NaN
         assert row["steps_run"] == 30 and row["avg_jerk"] is None
+        assert row["guidance"] is None  # the Social Force robot has no guidance
         assert set(row["passing"]) == {"left", "right", "before", "after"}
         lines = (out / "episodes.csv").read_text().splitlines()  # one row per episode
         assert lines[0].startswith("planner,episode,outcome") and len(lines) == 3

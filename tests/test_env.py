@@ -117,6 +117,29 @@ def test_head_on_collision_is_detected_at_the_right_step_and_frozen():
     np.testing.assert_array_equal(traj.selected_h[k:], 0.0)
     np.testing.assert_array_equal(traj.n_classes, (np.arange(80) < k).astype(np.int32))
     assert not np.asarray(traj.fallback).any()
+    assert not np.asarray(traj.differs_from_len).any()  # no class_lengths reported: False
+
+
+def test_len_choice_differs_compares_the_followed_class_with_the_shortest():
+    """differs_from_len: a class is followed and it is not the valid candidate of least J_len
+    (inf marks invalid slots, NaN ranks last, ties go to the first)."""
+    info = ConstantPlanner(1.0).step(0, env.observe(
+        env.make_plant("kinematic").reset(0.0, 0.0, 0.0), _single_ped().crowd,
+        jnp.zeros(2)))[2]
+
+    def differs(index, lengths, has_class=True):
+        return bool(env.len_choice_differs(info.replace(
+            class_index=jnp.asarray(index, jnp.int32), has_class=jnp.asarray(has_class),
+            class_lengths=jnp.asarray(lengths, jnp.float32))))
+
+    inf, nan = math.inf, math.nan
+    assert not differs(1, [5.0, 4.0, inf])
+    assert differs(0, [5.0, 4.0, inf])
+    assert not differs(2, [nan, 4.0, 3.9]) and differs(0, [nan, 4.0, 3.9])
+    assert differs(1, [4.0, 4.0])  # tie: J_len takes the first
+    assert not differs(0, [5.0, 4.0], has_class=False)  # nothing followed
+    assert not differs(0, [inf, inf])  # no valid candidate
+    assert info.class_lengths is None and not bool(env.len_choice_differs(info))
 
 
 def test_timeout_when_the_goal_is_out_of_reach():

@@ -58,7 +58,7 @@ def make_traj(xy, psi, vel, peds=None, ped_vel=None, mask=None, end_step=None, r
         end_step=jnp.asarray(end, jnp.int32), selected_h=jnp.zeros((t1 - 1, p)),
         has_class=jnp.zeros(t1 - 1, bool), class_changed=jnp.zeros(t1 - 1, bool),
         fallback=jnp.zeros(t1 - 1, bool),
-        n_classes=jnp.zeros(t1 - 1, jnp.int32))
+        n_classes=jnp.zeros(t1 - 1, jnp.int32), differs_from_len=jnp.zeros(t1 - 1, bool))
 
 
 def straight(t=T, v=1.5, **kw):
@@ -302,7 +302,7 @@ def test_summarize_motion_over_success_or_all():
 
 REQUIRED_KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_to_goal",
                  "avg_speed", "path_irregularity", "avg_angular_velocity", "avg_acceleration",
-                 "avg_jerk", "passing", "ci95", "relative", "n_episodes"}
+                 "avg_jerk", "passing", "ci95", "relative", "n_episodes", "guidance"}
 
 
 def result_doc():
@@ -311,7 +311,19 @@ def result_doc():
                  for name, p, s in (("social_force", 0.7, 1.0), ("lmpcc", 0.9, 0.9),
                                     ("gmpcc", 0.9, 0.85), ("shine", 0.95, 0.8))}
     summaries["never"] = M.summarize(fake_episodes(5, 0.0, 1.0, rng))  # no success: nulls
+    for name in ("gmpcc", "shine"):
+        summaries[name]["guidance"] = M.summarize_guidance(fake_guidance(20, rng))
     return M.results_json(summaries)
+
+
+def fake_guidance(n, rng):
+    """Per-episode guidance counts of n episodes (consistent: parts <= wholes)."""
+    replans = rng.integers(50, 300, n)
+    with_class = replans - rng.integers(0, 10, n)
+    return {"n_replans": replans, "n_classes_total": replans * rng.integers(1, 4, n),
+            "n_multi_class": replans // 2, "n_with_class": with_class,
+            "n_differs_from_len": with_class // 4, "n_differs_from_straight": with_class // 3,
+            "n_class_changes": rng.integers(0, 4, n)}
 
 
 def test_results_json_structure(tmp_path):
@@ -326,6 +338,10 @@ def test_results_json_structure(tmp_path):
             M.TABLE_METRICS)
     assert doc["planners"]["social_force"]["relative"]["avg_jerk"] == pytest.approx(1.0)
     assert doc["planners"]["never"]["path_length"] is None
+    assert doc["planners"]["lmpcc"]["guidance"] is None  # no guidance: null
+    guide = doc["planners"]["shine"]["guidance"]
+    assert set(M.GUIDANCE_KEYS) <= set(guide) and set(guide["ci95"]) == set(M.GUIDANCE_KEYS)
+    assert all(isinstance(v, list) and len(v) == 2 for v in guide["ci95"].values())
     path = M.write_json(doc, tmp_path / "out" / "table2.json")
     assert json.loads(open(path).read()) == doc
     assert os.listdir(tmp_path / "out") == ["table2.json"]  # no temp file left
@@ -346,6 +362,16 @@ def test_csv_and_markdown(tmp_path):
     assert "Guidance-MPCC (paper)" in text and "0.671" in text
     table2_header = text.splitlines()[2]
     assert table2_header.count("|") == len(table2_header.split("|")) - 1
+    assert "Guidance classes in the closed loop" in text
+    guide_rows = [line for line in text.splitlines() if "classes per replan" in line
+                  or line.startswith(("| Guidance-MPCC (ours", "| SHINE (ours")) and
+                  line.count("|") == len(M.GUIDANCE_KEYS) + 3]
+    assert len(guide_rows) == 3  # header, Guidance-MPCC, SHINE (LMPCC: no guidance, no row)
+    assert "guidance_differs_from_len_share_ci95_hi" in rows[0]
+    assert rows[0]["guidance_classes_per_replan"] == ""  # social_force: no guidance
+    shine = next(r for r in rows if r["planner"] == "shine")
+    assert float(shine["guidance_differs_from_len_share"]) == pytest.approx(
+        doc["planners"]["shine"]["guidance"]["differs_from_len_share"])
 
 
 def test_mcnemar_exact_values():
@@ -378,3 +404,70 @@ def test_paired_outcomes_and_episode_rows(tmp_path):
     doc = {**result_doc(), "paired": {"target": "shine", "outcomes": out}}
     text = M.markdown_tables(doc)
     assert "Paired success" in text and "| LMPCC | 1 | 2 | 1 | 0 | 1 |" in text
+
+
+# ------------------------------------------------------------------------------ guidance
+
+
+def test_guidance_counts_ignore_steps_after_the_end():
+    """Hand-made per-step arrays: 5 replans of 8 steps (steps 5..7 after the end hold values
+    that must not count)."""
+    replan = np.array([1, 1, 1, 1, 1, 0, 0, 0], bool)
+    out = M.guidance_counts(
+        replan=replan, n_classes=np.array([1, 3, 2, 0, 2, 4, 4, 4]),
+        has_class=np.array([1, 1, 1, 0, 1, 1, 1, 1], bool),
+        differs_from_len=np.array([0, 1, 0, 1, 1, 1, 1, 1], bool),  # step 3: no class
+        differs_from_straight=np.array([1, 1, 0, 0, 0, 1, 1, 1], bool),
+        class_changed=np.array([0, 1, 0, 0, 1, 1, 1, 1], bool))
+    assert {k: int(v) for k, v in out.items()} == {
+        "n_replans": 5, "n_classes_total": 8, "n_multi_class": 3, "n_with_class": 4,
+        "n_differs_from_len": 2, "n_differs_from_straight": 2, "n_class_changes": 2}
+    s = M.summarize_guidance({k: np.asarray(v)[None] for k, v in out.items()})
+    assert s["classes_per_replan"] == pytest.approx(8 / 5)
+    assert s["multi_class_share"] == pytest.approx(3 / 5)
+    assert s["differs_from_len_share"] == pytest.approx(2 / 4)
+    assert s["differs_from_straight_share"] == pytest.approx(2 / 4)
+    assert s["class_changes_per_episode"] == 2.0
+    assert (s["n_episodes"], s["n_replans"], s["n_replans_with_class"]) == (1, 5, 4)
+    assert all(math.isnan(lo) and math.isnan(hi) for lo, hi in s["ci95"].values())  # E = 1
+
+
+def test_episode_guidance_from_a_trajectory_and_batch():
+    """Replans are the episode's transitions (end_step 3: steps 0..2); the straight class is
+    H = 0 for every pedestrian."""
+    base = straight(end_step=3)
+    t = base.has_class.shape[0]
+    h = np.zeros((t, P), np.float32)
+    h[1, 2] = -1.0
+    h[5:] = 1.0  # after the end
+    traj = base.replace(n_classes=jnp.full(t, 2, jnp.int32), has_class=jnp.ones(t, bool),
+                        selected_h=jnp.asarray(h), class_changed=jnp.ones(t, bool),
+                        differs_from_len=jnp.asarray(np.arange(t) % 2 == 0))
+    want = {"n_replans": 3, "n_classes_total": 6, "n_multi_class": 3, "n_with_class": 3,
+            "n_differs_from_len": 2, "n_differs_from_straight": 1, "n_class_changes": 3}
+    assert {k: int(v) for k, v in M.episode_guidance(traj).items()} == want
+    batch = M.batch_guidance(jax.tree.map(lambda *x: jnp.stack(x), traj, straight()))
+    assert {k: int(v[0]) for k, v in batch.items()} == want
+    assert int(batch["n_replans"][1]) == T and int(batch["n_with_class"][1]) == 0
+
+
+def test_ratio_interval_is_clustered_by_episode():
+    """Pooled ratio with the linearised standard error over episodes (hand-computed)."""
+    num, den = np.array([1.0, 3.0, 0.0, 4.0]), np.array([2.0, 4.0, 2.0, 4.0])
+    ratio, (lo, hi) = M.ratio_interval(num, den)
+    assert ratio == pytest.approx(8 / 12)
+    resid = num - ratio * den
+    se = math.sqrt(np.sum(resid ** 2) / (4 * 3)) / 3.0
+    assert hi - ratio == pytest.approx(M.t_quantile(0.975, 3) * se)
+    assert ratio - lo == pytest.approx(hi - ratio)
+    same, (lo, hi) = M.ratio_interval(np.array([1.0, 2.0]), np.array([2.0, 4.0]))
+    assert same == lo == hi == 0.5  # every episode has the same share
+    assert math.isnan(M.ratio_interval(np.zeros(3), np.zeros(3))[0])  # no replan with a class
+    # Shares are clipped to [0, 1]; an empty denominator gives NaN, null in JSON.
+    per = {k: np.array([0, 0]) for k in M.GUIDANCE_EPISODE_KEYS}
+    per.update(n_replans=np.array([10, 10]), n_multi_class=np.array([0, 10]),
+               n_classes_total=np.array([10, 30]))
+    s = M.summarize_guidance(per)
+    assert s["multi_class_share"] == 0.5 and s["ci95"]["multi_class_share"] == (0.0, 1.0)
+    assert math.isnan(s["differs_from_len_share"])
+    assert M.json_safe(s)["differs_from_len_share"] is None

@@ -49,11 +49,19 @@ def test_step_shapes_and_state(planners, kind):
         assert a.shape == b.shape and a.dtype == b.dtype
     assert info.h.shape == (6,) and info.plan.shape == (31, 2)
     assert not bool(info.invalid_input)
+    lengths = np.asarray(info.class_lengths)
+    assert lengths.shape == info.guidance_valid.shape == info.class_costs.shape
+    valid = np.asarray(info.guidance_valid)
+    assert np.isfinite(lengths[valid]).all() and np.isinf(lengths[~valid]).all()
     if kind == "lmpcc":
         assert int(info.class_index) == -1 and not bool(info.has_class)
+        assert lengths.shape == (1,)
     else:
         assert bool(info.has_class) and int(info.n_classes) >= 1
         assert float(info.h[5]) == 0.0  # the masked pedestrian never counts
+        assert (lengths[valid] > 0).all()
+    if kind == "gmpcc":  # its selection cost is J_len itself
+        np.testing.assert_array_equal(lengths, np.asarray(info.class_costs))
     _, _, again = step(state2, obs)  # the state round-trips through the step
     assert bool(jnp.all(jnp.isfinite(again.plan)))
 
@@ -164,6 +172,19 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     changes = np.nonzero(np.asarray(traj.class_changed)[:n])[0]
     assert len(changes) == 1, changes
     assert 1.5 <= changes[0] * 0.05 <= 3.5  # after the switch at 2 s, before the encounter
+    # The guidance statistics of the episode: every step until the goal is a replan.
+    from sim import metrics
+
+    stats = metrics.summarize_guidance(
+        {k: np.asarray(v)[None] for k, v in metrics.episode_guidance(traj).items()})
+    assert stats["n_replans"] == n and stats["class_changes_per_episode"] == 1
+    assert 1.0 <= stats["classes_per_replan"] <= planner.config.guidance.n_paths
+    for key in ("multi_class_share", "differs_from_len_share", "differs_from_straight_share"):
+        assert 0.0 <= stats[key] <= 1.0, key
+    # (H_ref is relative to the straight line from the robot at each replan: SHINE's class after
+    # the change is labelled H = 0 there, so differs_from_straight_share may be 0.)
+    if kind == "gmpcc":  # J_len itself: differs only through the consistency factor / dwell
+        assert stats["differs_from_len_share"] <= 0.25
     robot = np.asarray(traj.robot_pose)[: n + 1, :2]
     ped = np.asarray(traj.pedestrian_positions)[: n + 1, 0]
     closest = np.argmin(np.linalg.norm(robot - ped, axis=-1))
