@@ -74,7 +74,7 @@ class StepInfo:
     class_changed () bool: a class is followed, the previous one was known, and they differ;
     class_lengths (K,) J_len of each candidate (GuidanceResult.length, m; inf where invalid; (1,)
     inf without guidance): J_len's choice, without the consistency factor or the dwell, is its
-    argmin. None from planners that do not report it (the Social Force robot of sim.baselines).
+    argmin.
     """
 
     h: jax.Array
@@ -92,7 +92,7 @@ class StepInfo:
     guidance_valid: jax.Array
     class_costs: jax.Array
     class_changed: jax.Array
-    class_lengths: jax.Array | None = None
+    class_lengths: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)

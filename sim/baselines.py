@@ -141,5 +141,5 @@ class SocialForceRobot:
             objective=jnp.zeros((), dtype), plan=plan, reference=plan,
             guidance_paths=jnp.zeros((1, n + 1, 2), dtype),
             guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
-            class_changed=jnp.zeros((), bool))
+            class_changed=jnp.zeros((), bool), class_lengths=jnp.full((1,), jnp.inf, dtype))
         return command, SocialForceRobotState(steps=state.steps + 1), info

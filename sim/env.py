@@ -105,11 +105,9 @@ class Trajectory:
 
 def len_choice_differs(info: Any) -> jax.Array:
     """() bool: info follows a class (has_class) and it is not J_len's choice, the valid
-    candidate of least info.class_lengths (its first on ties). False where the planner reports
-    no class_lengths (None) or no candidate has a finite length."""
-    lengths = getattr(info, "class_lengths", None)
-    if lengths is None:
-        return jnp.zeros((), bool)
+    candidate of least info.class_lengths (its first on ties). False where no candidate has a
+    finite length."""
+    lengths = info.class_lengths
     lengths = jnp.where(jnp.isnan(lengths), jnp.inf, lengths)
     choice = jnp.argmin(lengths)
     return (jnp.asarray(info.has_class, bool) & jnp.isfinite(lengths[choice])

@@ -60,7 +60,7 @@ class ConstantPlanner:
             invalid_input=jnp.zeros((), bool), objective=f, plan=jnp.zeros((31, 2)),
             reference=jnp.zeros((31, 2)), guidance_paths=jnp.zeros((1, 31, 2)),
             guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.zeros((1,)),
-            class_changed=jnp.zeros((), bool))
+            class_changed=jnp.zeros((), bool), class_lengths=jnp.zeros((1,)))
         return jnp.asarray(self.command, jnp.float32), state + 1, info
 
 
@@ -117,7 +117,7 @@ def test_head_on_collision_is_detected_at_the_right_step_and_frozen():
     np.testing.assert_array_equal(traj.selected_h[k:], 0.0)
     np.testing.assert_array_equal(traj.n_classes, (np.arange(80) < k).astype(np.int32))
     assert not np.asarray(traj.fallback).any()
-    assert not np.asarray(traj.differs_from_len).any()  # no class_lengths reported: False
+    assert not np.asarray(traj.differs_from_len).any()  # its only candidate is followed
 
 
 def test_len_choice_differs_compares_the_followed_class_with_the_shortest():
@@ -139,7 +139,7 @@ def test_len_choice_differs_compares_the_followed_class_with_the_shortest():
     assert differs(1, [4.0, 4.0])  # tie: J_len takes the first
     assert not differs(0, [5.0, 4.0], has_class=False)  # nothing followed
     assert not differs(0, [inf, inf])  # no valid candidate
-    assert info.class_lengths is None and not bool(env.len_choice_differs(info))
+    assert not bool(env.len_choice_differs(info))  # its only candidate is the one followed
 
 
 def test_timeout_when_the_goal_is_out_of_reach():
