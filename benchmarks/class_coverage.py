@@ -6,9 +6,23 @@
 
 Definitions (per scene; metres, steps of the family's GuidanceConfig):
 
-- class: the H vector of a returned path, `GuidanceResult.h[k]` (M,) rounded to integers (masked
-  obstacles are 0), for the valid slots `GuidanceResult.valid[k]`. H is relative to the straight
-  line from the start to the path's own end, as in the planner's own deduplication.
+- class ("own" label): the H vector of a returned path, `GuidanceResult.h[k]` (M,) rounded to
+  integers (masked obstacles are 0), for the valid slots `GuidanceResult.valid[k]`. H is relative
+  to the straight line from the start to the path's own end (its goal), as in the planner's own
+  deduplication.
+- common class ("common" label): `homology.relative_h(path, line, obstacles) * mask` of the same
+  valid paths, rounded, with `line` ONE straight constant-velocity line per scene from the start
+  to the goal of least |goal - start| + goal cost (ties: the first), sampled at steps 0..N;
+  relative_h closes the loop at t = T with the segment between the two ends, so paths to
+  different goals are comparable. Two paths share a common label iff they pass every pedestrian
+  the same way relative to that one line. Why both: with several goals (the corridor's grid of
+  15) the own label of a path depends on its goal, since the straight lines to two goals can pass
+  a pedestrian on different sides: two paths that pass every pedestrian on the same physical
+  sides but end at different goals can get different own labels. Own labels are what the planner
+  deduplicates by (so n_valid counts them); common labels count physically distinct ways past
+  the crowd, so part of the own-label oracle classes "missed" are goal variants of a class the
+  planner did return. With one goal the two labellings are the same (line = every path's own
+  reference line). Computed inside the jitted plan function, next to `h`.
 - cost of a path: J_len + goal cost = `length[k] + goal_cost[k]` (m plus the goal's cost, m for
   every family here): the returned, smoothed path's polyline length plus its goal's cost. The
   planner ranks its candidates by the same sum, on the piecewise-linear path before smoothing.
@@ -16,19 +30,25 @@ Definitions (per scene; metres, steps of the family's GuidanceConfig):
   at a large budget (`--oracle-samples` samples, n_paths 16 and a larger roadmap and beam:
   ORACLE_SIZE): the family's default GuidanceConfig and the same with seed_pedestrians=0 (the
   pure random Visibility-PRM; skipped where GuidanceConfig has no such field or it is already 0).
-  Each class keeps its cheapest member's cost over all those plans. The oracle does not depend on
-  the evaluated config, so runs with different `--guidance-set` share one (cached on disk: npz
-  files keyed by family, scene count, seed, oracle budget and a digest of the scenes and the
-  oracle configs).
+  Each class keeps its cheapest member's cost over all those plans. Both unions are kept, one
+  per labelling; under common labels the goal variants of a physical class merge into one class
+  with the least cost of its members. The oracle does not depend on the evaluated config, so runs
+  with different `--guidance-set` share one (cached on disk: npz files keyed by family, scene
+  count, seed, oracle budget and a digest of ORACLE_FORMAT, the scenes and the oracle configs).
 - evaluated planner: the family's default GuidanceConfig with the `--guidance-set` overrides,
   planned with `--keys` keys per scene. K = its n_paths (4 by default).
 - recall@K of one plan: |returned classes among the oracle's K' cheapest| / K', K' = min(K, number
   of oracle classes). Oracle classes tied with the K'-th cheapest (within 1e-6) all count as
   "cheapest", and the hits are capped at K'. Scenes whose oracle is empty (no valid path at the
   oracle's budget) have no recall and are left out of it (`scenes_with_oracle`).
-- classes returned: `n_valid`; shares of plans with more than one class and with >= 3 classes.
+- classes returned: distinct labels among the valid paths (`n_valid` under own labels; can be
+  fewer under common labels); shares of plans with more than one class and with >= 3 classes.
 - returned outside the oracle: share of returned classes the oracle does not have (a check on
   the oracle's budget; 0 when the oracle is complete).
+- Every figure is computed for both labellings: the JSON row's keys without a suffix are the own
+  labels, the same names with `_common` (intervals `..._common_ci`) the common labels, e.g.
+  `recall_at_k` / `recall_at_k_common`, `oracle_classes_mean_common`,
+  `mean_classes_returned_common`; the table shows both recalls.
 - ms per plan batched: wall time of the evaluated plans, jit(vmap(plan)) over chunks of
   `--chunk` plans after compilation, divided by the number of plans, on the default device.
 
@@ -88,6 +108,10 @@ SIZES = {"scenes": 64, "keys": 4, "oracle_keys": 16, "oracle_samples": 2048,
          "corridor_episodes": 8}
 QUICK = {"scenes": 4, "keys": 2, "oracle_keys": 2, "oracle_samples": 256, "corridor_episodes": 2}
 COST_TIE = 1e-6  # cost difference counted as a tie at the K-th cheapest class
+#: Version of the cached oracle files (part of their digest): 2 added the common-label union.
+ORACLE_FORMAT = 2
+#: Suffix of the common-label figures in a JSON row (and of the arrays in an oracle file).
+COMMON = "_common"
 N_BOOT = 2000
 
 
@@ -103,6 +127,40 @@ def class_keys(h: np.ndarray, valid: np.ndarray) -> list[tuple[int, ...]]:
         if ok:
             out.setdefault(tuple(int(x) for x in row), None)
     return list(out)
+
+
+def common_line(start, goals, goal_costs, steps: int):
+    """The scene's common reference line: the straight constant-velocity line (steps+1, 2) from
+    start (2,) to the goal of least |goal - start| + goal cost (goals (G, 2), goal_costs (G,);
+    ties: the first; non-finite scores never win), sampled at steps 0..steps. jax, jittable."""
+    import jax.numpy as jnp
+
+    start, goals = jnp.asarray(start), jnp.asarray(goals)
+    d = goals - start
+    score = jnp.sqrt(jnp.sum(d * d, -1)) + jnp.asarray(goal_costs, goals.dtype)
+    score = jnp.where(jnp.isfinite(score), score, jnp.inf)
+    goal = goals[jnp.argmin(score)]
+    frac = jnp.linspace(0.0, 1.0, steps + 1, dtype=goals.dtype)[:, None]
+    return start + frac * (goal - start)
+
+
+def common_h(paths, valid, line, obstacles, mask):
+    """Common labels of one plan: homology.relative_h of each path (K, N+1, 2) relative to the
+    scene's common line (N+1, 2) (common_line), times mask (M,) bool, 0 for invalid (K,) slots
+    (as GuidanceResult.h). obstacles (M, N+1, 2). Returns (K, M) integers as floats. jax."""
+    import jax.numpy as jnp
+
+    from shine_jax import homology
+
+    h = homology.relative_h(paths, line, obstacles) * jnp.asarray(mask, paths.dtype)
+    return jnp.where(jnp.asarray(valid, bool)[:, None], h, 0.0)
+
+
+def scene_classes(h: np.ndarray, valid: np.ndarray, keys: int) -> list[list[list]]:
+    """class_keys of plans (P, K, M) / (P, K) ordered scene-major (P = scenes x keys), grouped
+    as found[scene][key]."""
+    return [[class_keys(h[i * keys + j], valid[i * keys + j]) for j in range(keys)]
+            for i in range(len(h) // keys)]
 
 
 def oracle_union(*results, into: dict | None = None) -> dict[tuple[int, ...], float]:
@@ -460,7 +518,8 @@ def family_scenes(family: str, n: int, seed: int, config, args) -> dict[str, np.
 
 @functools.lru_cache(maxsize=16)
 def _batched(config):
-    """jit(vmap(plan)) over (keys, *ARGS) for one config: (h, valid, cost, n_valid)."""
+    """jit(vmap(plan)) over (keys, *ARGS) for one config: (h, valid, cost, n_valid, h_common),
+    h_common the common labels (common_h against the scene's common_line)."""
     import jax
 
     from shine_jax import guidance
@@ -468,7 +527,10 @@ def _batched(config):
     def one(key, start, v0, goals, goal_costs, obstacles, radii, mask):
         r = guidance.plan(key, start, v0, goals, goal_costs, obstacles, radii, config,
                           obstacle_mask=mask)
-        return r.h, r.valid, r.length + r.goal_cost, r.n_valid
+        line = common_line(start, goals, goal_costs, obstacles.shape[-2] - 1)
+        h_common = common_h(r.paths, r.valid, line.astype(r.paths.dtype),
+                            obstacles.astype(r.paths.dtype), mask)
+        return r.h, r.valid, r.length + r.goal_cost, r.n_valid, h_common
 
     return jax.jit(jax.vmap(one))
 
@@ -476,8 +538,8 @@ def _batched(config):
 def run_plans(config, scenes: dict[str, np.ndarray], keys, scene_index: np.ndarray, chunk: int
               ) -> tuple[tuple[np.ndarray, ...], float, float]:
     """Plan scene scene_index[i] with keys[i] for every i, in jitted chunks of `chunk` plans (the
-    last one padded). Returns ((h (P, K, M), valid (P, K), cost (P, K), n_valid (P,)), compile
-    seconds, run seconds after compilation)."""
+    last one padded). Returns ((h (P, K, M), valid (P, K), cost (P, K), n_valid (P,), h_common
+    (P, K, M)), compile seconds, run seconds after compilation)."""
     import jax
 
     total = len(scene_index)
@@ -516,17 +578,21 @@ def _save_npz(path: Path, arrays: dict) -> None:
 
 
 def oracle_digest(scenes: dict[str, np.ndarray], configs: dict) -> str:
-    """Short digest of the scene arrays and the oracle configs (part of the cache key)."""
+    """Short digest of ORACLE_FORMAT, the scene arrays and the oracle configs (part of the cache
+    key)."""
     h = hashlib.sha1()
+    h.update(f"class_coverage oracle format {ORACLE_FORMAT}".encode())
     for name in ARGS:
         h.update(np.ascontiguousarray(scenes[name]).tobytes())
     h.update(repr(sorted((k, repr(v)) for k, v in configs.items())).encode())
     return h.hexdigest()[:12]
 
 
-def pack_oracle(unions: list[dict], found_by: list[dict], m: int) -> dict[str, np.ndarray]:
+def pack_oracle(unions: list[dict], found_by: list[dict], m: int, suffix: str = ""
+                ) -> dict[str, np.ndarray]:
     """Arrays of per-scene oracles: classes (S, C, M) int16, costs (S, C) (inf padding),
-    found_by (S, C) uint8 bit v: found by oracle planner v, count (S,)."""
+    found_by (S, C) uint8 bit v: found by oracle planner v, count (S,); each name + suffix (the
+    common-label union is packed with suffix COMMON beside the own-label one)."""
     s = len(unions)
     c = max([len(u) for u in unions] + [1])
     classes = np.zeros((s, c, m), np.int16)
@@ -537,40 +603,46 @@ def pack_oracle(unions: list[dict], found_by: list[dict], m: int) -> dict[str, n
             classes[i, j] = key
             costs[i, j] = cost
             bits[i, j] = found_by[i][key]
-    return {"classes": classes, "costs": costs, "found_by": bits,
-            "count": np.array([len(u) for u in unions], np.int64)}
+    return {"classes" + suffix: classes, "costs" + suffix: costs, "found_by" + suffix: bits,
+            "count" + suffix: np.array([len(u) for u in unions], np.int64)}
 
 
-def unpack_oracle(arrays: dict) -> list[dict[tuple[int, ...], float]]:
-    """pack_oracle's arrays back to one {class: cost} dict per scene."""
-    return [{tuple(int(x) for x in arrays["classes"][i, j]): float(arrays["costs"][i, j])
-             for j in range(int(n))} for i, n in enumerate(arrays["count"])]
+def unpack_oracle(arrays: dict, suffix: str = "") -> list[dict[tuple[int, ...], float]]:
+    """pack_oracle's arrays (names + suffix) back to one {class: cost} dict per scene."""
+    classes, costs = arrays["classes" + suffix], arrays["costs" + suffix]
+    return [{tuple(int(x) for x in classes[i, j]): float(costs[i, j]) for j in range(int(n))}
+            for i, n in enumerate(arrays["count" + suffix])]
 
 
 def compute_oracle(scenes: dict[str, np.ndarray], configs: dict, n_keys: int, key, chunk: int,
                    bar=None) -> dict[str, np.ndarray]:
     """The oracle of every scene: union over the configs {name: GuidanceConfig} and n_keys keys
     (key folded with the planner's and the key's index, split over scenes) of the returned
-    classes, with their least cost (pack_oracle's arrays, plus seconds)."""
+    classes, with their least cost, under own and under common labels (pack_oracle's arrays,
+    those of the common labels with suffix COMMON, plus seconds)."""
     import jax
 
     n, m = scenes["obstacles"].shape[:2]
-    unions: list[dict] = [{} for _ in range(n)]
-    found_by: list[dict] = [{} for _ in range(n)]
+    unions: dict[str, list[dict]] = {"": [{} for _ in range(n)], COMMON: [{} for _ in range(n)]}
+    found_by: dict[str, list[dict]] = {"": [{} for _ in range(n)],
+                                       COMMON: [{} for _ in range(n)]}
     seconds = 0.0
     for v, config in enumerate(configs.values()):
         for j in range(n_keys):
             keys = jax.random.split(jax.random.fold_in(jax.random.fold_in(key, v), j), n)
             t0 = time.perf_counter()
-            (h, valid, cost, _), _, _ = run_plans(config, scenes, keys, np.arange(n), chunk)
+            (h, valid, cost, _, h_common), _, _ = run_plans(config, scenes, keys, np.arange(n),
+                                                             chunk)
             seconds += time.perf_counter() - t0
-            for i in range(n):
-                oracle_union((h[i], valid[i], cost[i]), into=unions[i])
-                for c in class_keys(h[i], valid[i]):
-                    found_by[i][c] = found_by[i].get(c, 0) | (1 << v)
+            for suffix, labels in (("", h), (COMMON, h_common)):
+                for i in range(n):
+                    oracle_union((labels[i], valid[i], cost[i]), into=unions[suffix][i])
+                    for c in class_keys(labels[i], valid[i]):
+                        found_by[suffix][i][c] = found_by[suffix][i].get(c, 0) | (1 << v)
             if bar is not None:
                 bar.update(1)
-    out = pack_oracle(unions, found_by, m)
+    out = {**pack_oracle(unions[""], found_by[""], m),
+           **pack_oracle(unions[COMMON], found_by[COMMON], m, COMMON)}
     out["seconds"] = np.array(seconds)
     return out
 
@@ -611,6 +683,20 @@ def evaluate(found: list[list[list]], oracles: list[dict], k: int, seed: int = 0
     return row
 
 
+def evaluate_labellings(found: list[list[list]], oracles: list[dict],
+                        found_common: list[list[list]], oracles_common: list[dict], k: int,
+                        seed: int = 0) -> dict:
+    """evaluate() under own labels (found, oracles) and under common labels (found_common,
+    oracles_common): one row, the common figures under the own names + COMMON (intervals
+    NAME_common_ci; "scenes", "k" and "scenes_with_oracle" once: the same for both)."""
+    row = evaluate(found, oracles, k, seed)
+    for name, value in evaluate(found_common, oracles_common, k, seed).items():
+        if name in ("scenes", "k", "scenes_with_oracle"):
+            continue
+        row[name[:-3] + COMMON + "_ci" if name.endswith("_ci") else name + COMMON] = value
+    return row
+
+
 def _fmt(x, digits: int = 2) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
 
@@ -622,12 +708,14 @@ def _ci(row: dict, name: str) -> str:
 
 def markdown_table(rows: list[dict]) -> str:
     """The markdown table of the family rows (see the module docstring for the columns)."""
-    lines = ["| family | scenes | oracle classes (mean) | recall@K [95%] | mean classes returned"
-             " [95%] | share >1 class [95%] | share >=3 [95%] | ms per plan batched |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| family | scenes | oracle classes (mean) | recall@K [95%] | recall@K common [95%]"
+             " | mean classes returned [95%] | share >1 class [95%] | share >=3 [95%] | ms per "
+             "plan batched |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['family']} | {r['scenes']} | {_fmt(r['oracle_classes_mean'])} | "
-                     f"{_ci(r, 'recall_at_k')} (K={r['k']}) | {_ci(r, 'mean_classes_returned')} | "
+                     f"{_ci(r, 'recall_at_k')} (K={r['k']}) | {_ci(r, 'recall_at_k' + COMMON)} | "
+                     f"{_ci(r, 'mean_classes_returned')} | "
                      f"{_ci(r, 'share_more_than_one')} | {_ci(r, 'share_3_plus')} | "
                      f"{_fmt(r['ms_per_plan_batched'], 3)} |")
     return "\n".join(lines) + "\n"
@@ -697,10 +785,14 @@ def main(argv=None) -> int:
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "guidance_set": overrides, "oracle_size": ORACLE_SIZE,
         "definitions": {
-            "class": "GuidanceResult.h rounded to integers, valid slots only",
+            "class": "GuidanceResult.h rounded to integers, valid slots only (own labels: "
+                     "relative to the straight line to the path's own goal)",
+            "class_common": "homology.relative_h(path, line) * mask rounded, valid slots only, "
+                            "line = the straight line from the start to the goal of least "
+                            "|goal - start| + goal cost (one per scene); figures NAME_common",
             "cost": "J_len + goal cost: GuidanceResult.length + goal_cost (m)",
             "oracle": "union over oracle planners and oracle keys of the returned classes, each "
-                      "with its least cost",
+                      "with its least cost (one union per labelling)",
             "recall_at_k": "returned classes among the oracle's min(K, n) cheapest (ties at the "
                            "K-th count, hits capped) / min(K, n); K = evaluated n_paths",
             "intervals": "95 % percentile bootstrap over scenes",
@@ -721,8 +813,8 @@ def main(argv=None) -> int:
         fam_id = zlib.crc32(family.encode()) & 0x7FFFFFFF
         configs = oracle_configs(base, args.oracle_samples)
         digest = oracle_digest(scenes, configs)
-        path = args.oracle_cache / (f"oracle_{family}_s{n_scenes}_seed{args.seed}_k"
-                                    f"{args.oracle_keys}_n{args.oracle_samples}_{digest}.npz")
+        path = args.oracle_cache / (f"oracle_v{ORACLE_FORMAT}_{family}_s{n_scenes}_seed"
+                                    f"{args.seed}_k{args.oracle_keys}_n{args.oracle_samples}_{digest}.npz")
         if path.is_file():
             with np.load(path) as z:
                 packed = {k: z[k] for k in z.files}
@@ -737,21 +829,25 @@ def main(argv=None) -> int:
             _save_npz(path, packed)
             oracle_s = round(float(packed["seconds"]), 2)
         oracles = unpack_oracle(packed)
+        oracles_common = unpack_oracle(packed, COMMON)
 
         config = evaluated[family]
         keys = jax.random.split(jax.random.fold_in(jax.random.fold_in(root, 2), fam_id),
                                 n_scenes * args.keys)
         scene_index = np.repeat(np.arange(n_scenes), args.keys)
-        (h, valid, _, n_valid), compile_s, run_s = run_plans(config, scenes, keys, scene_index,
-                                                             args.chunk)
-        found = [[class_keys(h[i * args.keys + j], valid[i * args.keys + j])
-                  for j in range(args.keys)] for i in range(n_scenes)]
+        (h, valid, _, n_valid, h_common), compile_s, run_s = run_plans(
+            config, scenes, keys, scene_index, args.chunk)
+        found = scene_classes(h, valid, args.keys)
+        found_common = scene_classes(h_common, valid, args.keys)
+        by_planner = {
+            "oracle_classes_by_planner" + suffix: {
+                name: float(np.mean(np.sum((packed["found_by" + suffix] >> v) & 1, axis=1)))
+                for v, name in enumerate(configs)} for suffix in ("", COMMON)}
         row = {"family": family, "pedestrians": int(m), "goals": int(scenes["goals"].shape[1]),
-               "keys": args.keys, **evaluate(found, oracles, config.n_paths, args.seed),
-               "mean_n_valid": float(np.mean(n_valid)),
-               "oracle_classes_by_planner": {
-                   name: float(np.mean(np.sum((packed["found_by"] >> v) & 1, axis=1)))
-                   for v, name in enumerate(configs)},
+               "keys": args.keys,
+               **evaluate_labellings(found, oracles, found_common, oracles_common,
+                                     config.n_paths, args.seed),
+               "mean_n_valid": float(np.mean(n_valid)), **by_planner,
                "ms_per_plan_batched": 1e3 * run_s / len(scene_index),
                "plans": len(scene_index), "compile_s": round(compile_s, 2),
                "oracle_seconds": oracle_s, "oracle_cache": str(path)}
@@ -759,9 +855,12 @@ def main(argv=None) -> int:
         report["families"][family] = {
             "evaluated_config": dataclasses.asdict(config),
             "oracle_configs": {k: dataclasses.asdict(v) for k, v in configs.items()}}
-        tqdm.write(f"{family}: recall@{row['k']} {_ci(row, 'recall_at_k')}, classes "
-                   f"{_fmt(row['mean_classes_returned'])}, oracle "
-                   f"{_fmt(row['oracle_classes_mean'])}, outside oracle "
+        tqdm.write(f"{family}: recall@{row['k']} {_ci(row, 'recall_at_k')} (common "
+                   f"{_ci(row, 'recall_at_k' + COMMON)}), classes "
+                   f"{_fmt(row['mean_classes_returned'])} (common "
+                   f"{_fmt(row['mean_classes_returned' + COMMON])}), oracle "
+                   f"{_fmt(row['oracle_classes_mean'])} (common "
+                   f"{_fmt(row['oracle_classes_mean' + COMMON])}), outside oracle "
                    f"{_fmt(row['returned_outside_oracle'], 3)}, "
                    f"{_fmt(row['ms_per_plan_batched'], 3)} ms/plan")
     bar.close()

@@ -70,6 +70,140 @@ def test_pack_unpack_and_evaluate():
     assert row["oracle_classes_mean"] == 1.0
 
 
+# --- common labels: one reference line per scene -------------------------------------------------
+
+N_HAND = 20
+
+
+def _via(mid, goal, n=N_HAND):
+    """Piecewise-linear path (n+1, 2) from the origin through mid (at the half) to goal."""
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    mid, goal = np.asarray(mid, np.float64), np.asarray(goal, np.float64)
+    return np.where(t <= 0.5, 2 * t * mid, mid + (2 * t - 1) * (goal - mid)).astype(np.float32)
+
+
+def _two_goal_scene():
+    """A static pedestrian at (5, 0); goals A (10, 2) (cost 0) and B (10, -2) (cost 1): the
+    straight line to A passes above the pedestrian, the one to B below it. Paths: above to A,
+    above to B, below to A. Returns (start, goals, goal_costs, obstacles (1, N+1, 2), paths,
+    costs J_len + goal cost)."""
+    start = np.zeros(2, np.float32)
+    goals = np.array([[10.0, 2.0], [10.0, -2.0]], np.float32)
+    goal_costs = np.array([0.0, 1.0], np.float32)
+    ped = np.broadcast_to(np.array([5.0, 0.0], np.float32), (1, N_HAND + 1, 2)).copy()
+    paths = np.stack([_via([5.0, 1.0], goals[0]), _via([5.0, 1.0], goals[1]),
+                      _via([5.0, -1.0], goals[0])])
+    length = np.sum(np.linalg.norm(np.diff(paths, axis=1), axis=-1), axis=-1)
+    cost = length + goal_costs[[0, 1, 0]]
+    return start, goals, goal_costs, ped, paths, cost
+
+
+def _labels(paths, start, goals, goal_costs, ped):
+    from shine_jax import homology
+
+    own = np.asarray(homology.h_signature(paths, ped))
+    line = cc.common_line(start, goals, goal_costs, N_HAND)
+    common = np.asarray(cc.common_h(paths, np.ones(len(paths), bool), line, ped,
+                                    np.ones(1, bool)))
+    return own, common
+
+
+def test_common_line_picks_the_least_distance_plus_cost_goal_first_on_ties():
+    start = np.array([1.0, 1.0], np.float32)
+    goals = np.array([[4.0, 5.0], [1.0, 4.0], [-2.0, 1.0]], np.float32)  # distances 5, 3, 3
+    line = np.asarray(cc.common_line(start, goals, np.array([0.0, 0.5, 0.5], np.float32), 4))
+    assert line.shape == (5, 2)
+    np.testing.assert_allclose(line[0], start)
+    np.testing.assert_allclose(line[-1], goals[1])  # 3.5 twice: the first of the tie
+    np.testing.assert_allclose(line[2], (start + goals[1]) / 2, atol=1e-6)  # constant velocity
+    line = np.asarray(cc.common_line(start, goals, np.array([0.0, 3.0, np.nan], np.float32), 4))
+    np.testing.assert_allclose(line[-1], goals[0])  # 5 < 6; a NaN score never wins
+
+
+def test_goal_variants_differ_in_own_labels_but_share_the_common_label():
+    start, goals, goal_costs, ped, paths, _ = _two_goal_scene()
+    own, common = _labels(paths, start, goals, goal_costs, ped)
+    # Both "above" paths pass the pedestrian on the same physical side, but the straight line to
+    # B passes below it: own labels 0 (to A) and +-1 (to B).
+    assert cc.class_keys(own, np.ones(3, bool)) == [(0,), (1,), (-1,)]
+    # One line (to A: 10.2 m + 0 < 10.2 m + 1) for all: both "above" paths are (0,).
+    assert cc.class_keys(common, np.ones(3, bool)) == [(0,), (-1,)]
+    # Masked obstacles and invalid slots are 0, as in GuidanceResult.h.
+    line = cc.common_line(start, goals, goal_costs, N_HAND)
+    masked = np.asarray(cc.common_h(paths, np.array([True, True, True]), line, ped,
+                                    np.zeros(1, bool)))
+    assert np.all(masked == 0)
+    invalid = np.asarray(cc.common_h(paths, np.array([True, True, False]), line, ped,
+                                     np.ones(1, bool)))
+    assert invalid[2, 0] == 0 and invalid[0, 0] == 0
+
+
+def test_common_labels_with_one_goal_equal_the_own_labels():
+    from shine_jax import homology
+
+    start, goals, goal_costs, ped, paths, _ = _two_goal_scene()
+    for g in range(2):
+        to_g = np.stack([_via([5.0, 1.0], goals[g]), _via([5.0, -1.0], goals[g])])
+        own = np.asarray(homology.h_signature(to_g, ped))
+        common = np.asarray(cc.common_h(to_g, np.ones(2, bool), cc.common_line(
+            start, goals[g:g + 1], goal_costs[g:g + 1], N_HAND), ped, np.ones(1, bool)))
+        np.testing.assert_array_equal(own, common)
+
+
+def test_common_oracle_merges_goal_variants_and_raises_recall():
+    start, goals, goal_costs, ped, paths, cost = _two_goal_scene()
+    own, common = _labels(paths, start, goals, goal_costs, ped)
+    ok = np.ones(3, bool)
+    oracle = cc.oracle_union((own, ok, cost))
+    oracle_common = cc.oracle_union((common, ok, cost))
+    assert len(oracle) == 3 and len(oracle_common) == 2
+    # The two "above" classes merge and keep the cheaper (to A: no goal cost).
+    assert oracle_common[(0,)] == pytest.approx(min(cost[0], cost[1]))
+    assert oracle_common[(-1,)] == pytest.approx(cost[2])
+    # K = 2: the own oracle's cheapest are "above to A" (10.2) and "below to A" (10.9); the
+    # planner returned "above to B" and "below to A": own recall 1/2, common recall 1.
+    sel = np.array([False, True, True])
+    found = [[cc.class_keys(own, sel)], [cc.class_keys(own, np.array([True, True, False]))]]
+    found_common = [[cc.class_keys(common, sel)],
+                    [cc.class_keys(common, np.array([True, True, False]))]]
+    row = cc.evaluate_labellings(found, [oracle, oracle], found_common,
+                                 [oracle_common, oracle_common], 2)
+    # Scene 1: own 1/2, common 1; scene 2 (above to A and to B): own 1/2, common 1/2.
+    assert row["recall_at_k"] == pytest.approx(0.5)
+    assert row["recall_at_k_common"] == pytest.approx(0.75)
+    assert row["recall_at_k_common"] >= row["recall_at_k"]
+    assert row["mean_classes_returned"] == pytest.approx(2.0)  # = n_valid
+    assert row["mean_classes_returned_common"] == pytest.approx(1.5)  # scene 2: one class
+    assert row["share_more_than_one_common"] == pytest.approx(0.5)
+    assert row["oracle_classes_mean"] == 3.0 and row["oracle_classes_mean_common"] == 2.0
+    assert row["returned_outside_oracle_common"] == 0.0
+    assert len(row["recall_at_k_common_ci"]) == 2
+    assert "scenes_with_oracle_common" not in row and "k_common" not in row
+    own_keys = {k for k in row if not k.endswith(("_common", "_common_ci"))}
+    assert {k for k in row if k not in own_keys} == {
+        k[:-3] + "_common_ci" if k.endswith("_ci") else k + "_common"
+        for k in own_keys - {"scenes", "k", "scenes_with_oracle"}}
+    table = cc.markdown_table([{**row, "family": "two_goals", "ms_per_plan_batched": 1.0}])
+    assert "recall@K common [95%]" in table.splitlines()[0]
+    assert "| 0.50 [0.50, 0.50] (K=2) | 0.75 [0.50, 1.00] |" in table
+
+
+def test_pack_unpack_both_labellings_and_the_format_in_the_digest(monkeypatch):
+    from shine_jax.guidance import GuidanceConfig
+
+    own = [{(0, 1): 1.0, (1, 1): 2.0}]
+    common = [{(0, 0): 1.0}]
+    packed = {**cc.pack_oracle(own, [{(0, 1): 1, (1, 1): 2}], 2),
+              **cc.pack_oracle(common, [{(0, 0): 3}], 2, cc.COMMON)}
+    assert {"classes", "classes_common", "found_by_common", "count_common"} <= set(packed)
+    assert cc.unpack_oracle(packed) == own and cc.unpack_oracle(packed, cc.COMMON) == common
+    scenes = cc.crossing_scenes(np.random.default_rng(0), 1, GuidanceConfig())
+    digest = cc.oracle_digest(scenes, {"a": 1})
+    assert cc.oracle_digest(scenes, {"a": 1}) == digest
+    monkeypatch.setattr(cc, "ORACLE_FORMAT", cc.ORACLE_FORMAT - 1)
+    assert cc.oracle_digest(scenes, {"a": 1}) != digest  # old cache files are not read
+
+
 def test_bootstrap_interval_brackets_the_mean():
     x = np.random.default_rng(0).uniform(size=50)
     lo, hi = cc.bootstrap_interval(x)
@@ -205,7 +339,12 @@ def test_one_static_pedestrian_has_two_classes_and_recall_one():
               "obstacle_mask": np.ones((1, 1), bool)}
     # Oracle: the union over 4 keys (the same config: one compilation for the whole test).
     keys = jax.random.split(jax.random.PRNGKey(0), 6)
-    (h, valid, cost, n_valid), _, _ = cc.run_plans(config, scenes, keys, np.zeros(6, int), 6)
+    (h, valid, cost, n_valid, h_common), _, _ = cc.run_plans(config, scenes, keys,
+                                                             np.zeros(6, int), 6)
+    # One goal: the common line is every path's own reference line, so the labels agree.
+    assert h_common.shape == h.shape
+    np.testing.assert_array_equal(np.where(valid[..., None], h_common, 0), h_common)
+    np.testing.assert_array_equal(h_common, h)
     oracle = cc.oracle_union(*zip(h[:4], valid[:4], cost[:4], strict=True))
     assert len(oracle) == 2 and (0,) in oracle
     other = next(c for c in oracle if c != (0,))
@@ -255,9 +394,15 @@ def test_quick_run_writes_json_and_reuses_the_oracle(tmp_path):
     (row,) = report["rows"]
     assert row["family"] == "crossing" and row["scenes"] == 2 and row["k"] == 4
     assert 0.0 <= row["recall_at_k"] <= 1.0 and row["oracle_classes_mean"] >= 1
+    # One goal: both labellings agree.
+    assert row["recall_at_k_common"] == row["recall_at_k"]
+    assert row["oracle_classes_mean_common"] == row["oracle_classes_mean"]
+    assert row["mean_classes_returned_common"] == row["mean_classes_returned"]
+    assert "default" in row["oracle_classes_by_planner_common"]
+    assert f"oracle_v{cc.ORACLE_FORMAT}_crossing" in row["oracle_cache"]
     assert report["families"]["crossing"]["oracle_configs"]["default"]["n_paths"] == 16
     md = (out / "class_coverage.md").read_text()
-    assert "| crossing | 2 |" in md and "recall@K" in md
+    assert "| crossing | 2 |" in md and "recall@K" in md and "recall@K common" in md
     # The "before" planner on the same oracle: read from the cache, not recomputed.
     assert cc.main(argv + ["--guidance-set", "bridge_partners=0"]) == 0
     again = json.loads((out / "class_coverage.json").read_text())
