@@ -5,6 +5,11 @@ Layout: {"format": "shine-jax-network", "version": 1, "config": NetworkConfig fi
 `load` validates the format, the config and every parameter's shape against a freshly initialised
 network, and raises CheckpointError with one line on any mismatch or a corrupt file. `save`
 writes to a temporary file and renames it, so a checkpoint is never half-written.
+
+Shipped weights, one set per candidate generator (train.candidates.CandidateConfig) that trained
+them: "ours" in shine_jax/weights/NAME.msgpack, "reference" in shine_jax/weights/reference/. A
+checkpoint records its generator as meta["candidates"] (checkpoints from before the switch have
+none and were trained on "ours").
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from shine_jax.errors import CheckpointError, ShineError  # noqa: F401 (re-expor
 FORMAT = "shine-jax-network"
 VERSION = 1
 SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
+#: Candidate generators a checkpoint can be trained on (train.candidates.CandidateConfig.named).
+CANDIDATE_GENERATORS = ("ours", "reference")
 
 
 def save(path: str | os.PathLike, params, config: network.NetworkConfig, meta: dict | None = None
@@ -90,13 +97,44 @@ def load(path: str | os.PathLike):
     return params, config, meta
 
 
-def shipped_path(name: str) -> Path:
-    """Path of a checkpoint shipped in the package: a test scene of Table I, or 'all'."""
+def generator(meta: dict) -> str:
+    """The candidate generator that trained a checkpoint, from its meta ("ours" when unrecorded)."""
+    return str(meta.get("candidates") or "ours")
+
+
+def _weights_root() -> Path:
+    return Path(str(resources.files("shine_jax") / "weights"))
+
+
+def _check_names(name: str, candidates: str) -> None:
     if name not in SHIPPED:
         raise CheckpointError(f"no shipped checkpoint {name!r} (expected one of "
                               f"{', '.join(SHIPPED)})")
-    return Path(str(resources.files("shine_jax") / "weights" / f"{name}.msgpack"))
+    if candidates not in CANDIDATE_GENERATORS:
+        raise CheckpointError(f"unknown candidate generator {candidates!r} (expected one of "
+                              f"{', '.join(CANDIDATE_GENERATORS)})")
 
 
-def load_shipped(name: str):
-    return load(shipped_path(name))
+def shipped_path(name: str, candidates: str = "ours") -> Path:
+    """Path of a checkpoint shipped in the package: a test scene of Table I, or 'all'; trained
+    on the candidates of generator `candidates` (the file may not exist for "reference")."""
+    _check_names(name, candidates)
+    root = _weights_root()
+    return (root if candidates == "ours" else root / candidates) / f"{name}.msgpack"
+
+
+def load_shipped(name: str, candidates: str = "ours"):
+    """(params, config, meta) of a shipped checkpoint; CheckpointError (one line) when the
+    generator's file does not exist yet or was trained on other candidates."""
+    if candidates == "ours":
+        return load(shipped_path(name))
+    path = shipped_path(name, candidates)
+    if not path.is_file():
+        how = "--all" if name == "all" else f"--test-scene {name}"
+        raise CheckpointError(f"no shipped {candidates}-candidate weights for {name}; train them "
+                              f"with shine train --candidates {candidates} {how} --out {path}")
+    params, config, meta = load(path)
+    if generator(meta) != candidates:
+        raise CheckpointError(f"{path}: trained on {generator(meta)!r} candidates, expected "
+                              f"{candidates!r}")
+    return params, config, meta

@@ -2,8 +2,10 @@
 
     shine data check [--data-dir D]          verify the ETH/UCY files (presence, SHA256, parsing)
     shine data fetch [--dest D] [--url-base URL]   download and verify them
-    shine train --test-scene SCENE | --all    train the SHINE network (clean leave-one-out)
-    shine evaluate-prediction [--scenes ...]  Table I: accuracy of every cost per scene
+    shine train --test-scene SCENE | --all [--candidates ours|reference]
+                                              train the SHINE network (clean leave-one-out)
+    shine evaluate-prediction [--scenes ...] [--candidates ours|reference]
+                                              Table I: accuracy of every cost per scene
 
 User errors print one line `shine: error: ...` to stderr and exit non-zero, without a traceback.
 Heavy imports (jax, the planner) happen inside the subcommands, so `--help` is instant.
@@ -93,38 +95,65 @@ def _train(args: argparse.Namespace) -> int:
     if args.regenerate:
         overrides["candidate_sets"] = None
     config = dataclasses.replace(config, **overrides)
-    out = args.out or f"checkpoints/{scene or 'all'}.msgpack"
-    from train import candidates
-
-    gcfg = candidates.training_config(**({} if args.samples is None
-                                         else {"n_samples": args.samples}))
+    sub = "" if args.candidates == "ours" else f"{args.candidates}/"
+    out = args.out or f"checkpoints/{sub}{scene or 'all'}.msgpack"
+    generator, gcfg = _candidate_generator(args)
     from shine_jax import sharding
 
     if args.distributed:
         sharding.initialize_distributed()
     params, meta = fit.train(scene, config, args.data_dir, guidance_config=gcfg,
-                             progress=sys.stderr.isatty(),
+                             candidates=generator, progress=sys.stderr.isatty(),
                              device_list=sharding.devices(args.devices) if args.devices else None)
     from shine_jax.network import NetworkConfig
 
     path = checkpoint.save(out, params, NetworkConfig(), meta)
     print(f"saved {path} (best val accuracy {meta['val_accuracy']:.3f} at epoch "
-          f"{meta['best_epoch']}, {meta['seconds']:.0f} s on {meta['device']})")
+          f"{meta['best_epoch']}, {meta['seconds']:.0f} s on {meta['device']}, "
+          f"{meta['candidates']} candidates)")
     return 0
+
+
+def _candidate_generator(args: argparse.Namespace):
+    """(CandidateConfig, GuidanceConfig) of --candidates, with --samples applied."""
+    from train import candidates
+
+    generator = candidates.CandidateConfig.named(args.candidates)
+    return generator, generator.guidance(**({} if args.samples is None
+                                            else {"n_samples": args.samples}))
 
 
 def _evaluate_prediction(args: argparse.Namespace) -> int:
     from train import evaluate
 
     _require_data_dir(args.data_dir)
-    ckpts = evaluate.load_checkpoints(args.scenes, args.checkpoint_dir)
-    result = evaluate.table(args.scenes, ckpts, args.data_dir, args.max_samples, args.seed,
+    weights = args.weights
+    if weights is None and not args.checkpoint_dir:
+        weights = evaluate.shipped_weights_for(args.scenes, args.candidates)
+    ckpts = evaluate.load_checkpoints(args.scenes, args.checkpoint_dir, weights=weights)
+    generator, gcfg = _candidate_generator(args)
+    result = evaluate.table(args.scenes, ckpts, data_dir=args.data_dir,
+                            max_samples=args.max_samples, seed=args.seed, candidates=generator,
+                            guidance_config=gcfg, hard_subset=args.hard_subset,
                             progress=sys.stderr.isatty(), chunk=args.chunk,
                             buckets=None if args.buckets is None else tuple(args.buckets))
     js, md = evaluate.write(result, args.out)
     print(evaluate.markdown(result))
     print(f"wrote {js} and {md}")
     return 0
+
+
+CANDIDATE_CHOICES = ("ours", "reference")  # == shine_jax.checkpoint.CANDIDATE_GENERATORS
+
+
+def _add_candidate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--candidates", choices=CANDIDATE_CHOICES, default="ours",
+                        help="candidate generator: ours, or the reference implementation's sets "
+                        "(longest member first, from rest, no straight or bridge paths, equal "
+                        "goal costs, 1000 uniform samples; docs/reference_quirks.md) "
+                        "(default: %(default)s)")
+    parser.add_argument("--samples", type=_positive_int, metavar="N", help="guidance samples "
+                        "per candidate plan (default: the generator's: 256 ours, 1000 reference)")
 
 
 def _planner_list(text: str) -> list[str]:
@@ -198,14 +227,16 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train the SHINE network on ETH/UCY (leave-one-out or all scenes)",
         description="Train the SHINE cost network with optax on planning problems from every "
         "ETH/UCY file outside the test scene (a clean leave-one-out: the test scene is never "
-        "seen), with candidates from the guidance planner. Writes a checkpoint with its config.")
+        "seen), with candidates from the guidance planner (--candidates: ours or the reference "
+        "implementation's). Writes a checkpoint with its config and candidate generator.")
     which = tr.add_mutually_exclusive_group(required=True)
     which.add_argument("--test-scene", choices=SCENES, help="held-out scene of the fold")
     which.add_argument("--all", action="store_true", help="train on every scene (the deployment "
                        "model)")
     tr.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
     tr.add_argument("--out", metavar="FILE", help="checkpoint path (default: "
-                    "checkpoints/SCENE.msgpack)")
+                    "checkpoints/SCENE.msgpack, checkpoints/reference/SCENE.msgpack for "
+                    "--candidates reference)")
     tr.add_argument("--epochs", type=_positive_int, help="epochs (default 10)")
     tr.add_argument("--batch-size", type=_positive_int, help="batch size (default 32)")
     tr.add_argument("--lr", type=float, help="initial learning rate (default 1e-3)")
@@ -216,8 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "epoch (the reference's choice; instead of --candidate-sets)")
     tr.add_argument("--label", choices=("mse", "sqrt_l1"), help="regression target: the public "
                     "code's sqrt-L1 of H vectors (default) or the paper's MSE")
-    tr.add_argument("--samples", type=_positive_int, metavar="N", help="guidance samples per "
-                    "candidate plan (default: the training preset's, see BENCHMARKS.md)")
+    _add_candidate_arguments(tr)
     tr.add_argument("--chunk", type=_positive_int, metavar="N", help="problems per jitted "
                     "candidate batch (default 256; larger on a GPU)")
     tr.add_argument("--buckets", type=_positive_int, nargs="*", metavar="M", help="neighbour-slot "
@@ -242,8 +272,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
     ev.add_argument("--out", metavar="DIR", default="out/table1", help="output directory "
                     "(default: %(default)s)")
-    ev.add_argument("--checkpoint-dir", metavar="D", help="fold checkpoints SCENE.msgpack "
-                    "(default: the ones shipped in the package)")
+    ckpt = ev.add_mutually_exclusive_group()
+    ckpt.add_argument("--checkpoint-dir", metavar="D", help="fold checkpoints SCENE.msgpack "
+                      "(default: the ones shipped in the package)")
+    ckpt.add_argument("--weights", choices=CANDIDATE_CHOICES, help="shipped folds trained on "
+                      "these candidates (default: those of --candidates where shipped, else "
+                      "ours)")
+    _add_candidate_arguments(ev)
+    ev.add_argument("--hard-subset", type=_positive_int, metavar="N", help="also every row on up "
+                    "to N random hard problems per scene (the shortest candidate is not the "
+                    "human's class)")
     ev.add_argument("--max-samples", type=_positive_int, metavar="N", help="evaluate a random "
                     "subset of N problems per scene")
     ev.add_argument("--seed", type=int, default=0, help="candidate planning seed (default 0)")

@@ -76,3 +76,33 @@ def test_shipped_weights_load_and_are_clean_folds(name):
         from train.eth_ucy import SCENES
 
         assert not set(SCENES[scene]) & set(meta["train_files"])
+
+
+def test_shipped_reference_weights_path_and_missing_file_error(monkeypatch, tmp_path):
+    assert checkpoint.shipped_path("zara1", "reference").parts[-3:] == (
+        "weights", "reference", "zara1.msgpack")
+    assert checkpoint.shipped_path("zara1") == checkpoint.shipped_path("zara1", "ours")
+    monkeypatch.setattr(checkpoint, "_weights_root", lambda: tmp_path)
+    with pytest.raises(CheckpointError) as e:
+        checkpoint.load_shipped("zara1", candidates="reference")
+    message = str(e.value)
+    assert "\n" not in message
+    assert message.startswith("no shipped reference-candidate weights for zara1; train them "
+                              "with shine train --candidates reference --test-scene zara1")
+    with pytest.raises(CheckpointError, match="unknown candidate generator 'mine'"):
+        checkpoint.load_shipped("zara1", candidates="mine")
+
+
+def test_shipped_reference_weights_load_and_record_their_generator(params, monkeypatch,
+                                                                   tmp_path):
+    monkeypatch.setattr(checkpoint, "_weights_root", lambda: tmp_path)
+    checkpoint.save(tmp_path / "reference" / "eth.msgpack", params, network.NetworkConfig(),
+                    {"test_scene": "eth", "candidates": "reference"})
+    _, _, meta = checkpoint.load_shipped("eth", candidates="reference")
+    assert checkpoint.generator(meta) == "reference"
+    assert checkpoint.generator({"test_scene": "eth"}) == "ours"  # older checkpoints
+    checkpoint.save(tmp_path / "reference" / "hotel.msgpack", params, network.NetworkConfig(),
+                    {"test_scene": "hotel"})
+    with pytest.raises(CheckpointError, match="trained on 'ours' candidates, expected "
+                       "'reference'"):
+        checkpoint.load_shipped("hotel", candidates="reference")

@@ -59,3 +59,38 @@ def test_usage_error_exit_code(capsys):
     with pytest.raises(SystemExit) as e:
         main(["data", "frobnicate"])
     assert e.value.code == 2
+
+
+def test_candidates_flag_parsing(capsys):
+    from shine_jax.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["train", "--all"]).candidates == "ours"
+    args = parser.parse_args(["train", "--test-scene", "eth", "--candidates", "reference"])
+    assert args.candidates == "reference" and args.samples is None
+    args = parser.parse_args(["evaluate-prediction", "--candidates", "reference",
+                              "--hard-subset", "1000", "--samples", "64"])
+    assert (args.candidates, args.hard_subset, args.samples, args.weights) == (
+        "reference", 1000, 64, None)
+    assert parser.parse_args(["evaluate-prediction"]).candidates == "ours"
+    for bad in (["train", "--all", "--candidates", "paper"],
+                ["evaluate-prediction", "--candidates", "paper"],
+                ["evaluate-prediction", "--hard-subset", "0"],
+                ["evaluate-prediction", "--weights", "ours", "--checkpoint-dir", "d"]):
+        with pytest.raises(SystemExit) as e:
+            main(bad)
+        assert e.value.code == 2
+    assert "invalid choice: 'paper'" in capsys.readouterr().err
+
+
+def test_evaluate_prediction_missing_reference_weights_is_one_line(monkeypatch, tmp_path,
+                                                                   capsys):
+    from shine_jax import checkpoint
+
+    monkeypatch.setattr(checkpoint, "_weights_root", lambda: tmp_path)
+    assert main(["evaluate-prediction", "--scenes", "zara1", "--weights", "reference",
+                 "--data-dir", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"shine: error: no shipped reference-candidate weights for zara1; train them "
+                   f"with shine train --candidates reference --test-scene zara1 --out "
+                   f"{tmp_path / 'reference' / 'zara1.msgpack'}"]

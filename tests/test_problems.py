@@ -70,3 +70,9 @@ def test_constant_velocity_fill():
     present = np.array([[True, True, True, False, False]])
     filled = problems._fill_constant_velocity(pos, present)
     np.testing.assert_allclose(filled[0, :, 0], [0, 1, 2, 3, 4])
+
+
+def test_no_problems_selected(hotel):
+    rec, _ = hotel
+    p = problems.from_recording(rec, index=1, frames=(100, 400), select=np.zeros(0, np.int64))
+    assert len(p) == 0 and p.neighbour_future.shape == (0, 80, 13, 2)

@@ -1,5 +1,6 @@
 """Training and Table I on a slice of a real scene: the loss goes down, the CLI runs end to end."""
 
+import dataclasses
 import json
 
 import jax
@@ -9,7 +10,9 @@ import pytest
 from shine_jax import checkpoint, network
 from shine_jax.cli import main
 from train import candidates as cand
-from train import eth_ucy, fit, problems
+from train import eth_ucy, evaluate, fit, problems
+
+TABLE1_KEYS = ("J_len", "J_acc", "J_mix", "J_theta", "H0_rule", "J_theta_hard", "n_hard", "n")
 
 
 @pytest.fixture(scope="module")
@@ -64,10 +67,34 @@ def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
                  "--data-dir", str(data_dir), "--checkpoint-dir", str(ckpt.parent),
                  "--out", str(out)]) == 0
     table = json.loads((out / "table1.json").read_text())
-    assert set(table) == {"hotel", "avg"}
-    assert {"J_len", "J_acc", "J_mix", "J_theta", "n_samples"} <= set(table["hotel"])
+    assert set(evaluate.scene_keys(table)) == {"hotel", "avg"}
+    assert table["candidates"] == "ours" and table["weights"] == {"hotel": "ours"}
+    assert set(TABLE1_KEYS) <= set(table["hotel"]) and "n_samples" in table["hotel"]
+    assert table["hotel"]["n"] == table["hotel"]["n_samples"]
     assert (out / "table1.md").read_text().startswith("# Table I")
     assert "J_theta" in capsys.readouterr().out
+
+
+def test_cli_train_then_evaluate_reference_candidates(data_dir, tmp_path, capsys):
+    ckpt = tmp_path / "ck" / "eth.msgpack"
+    assert main(["train", "--test-scene", "eth", "--quick", "--max-problems", "64",
+                 "--candidates", "reference", "--samples", "32",
+                 "--data-dir", str(data_dir), "--out", str(ckpt)]) == 0
+    _, _, meta = checkpoint.load(ckpt)
+    assert meta["candidates"] == "reference" and checkpoint.generator(meta) == "reference"
+    assert meta["candidate_config"] == dataclasses.asdict(cand.CandidateConfig.reference())
+    assert meta["guidance"]["candidate_order"] == "longest"
+    assert meta["guidance"]["n_samples"] == 32 and not meta["guidance"]["direct_candidate"]
+    out = tmp_path / "t1"
+    assert main(["evaluate-prediction", "--scenes", "eth", "--max-samples", "48",
+                 "--candidates", "reference", "--samples", "32", "--hard-subset", "5",
+                 "--data-dir", str(data_dir), "--checkpoint-dir", str(ckpt.parent),
+                 "--out", str(out)]) == 0
+    table = json.loads((out / "table1.json").read_text())
+    assert table["candidates"] == "reference" and table["weights"] == {"eth": "reference"}
+    assert set(TABLE1_KEYS) <= set(table["eth"]) and table["eth"]["hard_subset"]["n"] <= 5
+    assert table["eth"]["n_hard"] <= table["eth"]["n"] <= 48
+    assert "Candidates: reference" in capsys.readouterr().out
 
 
 def test_evaluation_refuses_a_fold_that_saw_the_scene(data_dir, tmp_path, capsys):

@@ -6,6 +6,11 @@ around it (goal cost: distance to the human's goal), around its neighbours' reco
 (radius 0.45 m). Problems are grouped by neighbour count into capacity buckets (neighbours are
 stored nearest first, so cutting the slots is exact), and each bucket runs as fixed-size chunks of
 one jitted vmap: one compilation per (bucket, chunk) shape.
+
+Two generators (`CandidateConfig`): "ours" (the default, above) and "reference", which rebuilds
+the reference implementation's candidate sets switch by switch (docs/reference_quirks.md):
+longest member first, planning from rest, no straight or bridge candidates, equal goal costs,
+uniform samples only, 1000 samples.
 """
 
 from __future__ import annotations
@@ -18,9 +23,93 @@ import jax.numpy as jnp
 import numpy as np
 
 from shine_jax import guidance
+from shine_jax.checkpoint import CANDIDATE_GENERATORS
 from train.problems import GOAL_OFFSETS, RADIUS, Problems, class_labels, human_h
 
 BUCKETS = (8, 16, 32, 80)
+#: Candidate generators by name ("ours", "reference"); `CandidateConfig.named`.
+GENERATORS = CANDIDATE_GENERATORS
+
+
+@dataclasses.dataclass(frozen=True)
+class CandidateConfig:
+    """How the candidate sets of training and Table I problems are built.
+
+    Each field is one difference between our generator and the reference implementation's
+    (docs/reference_quirks.md); the reference's value is in brackets. Where the reference's
+    behaviour is a bug (longest_first, start_at_rest), our default keeps it off.
+
+    name: recorded in checkpoints and Table I ("ours", "reference", or anything for a mix).
+    longest_first [True]: candidates sorted by 1000 x goal_cost - length ascending, so each
+        class is represented by its longest member and, with more classes than slots, the
+        shortest classes are cut (guidance candidate_order="longest"; a sign bug in the
+        reference). False: each class by its cheapest member, the cheapest classes kept.
+    start_at_rest [True]: plan from zero start velocity (the reference's learning server sent
+        0 and discarded the velocity it computed): the splines are clamped to rest and J_acc is
+        measured from rest. False: the human's start velocity (m/s).
+    direct_and_bridges [False]: the straight start-goal segment and the bridge paths are
+        candidates (not in the reference PRM, whose paths are start-connector(-guard-
+        connector)-goal only).
+    equal_goal_costs [True]: every goal (the human's end and the four corners at +-0.5 m) costs
+        1. False: cost = distance (m) to the human's goal.
+    seed_samples [False]: the training preset's structured seed samples beside the pedestrians
+        the straight line passes (GuidanceConfig.seed_pedestrians; ours, not in the
+        reference). False: uniform samples only (seed_pedestrians=0).
+    n_samples [1000]: roadmap samples per plan; None: the training preset's (256).
+    """
+
+    name: str = "ours"
+    longest_first: bool = False
+    start_at_rest: bool = False
+    direct_and_bridges: bool = True
+    equal_goal_costs: bool = False
+    seed_samples: bool = True
+    n_samples: int | None = None
+
+    def __post_init__(self):
+        if self.n_samples is not None and self.n_samples < 1:
+            raise ValueError(f"CandidateConfig.n_samples must be >= 1, got {self.n_samples}")
+
+    @classmethod
+    def ours(cls) -> CandidateConfig:
+        """Our generator (the default): cheapest member per class, the human's velocity, the
+        straight and bridge candidates, goal cost = distance to the human's goal, seeds."""
+        return cls()
+
+    @classmethod
+    def reference(cls) -> CandidateConfig:
+        """The reference implementation's candidate sets, every quirk switched on."""
+        return cls(name="reference", longest_first=True, start_at_rest=True,
+                   direct_and_bridges=False, equal_goal_costs=True, seed_samples=False,
+                   n_samples=1000)
+
+    @classmethod
+    def named(cls, name: str) -> CandidateConfig:
+        """The preset of a generator name ("ours" or "reference"); ValueError otherwise."""
+        if name not in GENERATORS:
+            raise ValueError(f"unknown candidate generator {name!r} (expected one of "
+                             f"{', '.join(GENERATORS)})")
+        return cls.reference() if name == "reference" else cls.ours()
+
+    def guidance(self, **overrides) -> guidance.GuidanceConfig:
+        """The guidance config of this generator: the training preset with the switches applied,
+        then overrides (GuidanceConfig fields)."""
+        fields = {}
+        if self.longest_first:
+            fields["candidate_order"] = "longest"
+        if not self.direct_and_bridges:
+            fields.update(direct_candidate=False, bridge_partners=0, seed_partners=0)
+        if not self.seed_samples:
+            fields["seed_pedestrians"] = 0
+        if self.n_samples is not None:
+            fields["n_samples"] = self.n_samples
+        return training_config(**{**fields, **overrides})
+
+    def goal_costs(self) -> np.ndarray:
+        """Costs (5,) of the goals at problems.GOAL_OFFSETS (the human's goal first)."""
+        if self.equal_goal_costs:
+            return np.ones(len(GOAL_OFFSETS), np.float32)
+        return np.linalg.norm(GOAL_OFFSETS, axis=-1).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,34 +137,42 @@ def training_config(**overrides) -> guidance.GuidanceConfig:
 
 
 @functools.lru_cache(maxsize=8)
-def _planner(config: guidance.GuidanceConfig):
-    return jax.jit(_batched(config))
+def _planner(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool):
+    return jax.jit(_batched(config, goal_costs, at_rest))
 
 
 @functools.lru_cache(maxsize=8)
-def _batched(config: guidance.GuidanceConfig):
-    goal_costs = jnp.asarray(np.linalg.norm(GOAL_OFFSETS, axis=-1), jnp.float32)
+def _batched(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool):
+    """vmapped plan over problems; goal_costs (5,) per goal; at_rest: zero start velocity."""
+    costs = jnp.asarray(goal_costs, jnp.float32)
 
     def one(key, start_velocity, goals, obstacles, mask):
         radii = jnp.full(obstacles.shape[0], RADIUS, jnp.float32)
-        r = guidance.plan(key, jnp.zeros(2), start_velocity, goals, goal_costs, obstacles, radii,
-                          config, obstacle_mask=mask)
+        v0 = jnp.zeros_like(start_velocity) if at_rest else start_velocity
+        r = guidance.plan(key, jnp.zeros(2), v0, goals, costs, obstacles, radii, config,
+                          obstacle_mask=mask)
         return r.h, r.valid, r.length, r.acceleration, r.paths
 
     return jax.vmap(one)
 
 
 def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig | None = None,
-             chunk: int = 256, label_kind: str = "mse", progress: bool = False,
+             *, candidates: CandidateConfig | None = None, chunk: int = 256,
+             label_kind: str = "mse", progress: bool = False,
              buckets: tuple[int, ...] = BUCKETS, device_list=None,
              keep_paths: bool = False) -> Candidates:
     """Candidates for every problem (fresh keys per problem from key).
 
+    candidates: the generator (default CandidateConfig.ours()); config: its guidance config
+    (default candidates.guidance()); candidates' start velocity and goal costs apply either way.
     chunk: problems per jitted call; buckets: neighbour-slot capacities (one compilation each);
     device_list: split every chunk over these devices (shine_jax.sharding; same result).
     keep_paths: also return the guidance paths (Candidates.paths; about 100 floats per problem).
     """
-    config = config or training_config()
+    candidates = candidates or CandidateConfig.ours()
+    config = config or candidates.guidance()
+    plan_args = (config, tuple(float(x) for x in candidates.goal_costs()),
+                 candidates.start_at_rest)
     n, m = problems.neighbour_mask.shape
     k = config.n_paths
     out_h = np.zeros((n, k, m), np.float32)
@@ -86,10 +183,10 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     if device_list is not None and len(device_list) > 1:
         from shine_jax import sharding
 
-        batched = _batched(config)
+        batched = _batched(*plan_args)
         planner = functools.partial(sharding.sharded_call, batched, device_list=device_list)
     else:
-        planner = _planner(config)
+        planner = _planner(*plan_args)
     keys = jax.random.split(key, max(n, 1))
     counts = problems.neighbour_mask.sum(1)
     buckets = [b for b in buckets if b < m] + [m]

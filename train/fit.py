@@ -19,6 +19,10 @@ Candidates: `candidate_sets=3` (default) plans three sets with fresh keys once a
 them over the epochs; `candidate_sets=None` regenerates every epoch (the reference's choice: fresh
 guidance samples act as augmentation; 10 plans of the training set instead of 3). The parameters
 with the best validation accuracy are kept.
+
+Candidate generator: `candidates` (train.candidates.CandidateConfig; "ours" by default, or the
+reference implementation's sets); the checkpoint's meta records it as "candidates" (its name) and
+"candidate_config" (every switch).
 """
 
 from __future__ import annotations
@@ -165,13 +169,17 @@ def mean_loss(params, p: problems.Problems, c: cand.Candidates,
     return float(np.sum(err**2) / max(1, c.valid.sum()))
 
 
-def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=None,
+def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=None, *,
           net_config: network.NetworkConfig = network.NetworkConfig(),
-          guidance_config=None, progress: bool = True, log=print, device_list=None):
+          guidance_config=None, candidates: cand.CandidateConfig | None = None,
+          progress: bool = True, log=print, device_list=None):
     """Train on every file outside test_scene (None: all scenes). Returns (params, meta).
 
-    device_list: split candidate generation over these devices (shine_jax.sharding).
+    candidates: the candidate generator (default ours); guidance_config: its guidance config
+    (default candidates.guidance()). device_list: split candidate generation over these devices
+    (shine_jax.sharding).
     """
+    candidates = candidates or cand.CandidateConfig.ours()
     split = eth_ucy.leave_one_out(test_scene)
     t0 = time.time()
     train_p = load_problems(split.train, data_dir, config.max_problems, config.seed)
@@ -179,9 +187,10 @@ def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=
     log(f"problems: {len(train_p)} train, {len(val_p)} val (test scene {test_scene or 'none'})")
     key = jax.random.PRNGKey(config.seed)
     key, k_init, k_val = jax.random.split(key, 3)
-    gcfg = guidance_config or cand.training_config()
+    gcfg = guidance_config or candidates.guidance()
     generate = lambda k, p: cand.generate(  # noqa: E731
-        k, p, gcfg, chunk=config.candidate_chunk, label_kind=config.label_kind,
+        k, p, gcfg, candidates=candidates, chunk=config.candidate_chunk,
+        label_kind=config.label_kind,
         progress=progress, buckets=config.candidate_buckets, device_list=device_list)
     val_c = generate(k_val, val_p)
     pool = [generate(jax.random.fold_in(key, 10_000 + i), train_p)
@@ -232,6 +241,7 @@ def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=
         "n_train": len(train_p), "n_val": len(val_p), "best_epoch": best[2],
         "val_accuracy": best[0], "history": history, "seconds": round(time.time() - t0, 1),
         "device": jax.devices()[0].device_kind, "config": dataclasses.asdict(config),
-        "guidance": dataclasses.asdict(gcfg),
+        "guidance": dataclasses.asdict(gcfg), "candidates": candidates.name,
+        "candidate_config": dataclasses.asdict(candidates),
     }
     return (best[1] if best[0] >= 0 else params), meta

@@ -171,7 +171,7 @@ def _to_agent_frame(out: dict, index: int, rec: Recording, t_idx, p_idx) -> Prob
 
     def to_agent(x, mask=None):
         shape = x.shape
-        flat = x.reshape(len(x), -1, 2) - origin[:, None]
+        flat = x.reshape(len(x), int(np.prod(shape[1:-1])), 2) - origin[:, None]  # n may be 0
         y = np.einsum("bij,bnj->bni", rot, flat).reshape(shape)
         if mask is not None:
             y = np.where(mask[..., None], y, 0.0)
