@@ -121,7 +121,7 @@ class GuidanceConfig:
     clearance_margin: float = 1e-3  # m of extra inflation while planning (not when checking)
     #: Pedestrians (those whose wires come closest to the straight start-goal line) that get
     #: seed samples on both sides where the line passes them; 0: uniform samples only (the
-    #: reference Visibility-PRM). The seeds take the first 2 x seed_pedestrians sample slots.
+    #: reference Visibility-PRM). The seeds take the first seed_share x n_samples sample slots.
     seed_pedestrians: int = 6
     seed_share: float = 0.75  #: share of n_samples given to seeds (split evenly per side)
     seed_partners: int = 4  #: bridges from each seed to random later seeds of other pedestrians
