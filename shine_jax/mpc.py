@@ -186,7 +186,13 @@ class CostWeights:
 
 @struct.dataclass
 class Problem:
-    """One MPC problem. obstacles (M, N+1, 2) are predicted pedestrian positions at every stage."""
+    """One MPC problem. obstacles (M, N+1, 2) are predicted pedestrian positions at every stage.
+
+    Any M >= 0: the solver has config.max_obstacles pedestrian slots, and ``solve`` /
+    ``constraints`` fit the problem to them first (``fit_obstacles``: fewer are padded with
+    masked slots, more keep the max_obstacles nearest the reference over the horizon). Wrong
+    shapes raise a ValueError naming the expected one.
+    """
 
     state: jax.Array  # (4,) [x, y, psi, v]
     goal: jax.Array  # (2,)
@@ -374,7 +380,8 @@ def _control_cost(controls, w: CostWeights):
 
 
 def objective(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax.Array:
-    """Scalar cost of controls (N, 2)."""
+    """Scalar cost of controls (N, 2) (the pedestrians do not enter it; any M)."""
+    check_problem(problem, config)
     ctx = _context(problem, config, 0.0)
     states = rollout(problem.state, controls, config)
     return jnp.sum(_state_cost(states[1:], ctx.stages, ctx)) + _control_cost(controls, ctx.weights)
@@ -383,7 +390,9 @@ def objective(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax.A
 def constraints(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax.Array:
     """Constraint vector (N * C,), stage-major; feasible iff all <= 0 (input bounds excluded).
 
-    Per stage k = 1..N: M collision constraints, [M half-planes], v_min - v_k, v_k - v_max."""
+    Per stage k = 1..N: M collision constraints, [M half-planes], v_min - v_k, v_k - v_max, with
+    M = config.max_obstacles slots of ``fit_obstacles(problem, config)``."""
+    problem = fit_obstacles(problem, config)
     ctx = _context(problem, config, 0.0)
     states = rollout(problem.state, controls, config)
     return _constraint_values(states[1:], ctx.stages, ctx, config).reshape(-1)
@@ -461,6 +470,70 @@ def straight_reference(state: jax.Array, goal: jax.Array, config: MPCConfig,
 # Problem construction
 
 
+def _shape_error(name: str, expected: str, got) -> ValueError:
+    return ValueError(f"{name} must have shape {expected}, got {tuple(got)}")
+
+
+def check_problem(problem: Problem, config: MPCConfig) -> int:
+    """Check the shapes of problem against config (static, at trace time); returns M.
+
+    state (4,), goal (2,), reference (N+1, 2), obstacles (M, N+1, 2), obstacle_radii (M,),
+    obstacle_mask (M,), plane_mask (M,) or None, with N = config.horizon_steps and any M >= 0.
+    Raises a one-line ValueError naming the expected shape.
+    """
+    n1 = config.horizon_steps + 1
+    shape = lambda a: tuple(jnp.shape(a))
+    for name, got, want, text in (("state", shape(problem.state), (4,), "(4,)"),
+                                  ("goal", shape(problem.goal), (2,), "(2,)"),
+                                  ("reference", shape(problem.reference), (n1, 2),
+                                   f"(N+1, 2) = ({n1}, 2)")):
+        if got != want:
+            raise _shape_error(f"Problem.{name}", text, got)
+    obst = shape(problem.obstacles)
+    if len(obst) != 3 or obst[1:] != (n1, 2):
+        raise _shape_error("Problem.obstacles", f"(M, N+1, 2) = (M, {n1}, 2)", obst)
+    m = obst[0]
+    per_ped = [("obstacle_radii", problem.obstacle_radii), ("obstacle_mask", problem.obstacle_mask)]
+    if problem.plane_mask is not None:
+        per_ped.append(("plane_mask", problem.plane_mask))
+    for name, a in per_ped:
+        if shape(a) != (m,):
+            raise _shape_error(f"Problem.{name}", f"(M,) = ({m},) (one per obstacle)", shape(a))
+    return m
+
+
+def fit_obstacles(problem: Problem, config: MPCConfig) -> Problem:
+    """problem with exactly config.max_obstacles pedestrian slots (the solver's capacity).
+
+    M == max_obstacles: problem itself, unchanged. Fewer: masked slots (1 km away, radius 0)
+    appended. More: the max_obstacles most relevant are kept, ordered by relevance: the smallest
+    stage-matched gap min_k |o_i,k - reference_k| - r_i over stages k = 0..N (m; reference_0 is
+    normally the robot, so pedestrians near it now count too); masked pedestrians come last.
+    Shapes are checked first (``check_problem``).
+    """
+    m, cap = check_problem(problem, config), config.max_obstacles
+    if m == cap:
+        return problem
+    obst, radii, mask, planes = (problem.obstacles, problem.obstacle_radii,
+                                 problem.obstacle_mask, problem.plane_mask)
+    if m < cap:
+        pad = cap - m
+        far = jnp.broadcast_to((problem.state[:2] + 1e3).astype(obst.dtype),
+                               (pad,) + obst.shape[1:])
+        obst = jnp.concatenate([obst, far], 0)
+        radii = jnp.concatenate([radii, jnp.zeros((pad,), radii.dtype)])
+        mask = jnp.concatenate([mask, jnp.zeros((pad,), bool)])
+        if planes is not None:
+            planes = jnp.concatenate([planes, jnp.zeros((pad,), bool)])
+    else:
+        gap = jnp.min(_safe_norm(obst - problem.reference[None].astype(obst.dtype)), -1) - radii
+        _, idx = jax.lax.top_k(-jnp.where(mask, gap, jnp.inf), cap)
+        obst, radii, mask = obst[idx], radii[idx], mask[idx]
+        planes = None if planes is None else planes[idx]
+    return problem.replace(obstacles=obst, obstacle_radii=radii, obstacle_mask=mask,
+                           plane_mask=planes)
+
+
 def nearest_obstacles(state, positions, radii, mask, max_obstacles: int):
     """The max_obstacles pedestrians nearest the robot now (stage 0), padded and masked.
 
@@ -483,24 +556,38 @@ def nearest_obstacles(state, positions, radii, mask, max_obstacles: int):
 
 def make_problem(state, goal, positions, config: MPCConfig, radii=None, mask=None,
                  reference=None, weights: CostWeights | None = None) -> Problem:
-    """Problem from P pedestrians' predictions (P, N+1, 2), keeping the max_obstacles nearest.
+    """Problem from P >= 0 pedestrians' predictions (P, N+1, 2) (m; an empty array: none).
 
-    radii default to config.pedestrian_radius, mask to all True, reference to the straight line to
-    the goal at v_max.
+    The problem has config.max_obstacles slots: with more pedestrians, the max_obstacles nearest
+    the robot now (stage 0, from the disk's edge) are kept; with fewer, the rest are masked
+    padding (``nearest_obstacles``). radii (P,) default to config.pedestrian_radius, mask (P,)
+    to all True, reference (N+1, 2) to the straight line to the goal at v_max. Wrong shapes
+    raise a one-line ValueError.
     """
+    n1 = config.horizon_steps + 1
     state = jnp.asarray(state)
     goal = jnp.asarray(goal, state.dtype)
-    positions = jnp.asarray(positions, state.dtype).reshape(-1, config.horizon_steps + 1, 2)
+    positions = jnp.asarray(positions, state.dtype)
+    if positions.size == 0:
+        positions = positions.reshape(0, n1, 2)
+    if positions.ndim != 3 or positions.shape[1:] != (n1, 2):
+        raise _shape_error("make_problem positions", f"(P, N+1, 2) = (P, {n1}, 2)",
+                           positions.shape)
     n = positions.shape[0]
     radii = (jnp.full((n,), config.pedestrian_radius, state.dtype) if radii is None
              else jnp.asarray(radii, state.dtype))
     mask = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
+    for name, a in (("radii", radii), ("mask", mask)):
+        if a.shape != (n,):
+            raise _shape_error(f"make_problem {name}", f"(P,) = ({n},)", a.shape)
     if n == 0:
         positions = jnp.zeros((1, config.horizon_steps + 1, 2), state.dtype)
         radii, mask = jnp.zeros((1,), state.dtype), jnp.zeros((1,), bool)
     obst, r, m = nearest_obstacles(state, positions, radii, mask, config.max_obstacles)
     ref = straight_reference(state, goal, config) if reference is None else reference
-    return Problem(state, goal, jnp.asarray(ref, state.dtype), obst, r, m, weights)
+    problem = Problem(state, goal, jnp.asarray(ref, state.dtype), obst, r, m, weights)
+    check_problem(problem, config)
+    return problem
 
 
 def constant_velocity(positions: jax.Array, velocities: jax.Array, config: MPCConfig) -> jax.Array:
@@ -753,7 +840,16 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     ``initial_guess`` (config.warm_start_offsets, config.warm_start_brake); without it, exactly
     init_controls. jit with config static. Gradients of ``objective`` w.r.t. problem data follow
     the envelope theorem (see module docstring); nothing is differentiated through the iterations.
+
+    Any number M >= 0 of pedestrians: the problem is first fitted to the config.max_obstacles
+    constraint slots (``fit_obstacles``: padding with masked slots, or keeping the pedestrians
+    nearest problem.reference over the horizon; M = 0 is a free-space solve). Solution.multipliers
+    follow the fitted slots. Wrong shapes raise a one-line ValueError (``check_problem``).
     """
+    problem = fit_obstacles(problem, config)
+    n = config.horizon_steps
+    if init_controls is not None and jnp.shape(init_controls) != (n, 2):
+        raise _shape_error("solve init_controls", f"(N, 2) = ({n}, 2)", jnp.shape(init_controls))
     fixed = jax.lax.stop_gradient(problem)
     dtype = jnp.result_type(fixed.state.dtype, jnp.float32)
     if init_controls is None:
@@ -809,8 +905,23 @@ def solve_classes(problem: Problem, references: jax.Array, ref_valid: jax.Array,
     every pedestrian. The class matching previous_h (when previous_found) has its cost divided by
     config.consistency. If no class is valid and feasible, the cheapest valid class's solution is
     returned with the failure command (config.on_failure) and fallback set.
+
+    Any M >= 0 pedestrians (h_ref, previous_h and ClassSolution.h keep the caller's M): every class
+    is solved on the same config.max_obstacles slots, ``fit_obstacles`` w.r.t. problem.reference.
     """
+    m = check_problem(problem, config)
+    n1 = config.horizon_steps + 1
+    if references.ndim != 3 or references.shape[1:] != (n1, 2):
+        raise _shape_error("solve_classes references", f"(K, N+1, 2) = (K, {n1}, 2)",
+                           references.shape)
     k = references.shape[0]
+    for name, a, want in (("ref_valid", ref_valid, (k,)), ("h_ref", h_ref, (k, m)),
+                          ("previous_h", previous_h, (m,)),
+                          ("init_controls", init_controls, (k, n1 - 1, 2))):
+        if a is not None and tuple(jnp.shape(a)) != want:
+            raise _shape_error(f"solve_classes {name}", str(want), jnp.shape(a))
+    mask = problem.obstacle_mask  # the caller's pedestrians (for the class match)
+    problem = fit_obstacles(problem, config)
 
     def one(ref, init):
         p = problem.replace(reference=ref)
@@ -823,7 +934,7 @@ def solve_classes(problem: Problem, references: jax.Array, ref_valid: jax.Array,
     objectives = sols.objective
     factor = jnp.ones((k,), objectives.dtype)
     if h_ref is not None and previous_h is not None:
-        idx, hit = match_class(previous_h, h_ref, ref_valid, problem.obstacle_mask)
+        idx, hit = match_class(previous_h, h_ref, ref_valid, mask)
         matched = hit & jnp.asarray(previous_found)
         factor = jnp.where(matched & (jnp.arange(k) == idx), 1.0 / config.consistency, 1.0)
     eligible = ref_valid & sols.feasible
@@ -835,7 +946,7 @@ def solve_classes(problem: Problem, references: jax.Array, ref_valid: jax.Array,
     failed = (best.command if config.on_failure == "least_violation"  # its own failure rule
               else _brake_command(problem.state, config))
     best = best.replace(command=jnp.where(found, best.command, failed), fallback=~found)
-    h = (jnp.zeros(problem.obstacle_mask.shape, objectives.dtype) if h_ref is None
+    h = (jnp.zeros(mask.shape, objectives.dtype) if h_ref is None
          else h_ref[index])
     return ClassSolution(best=best, index=index, found=found, costs=costs, objectives=objectives,
                          feasible=sols.feasible, h=h, solutions=sols)

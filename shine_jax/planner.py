@@ -13,7 +13,10 @@ Kinds (the closed-loop baselines of Table II share this interface):
 The Social Force robot lives in ``sim.baselines`` with the same ``init``/``step`` signature.
 
 Units: metres, seconds, radians. Observation arrays have P pedestrian slots with a mask; slot
-identities must stay fixed across steps (the consistency factor matches classes by slot).
+identities must stay fixed across steps (the consistency factor matches classes by slot). Any
+P >= 0 works (the step compiles per P): prediction, guidance, H-signatures and the network see
+all P; the MPC keeps the MPCConfig.max_obstacles (12) nearest the robot at the start, padded
+with masked slots when fewer (``mpc.make_problem``).
 Prediction: constant velocity from the observed velocities (``prediction="observed"``, the
 simulator's perfect tracks) or from a constant-velocity Kalman filter on the observed positions
 (``prediction="kalman"``, noisy tracks on the robot; observed velocities are ignored).
@@ -48,7 +51,8 @@ class Observation:
 
     robot_pose (3,) [x, y, psi]; robot_velocity (2,) [v, omega] (body frame); goal (2,);
     pedestrian_positions (P, 2); pedestrian_velocities (P, 2) (used with prediction="observed");
-    pedestrian_mask (P,) bool, True for tracked pedestrians.
+    pedestrian_mask (P,) bool, True for tracked pedestrians; any P >= 0 (see the module
+    docstring for how many the MPC constrains).
     """
 
     robot_pose: jax.Array
@@ -226,6 +230,26 @@ class PlannerState:
     kalman: prediction.KalmanState
 
 
+def check_observation(observation: Observation, state: PlannerState | None = None) -> int:
+    """Check the observation's shapes (static, at trace time) and, given a state, that it was
+    made for the same pedestrian count; returns P. Raises a one-line ValueError."""
+    o = observation
+    shape = lambda a: tuple(jnp.shape(a))
+    pos = shape(o.pedestrian_positions)
+    if len(pos) != 2 or pos[1] != 2:
+        raise ValueError(f"Observation.pedestrian_positions must have shape (P, 2), got {pos}")
+    p = pos[0]
+    for name, want in (("robot_pose", (3,)), ("robot_velocity", (2,)), ("goal", (2,)),
+                       ("pedestrian_velocities", (p, 2)), ("pedestrian_mask", (p,))):
+        if shape(getattr(o, name)) != want:
+            raise ValueError(f"Observation.{name} must have shape {want} (P = {p}), got "
+                             f"{shape(getattr(o, name))}")
+    if state is not None and shape(state.previous_h) != (p,):
+        raise ValueError(f"the planner state was made for {shape(state.previous_h)[0]} "
+                         f"pedestrians, the observation has P = {p}: call init again")
+    return p
+
+
 def _finite(x: jax.Array) -> jax.Array:
     return jnp.all(jnp.isfinite(x))
 
@@ -288,7 +312,7 @@ class Planner:
     def init(self, observation: Observation, key: jax.Array | None = None) -> PlannerState:
         """Initial state for a robot that has just started observing (empty histories)."""
         cfg = self.config
-        p = observation.pedestrian_positions.shape[0]
+        p = check_observation(observation)
         n, ln = cfg.mpc.horizon_steps, cfg.buffer_length
         dtype = observation.robot_pose.dtype
         key = jax.random.PRNGKey(0) if key is None else key
@@ -306,7 +330,11 @@ class Planner:
     # -- one control step --------------------------------------------------------------------------
     def step(self, state: PlannerState, observation: Observation
              ) -> tuple[jax.Array, PlannerState, StepInfo]:
-        """One control period: returns (command (2,) [v, omega], next state, StepInfo)."""
+        """One control period: returns (command (2,) [v, omega], next state, StepInfo).
+
+        Any P >= 0 pedestrians (state from ``init`` with the same P); wrong shapes raise a
+        one-line ValueError."""
+        check_observation(observation, state)
         precision = self.config.matmul_precision
         if precision is None:
             return self._step(state, observation)
