@@ -1,8 +1,8 @@
 """Heuristic path costs (J_len, J_acc, J_mix) and the consistency-aware class selection.
 
-Paths are sampled at t_k = k dt, k = 0..N, shape (..., N+1, 2) in metres. Following REFERENCE.md
-section 3, the acceleration cost is taken along a cubic spline through the path samples, at
-N_tau = 100 evenly spaced times over [0, N dt]:
+Paths are sampled at t_k = k dt, k = 0..N, shape (..., N+1, 2) in metres. Following the reference
+(docs/reference.md, 'Heuristic costs and selection'), the acceleration cost is taken along a cubic
+spline through the path samples, at N_tau = 100 evenly spaced times over [0, N dt]:
 
     J_len = sum_k |p_{k+1} - p_k|,  J_acc = (1/N_tau) sum_i 0.95^i |a(t_i)|,  J_mix = J_len + J_acc.
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from shine_jax.homology import match_class
 
-#: Number of spline samples of J_acc and their discount (REFERENCE.md section 3).
+#: J_acc's spline samples and discount (docs/reference.md, 'Heuristic costs and selection').
 N_TAU = 100
 DECAY = 0.95
 

@@ -1,7 +1,7 @@
 """Unicycle model of the robot with acceleration input, integrated with RK4.
 
 State [x, y, psi, v] (m, m, rad, m/s); control [a, omega] (m/s^2, rad/s);
-x' = v cos psi, y' = v sin psi, psi' = omega, v' = a (REFERENCE.md section 6).
+x' = v cos psi, y' = v sin psi, psi' = omega, v' = a (docs/reference.md, 'Local planner').
 """
 
 from __future__ import annotations

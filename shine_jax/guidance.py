@@ -2,7 +2,7 @@
 
 Points are (x, y, k) with k the step index 0..N (t = k dt). The robot starts at k = 0; goals are
 2-D points with costs, all at k = N; pedestrians are disks with N+1 predicted positions, linear in
-time between steps, inflated by the robot radius (REFERENCE.md section 3).
+time between steps, inflated by the robot radius (docs/reference.md, 'Guidance planner').
 
 Algorithm (fixed shapes and capacities, no Python loops over samples or pedestrians):
 
@@ -97,7 +97,7 @@ _BLENDS = (1.0, 0.7, 0.4)  # spline weights tried, strongest first
 
 @dataclasses.dataclass(frozen=True)
 class GuidanceConfig:
-    """Guidance planner settings; the defaults are the closed-loop values (REFERENCE.md section 3).
+    """Guidance planner settings; defaults: the closed-loop preset (docs/reference.md, 'Presets').
 
     Units: steps, seconds, metres. n_samples is the roadmap's sample budget; max_connectors,
     beam_width and max_hops bound the roadmap and the path search.

@@ -1,4 +1,4 @@
-"""Reference H-signatures of space-time paths around moving pedestrians.
+"""Reference H-signatures of space-time paths around moving pedestrians (docs/h_signature.md).
 
 A path tau is sampled at t_k = k dt, k = 0..T; pedestrian i is a wire sampled at the same times.
 The reference path tau_ref is the straight constant-velocity line from tau's first to its last

@@ -1,7 +1,8 @@
 """Gradient-based model-predictive local planner (the LMPCC / T-MPC role), pure JAX.
 
-Problem (REFERENCE.md section 6). Unicycle state x = [x, y, psi, v], inputs u = [a, omega], RK4 with
-stage length dt over N stages (``shine_jax.dynamics``). Decision variables: the N controls.
+Problem (docs/reference.md, 'Local planner'). Unicycle state x = [x, y, psi, v], inputs
+u = [a, omega], RK4 with stage length dt over N stages (``shine_jax.dynamics``). Decision
+variables: the N controls.
 
     minimise   sum_k  w_a a_k^2 + w_omega omega_k^2                              (k = 0..N-1)
              + sum_k  w_goal H(|p_k - goal|) + w_contour e_c,k^2 + w_lag e_l,k^2
@@ -50,9 +51,9 @@ speed per stage) with the model; ``shift`` moves a previous solution forward by 
 stages (a 20 Hz control period is 0.05 / 0.2 = 0.25 stage): new control j is the time-average of the
 old piecewise-constant controls over [j + s, j + 1 + s] stages, the last control repeated.
 
-On failure (max violation > tolerance at the end) the command is the brake of REFERENCE.md
-section 6 (v - 3 m/s^2 * 0.05 s, omega = 0) and ``Solution.fallback`` is set; ``controls`` and
-``states`` remain the solver's last iterate (useful as the next warm start).
+On failure (max violation > tolerance at the end) the command is the brake rule of
+docs/reference.md, 'Local planner' (v - 3 m/s^2 * 0.05 s, omega = 0) and ``Solution.fallback`` is
+set; ``controls`` and ``states`` remain the solver's last iterate (useful as the next warm start).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ ON_FAILURE = ("brake", "least_violation")  # MPCConfig.on_failure
 
 @dataclasses.dataclass(frozen=True)
 class MPCConfig:
-    """Static MPC settings (hashable); defaults from REFERENCE.md section 6."""
+    """Static MPC settings (hashable); defaults from docs/reference.md, 'Local planner'."""
 
     horizon_steps: int = 30
     dt: float = 0.2
@@ -126,7 +127,7 @@ class MPCConfig:
     tolerance: float = 1e-3
     #: Extra clearance used inside the solver (m) so that the result is strictly feasible.
     safety_margin: float = 2e-3
-    # Closed loop (REFERENCE.md section 6): 20 Hz control, brake at 3 m/s^2 on failure.
+    # Closed loop (docs/reference.md, 'Local planner'): 20 Hz control, brake at 3 m/s^2 on failure.
     control_period: float = 0.05
     brake_deceleration: float = 3.0
     #: T-MPC / SHINE consistency: the previous class's cost is divided by this factor.

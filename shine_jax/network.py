@@ -1,4 +1,5 @@
-"""The SHINE network: a learned cost per homology class (REFERENCE.md section 4).
+"""The SHINE network: a learned cost per homology class (docs/reference.md, 'Learned cost
+(SHINE network)').
 
 Inputs are in the robot's own frame at the current step (origin at its position, heading +x):
 

@@ -101,7 +101,7 @@ class StepInfo:
 
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
-    """Static planner settings; defaults are SHINE's closed-loop values (REFERENCE.md 3 and 6).
+    """Static planner settings; SHINE's closed-loop defaults (docs/reference.md).
 
     kind: one of KINDS. heuristic: the gmpcc cost ("length" = J_len, "acceleration", "mix").
     consistency: the previous class's cost is divided by it. Guidance goals: a grid of
@@ -112,25 +112,25 @@ class PlannerConfig:
     reads history_steps positions every history_stride control periods (8 x 0.05 s = 0.4 s, its
     training dt) and neighbours within neighbour_range m.
 
-    class_match: how the class followed at the last replan is found among the new candidates,
-    for the consistency factor and StepInfo.class_changed. "path" (default): a candidate
-    continues it when it passes every pedestrian as the previous guidance path does, shifted by
-    the elapsed time (homology.relative_h == 0); this follows the physical passing sides as the
-    robot moves. "h_ref": equal H_ref (REFERENCE.md section 3 literally); H_ref is relative to
-    the straight line from the robot's current position, which moves with the robot, so the
-    same label can name the other physical side a few replans later (in the head-on switch the
-    label stays 0 while the robot changes side). previous_max_age: control periods a previous
-    path stays comparable while no class is found. keep_previous_path: when to re-add that path
-    as a candidate if sampling missed its class (see _previous_class). "never" (default);
-    "always" raised Guidance-MPCC's corridor collisions from 0.02 to 0.06 by holding on to
-    closing gaps; "dwell" only within min_dwell_steps of a class change, so that the dwell
-    holds a fresh class even on replans whose samples miss it (True / False: "always" /
-    "never"). min_dwell_steps: for this many control periods after a class change, the new class is
-    kept whenever a candidate continues it (0: the consistency factor alone, as in the
-    reference). The learned cost can differ by orders of magnitude between classes and its
-    H_ref input relabels a physical class when the straight line sweeps over a pedestrian, so
-    without a dwell the followed class can flip back and forth within a few replans (the gentle
-    head-on switch, switch_y=-4: 2 or more changes); 0.5 s is shorter than a human side change.
+    class_match: how the class followed at the last replan is found among the new candidates, for
+    the consistency factor and StepInfo.class_changed. "path" (default): a candidate continues it
+    when it passes every pedestrian as the previous guidance path does, shifted by the elapsed time
+    (homology.relative_h == 0); this follows the physical passing sides as the robot moves. "h_ref":
+    equal H_ref (the reference's rule, docs/reference.md, 'Heuristic costs and selection'); H_ref is
+    relative to the straight line from the robot's current position, which moves with the robot, so
+    the same label can name the other physical side a few replans later (in the head-on switch the
+    label stays 0 while the robot changes side). previous_max_age: control periods a previous path
+    stays comparable while no class is found. keep_previous_path: when to re-add that path as a
+    candidate if sampling missed its class (see _previous_class). "never" (default); "always" raised
+    Guidance-MPCC's corridor collisions from 0.02 to 0.06 by holding on to closing gaps; "dwell"
+    only within min_dwell_steps of a class change, so that the dwell holds a fresh class even on
+    replans whose samples miss it (True / False: "always" / "never"). min_dwell_steps: for this many
+    control periods after a class change, the new class is kept whenever a candidate continues it
+    (0: the consistency factor alone, as in the reference). The learned cost can differ by orders of
+    magnitude between classes and its H_ref input relabels a physical class when the straight line
+    sweeps over a pedestrian, so without a dwell the followed class can flip back and forth within a
+    few replans (the gentle head-on switch, switch_y=-4: 2 or more changes); 0.5 s is shorter than a
+    human side change.
     """
 
     kind: str = "shine"

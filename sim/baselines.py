@@ -1,6 +1,6 @@
 """Non-MPC baselines with the planner interface (`init(observation)`, `step(state, observation)`).
 
-`SocialForceRobot` (REFERENCE.md section 7, "Social Force robot"): the robot is one Social Force
+`SocialForceRobot` (docs/reference.md, "Social Force robot"): the robot is one Social Force
 agent whose goal is a carrot `carrot_distance` (6 m) ahead on the straight line to the goal (the
 goal itself when closer). Each control step it takes one explicit Euler step of the social force
 model (goal force toward the carrot at `desired_speed`, elliptic-II repulsion of the observed

@@ -42,7 +42,7 @@ PLANTS = ("planar", "kinematic", "wheels")
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Closed-loop settings (SI units); defaults from REFERENCE.md section 7."""
+    """Closed-loop settings (SI units); defaults: docs/reference.md, 'Corridor benchmark'."""
 
     control_dt: float = 0.05  # s (20 Hz)
     robot_radius: float = 0.325  # m

@@ -1,4 +1,4 @@
-"""Episode metrics of the corridor benchmark (REFERENCE.md section 7; Tables II and III).
+"""Episode metrics of the corridor benchmark (Tables II and III; docs/metrics.md).
 
 Input: any object with the attributes of `sim.env.Trajectory` (duck typing; T control steps,
 P pedestrian slots, a batch adds a leading axis E to every field): robot_pose (T+1, 3)

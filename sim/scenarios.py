@@ -1,4 +1,4 @@
-"""Scenarios: robot start, goal and the crowd it meets (REFERENCE.md section 7, paper Figs. 3-4).
+"""Scenarios: robot start, goal and the crowd it meets (docs/reference.md; paper Figs. 3-4).
 
 A `Scenario` is a pytree of fixed shapes (P pedestrian slots with a mask, S goal switches per
 pedestrian), so scenarios of one kind and size stack along a leading episode axis and run under
@@ -126,7 +126,7 @@ def build(robot_start, goal, ped_positions, ped_goals, ped_speeds, *, goal_radiu
 
 @dataclasses.dataclass(frozen=True)
 class CorridorConfig:
-    """Corridor benchmark layout (m, m/s); defaults from REFERENCE.md section 7."""
+    """Corridor benchmark layout (m, m/s); defaults: docs/reference.md, 'Corridor benchmark'."""
 
     forward_x: tuple[float, float] = (4.0, 12.0)  # start x of the group walking to +x
     backward_x: tuple[float, float] = (20.0, 35.0)  # start x of the group walking to -x

@@ -1,4 +1,4 @@
-"""Social Force pedestrians in JAX (REFERENCE.md section 7), vmappable over episodes.
+"""Social Force pedestrians in JAX (docs/reference.md, 'Pedestrians: Social Force'), vmappable.
 
 Default model (the corridor benchmark's): Helbing's social force with the elliptical
 specification II of the pedestrian interaction (Johansson, Helbing and Shukla 2007), explicit

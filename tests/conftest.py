@@ -1,4 +1,7 @@
-"""Shared fixtures: the ETH/UCY data directory ($SHINE_DATA, ../shared/data/eth_ucy, the cache)."""
+"""Shared fixtures: the ETH/UCY data directory.
+
+Searched in order: $SHINE_DATA, shared/data/eth_ucy beside the repository, the user cache.
+"""
 
 import os
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""sim.scenarios: seeded, fixed-shape episode setups (REFERENCE.md section 7, paper Figs. 3-4).
+"""sim.scenarios: seeded, fixed-shape episode setups (docs/reference.md; paper Figs. 3-4).
 
 - Determinism: a scenario is a function of its key only (bit for bit per execution mode; eager,
   jit and vmap agree to rounding, 1e-6 relative), and

@@ -1,8 +1,9 @@
 """ETH/UCY pedestrian data: the eight raw files, their checksums, scenes and leave-one-out splits.
 
-Raw format (REFERENCE.md section 5): tab-separated `frame_id track_id x y`, metres in the world
-frame, frame ids every 10 (2.5 Hz, dt = 0.4 s). A file loads into a `Recording`: dense arrays over
-frame index (frame_id / 10, relative to the first frame) and track, with a presence mask.
+Raw format (docs/reference.md, 'ETH/UCY data'): tab-separated `frame_id track_id x y`, metres in
+the world frame, frame ids every 10 (2.5 Hz, dt = 0.4 s). A file loads into a `Recording`: dense
+arrays over frame index (frame_id / 10, relative to the first frame) and track, with a presence
+mask.
 
 The data directory is `--data-dir` if given, else `$SHINE_DATA`, else a per-user cache directory
 (`$XDG_CACHE_HOME/shine-jax/eth_ucy`, default `~/.cache/shine-jax/eth_ucy`). The data carries no

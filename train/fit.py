@@ -2,10 +2,10 @@
 
 The test scene's files never enter training, validation or candidate generation. Loss: mean
 squared error between the network's cost and the label y_g over the valid candidates of each
-problem. Optimiser (REFERENCE.md section 4): gradients clipped by value (0.909), L2 weight decay
-1e-5 added to the gradients (PyTorch Adam's weight_decay), Adam decayed by x0.9999 per step,
-batch 32, 10 epochs. Training adds Gaussian noise (std 0.57 m by default) to every past position
-but the current one, robot and neighbours.
+problem. Optimiser (docs/reference.md, 'Training recipe'): gradients clipped by value (0.909),
+L2 weight decay 1e-5 added to the gradients (PyTorch Adam's weight_decay), Adam decayed by x0.9999
+per step, batch 32, 10 epochs. Training adds Gaussian noise (std 0.57 m by default) to every past
+position but the current one, robot and neighbours.
 
 Defaults that differ from the paper's fold recipe, chosen by measurement (BENCHMARKS.md, "Training
 recipe"): the regression target is the public code's sqrt-L1 label (the paper's MSE label is

@@ -1,4 +1,4 @@
-"""Planning problems from ETH/UCY recordings (REFERENCE.md section 4).
+"""Planning problems from ETH/UCY recordings (docs/reference.md, 'Training problems').
 
 Every pedestrian at every frame with a full window (present for the 8 history observations up to
 and including the current frame and the 12 future frames) plays the robot. Each problem is in that

@@ -1,8 +1,9 @@
 <!--
   Clearpath Jackal, planar plant (the default simulation model of shine-jax).
 
-  Geometry and masses (REFERENCE.md section 8): chassis 0.42 x 0.31 x 0.184 m, 16.5 kg; four wheels
-  of 0.477 kg, radius 0.098 m, wheelbase 0.262 m, track 0.376 m; hull with fenders 0.51 x 0.43 m.
+  Geometry and masses (docs/reference.md, 'Clearpath Jackal'): chassis 0.42 x 0.31 x 0.184 m,
+  16.5 kg; four wheels of 0.477 kg, radius 0.098 m, wheelbase 0.262 m, track 0.376 m; hull with
+  fenders 0.51 x 0.43 m.
 
   Degrees of freedom: slide x, slide y (world axes) and hinge yaw; no gravity, no contacts. The
   whole robot is one rigid body whose centre of mass lies on the yaw axis, so the mass matrix is
