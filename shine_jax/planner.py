@@ -20,8 +20,10 @@ with masked slots when fewer (``mpc.make_problem``).
 Prediction: constant velocity from the observed velocities (``prediction="observed"``, the
 simulator's perfect tracks) or from a constant-velocity Kalman filter on the observed positions
 (``prediction="kalman"``, noisy tracks on the robot; observed velocities are ignored).
-Non-finite observations never reach the solver: bad pedestrian entries are dropped (masked), a
-bad robot state or goal gives the brake command with ``info.invalid_input`` set.
+Non-finite observations never reach the solver: a pedestrian with a non-finite position is
+dropped (masked); a non-finite velocity counts as zero (the pedestrian stays an obstacle, standing
+still, with prediction="observed"; "kalman" ignores velocities); a bad robot state or goal gives
+the brake command with ``info.invalid_input`` set.
 """
 
 from __future__ import annotations
