@@ -60,12 +60,12 @@ Families (scenes are seeded by `--seed` and the family name):
   `crossing` with jitter: positions +-0.3 m, speeds +-20 %); GuidanceConfig().
 - head_on: one or two pedestrians walk toward the robot along its 6 m route (lateral offset
   +-0.5 m); GuidanceConfig().
-- corridor: 12-pedestrian snapshots of closed-loop Guidance-MPCC corridor episodes (sim.env,
+- corridor: 12-pedestrian snapshots of closed-loop Guidance-MPCC corridor episodes (shine_sim.env,
   `--corridor-episodes`, one snapshot every `--snapshot-every` s from a random offset), turned
   into guidance inputs as Planner._step does (goal grid, constant-velocity prediction, radius
   PlannerConfig.pedestrian_radius); PlannerConfig().guidance. Snapshots are cached.
 - crowd24, crowd48: random crowds of 24 / 48 pedestrians (benchmarks.guidance's `scene`).
-- eth_ucy: ETH/UCY planning problems (train.problems, the five test scenes in turn) with
+- eth_ucy: ETH/UCY planning problems (shine_train.problems, the five test scenes in turn) with
   GuidanceConfig.training(); the data directory is `--data-dir`, else $SHINE_DATA, else the cache.
 
 Writes DIR/class_coverage.json (strict JSON) and DIR/class_coverage.md and prints the table.
@@ -349,15 +349,15 @@ def crowd_scenes(rng: np.random.Generator, n: int, config, m: int) -> dict[str, 
 
 def corridor_snapshots(seed: int, episodes: int, every_s: float, progress: bool = False
                        ) -> dict[str, np.ndarray]:
-    """Snapshots of closed-loop Guidance-MPCC corridor episodes (sim.env.run_batch, 12
+    """Snapshots of closed-loop Guidance-MPCC corridor episodes (shine_sim.env.run_batch, 12
     pedestrians, scenario seed `seed`), one every every_s s from a random offset per episode
     (numpy seed `seed`), before each episode's end. Returns robot_pose (Q, 3), robot_velocity
     (Q, 2) [v, omega], goal (Q, 2), pedestrian_positions, pedestrian_velocities (Q, P, 2) m, m/s,
     pedestrian_mask (Q, P), episode (Q,), step (Q,)."""
     import jax
+    from shine_sim.env import EnvConfig, make_scenarios, run_batch
 
     from shine_jax.planner import Planner, PlannerConfig
-    from sim.env import EnvConfig, make_scenarios, run_batch
 
     env = EnvConfig(early_exit=True)
     if progress:
@@ -432,10 +432,10 @@ def corridor_scenes(rng: np.random.Generator, n: int, seed: int, episodes: int, 
 
 
 def eth_ucy_problems(rng: np.random.Generator, per_scene: int, data_dir: str | None = None):
-    """Up to per_scene random full-window problems (train.problems) of each test scene, built
+    """Up to per_scene random full-window problems (shine_train.problems) of each test scene, built
     only for the picked windows (files with none picked are not built)."""
-    from train import eth_ucy
-    from train import problems as tp
+    from shine_train import eth_ucy
+    from shine_train import problems as tp
 
     parts = []
     for scene in eth_ucy.SCENES:
@@ -454,14 +454,16 @@ def eth_ucy_problems(rng: np.random.Generator, per_scene: int, data_dir: str | N
 
 def eth_ucy_scenes(rng: np.random.Generator, n: int, data_dir: str | None = None
                    ) -> dict[str, np.ndarray] | None:
-    """n ETH/UCY planning problems as guidance inputs (as train.candidates builds them: start at
+    """n ETH/UCY planning problems as guidance inputs (as shine_train.candidates builds them:
+    start at
     the origin, the human's start velocity, 5 goals with costs |offset| m, neighbours' recorded
     futures, radius 0.45 m), n / 5 (rounded up) from each test scene, then n of them at random;
     neighbour slots cut to the most any picked problem has (nearest first: exact). None when
     the data is missing."""
+    from shine_train import eth_ucy
+    from shine_train import problems as tp
+
     from shine_jax.errors import DataError
-    from train import eth_ucy
-    from train import problems as tp
 
     root = eth_ucy.resolve_data_dir(data_dir)
     if not all((root / name).is_file() for name in eth_ucy.FILES):

@@ -13,12 +13,12 @@ device): the first call compiles and runs, then --repeats timed calls give the s
 60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
-passing figures of `sim.metrics.summarize` and the closed-loop guidance statistics of
-`sim.metrics.summarize_guidance` ("guidance"; null without guidance), computed after the
+passing figures of `shine_sim.metrics.summarize` and the closed-loop guidance statistics of
+`shine_sim.metrics.summarize_guidance` ("guidance"; null without guidance), computed after the
 timing; --stream rows have neither), for one batch also
-DIR/episodes.csv (each episode's outcome and metrics, `sim.metrics.episodes_csv`: runs on the
+DIR/episodes.csv (each episode's outcome and metrics, `shine_sim.metrics.episodes_csv`: runs on the
 same seed pair episode by episode), and prints one line per row. --stream: the E episodes are
-E slots refilled from a pool of 6 E (`sim.stream`), run for --stream-steps control periods;
+E slots refilled from a pool of 6 E (`shine_sim.stream`), run for --stream-steps control periods;
 the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
 The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
 (25 m at ~1 m/s).
@@ -65,7 +65,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--keep-previous-path", choices=KEEP_PREVIOUS, default="never",
                    help="PlannerConfig.keep_previous_path (default: %(default)s)")
     p.add_argument("--stream", action="store_true", help="refill the batch: E slots draw "
-                   "episodes from a pool of 6 E (sim.stream) for --stream-steps control periods; "
+                   "episodes from a pool of 6 E (shine_sim.stream) for --stream-steps control "
+                   "periods; "
                    "the rate counts finished episodes")
     p.add_argument("--stream-steps", type=int, default=1200, help="control periods of a "
                    "--stream run (default: %(default)s = 60 s)")
@@ -88,8 +89,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def _runner(args, config, planner, slots, scenarios, keys):
     """f(scenarios, keys) for one row, called once already (or compiled: --repeats 0)."""
     import jax
-
-    from sim import env, stream
+    from shine_sim import env, stream
 
     if args.stream:
         kw = {"slots": slots, "max_steps": args.stream_steps}
@@ -114,7 +114,7 @@ def _outcomes(reached, collided) -> dict:
 def _batch_quality(traj, dt: float, guided: bool = False) -> tuple[dict, dict]:
     """(outcomes, motion means over successful episodes, passing fractions and, if guided, the
     guidance statistics; the per-episode metrics) of one batch."""
-    from sim import metrics
+    from shine_sim import metrics
 
     per_episode = metrics.batch_metrics(traj, dt)
     summary = metrics.summarize(per_episode)
@@ -131,9 +131,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import jax
     import numpy as np
-
-    from sim import bench, env, metrics
-    from sim.scenarios import episode_keys
+    from shine_sim import bench, env, metrics
+    from shine_sim.scenarios import episode_keys
 
     config = env.EnvConfig(plant=args.plant, early_exit=True, timeout_steps=args.timeout_steps)
     auto = bench.batch_schedules()

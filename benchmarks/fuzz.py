@@ -6,7 +6,7 @@
 
 Every planner kind is built as the robot runs it (``shine_jax.export.build_planner``: Kalman
 prediction by default, shine with the shipped "all" weights, P = 12 pedestrian slots, the shape
-of the export; on a GPU the batch schedules of ``sim.bench.batch_schedules``). Each scene is
+of the export; on a GPU the batch schedules of ``shine_sim.bench.batch_schedules``). Each scene is
 ``Planner.init`` then ``--steps`` steps in one lax.scan with the state carried, vmapped over
 ``--chunk`` scenes per jitted call. Between steps the robot drives its command for one control
 period (unicycle; its measured velocity becomes the command) and the pedestrians move at their
@@ -208,8 +208,9 @@ def build(kind: str, prediction: str = "kalman", guidance_samples: int | None = 
           unguided_backup: bool = True):
     """The planner of one kind as exported (shine: shipped "all" weights), batch schedules of
     this backend."""
+    from shine_sim.bench import batch_schedules
+
     from shine_jax import export
-    from sim.bench import batch_schedules
 
     schedule, backup, unroll = batch_schedules()
     overrides = {"mpc": {"schedule": schedule, "stage_unroll": unroll},

@@ -7,7 +7,8 @@ shortest class does, and does the network's choice follow them?
 For each scene, a random subset of its full-window problems (each pedestrian in turn plays the
 robot, 4.8 s ahead at 0.4 s, as in training) is planned with the training preset. Among the
 problems with more than one class, three paths are classified against every neighbour's recorded
-future with Table III's rules (`sim.metrics.path_passing`, encounter radius 2 m): the human's own
+future with Table III's rules (`shine_sim.metrics.path_passing`, encounter radius 2 m): the
+human's own
 future, the class of lowest J_len (Guidance-MPCC's choice) and the class of lowest network cost
 (SHINE's choice; by default the leave-one-out checkpoint that never saw the scene). Rows give the
 fraction passed behind ("after") with its 95% Wilson interval, pooled and split by the encounter's
@@ -53,8 +54,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-
-    from sim.metrics import path_passing
+    from shine_sim.metrics import path_passing
 
     multi = candidates.valid.sum(-1) > 1
     rows = np.arange(len(multi))
@@ -81,7 +81,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
 
 def fractions(counts: dict) -> dict:
     """{source: {geometry: {"after", "ci95", "n"}}} from scene_counts' [behind, n] pairs."""
-    from sim.metrics import wilson_interval
+    from shine_sim.metrics import wilson_interval
 
     def one(k, n):
         return {"after": k / n if n else None, "n": n,
@@ -124,14 +124,14 @@ def main(argv=None) -> int:
 
     import jax
     import numpy as np
+    from shine_sim.figures import passing_bars
+    from shine_sim.metrics import MetricsConfig
+    from shine_train import candidates as cand
+    from shine_train import eth_ucy, fit
     from tqdm import tqdm
 
     from shine_jax import checkpoint
     from shine_jax.errors import ShineError
-    from sim.figures import passing_bars
-    from sim.metrics import MetricsConfig
-    from train import candidates as cand
-    from train import eth_ucy, fit
 
     config = MetricsConfig()
     guidance_config = cand.training_config()

@@ -38,7 +38,7 @@ def train_command(scene: str | None, generator: str, out: Path, *, chunk: int,
                   epochs: int | None, extra: list[str]) -> list[str]:
     """shine train for one fold (scene None: the all-scene model) of one generator."""
     which = ["--all"] if scene is None else ["--test-scene", scene]
-    cmd = [sys.executable, "-m", "shine_jax.cli", "train", *which, "--candidates", generator,
+    cmd = [sys.executable, "-m", "shine_cli", "train", *which, "--candidates", generator,
            "--chunk", str(chunk), "--buckets", "--out", str(out)]
     return cmd + (["--epochs", str(epochs)] if epochs else []) + extra
 
@@ -46,7 +46,7 @@ def train_command(scene: str | None, generator: str, out: Path, *, chunk: int,
 def table_command(generator: str, checkpoint_dir: Path, out: Path, scenes, *, chunk: int,
                   hard_subset: int) -> list[str]:
     """shine evaluate-prediction of one generator's candidate sets with a folder of folds."""
-    return [sys.executable, "-m", "shine_jax.cli", "evaluate-prediction", "--scenes",
+    return [sys.executable, "-m", "shine_cli", "evaluate-prediction", "--scenes",
             ",".join(scenes), "--candidates", generator, "--checkpoint-dir", str(checkpoint_dir),
             "--chunk", str(chunk), "--buckets", "--hard-subset", str(hard_subset),
             "--out", str(out)]

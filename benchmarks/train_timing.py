@@ -29,9 +29,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
 
+    from shine_train import candidates as cand
+    from shine_train import eth_ucy, fit
+
     from shine_jax import network
-    from train import candidates as cand
-    from train import eth_ucy, fit
 
     t0 = time.time()
     split = eth_ucy.leave_one_out(args.test_scene)

@@ -32,9 +32,8 @@ def main(argv=None) -> int:
 
     import jax
     import numpy as np
-
-    from train import candidates as cand
-    from train import eth_ucy, fit
+    from shine_train import candidates as cand
+    from shine_train import eth_ucy, fit
 
     report = {"device": jax.devices()[0].device_kind, "rows": []}
     problems = {s: fit.load_problems(eth_ucy.leave_one_out(s).test, args.data_dir, args.per_scene)

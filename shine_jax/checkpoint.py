@@ -6,7 +6,8 @@ Layout: {"format": "shine-jax-network", "version": 1, "config": NetworkConfig fi
 network, and raises CheckpointError with one line on any mismatch or a corrupt file. `save`
 writes to a temporary file and renames it, so a checkpoint is never half-written.
 
-Shipped weights, one set per candidate generator (train.candidates.CandidateConfig) that trained
+Shipped weights, one set per candidate generator (shine_train.candidates.CandidateConfig) that
+trained
 them: "ours" in shine_jax/weights/NAME.msgpack, "reference" in shine_jax/weights/reference/. A
 checkpoint records its generator as meta["candidates"] (checkpoints from before the switch have
 none and were trained on "ours").
@@ -31,7 +32,8 @@ from shine_jax.errors import CheckpointError, ShineError  # noqa: F401 (re-expor
 FORMAT = "shine-jax-network"
 VERSION = 1
 SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
-#: Candidate generators a checkpoint can be trained on (train.candidates.CandidateConfig.named).
+#: Candidate generators a checkpoint can be trained on
+#: (shine_train.candidates.CandidateConfig.named).
 CANDIDATE_GENERATORS = ("ours", "reference")
 
 

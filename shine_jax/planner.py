@@ -10,7 +10,7 @@ Kinds (the closed-loop baselines of Table II share this interface):
 - "shine":  guidance + the SHINE network + consistency, the MPC on the selected class
             (``mpc_all_classes``: the MPC on every class in parallel, the best-ranked feasible
             class wins).
-The Social Force robot lives in ``sim.baselines`` with the same ``init``/``step`` signature.
+The Social Force robot lives in ``shine_sim.baselines`` with the same ``init``/``step`` signature.
 
 Units: metres, seconds, radians. Observation arrays have P pedestrian slots with a mask; slot
 identities must stay fixed across steps (the consistency factor matches classes by slot). Any

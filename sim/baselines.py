@@ -24,9 +24,9 @@ import math
 import jax
 import jax.numpy as jnp
 from flax import struct
+from shine_sim import social_force as sf
 
 from shine_jax.planner import Observation, StepInfo
-from sim import social_force as sf
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,11 +1,12 @@
 """`shine bench`: the closed-loop benchmark (Tables II and III) as one batched JAX program.
 
-For each planner, every episode of the scenario runs as `sim.env.run_batch` (lax.scan over the
+For each planner, every episode of the scenario runs as `shine_sim.env.run_batch` (lax.scan over the
 episode, vmap over episodes, optionally sharded over devices), in chunks of `--chunk` episodes
 that share one compiled program (the progress bar advances per chunk). Metrics per episode come
-from `sim.metrics`; Table II is normalised by the Social Force robot when it is among the
+from `shine_sim.metrics`; Table II is normalised by the Social Force robot when it is among the
 planners. Planners with guidance (gmpcc, shine) also get the closed-loop guidance statistics
-(`sim.metrics.summarize_guidance`: classes per replan, how often the followed class differs from
+(`shine_sim.metrics.summarize_guidance`: classes per replan, how often the followed class
+differs from
 J_len's and from the straight line, class changes) under metrics.json's planners.NAME.guidance
 (null for the others) and in a table of tables.md. Writes DIR/metrics.json, DIR/metrics.csv,
 DIR/tables.md, DIR/timing.json and the figures DIR/trajectories.png, DIR/metrics.png and
@@ -56,7 +57,7 @@ def make_planner(name: str, weights: str | None = None, samples: int | None = No
     backup_schedule = auto[1] if backup_schedule == "auto" else backup_schedule
     stage_unroll = auto[2] if stage_unroll is None else stage_unroll
     if name == "social_force":
-        from sim.baselines import SocialForceRobot
+        from shine_sim.baselines import SocialForceRobot
 
         return SocialForceRobot()
     if name not in PLANNERS:
@@ -87,8 +88,7 @@ def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=No
     leaves with the leading axis E, and the seconds of the first chunk (compile + run) and of the
     rest."""
     import jax
-
-    from sim import env
+    from shine_sim import env
 
     n = keys.shape[0]
     parts, first_s, rest_s = [], 0.0, 0.0
@@ -115,9 +115,9 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     one episode (constant-velocity predictions of the pedestrians it saw then)."""
     import jax
     import jax.numpy as jnp
+    from shine_sim import figures
 
     from shine_jax import guidance, planner, prediction
-    from sim import figures
 
     gcfg = gcfg or guidance.GuidanceConfig()
     step = int(min(step, int(traj.end_step)))
@@ -145,11 +145,11 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
         on_failure: str = "brake", keep_previous_path: str = "never") -> dict:
     """Run the benchmark and write its files; returns the metrics document."""
     import jax
+    from shine_sim import env, figures, metrics
+    from shine_sim.scenarios import episode_keys
 
     from shine_jax import sharding
     from shine_jax.mpc import MPCConfig as mpc_defaults
-    from sim import env, figures, metrics
-    from sim.scenarios import episode_keys
 
     out = Path(out)
     device_list = sharding.devices(devices) if devices else None

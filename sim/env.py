@@ -31,11 +31,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from shine_sim import social_force as sf
+from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
+from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
 from shine_jax.planner import Observation
-from sim import social_force as sf
-from sim.plant import KinematicPlant, MJXPlant, PlantConfig
-from sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
 PLANTS = ("planar", "kinematic", "wheels")
 

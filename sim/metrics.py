@@ -1,6 +1,6 @@
 """Episode metrics of the corridor benchmark (Tables II and III; docs/metrics.md).
 
-Input: any object with the attributes of `sim.env.Trajectory` (duck typing; T control steps,
+Input: any object with the attributes of `shine_sim.env.Trajectory` (duck typing; T control steps,
 P pedestrian slots, a batch adds a leading axis E to every field): robot_pose (T+1, 3)
 [x, y, psi]; robot_velocity (T+1, 2) [v, omega] (measured, body frame); command (T, 2)
 [v, omega]; pedestrian_positions / pedestrian_velocities (T+1, P, 2); pedestrian_mask (P,);

@@ -74,7 +74,7 @@ class PlantState:
 
 def asset_path(variant: str = "planar") -> str:
     """Filesystem path of the MJCF file of a plant variant ("planar" or "wheels")."""
-    return str(importlib.resources.files("sim") / "assets" / ASSETS[variant])
+    return str(importlib.resources.files("shine_sim") / "assets" / ASSETS[variant])
 
 
 def _clip_command(command: jax.Array, config: PlantConfig) -> tuple[jax.Array, jax.Array]:

@@ -48,8 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-
-from sim.social_force import CORRIDOR_WALLS, CrowdState, SocialForceConfig
+from shine_sim.social_force import CORRIDOR_WALLS, CrowdState, SocialForceConfig
 
 NEVER = 1.0e9  # s or m: switch time of unused slots, success_x without a line (finite)
 FAR = 1.0e3  # m, where padding pedestrians stand (masked; finite)

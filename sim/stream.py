@@ -25,9 +25,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from sim.env import EnvConfig, _ByIdentity, _prepare, advance, episode_start
-from sim.scenarios import Scenario
+from shine_sim.env import EnvConfig, _ByIdentity, _prepare, advance, episode_start
+from shine_sim.scenarios import Scenario
 
 
 @struct.dataclass

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _data_dir() -> Path | None:
-    from train.eth_ucy import cache_dir
+    from shine_train.eth_ucy import cache_dir
 
     for candidate in (os.environ.get("SHINE_DATA"), REPO.parent / "shared" / "data" / "eth_ucy",
                       cache_dir()):

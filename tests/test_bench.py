@@ -8,8 +8,7 @@ import textwrap
 
 import numpy as np
 import pytest
-
-from shine_jax.cli import main
+from shine_cli import main
 
 KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_to_goal",
         "avg_speed", "path_irregularity", "avg_angular_velocity", "avg_acceleration", "avg_jerk",
@@ -54,7 +53,7 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
 
 
 def test_same_seed_same_metrics():
-    from sim import bench, env, metrics
+    from shine_sim import bench, env, metrics
 
     planner = bench.make_planner("social_force")
     config = env.EnvConfig(plant="kinematic", timeout_steps=40)
@@ -72,7 +71,9 @@ def test_bench_choices_match_the_configs():
     """The CLI spells its choices out (no jax at --help); they must be the configs' own."""
     import argparse
 
-    from shine_jax import cli, mpc, planner
+    import mpc
+    import planner
+    import shine_cli as cli
 
     (subparsers,) = [a for a in cli.build_parser()._actions
                      if isinstance(a, argparse._SubParsersAction)]
@@ -88,7 +89,7 @@ def test_bench_choices_match_the_configs():
                                   ["--solver-iterations", "0"], ["--on-failure", "swerve"],
                                   ["--keep-previous-path", "sometimes"]])
 def test_bad_flags_one_line(args):
-    r = subprocess.run([sys.executable, "-m", "shine_jax.cli", "bench", *args],
+    r = subprocess.run([sys.executable, "-m", "shine_cli", "bench", *args],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode != 0
     assert "Traceback" not in r.stderr and r.stderr.strip().splitlines()[-1].startswith("shine")
@@ -98,8 +99,8 @@ SHARDED = textwrap.dedent("""
     import os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import jax, numpy as np
-    from sim import bench, env, metrics
-    from train import candidates as cand, eth_ucy, fit
+    from shine_sim import bench, env, metrics
+    from shine_train import candidates as cand, eth_ucy, fit
     assert len(jax.devices()) == 2
     planner = bench.make_planner("social_force")
     config = env.EnvConfig(plant="kinematic", timeout_steps=30)
@@ -142,7 +143,7 @@ def test_sharded_equals_single_device(data_dir):
 
 
 def test_batch_schedules_per_backend():
-    from sim import bench
+    from shine_sim import bench
 
     assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5)
     assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1)

@@ -73,7 +73,7 @@ def test_shipped_weights_load_and_are_clean_folds(name):
     scene = None if name == "all" else name
     assert meta["test_scene"] == scene
     if scene is not None:
-        from train.eth_ucy import SCENES
+        from shine_train.eth_ucy import SCENES
 
         assert not set(SCENES[scene]) & set(meta["train_files"])
 

@@ -6,12 +6,11 @@ import subprocess
 import sys
 
 import pytest
-
-from shine_jax.cli import main
+from shine_cli import main
 
 
 def shine(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "shine_jax.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "shine_cli", *args], capture_output=True,
                           text=True, env={**os.environ, **(env or {})}, timeout=120)
 
 
@@ -62,7 +61,7 @@ def test_usage_error_exit_code(capsys):
 
 
 def test_candidates_flag_parsing(capsys):
-    from shine_jax.cli import build_parser
+    from shine_cli import build_parser
 
     parser = build_parser()
     assert parser.parse_args(["train", "--all"]).candidates == "ours"

@@ -4,9 +4,8 @@ import shutil
 
 import numpy as np
 import pytest
-
-from train import eth_ucy
-from train.eth_ucy import DataError
+from shine_train import eth_ucy
+from shine_train.eth_ucy import DataError
 
 
 def test_parses_all_eight_files_with_row_counts_equal_line_counts(data_dir):

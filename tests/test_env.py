@@ -1,8 +1,8 @@
-"""sim.env (closed loop) and sim.baselines (Social Force robot).
+"""shine_sim.env (closed loop) and shine_sim.baselines (Social Force robot).
 
 - Bookkeeping against hand-computed expectations: a robot driving straight at 1 m/s into a
   pedestrian walking straight at it at 1 m/s (pedestrians not reacting) collides at the first
-  step whose centre distance is < 0.525 m, computed here from `sim.plant.rollout` and the
+  step whose centre distance is < 0.525 m, computed here from `shine_sim.plant.rollout` and the
   pedestrian's exact straight line (step 56, margin 15 mm either side); afterwards everything is
   frozen. An unreachable goal gives a timeout at T with every row active.
 - run_batch (jit + vmap) equals a loop of jitted run_episode to 1e-5 (float rounding).
@@ -21,12 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shine_sim import env
+from shine_sim import scenarios as sc
+from shine_sim.baselines import SocialForceRobot
+from shine_sim.plant import KinematicPlant, rollout
 
 from shine_jax.planner import StepInfo
-from sim import env
-from sim import scenarios as sc
-from sim.baselines import SocialForceRobot
-from sim.plant import KinematicPlant, rollout
 
 KIN = env.EnvConfig(plant="kinematic", timeout_steps=40)
 LOOP = env.EnvConfig(plant="kinematic", timeout_steps=80, pedestrians_react_to_robot=False)
@@ -232,8 +232,7 @@ def test_mjx_planar_plant_matches_the_kinematic_plant(corridor_batch):
 def test_early_exit_equals_scan():
     """EnvConfig.early_exit (while_loop until every episode ended) gives the scan's result."""
     import numpy as np
-
-    from sim import baselines, env
+    from shine_sim import baselines, env
 
     planner = baselines.SocialForceRobot()
     scen = env.make_scenarios("corridor", seed=1, n_episodes=3, n_peds=4)

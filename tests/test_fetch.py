@@ -3,9 +3,8 @@
 import shutil
 
 import pytest
-
-from train import eth_ucy, fetch
-from train.eth_ucy import DataError
+from shine_train import eth_ucy, fetch
+from shine_train.eth_ucy import DataError
 
 
 def test_fetch_from_file_mirror_is_byte_exact(data_dir, tmp_path):

@@ -1,4 +1,4 @@
-"""sim.figures: each figure renders a non-empty PNG quickly (tiny inputs, Agg canvas)."""
+"""shine_sim.figures: each figure renders a non-empty PNG quickly (tiny inputs, Agg canvas)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ import time
 
 import numpy as np
 import pytest
+from shine_sim import figures
 from test_metrics import crossing, result_doc, straight
-
-from sim import figures
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -1,7 +1,8 @@
-"""sim.metrics: per-episode metrics on constructed trajectories, passing behaviour, aggregation.
+"""shine_sim.metrics: per-episode metrics on constructed trajectories, passing behaviour,
+aggregation.
 
-Trajectories are built here with a local flax dataclass of sim.env.Trajectory's fields (duck
-typing: the metrics never import sim.env).
+Trajectories are built here with a local flax dataclass of shine_sim.env.Trajectory's fields (duck
+typing: the metrics never import shine_sim.env).
 """
 
 from __future__ import annotations
@@ -15,9 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from sim import metrics as M
-from sim.env import Trajectory
+from shine_sim import metrics as M
+from shine_sim.env import Trajectory
 
 DT = 0.05
 T, P = 200, 3  # one shape for all tests: each jit compiles once (compiles dominate)

@@ -160,8 +160,9 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
     side, tracked across replans) changes exactly once, the robot passes on the other side and
     reaches the goal without collision, and the commands stay smooth."""
+    from shine_sim import env, scenarios
+
     from shine_jax import checkpoint
-    from sim import env, scenarios
 
     params = checkpoint.load_shipped("all")[0] if kind == "shine" else None
     planner = pl.Planner(pl.PlannerConfig(kind=kind), params)
@@ -173,7 +174,7 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     assert len(changes) == 1, changes
     assert 1.5 <= changes[0] * 0.05 <= 3.5  # after the switch at 2 s, before the encounter
     # The guidance statistics of the episode: every step until the goal is a replan.
-    from sim import metrics
+    from shine_sim import metrics
 
     stats = metrics.summarize_guidance(
         {k: np.asarray(v)[None] for k, v in metrics.episode_guidance(traj).items()})
@@ -242,8 +243,9 @@ def test_dwell_keeps_the_new_class_and_h_ref_matching_is_the_reference_option():
     head-on switch; with the default 0.5 s dwell it changes once. class_match="h_ref" (the
     reference's equal-H_ref rule) never reports a change there: its label stays 0 while the
     robot's passing side changes."""
+    from shine_sim import env, scenarios
+
     from shine_jax import checkpoint
-    from sim import env, scenarios
 
     params = checkpoint.load_shipped("all")[0]
     config = env.EnvConfig(plant="kinematic", timeout_steps=200)

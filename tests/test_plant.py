@@ -1,4 +1,5 @@
-"""sim.plant: the MJX Jackal follows (v, omega) commands like a unicycle, without sideways drift.
+"""shine_sim.plant: the MJX Jackal follows (v, omega) commands like a unicycle, without
+sideways drift.
 
 Tolerances (float32, 5 s = 100 control steps of 0.05 s, smooth profile |v| <= 1.2 m/s,
 |omega| <= 1 rad/s, from rest):
@@ -18,8 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from sim.plant import KinematicPlant, PlantConfig, PlantState, asset_path, rollout
+from shine_sim.plant import KinematicPlant, PlantConfig, PlantState, asset_path, rollout
 
 T_STEPS = 100
 DT = 0.05
@@ -45,7 +45,7 @@ def _ideal_delayed(start, commands: np.ndarray, delay_steps: int) -> np.ndarray:
 @pytest.fixture(scope="module")
 def planar():
     pytest.importorskip("mujoco")
-    from sim.plant import MJXPlant
+    from shine_sim.plant import MJXPlant
 
     plant = MJXPlant("planar")
     traces = []
@@ -148,7 +148,7 @@ def test_kinematic_plant_circle():
 @pytest.mark.slow
 def test_wheel_variant_drives_and_turns():
     pytest.importorskip("mujoco")
-    from sim.plant import MJXPlant
+    from shine_sim.plant import MJXPlant
 
     plant = MJXPlant("wheels")
     cmds = jnp.concatenate([jnp.tile(jnp.array([1.0, 0.0]), (40, 1)),   # 2 s straight

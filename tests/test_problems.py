@@ -3,8 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from train import eth_ucy, problems
+from shine_train import eth_ucy, problems
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,14 @@
-"""The reference implementation's candidate sets (train.candidates.CandidateConfig) and the extra
-Table I rows (train.evaluate.score), on small hand-made problems: no data needed."""
+"""The reference implementation's candidate sets (shine_train.candidates.CandidateConfig) and
+the extra
+Table I rows (shine_train.evaluate.score), on small hand-made problems: no data needed."""
 
 import dataclasses
 
 import jax
 import numpy as np
 import pytest
-
-from train import candidates as cand
-from train import evaluate, problems
+from shine_train import candidates as cand
+from shine_train import evaluate, problems
 
 N, DT = 12, 0.4
 GOAL = np.array([6.0, 0.0])  # m, reached in N steps: 1.25 m/s along +x

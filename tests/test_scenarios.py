@@ -1,4 +1,4 @@
-"""sim.scenarios: seeded, fixed-shape episode setups (docs/reference.md; paper Figs. 3-4).
+"""shine_sim.scenarios: seeded, fixed-shape episode setups (docs/reference.md; paper Figs. 3-4).
 
 - Determinism: a scenario is a function of its key only (bit for bit per execution mode; eager,
   jit and vmap agree to rounding, 1e-6 relative), and
@@ -18,10 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from sim import scenarios as sc
-from sim import social_force as sf
-from sim.env import make_scenarios
+from shine_sim import scenarios as sc
+from shine_sim import social_force as sf
+from shine_sim.env import make_scenarios
 
 corridor = jax.jit(sc.corridor, static_argnums=(1, 2))
 

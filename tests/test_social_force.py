@@ -1,4 +1,5 @@
-"""sim.social_force: the Helbing elliptic-II crowd, cross-checked against independent references.
+"""shine_sim.social_force: the Helbing elliptic-II crowd, cross-checked against independent
+references.
 
 - Default model (elliptic II + cosine anisotropy): against a float64 numpy reference written here
   from the potential V = A B exp(-b / B) by central differences (f = -grad V, times the weight w),
@@ -22,8 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from sim import social_force as sf
+from shine_sim import social_force as sf
 
 force_terms = jax.jit(sf.force_terms, static_argnames="config")
 step = jax.jit(sf.step, static_argnames="config")

@@ -1,4 +1,4 @@
-"""sim.stream: a refilled batch gives every episode the outcome run_batch gives it."""
+"""shine_sim.stream: a refilled batch gives every episode the outcome run_batch gives it."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ FIELDS = ("end_step", "collided", "reached_goal", "timed_out")
 
 @pytest.fixture(scope="module")
 def setup():
-    from sim import bench, env
+    from shine_sim import bench, env
 
     planner = bench.make_planner("social_force")
     config = env.EnvConfig(plant="kinematic", timeout_steps=200, early_exit=True)
@@ -18,7 +18,7 @@ def setup():
 
 @pytest.mark.parametrize("slots", [1, 4, 12])  # 12: more slots than episodes (some stay idle)
 def test_stream_outcomes_equal_run_batch(setup, slots):
-    from sim import stream
+    from shine_sim import stream
 
     planner, config, pool, batch = setup
     assert len(set(np.asarray(batch.end_step).tolist())) > 2  # episodes end at different steps
@@ -36,7 +36,7 @@ def test_stream_outcomes_equal_run_batch(setup, slots):
 
 
 def test_stream_stops_after_max_steps(setup):
-    from sim import stream
+    from shine_sim import stream
 
     planner, config, pool, batch = setup
     result = stream.run_stream(planner, pool, config, slots=4, max_steps=150)

@@ -2,7 +2,8 @@
 
 For each test scene: every full-window problem (8 history, 12 future observations) gets one
 candidate set from the guidance planner (fixed key; generator "ours" or "reference",
-train.candidates.CandidateConfig); problems with more than one valid class are counted, the same
+shine_train.candidates.CandidateConfig); problems with more than one valid class are counted,
+the same
 problems for every row. Each cost (J_len, J_acc, J_mix and the network J_theta of the fold that
 never saw the scene) picks its lowest-cost candidate on the same candidate sets (exact ties: the
 first index); the pick is correct when its label is the lowest among the candidates (the human's
@@ -31,10 +32,10 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from shine_train import candidates as cand
+from shine_train import eth_ucy, fit
 
 from shine_jax import atomic, checkpoint
-from train import candidates as cand
-from train import eth_ucy, fit
 
 PAPER = {
     "eth": {"J_len": 0.770, "J_acc": 0.623, "J_mix": 0.730, "J_theta": 0.984},

@@ -17,7 +17,7 @@ import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 
-from train.eth_ucy import CHECKSUMS, FILES, DataError, sha256
+from shine_train.eth_ucy import CHECKSUMS, FILES, DataError, sha256
 
 #: The full (unsplit) files as published with Trajectron++ (same bytes as the Social-GAN release).
 DEFAULT_URL_BASE = ("https://raw.githubusercontent.com/StanfordASL/Trajectron-plus-plus/"

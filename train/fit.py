@@ -20,7 +20,7 @@ them over the epochs; `candidate_sets=None` regenerates every epoch (the referen
 guidance samples act as augmentation; 10 plans of the training set instead of 3). The parameters
 with the best validation accuracy are kept.
 
-Candidate generator: `candidates` (train.candidates.CandidateConfig; "ours" by default, or the
+Candidate generator: `candidates` (shine_train.candidates.CandidateConfig; "ours" by default, or the
 reference implementation's sets); the checkpoint's meta records it as "candidates" (its name) and
 "candidate_config" (every switch).
 """
@@ -35,10 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from shine_train import candidates as cand
+from shine_train import eth_ucy, problems
 
 from shine_jax import network
-from train import candidates as cand
-from train import eth_ucy, problems
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,8 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-
-from train.eth_ucy import DT, Recording
+from shine_train.eth_ucy import DT, Recording
 
 HISTORY = 8
 FUTURE = 12

@@ -22,7 +22,7 @@ from shine_jax.latency import positive_int as _positive_int
 
 
 def _data_check(args: argparse.Namespace) -> int:
-    from train import eth_ucy
+    from shine_train import eth_ucy
 
     root = eth_ucy.resolve_data_dir(args.data_dir)
     problems, counts = eth_ucy.check(root)
@@ -41,7 +41,7 @@ def _data_check(args: argparse.Namespace) -> int:
 
 
 def _data_fetch(args: argparse.Namespace) -> int:
-    from train import eth_ucy, fetch
+    from shine_train import eth_ucy, fetch
 
     dest = eth_ucy.resolve_data_dir(args.dest)
     status = fetch.fetch(dest, args.url_base, timeout=args.timeout,
@@ -64,7 +64,7 @@ def _scene_list(text: str) -> list[str]:
 
 
 def _require_data_dir(data_dir) -> None:
-    from train import eth_ucy
+    from shine_train import eth_ucy
 
     root = eth_ucy.resolve_data_dir(data_dir)
     if not root.is_dir():
@@ -75,8 +75,9 @@ def _require_data_dir(data_dir) -> None:
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from shine_train import fit
+
     from shine_jax import checkpoint
-    from train import fit
 
     _require_data_dir(args.data_dir)
     scene = None if args.all else args.test_scene
@@ -116,7 +117,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _candidate_generator(args: argparse.Namespace):
     """(CandidateConfig, GuidanceConfig) of --candidates, with --samples applied."""
-    from train import candidates
+    from shine_train import candidates
 
     generator = candidates.CandidateConfig.named(args.candidates)
     return generator, generator.guidance(**({} if args.samples is None
@@ -124,7 +125,7 @@ def _candidate_generator(args: argparse.Namespace):
 
 
 def _evaluate_prediction(args: argparse.Namespace) -> int:
-    from train import evaluate
+    from shine_train import evaluate
 
     _require_data_dir(args.data_dir)
     weights = args.weights
@@ -157,7 +158,7 @@ def _add_candidate_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _planner_list(text: str) -> list[str]:
-    from sim.bench import PLANNERS
+    from shine_sim.bench import PLANNERS
 
     names = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in PLANNERS]
@@ -170,8 +171,9 @@ def _planner_list(text: str) -> list[str]:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from shine_sim import bench
+
     from shine_jax import sharding
-    from sim import bench
 
     if args.distributed:
         sharding.initialize_distributed()
@@ -187,7 +189,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from train.fetch import DEFAULT_URL_BASE
+    from shine_train.fetch import DEFAULT_URL_BASE
 
     parser = argparse.ArgumentParser(
         prog="shine",
