@@ -14,7 +14,10 @@ Nothing but each episode's outcome is kept (no trajectories), so memory does not
 pool.
 
 Each episode's outcome depends only on its scenario and planner key, not on its slot or start
-step: the same (reached_goal, collided, timed_out, end_step) as `run_batch` gives for it.
+step: the same (reached_goal, collided, timed_out, end_step) as `run_batch` gives for it. Beside
+the outcome, each episode records whether every command, robot state and pedestrian state it went
+through was finite (`finite`) and the largest |v| and |omega| it commanded, so that long runs
+(benchmarks/long_run.py) can check that nothing diverges without keeping the trajectories.
 """
 
 from __future__ import annotations
@@ -32,8 +35,9 @@ from shine_sim.scenarios import Scenario
 @struct.dataclass
 class StreamResult:
     """Outcomes of the pool's N episodes: started, finished, reached_goal, collided,
-    timed_out (N,) bool; end_step (N,) int32 (the row that ended the episode, as in
-    Trajectory); steps () int32: control periods the stream ran."""
+    timed_out, finite (N,) bool; end_step (N,) int32 (the row that ended the episode, as in
+    Trajectory); max_speed, max_turn_rate (N,) float: the largest |v| (m/s) and |omega| (rad/s)
+    commanded; steps () int32: control periods the stream ran."""
 
     started: jax.Array
     finished: jax.Array
@@ -41,13 +45,17 @@ class StreamResult:
     collided: jax.Array
     timed_out: jax.Array
     end_step: jax.Array
+    finite: jax.Array
+    max_speed: jax.Array
+    max_turn_rate: jax.Array
     steps: jax.Array
 
 
 class _Slots(NamedTuple):
     """The stream's carry: per slot (leading S axis) its scenario, plant, crowd and planner
     state, step t within its episode, pool index (-1: idle) and whether it runs; the pool's next
-    index and the outcomes so far (dict of (N,) arrays, StreamResult's fields)."""
+    index and the outcomes so far (dict of (N,) arrays, StreamResult's fields); per slot whether
+    its episode stayed finite so far and its largest |v| and |omega| commands."""
 
     scenario: Any
     plant: Any
@@ -58,6 +66,17 @@ class _Slots(NamedTuple):
     alive: jax.Array
     next_index: jax.Array
     results: dict
+    finite: jax.Array
+    max_speed: jax.Array
+    max_turn_rate: jax.Array
+
+
+def _all_finite(*trees) -> jax.Array:
+    """(S,) bool: every floating leaf of the trees (leading S axis) is finite in that slot."""
+    flags = [jnp.all(jnp.isfinite(x).reshape(x.shape[0], -1), axis=1)
+             for t in trees for x in jax.tree.leaves(t)
+             if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return jnp.all(jnp.stack(flags), axis=0)
 
 
 def _take(tree, index):
@@ -85,7 +104,8 @@ def _stream(planner: Any, pool: Scenario, keys: jax.Array, config: EnvConfig, sl
         scen = _take(pool, safe)
         plant0, crowd0, pstate0, coll0, goal0 = start(scen, keys[safe])
         ended0 = coll0 | goal0  # ended at row 0: recorded now, the slot is free again
-        results = record(c.results, take, new_index, started=take)
+        finite0 = _all_finite(plant0, crowd0)
+        results = record(c.results, take, new_index, started=take, finite=finite0)
         results = record(results, take & ended0, new_index, finished=ended0,
                          reached_goal=goal0 & ~coll0, collided=coll0,
                          timed_out=jnp.zeros_like(coll0), end_step=jnp.zeros_like(new_index))
@@ -94,19 +114,26 @@ def _stream(planner: Any, pool: Scenario, keys: jax.Array, config: EnvConfig, sl
                       keep(pstate0, c.planner), jnp.where(take, 0, c.t),
                       jnp.where(take, new_index, jnp.where(free, -1, c.index)),
                       jnp.where(take, ~ended0, c.alive & ~free),
-                      jnp.minimum(c.next_index + jnp.sum(free), n), results)
+                      jnp.minimum(c.next_index + jnp.sum(free), n), results,
+                      jnp.where(take, finite0, c.finite),
+                      jnp.where(take, 0.0, c.max_speed), jnp.where(take, 0.0, c.max_turn_rate))
 
     def body(state):
         k, c = state
-        plant_n, crowd_n, pstate_n, _, _, coll, success = step(c.scenario, c.plant, c.crowd,
-                                                               c.planner, c.alive, c.t)
+        plant_n, crowd_n, pstate_n, command, _, coll, success = step(
+            c.scenario, c.plant, c.crowd, c.planner, c.alive, c.t)
         t_n = c.t + 1
         end = c.alive & (coll | success | (t_n >= t_max))
+        finite = c.finite & _all_finite(command, plant_n, crowd_n)
+        max_speed = jnp.maximum(c.max_speed, jnp.abs(command[:, 0]))
+        max_turn_rate = jnp.maximum(c.max_turn_rate, jnp.abs(command[:, 1]))
         results = record(c.results, end, c.index, finished=end, reached_goal=success & ~coll,
                          collided=coll, timed_out=~coll & ~success,
-                         end_step=jnp.where(coll | success, t_n, t_max))
+                         end_step=jnp.where(coll | success, t_n, t_max), finite=finite,
+                         max_speed=max_speed, max_turn_rate=max_turn_rate)
         c = c._replace(plant=plant_n, crowd=crowd_n, planner=pstate_n, t=t_n,
-                       alive=c.alive & ~end, results=results)
+                       alive=c.alive & ~end, results=results, finite=finite,
+                       max_speed=max_speed, max_turn_rate=max_turn_rate)
         return k + 1, load(c, ~c.alive)
 
     def running(state):
@@ -119,11 +146,19 @@ def _stream(planner: Any, pool: Scenario, keys: jax.Array, config: EnvConfig, sl
     zeros = jnp.zeros((slots,), jnp.int32)
     first = _take(pool, zeros)  # placeholders of the right shapes, replaced by load
     plant0, crowd0, pstate0, _, _ = start(first, keys[zeros])
+    dtype = plant0.pose.dtype
+    results["finite"] = jnp.zeros((n,), bool)
+    results["max_speed"] = jnp.zeros((n,), dtype)
+    results["max_turn_rate"] = jnp.zeros((n,), dtype)
     c = _Slots(first, plant0, crowd0, pstate0, zeros, zeros - 1, zeros.astype(bool),
-               jnp.zeros((), jnp.int32), results)
+               jnp.zeros((), jnp.int32), results, jnp.ones((slots,), bool),
+               jnp.zeros((slots,), dtype), jnp.zeros((slots,), dtype))
     k, c = jax.lax.while_loop(running, body, (jnp.zeros((), jnp.int32),
                                               load(c, jnp.ones((slots,), bool))))
-    return StreamResult(steps=k, **c.results)
+    # Episodes still running when the stream stops: their flags so far.
+    results = record(c.results, c.alive, c.index, finite=c.finite, max_speed=c.max_speed,
+                     max_turn_rate=c.max_turn_rate)
+    return StreamResult(steps=k, **results)
 
 
 def _where_slots(flag, new, old):

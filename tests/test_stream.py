@@ -27,6 +27,11 @@ def test_stream_outcomes_equal_run_batch(setup, slots):
     for f in FIELDS:
         np.testing.assert_array_equal(np.asarray(getattr(result, f)),
                                       np.asarray(getattr(batch, f)), err_msg=f)
+    # Every episode stayed finite; its largest commands match the batch's trajectory.
+    assert np.asarray(result.finite).all()
+    cmd = np.abs(np.asarray(batch.command))  # (E, T, 2), zero after the episode's end
+    np.testing.assert_allclose(np.asarray(result.max_speed), cmd[..., 0].max(1), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(result.max_turn_rate), cmd[..., 1].max(1), rtol=1e-6)
     # One slot runs the episodes back to back; more slots refill as episodes end.
     steps = np.asarray(batch.end_step)
     if slots == 1:
@@ -44,5 +49,7 @@ def test_stream_stops_after_max_steps(setup):
     started, finished = np.asarray(result.started), np.asarray(result.finished)
     assert started[:4].all() and not started[4:].any()  # nothing ends before step 150
     assert not finished.any()
+    assert np.asarray(result.finite)[:4].all()  # running episodes report their flags so far
+    assert (np.asarray(result.max_speed)[:4] > 0).all()
     with pytest.raises(ValueError, match="positive"):
         stream.run_stream(planner, pool, config, slots=0)
