@@ -1,10 +1,13 @@
 """Network checkpoints: one msgpack file with the parameters, their config and metadata.
 
-Layout: {"format": "shine-jax-network", "version": 1, "config": NetworkConfig fields,
-"meta": free JSON-able dict (test scene, epochs, metrics), "params": the parameter tree}.
-`load` validates the format, the config and every parameter's shape against a freshly initialised
-network, and raises CheckpointError with one line on any mismatch or a corrupt file. `save`
-writes to a temporary file and renames it, so a checkpoint is never half-written.
+Layout: {"format": "shine-jax-network", "version": 2, "config": NetworkConfig fields,
+"meta": free JSON-able dict (test scene, epochs, metrics), "params": the parameter tree,
+"sha256": the digest of the msgpack serialisation of the other five fields}. `load` checks the
+digest (a truncated or bit-flipped file fails it, or fails to parse), the format, the version,
+the fields (unknown ones are rejected), the config and every parameter's shape against a freshly
+initialised network, and raises CheckpointError with one line naming the file on any problem.
+Version 1 files (no digest) still load. `save` writes to a temporary file and renames it, so a
+checkpoint is never half-written.
 
 Shipped weights, one set per candidate generator (shine_train.candidates.CandidateConfig) that
 trained
@@ -16,6 +19,7 @@ none and were trained on "ours").
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from importlib import resources
@@ -30,7 +34,10 @@ from shine_jax import atomic, network
 from shine_jax.errors import CheckpointError, ShineError  # noqa: F401 (re-exported)
 
 FORMAT = "shine-jax-network"
-VERSION = 1
+VERSION = 2
+#: Versions `load` reads (1: before the digest).
+READABLE_VERSIONS = (1, 2)
+_FIELDS = ("config", "format", "meta", "params", "version")
 SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
 #: Candidate generators a checkpoint can be trained on
 #: (shine_train.candidates.CandidateConfig.named).
@@ -40,15 +47,23 @@ CANDIDATE_GENERATORS = ("ours", "reference")
 def save(path: str | os.PathLike, params, config: network.NetworkConfig, meta: dict | None = None
          ) -> Path:
     path = Path(path)
+    """Write params (the network's parameter tree), its config and meta to path atomically."""
     payload = {
-        "format": FORMAT,
-        "version": VERSION,
         "config": json.dumps(dataclasses.asdict(config)),
+        "format": FORMAT,
         "meta": json.dumps(meta or {}),
         "params": serialization.to_state_dict(jax.tree.map(np.asarray, params)),
+        "version": VERSION,
     }
+    payload["sha256"] = _digest(payload)
     data = serialization.msgpack_serialize(payload)
     return atomic.write_bytes(path, data)
+
+
+def _digest(payload: dict) -> str:
+    """sha256 of the msgpack serialisation of the payload's fields (without "sha256")."""
+    body = {k: v for k, v in payload.items() if k != "sha256"}
+    return hashlib.sha256(serialization.msgpack_serialize(body)).hexdigest()
 
 
 def _config_from(text: str, where: str) -> network.NetworkConfig:
@@ -72,9 +87,21 @@ def load(path: str | os.PathLike):
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
-    if payload.get("version") != VERSION:
+    if payload.get("version") not in READABLE_VERSIONS:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not "
-                              f"supported (expected {VERSION})")
+                              f"supported (expected one of {READABLE_VERSIONS})")
+    unknown = sorted(set(payload) - set(_FIELDS) - ({"sha256"} if payload["version"] >= 2
+                                                      else set()))
+    if unknown:
+        raise CheckpointError(f"{path}: unknown checkpoint field {unknown[0]!r}")
+    if payload["version"] >= 2:
+        try:
+            intact = payload.get("sha256") == _digest(payload)
+        except Exception:  # a damaged tree that does not serialise again
+            intact = False
+        if not intact:
+            raise CheckpointError(f"{path}: checksum mismatch (the file is damaged or was "
+                                  f"edited)")
     config = _config_from(payload.get("config", ""), str(path))
     try:
         meta = json.loads(payload.get("meta", "{}"))

@@ -118,7 +118,11 @@ def parse_file(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: file not found")
-    rows, problems = _parse_lines(path.name, path.read_text())
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DataError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    rows, problems = _parse_lines(path.name, text)
     if problems:
         raise DataError(problems[0])
     return rows
@@ -209,11 +213,18 @@ def to_recording(name: str, rows: np.ndarray) -> Recording:
 
 
 def load_recording(name: str, data_dir: str | os.PathLike | None = None) -> Recording:
-    """Load one of FILES from the data directory."""
+    """Load one of FILES from the data directory; DataError (one line) on a bad line, then on a
+    file that differs from the published data (its SHA256), so that a damaged or edited copy is
+    never trained or evaluated on silently."""
     if name not in CHECKSUMS:
         raise DataError(f"{name}: unknown file (expected one of {', '.join(FILES)})")
     path = resolve_data_dir(data_dir) / name
-    return to_recording(name, parse_file(path))
+    rows = parse_file(path)
+    digest = sha256(path)
+    if digest != CHECKSUMS[name]:
+        raise DataError(f"{path}: checksum mismatch (sha256 {digest[:12]}..., expected "
+                        f"{CHECKSUMS[name][:12]}...): not the published file; `shine data check`")
+    return to_recording(name, rows)
 
 
 def load_scene(scene: str, data_dir: str | os.PathLike | None = None) -> list[Recording]:
