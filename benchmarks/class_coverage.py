@@ -91,7 +91,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import write_report
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 PROG = "python -m benchmarks.class_coverage"
 FAMILIES = ("crossing", "head_on", "corridor", "crowd24", "crowd48", "eth_ucy")
@@ -527,8 +527,9 @@ def _batched(config):
     from shine_jax import guidance
 
     def one(key, start, v0, goals, goal_costs, obstacles, radii, mask):
-        r = guidance.plan(key, start, v0, goals, goal_costs, obstacles, radii, config,
-                          obstacle_mask=mask)
+        r = guidance.plan(key, start=start, start_velocity=v0, goals=goals,
+                          goal_costs=goal_costs, obstacles=obstacles, obstacle_radii=radii,
+                          config=config, obstacle_mask=mask)
         line = common_line(start, goals, goal_costs, obstacles.shape[-2] - 1)
         h_common = common_h(r.paths, r.valid, line.astype(r.paths.dtype),
                             obstacles.astype(r.paths.dtype), mask)
@@ -745,6 +746,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="closed-loop episodes for the corridor snapshots (8; quick 2)")
     p.add_argument("--snapshot-every", type=float, default=2.0, help="s between snapshots")
     p.add_argument("--data-dir", default=None, help="ETH/UCY data (default $SHINE_DATA)")
+    add_config_arguments(p)  # the tree is recorded; --guidance-set edits every family's planner
     args = p.parse_args(argv)
     for name, value in (QUICK if args.quick else SIZES).items():
         if getattr(args, name) is None:
@@ -767,6 +769,9 @@ def _fail(message: str) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())
     from shine_jax import guidance
 
     try:
@@ -785,7 +790,7 @@ def main(argv=None) -> int:
         "cpu_count": os.cpu_count(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-        "guidance_set": overrides, "oracle_size": ORACLE_SIZE,
+        "guidance_set": overrides, "config": config_dict(tree), "oracle_size": ORACLE_SIZE,
         "definitions": {
             "class": "GuidanceResult.h rounded to integers, valid slots only (own labels: "
                      "relative to the straight line to the path's own goal)",

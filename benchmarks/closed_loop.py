@@ -1,16 +1,20 @@
 """Closed-loop throughput: corridor episodes per minute per planner, after compilation.
 
     python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
-                                     [--episodes 50 4096] [--plant planar] [--repeats 1]
-                                     [--mpc-schedule auto] [--stage-unroll N]
-                                     [--backup-schedule auto] [--outer-iterations 16]
-                                     [--on-failure brake] [--keep-previous-path never]
+                                     [--episodes 50 4096] [--repeats 1] [--seed 0]
                                      [--stream [--stream-steps 1200]]
+                                     [--set KEY=VALUE ...] [--config FILE] [--print-config]
 
-For each planner and each episode count E, the E episodes of `shine bench`'s corridor (seed 0,
-12 pedestrians, 30 s timeout, early exit) run as one batch (one chunk of E on the default jax
-device): the first call compiles and runs, then --repeats timed calls give the steady rate
-60 E / seconds. The batch runs until its slowest episode ends (a timeout runs all 600 steps).
+Settings go through the config tree (docs/config.md), e.g. --set env.plant=kinematic,
+run.mpc_schedule=fixed, run.stage_unroll=5, run.backup_schedule=parallel,
+planner.mpc.outer_iterations=16, planner.mpc.on_failure=least_violation,
+planner.keep_previous_path=dwell, env.timeout_steps=600.
+
+For each planner and each episode count E, the E episodes of `shine bench`'s scenario (the
+tree's: corridor, seed 0, 12 pedestrians, 30 s timeout, early exit) run as one batch (one
+chunk of E on the default jax device): the first call compiles and runs, then --repeats timed
+calls give the steady rate 60 E / seconds. The batch runs until its slowest episode ends (a
+timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
 passing figures of `shine_sim.metrics.summarize` and the closed-loop guidance statistics of
@@ -33,9 +37,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-from benchmarks.common import write_report
-from shine_jax.mpc import ON_FAILURE, MPCConfig
-from shine_jax.planner import KEEP_PREVIOUS
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 
@@ -48,40 +50,23 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="comma-separated, from " + ",".join(PLANNERS))
     p.add_argument("--episodes", type=int, nargs="+", default=[50, 4096],
                    help="batch sizes (episodes run as one batch)")
-    p.add_argument("--plant", default="planar", choices=("planar", "kinematic", "wheels"))
     p.add_argument("--repeats", type=int, default=1, help="timed calls per row after a first "
                    "call (compile + run); 0: compile ahead of time, then one timed call")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--mpc-schedule", default="auto", choices=("auto", "adaptive", "fixed"),
-                   help="MPCConfig.schedule; auto: fixed on a GPU, adaptive on the CPU")
-    p.add_argument("--stage-unroll", type=int, help="MPCConfig.stage_unroll (default: 5 on a "
-                   "GPU, 1 on the CPU)")
-    p.add_argument("--backup-schedule", default="auto", choices=("auto", "cond", "parallel"),
-                   help="PlannerConfig.backup_schedule; auto: parallel on a GPU, cond on the CPU")
-    p.add_argument("--outer-iterations", type=int, help="MPCConfig.outer_iterations (solver "
-                   "budget; default 16: with the fixed schedule every solve runs 16 x 3 steps)")
-    p.add_argument("--on-failure", choices=ON_FAILURE, default="brake",
-                   help="MPCConfig.on_failure (default: %(default)s, the reference's)")
-    p.add_argument("--keep-previous-path", choices=KEEP_PREVIOUS, default="never",
-                   help="PlannerConfig.keep_previous_path (default: %(default)s)")
+    p.add_argument("--seed", type=int, help="seed of the episodes (default 0)")
     p.add_argument("--stream", action="store_true", help="refill the batch: E slots draw "
                    "episodes from a pool of 6 E (shine_sim.stream) for --stream-steps control "
                    "periods; "
                    "the rate counts finished episodes")
     p.add_argument("--stream-steps", type=int, default=1200, help="control periods of a "
                    "--stream run (default: %(default)s = 60 s)")
-    p.add_argument("--timeout-steps", type=int, default=600,
-                   help="episode length in control periods (600 = 30 s, the corridor's)")
+    add_config_arguments(p)
     args = p.parse_args(argv)
     names = [n for n in args.planners.split(",") if n]
     bad = [n for n in names if n not in PLANNERS]
     if bad or not names:
         p.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
-    if min(args.episodes) < 1 or args.repeats < 0 or (args.stage_unroll or 1) < 1 \
-            or args.timeout_steps < 1 or (args.outer_iterations or 1) < 1 \
-            or args.stream_steps < 1:
-        p.error("--episodes, --stage-unroll, --outer-iterations, --stream-steps and "
-                "--timeout-steps must be positive, --repeats at least 0")
+    if min(args.episodes) < 1 or args.repeats < 0 or args.stream_steps < 1:
+        p.error("--episodes and --stream-steps must be positive, --repeats at least 0")
     args.planners = names
     return args
 
@@ -111,12 +96,12 @@ def _outcomes(reached, collided) -> dict:
             "collision_rate": float(collided.sum() / n)}
 
 
-def _batch_quality(traj, dt: float, guided: bool = False) -> tuple[dict, dict]:
+def _batch_quality(traj, dt: float, guided: bool = False, config=None) -> tuple[dict, dict]:
     """(outcomes, motion means over successful episodes, passing fractions and, if guided, the
     guidance statistics; the per-episode metrics) of one batch."""
     from shine_sim import metrics
 
-    per_episode = metrics.batch_metrics(traj, dt)
+    per_episode = metrics.batch_metrics(traj, dt, config or metrics.MetricsConfig())
     summary = metrics.summarize(per_episode)
     mean = summary["mean"]
     guidance = metrics.summarize_guidance(metrics.batch_guidance(traj)) if guided else None
@@ -131,33 +116,28 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import jax
     import numpy as np
+    from shine_cli.config import bench_base
     from shine_sim import bench, env, metrics
     from shine_sim.scenarios import episode_keys
 
-    config = env.EnvConfig(plant=args.plant, early_exit=True, timeout_steps=args.timeout_steps)
-    auto = bench.batch_schedules()
-    schedule = auto[0] if args.mpc_schedule == "auto" else args.mpc_schedule
-    backup = auto[1] if args.backup_schedule == "auto" else args.backup_schedule
-    unroll = auto[2] if args.stage_unroll is None else args.stage_unroll
+    tree = resolve(args, bench_base(), values={"seed": args.seed})
+    config, pcfg = tree.env, tree.planner
     out = {"date": date.today().isoformat(), "jax": jax.__version__,
            "python": platform.python_version(), "device": str(jax.devices()[0]),
-           "device_kind": jax.devices()[0].device_kind, "plant": args.plant,
-           "timeout_steps": config.timeout_steps, "mpc_schedule": schedule,
-           "backup_schedule": backup, "stage_unroll": unroll,
-           "outer_iterations": args.outer_iterations or MPCConfig.outer_iterations,
-           "on_failure": args.on_failure, "keep_previous_path": args.keep_previous_path,
-           "mode": "stream" if args.stream else "batch", "rows": []}
+           "device_kind": jax.devices()[0].device_kind, "plant": config.plant,
+           "timeout_steps": config.timeout_steps, "mpc_schedule": pcfg.mpc.schedule,
+           "backup_schedule": pcfg.backup_schedule, "stage_unroll": pcfg.mpc.stage_unroll,
+           "outer_iterations": pcfg.mpc.outer_iterations, "on_failure": pcfg.mpc.on_failure,
+           "keep_previous_path": pcfg.keep_previous_path,
+           "mode": "stream" if args.stream else "batch", "config": config_dict(tree),
+           "rows": []}
     episodes = {}  # "planner" (or "planner@E" with several sizes): per-episode metrics
     for name in args.planners:
-        planner = bench.make_planner(name, mpc_schedule=schedule,
-                                     stage_unroll=unroll, backup_schedule=backup,
-                                     outer_iterations=args.outer_iterations,
-                                     on_failure=args.on_failure,
-                                     keep_previous_path=args.keep_previous_path)
+        planner = bench.make_planner(name, pcfg, robot=tree.social_force_robot)
         for n in args.episodes:
             pool = 6 * n if args.stream else n
-            scenarios = env.make_scenarios("corridor", args.seed, pool, 12)
-            keys = jax.random.split(jax.random.fold_in(episode_keys(args.seed, 1)[0], 1), pool)
+            scenarios = env.make_scenarios(tree.scenario, tree.seed, pool, tree.n_peds)
+            keys = jax.random.split(jax.random.fold_in(episode_keys(tree.seed, 1)[0], 1), pool)
             t0 = time.perf_counter()
             run = _runner(args, config, planner, n, scenarios, keys)
             first = time.perf_counter() - t0
@@ -175,7 +155,7 @@ def main(argv=None) -> int:
             else:
                 finished, steps = n, int(np.max(np.asarray(result.end_step)))
                 quality, per_episode = _batch_quality(result, config.control_dt,
-                                                     bench.uses_guidance(planner))
+                                                     bench.uses_guidance(planner), tree.metrics)
                 episodes[name if len(args.episodes) == 1 else f"{name}@{n}"] = per_episode
             row = {"planner": name, "episodes": n, "first_call_s": round(first, 2),
                    "run_s": round(sec, 3), "finished": finished,

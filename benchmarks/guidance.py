@@ -1,6 +1,7 @@
 """Benchmark of the guidance planner: latency, classes found and batched throughput.
 
     python -m benchmarks.guidance --out DIR [--quick] [--single-thread]
+                                  [--set KEY=VALUE ...] [--config FILE] [--print-config]
 
 Writes DIR/guidance.json with
 - latency: median and p99 ms per plan for one scene after compilation, for each pedestrian count
@@ -10,7 +11,9 @@ Writes DIR/guidance.json with
   plan, on random crowds and on a two-pedestrian crossing;
 - throughput: plans/s of a vmapped plan at several batch sizes on the default jax device.
 --single-thread restricts XLA's CPU backend to one thread (for the one-core latency target); it
-must be given on the command line because it is applied before jax is imported.
+must be given on the command line because it is applied before jax is imported. The base
+guidance config is the config tree's planner.guidance (docs/config.md; --samples sweeps its
+n_samples).
 """
 
 from __future__ import annotations
@@ -23,7 +26,13 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.common import limit_xla_to_one_thread, write_report
+from benchmarks.common import (
+    add_config_arguments,
+    config_dict,
+    limit_xla_to_one_thread,
+    resolve,
+    write_report,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -39,6 +48,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=200, help="timed single plans per setting")
     p.add_argument("--class-scenes", type=int, default=256, help="scenes per classes row")
     p.add_argument("--seed", type=int, default=0)
+    add_config_arguments(p)
     args = p.parse_args(argv)
     if args.quick:
         args.pedestrians, args.samples, args.batches = [12], [32, 64], [1, 64]
@@ -89,28 +99,36 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
     import numpy as np
+    from shine_cli.config import offline_base
 
     from shine_jax import guidance
 
+    tree = resolve(args, offline_base())
     args.out.mkdir(parents=True, exist_ok=True)
-    base = guidance.GuidanceConfig()
+    base = tree.planner.guidance
     n, dt = base.horizon_steps, base.dt
     rng = np.random.default_rng(args.seed)
     key0 = jax.random.PRNGKey(args.seed)
 
+    def plan_scene(key, start, v0, goals, goal_costs, obstacles, radii, config):
+        return guidance.plan(key, start=start, start_velocity=v0, goals=goals,
+                             goal_costs=goal_costs, obstacles=obstacles, obstacle_radii=radii,
+                             config=config)
+
     def batched(config):
-        return jax.jit(jax.vmap(lambda k, *a: guidance.plan(k, *a, config)))
+        return jax.jit(jax.vmap(lambda k, *a: plan_scene(k, *a, config)))
 
     report = {
         "device": str(jax.devices()[0]), "backend": jax.default_backend(),
         "jax": jax.__version__, "python": platform.python_version(),
         "machine": platform.machine(), "cpu_count": os.cpu_count(),
-        "single_thread": args.single_thread, "config": dataclasses.asdict(base),
+        "single_thread": args.single_thread, "config": config_dict(tree),
+        "guidance_config": dataclasses.asdict(base),
         "latency": [], "classes": [], "throughput": [],
     }
 
     # --- latency of one plan ----------------------------------------------------------------
-    one = jax.jit(guidance.plan, static_argnames="config")
+    one = jax.jit(plan_scene, static_argnames="config")
     for m in args.pedestrians:
         scenes = [scene(rng, m, n, dt) for _ in range(args.repeats)]
         for s in args.samples:

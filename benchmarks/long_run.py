@@ -2,6 +2,7 @@
 or growing memory.
 
     python -m benchmarks.long_run --out out/long_run --planner shine --steps 1000000
+    [--set env.plant=kinematic] [--config FILE] [--print-config]
 
 The corridor runs as refilled windows (`shine_sim.stream`): S slots, each window `--window`
 control periods long, every window a fresh pool of 4 S seeded episodes (seed + window), the same
@@ -20,6 +21,8 @@ import argparse
 import io
 import time
 from pathlib import Path
+
+from shine_cli.config import add_config_arguments
 
 
 def resident_mb() -> float:
@@ -50,16 +53,20 @@ def command_limits(planner) -> tuple[float, float] | None:
     return max(abs(cfg.v_min), abs(cfg.v_max)), cfg.w_max
 
 
-def run(*, planner_name: str, steps: int, slots: int, window: int, seed: int, plant: str,
-        progress: bool = True) -> dict:
-    """Windows of the refilled corridor until `steps` control steps are simulated; the report."""
+def run(tree, *, planner_name: str, steps: int, slots: int, window: int, seed: int,
+        weights: str | None = None, progress: bool = True) -> dict:
+    """Windows of the refilled corridor until `steps` control steps are simulated, for the
+    resolved config tree (shine_cli.config.Config); the report."""
     import jax
     import numpy as np
+    from shine_cli.config import config_dict
     from shine_sim import bench, env, stream
     from tqdm import tqdm
 
-    planner = bench.make_planner(planner_name)
-    config = env.EnvConfig(plant=plant, early_exit=True)
+    planner = bench.make_planner(planner_name, tree.planner, weights=weights,
+                                 robot=tree.social_force_robot)
+    config = tree.env
+    plant = config.plant
     limits = command_limits(planner)
     pool_size = 4 * slots
     windows = max(1, -(-steps // (slots * window)))
@@ -67,7 +74,7 @@ def run(*, planner_name: str, steps: int, slots: int, window: int, seed: int, pl
     bar = tqdm(range(windows), desc=f"{planner_name}: windows of {slots} x {window}",
                disable=not progress)
     for w in bar:
-        pool = env.make_scenarios("corridor", seed + w, pool_size)
+        pool = env.make_scenarios("corridor", seed + w, pool_size, n_peds=tree.n_peds)
         start = time.perf_counter()
         result = jax.block_until_ready(stream.run_stream(planner, pool, config, slots=slots,
                                                          max_steps=window))
@@ -116,7 +123,7 @@ def run(*, planner_name: str, steps: int, slots: int, window: int, seed: int, pl
         "pool_exhausted_windows": sum(x["pool_exhausted"] for x in rows),
         "resident_mb_growth_after_first": (max(rss) - rss[0]) if rss else None,
         "device_mb_growth_after_first": (max(dev) - dev[0]) if dev else None,
-        "rows": rows,
+        "rows": rows, "config": config_dict(tree),
     }
 
 
@@ -159,14 +166,20 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=600,
                    help="control periods per window (default 600 = 30 s)")
     p.add_argument("--seed", type=int, default=0, help="window w uses seed + w (default 0)")
-    p.add_argument("--plant", default="planar", choices=("planar", "kinematic", "wheels"))
+    p.add_argument("--weights", help="SHINE checkpoint (default: the shipped all-scene model)")
+    add_config_arguments(p)
     args = p.parse_args(argv)
     if min(args.steps, args.slots, args.window) < 1:
         p.error("--steps, --slots and --window must be positive")
+    if args.planner not in ("social_force", "lmpcc", "gmpcc", "shine"):
+        p.error(f"unknown planner {args.planner!r}; use social_force, lmpcc, gmpcc or shine")
+    from shine_cli.config import bench_base, resolve
+
     from benchmarks.common import write_report
 
-    report = run(planner_name=args.planner, steps=args.steps, slots=args.slots,
-                 window=args.window, seed=args.seed, plant=args.plant)
+    tree = resolve(args, bench_base(), values={"seed": args.seed})
+    report = run(tree, planner_name=args.planner, steps=args.steps, slots=args.slots,
+                 window=args.window, seed=args.seed, weights=args.weights)
     write_report(args.out, "long_run.json", report)
     plot(report, args.out / "long_run.png")
     print(f"{report['planner']}: {report['control_steps']:,} control steps in "

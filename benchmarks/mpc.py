@@ -1,15 +1,20 @@
 """Benchmark of the MPC local planner: latency, batched throughput and quality against SLSQP.
 
     python -m benchmarks.mpc --out DIR [--quick] [--single-thread] [--quality N]
+                             [--set KEY=VALUE ...] [--config FILE] [--print-config]
+
+The MPC is the config tree's planner.mpc (docs/config.md), e.g. --set planner.mpc.half_planes=true
+for T-MPC's half-plane constraints.
 
 Writes DIR/mpc.json with
 - latency: median and p99 ms per ``shine_jax.mpc.solve`` of one problem (M = 12 pedestrians,
-  N = 30 stages; random crowds from ``mpc.random_problem``) on the CPU after compilation, with the
-  Gauss-Newton iterations used (reference: 40-45 ms budget for the commercial solver; target 5 ms);
+  N = 30 stages; random crowds from ``mpc_problems.random_problem``) on the CPU after
+  compilation, with the Gauss-Newton iterations used (reference: 40-45 ms budget for the
+  commercial solver; target 5 ms);
 - throughput: solves/s of a vmapped solve at each batch size on the default jax device, with the
   feasibility rate and iterations of the batch;
-- quality: ``mpc.compare_with_slsqp`` on --quality problems (feasibility rate, optimality gap of
-  SLSQP started from our solution, iterations).
+- quality: ``mpc_problems.compare_with_slsqp`` on --quality problems (feasibility rate,
+  optimality gap of SLSQP started from our solution, iterations).
 --single-thread restricts XLA's CPU backend to one thread (set before jax is imported).
 """
 
@@ -22,7 +27,13 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.common import limit_xla_to_one_thread, write_report
+from benchmarks.common import (
+    add_config_arguments,
+    config_dict,
+    limit_xla_to_one_thread,
+    resolve,
+    write_report,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -37,8 +48,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=3, help="timed calls per batch size")
     p.add_argument("--quality", type=int, default=100,
                    help="problems compared with SLSQP (0: skip)")
-    p.add_argument("--half-planes", action="store_true", help="T-MPC half-plane constraints")
     p.add_argument("--seed", type=int, default=0)
+    add_config_arguments(p)
     args = p.parse_args(argv)
     if args.quick:
         args.problems, args.batches, args.repeats = 30, [256], 1
@@ -61,17 +72,21 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
     import numpy as np
+    from shine_cli.config import offline_base
 
+    from benchmarks.mpc_problems import compare_with_slsqp, random_problem
     from shine_jax import mpc
 
-    config = mpc.MPCConfig(half_planes=args.half_planes)
-    make = jax.jit(lambda k: mpc.random_problem(k, config))
-    make_batch = jax.jit(jax.vmap(lambda k: mpc.random_problem(k, config)))
+    tree = resolve(args, offline_base())
+    config = tree.planner.mpc
+    make = jax.jit(lambda k: random_problem(k, config))
+    make_batch = jax.jit(jax.vmap(lambda k: random_problem(k, config)))
     key = jax.random.PRNGKey(args.seed)
     out = {
         "jax": jax.__version__, "python": platform.python_version(),
         "default_device": str(jax.devices()[0]), "single_thread": args.single_thread,
-        "config": dataclasses.asdict(config), "latency": {}, "throughput": [], "quality": None,
+        "config": config_dict(tree), "mpc_config": dataclasses.asdict(config), "latency": {},
+        "throughput": [], "quality": None,
     }
 
     # Latency of one solve on the CPU (each call a different problem; compile excluded).
@@ -120,7 +135,7 @@ def main(argv=None) -> int:
     if args.quality:
         with jax.default_device(cpu):
             problems = make_batch(jax.random.split(jax.random.fold_in(key, 1), args.quality))
-            out["quality"] = mpc.compare_with_slsqp(problems, config)
+            out["quality"] = compare_with_slsqp(problems, config)
         q = out["quality"]
         print(f"quality ({q['n_problems']}): feasible {q['feasible_rate']:.3f}, gap median "
               f"{q['gap_median']:.4f} max {q['gap_max']:.4f}, iterations "

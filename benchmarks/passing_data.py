@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from benchmarks.common import write_report
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 SOURCES = ("human", "J_len", "network")
 GEOMETRIES = ("all", "crossing", "head-on", "same direction", "standing")
@@ -81,7 +81,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
 
 def fractions(counts: dict) -> dict:
     """{source: {geometry: {"after", "ci95", "n"}}} from scene_counts' [behind, n] pairs."""
-    from shine_sim.metrics import wilson_interval
+    from shine_sim.stats import wilson_interval
 
     def one(k, n):
         return {"after": k / n if n else None, "n": n,
@@ -118,14 +118,17 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="problem subset and guidance sampling")
     p.add_argument("--chunk", type=int, default=256, help="problems per jitted guidance call")
     p.add_argument("--data-dir", default=None, help="ETH/UCY directory (default: SHINE_DATA)")
+    add_config_arguments(p)  # metrics.*: the passing frame; candidates.*: the generator
     args = p.parse_args(argv)
     if args.per_scene < 1:
         p.error("--per-scene must be at least 1")
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())
 
     import jax
     import numpy as np
     from shine_sim.figures import passing_bars
-    from shine_sim.metrics import MetricsConfig
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
     from tqdm import tqdm
@@ -133,8 +136,8 @@ def main(argv=None) -> int:
     from shine_jax import checkpoint
     from shine_jax.errors import ShineError
 
-    config = MetricsConfig()
-    guidance_config = cand.training_config()
+    config = tree.metrics
+    guidance_config = tree.candidates.guidance()
     dt = guidance_config.dt
     try:
         splits = {s: eth_ucy.leave_one_out(s) for s in args.scenes}  # checks the names
@@ -144,7 +147,8 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {e}") from None
 
     report = {"device": jax.devices()[0].device_kind, "weights": args.weights,
-              "per_scene": args.per_scene, "seed": args.seed, "scenes": {}}
+              "per_scene": args.per_scene, "seed": args.seed, "config": config_dict(tree),
+              "scenes": {}}
     pooled = {s: {g: [0, 0] for g in GEOMETRIES + DISAGREEMENTS} for s in SOURCES}
     for scene in tqdm(args.scenes, desc="scenes", unit="scene"):
         try:

@@ -27,7 +27,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-from benchmarks.common import write_report
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 PARTS = ("mpc", "lmpcc", "gmpcc", "shine")
 
@@ -41,6 +41,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                                       "shine:nompc",
                    help="comma-separated part:variant (see the module docstring)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls per item")
+    add_config_arguments(p)
     args = p.parse_args(argv)
     items = [i for i in args.items.split(",") if i]
     for item in items:
@@ -64,16 +65,18 @@ def _variant_ok(variant: str) -> bool:
     return False
 
 
-def mpc_config(variant: str):
+def mpc_config(variant: str, base=None):
+    """The MPCConfig of a variant over base (None: MPCConfig())."""
     from shine_jax import mpc
 
+    base = mpc.MPCConfig() if base is None else base
     if variant in ("adaptive", "nobackup"):
-        return mpc.MPCConfig()
+        return base
     if variant == "nompc":
-        return mpc.MPCConfig(outer_iterations=1, inner_iterations=1, warm_start_offsets=(),
-                             warm_start_brake=False)
+        return dataclasses.replace(base, outer_iterations=1, inner_iterations=1,
+                                   warm_start_offsets=(), warm_start_brake=False)
     digits = variant[len("parallel" if variant.startswith("parallel") else "fixed"):]
-    return mpc.MPCConfig(schedule="fixed", stage_unroll=int(digits or 1))
+    return dataclasses.replace(base, schedule="fixed", stage_unroll=int(digits or 1))
 
 
 def corridor_observations(n: int, row: int = 40):
@@ -94,8 +97,10 @@ def corridor_observations(n: int, row: int = 40):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())  # adaptive schedules: each item picks its own
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from shine_jax import checkpoint, mpc
@@ -104,7 +109,7 @@ def main(argv=None) -> int:
     report = {"date": date.today().isoformat(), "jax": jax.__version__,
               "python": platform.python_version(), "device": str(jax.devices()[0]),
               "device_kind": jax.devices()[0].device_kind, "episodes": args.episodes,
-              "items": {}}
+              "config": config_dict(tree), "items": {}}
 
     def timed(name, fn, *xs):
         t0 = time.perf_counter()
@@ -122,21 +127,16 @@ def main(argv=None) -> int:
         write_report(args.out, "step_profile.json", report)
 
     obs = corridor_observations(args.episodes)
-    base = pl.PlannerConfig()
+    base = tree.planner
 
-    def problem(o):
-        state = jnp.stack([o.robot_pose[0], o.robot_pose[1], o.robot_pose[2],
-                           o.robot_velocity[0]])
-        pred = mpc.constant_velocity(o.pedestrian_positions, o.pedestrian_velocities, base.mpc)
-        radii = jnp.full(o.pedestrian_mask.shape, base.pedestrian_radius)
-        return mpc.make_problem(state, o.goal, pred, base.mpc, radii=radii,
-                                mask=o.pedestrian_mask)
+    def problem(o):  # the planner's predict stage and its MPC problem
+        return pl.mpc_problem(base, pl.predict(base, pl.initial_state(base, o), o))
 
     problems = jax.jit(jax.vmap(problem))(obs)
     params = None
     for item in args.items:
         part, _, variant = item.partition(":")
-        cfg = mpc_config(variant)
+        cfg = mpc_config(variant, base.mpc)
         if part == "mpc":
             timed(item, jax.jit(jax.vmap(lambda p, c=cfg: mpc.solve(p, c))), problems)
             continue

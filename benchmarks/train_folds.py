@@ -1,11 +1,13 @@
 """Train the five leave-one-out folds per candidate generator on a GPU, then Table I for each.
 
     python -m benchmarks.train_folds --out DIR [--generators ours reference] [--parallel 5]
-        [--scenes eth,hotel,univ,zara1,zara2] [--with-all] [--chunk 1024] [--epochs 10]
-        [--hard-subset 1000] [--install reference] [--dry-run] [-- EXTRA shine train FLAGS]
+        [--scenes eth,hotel,univ,zara1,zara2] [--with-all] [--chunk 1024]
+        [--hard-subset 1000] [--install reference] [--dry-run] [--set KEY=VALUE ...]
+        [--config FILE] [--print-config] [-- EXTRA shine train FLAGS]
 
-For each generator G and scene S: `shine train --test-scene S --candidates G --chunk C --buckets
---out DIR/G/S.msgpack` (log in DIR/G/S.log), up to --parallel processes at once on the default
+For each generator G and scene S: `shine train --test-scene S --candidates G --chunk C --set
+train.candidate_buckets= --out DIR/G/S.msgpack` (plus every --set / --config given here, e.g.
+--set train.epochs=10) (log in DIR/G/S.log), up to --parallel processes at once on the default
 device (BENCHMARKS.md, "Training recipe": six 256-sample folds shared one H200 in 170 s; the
 reference's 1000 samples cost about 4x in candidate planning). Then, per generator,
 `shine evaluate-prediction --candidates G --checkpoint-dir DIR/G --chunk C --buckets
@@ -30,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.common import add_config_arguments, config_dict, resolve
+
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 GENERATORS = ("ours", "reference")
 
@@ -39,8 +43,8 @@ def train_command(scene: str | None, generator: str, out: Path, *, chunk: int,
     """shine train for one fold (scene None: the all-scene model) of one generator."""
     which = ["--all"] if scene is None else ["--test-scene", scene]
     cmd = [sys.executable, "-m", "shine_cli", "train", *which, "--candidates", generator,
-           "--chunk", str(chunk), "--buckets", "--out", str(out)]
-    return cmd + (["--epochs", str(epochs)] if epochs else []) + extra
+           "--chunk", str(chunk), "--set", "train.candidate_buckets=", "--out", str(out)]
+    return cmd + (["--set", f"train.epochs={epochs}"] if epochs else []) + extra
 
 
 def table_command(generator: str, checkpoint_dir: Path, out: Path, scenes, *, chunk: int,
@@ -86,14 +90,20 @@ def main(argv=None) -> int:
                         "(default %(default)s; 1 for sequential)")
     parser.add_argument("--chunk", type=int, default=1024, help="problems per jitted candidate "
                         "batch (default %(default)s)")
-    parser.add_argument("--epochs", type=int, help="epochs (default: shine train's, 10)")
     parser.add_argument("--hard-subset", type=int, default=1000, help="Table I hard subset "
                         "size per scene (default %(default)s)")
     parser.add_argument("--install", nargs="*", choices=GENERATORS, default=[],
                         help="copy these generators' folds to the shipped weights")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    add_config_arguments(parser)  # passed on to every `shine train`
     args, extra = parser.parse_known_args(argv)
     extra = [e for e in extra if e != "--"]
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())
+    extra = [*(x for s in args.set for x in ("--set", s)),
+             *(x for f in args.config_files for x in ("--config", f)), *extra]
+    args.epochs = None
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
     bad = [s for s in scenes if s not in SCENES]
     if bad or args.parallel < 1:
@@ -123,7 +133,7 @@ def main(argv=None) -> int:
         return 0
 
     args.out.mkdir(parents=True, exist_ok=True)
-    report = {"train": _run_all(train_jobs, args.parallel)}
+    report = {"config": config_dict(tree), "train": _run_all(train_jobs, args.parallel)}
     report["table1"] = _run_all(table_jobs, 1)
     from shine_jax import checkpoint
 

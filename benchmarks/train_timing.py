@@ -1,6 +1,6 @@
 """Time one leave-one-out training fold (candidate generation + optax epochs) on the default device.
 
-    python -m benchmarks.train_timing --test-scene zara1 --epochs 1 --out DIR
+    python -m benchmarks.train_timing --test-scene zara1 --out DIR [--set train.max_problems=N]
 
 Writes DIR/train_timing.json: seconds for problem loading, candidate generation (per epoch) and
 training (per epoch), problems per second, and the device. The full fold is epochs x (candidates +
@@ -17,17 +17,20 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from benchmarks.common import write_report
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--test-scene", default="zara1")
     p.add_argument("--data-dir", default=None)
-    p.add_argument("--max-problems", type=int, default=None)
     p.add_argument("--chunk", type=int, default=1024, help="problems per jitted guidance batch")
     p.add_argument("--out", type=Path, required=True)
+    add_config_arguments(p)  # train.*: e.g. --set train.max_problems=N
     args = p.parse_args(argv)
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())
 
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
@@ -36,7 +39,7 @@ def main(argv=None) -> int:
 
     t0 = time.time()
     split = eth_ucy.leave_one_out(args.test_scene)
-    probs = fit.load_problems(split.train, args.data_dir, args.max_problems)
+    probs = fit.load_problems(split.train, args.data_dir, tree.train.max_problems)
     t_load = time.time() - t0
     key = jax.random.PRNGKey(0)
     t0 = time.time()
@@ -46,7 +49,7 @@ def main(argv=None) -> int:
     c = cand.generate(jax.random.PRNGKey(1), probs, chunk=args.chunk)
     t_cand = time.time() - t0
 
-    config = fit.TrainConfig()
+    config = tree.train
     params = network.init_params(key)
     opt = fit.make_optimiser(config)
     state = opt.init(params)
@@ -67,6 +70,7 @@ def main(argv=None) -> int:
     t_epoch = time.time() - t0
     result = {
         "device": jax.devices()[0].device_kind, "test_scene": args.test_scene,
+        "config": config_dict(tree),
         "n_problems": len(probs), "load_s": round(t_load, 2),
         "candidates_first_s": round(t_cand_first, 2), "candidates_s": round(t_cand, 2),
         "candidates_per_s": round(len(probs) / t_cand, 1),

@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-from benchmarks.common import write_report
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 
 def main(argv=None) -> int:
@@ -28,14 +28,18 @@ def main(argv=None) -> int:
     p.add_argument("--per-scene", type=int, default=2000, help="problems per scene")
     p.add_argument("--chunk", type=int, default=1024)
     p.add_argument("--data-dir", default=None)
+    add_config_arguments(p)
     args = p.parse_args(argv)
+    from shine_cli.config import offline_base
+
+    tree = resolve(args, offline_base())  # recorded; --samples sweeps the training preset
 
     import jax
     import numpy as np
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
 
-    report = {"device": jax.devices()[0].device_kind, "rows": []}
+    report = {"device": jax.devices()[0].device_kind, "config": config_dict(tree), "rows": []}
     problems = {s: fit.load_problems(eth_ucy.leave_one_out(s).test, args.data_dir, args.per_scene)
                 for s in args.scenes}
     for n_samples in args.samples:

@@ -6,6 +6,13 @@
                                               train the SHINE network (clean leave-one-out)
     shine evaluate-prediction [--scenes ...] [--candidates ours|reference]
                                               Table I: accuracy of every cost per scene
+    shine bench [--scenario S] [--episodes E] [--planners LIST]   Tables II and III
+    shine export | latency [--planner KIND]      the robot's planner step
+
+Every command that runs the planner, the simulator or training takes the same config options
+(shine_cli.config; docs/config.md): --set KEY=VALUE (dotted keys into the one config tree,
+repeatable), --config FILE (JSON or TOML, a partial tree or a result file with the tree under
+"config") and --print-config; a bad key or value is one line naming the nearest keys, exit 2.
 
 User errors print one line `shine: error: ...` to stderr and exit non-zero, without a traceback.
 Heavy imports (jax, the planner) happen inside the subcommands, so `--help` is instant.
@@ -17,6 +24,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from shine_jax import overrides
 from shine_jax.errors import ShineError, UserError
 from shine_jax.latency import positive_int as _positive_int
 
@@ -72,39 +80,55 @@ def _require_data_dir(data_dir) -> None:
                         "`shine data fetch`)")
 
 
+#: `shine train --quick`: a tiny smoke run (train fields; --set applies on top).
+QUICK = {"epochs": 1, "max_problems": 256, "max_val_problems": 128, "candidate_sets": 1,
+         "candidate_chunk": 64, "candidate_buckets": ()}
+
+
+def _offline_base(args: argparse.Namespace, quick: bool = False):
+    """The tree training and evaluation start from: --candidates' generator (and --quick)."""
+    import dataclasses
+
+    from shine_cli import config
+    from shine_train.candidates import CandidateConfig
+
+    base = config.offline_base()
+    base = dataclasses.replace(base, candidates=CandidateConfig.named(args.candidates))
+    if quick:
+        base = dataclasses.replace(base, train=dataclasses.replace(base.train, **QUICK))
+    return base
+
+
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from shine_cli import config
     from shine_train import fit
 
     from shine_jax import checkpoint
 
+    def quick_cap(tree):  # --quick validates on at most min(128, max_problems) problems
+        train = tree.train
+        if args.quick and train.max_val_problems == QUICK["max_val_problems"]:
+            cap = min(QUICK["max_val_problems"], train.max_problems or QUICK["max_problems"])
+            tree = dataclasses.replace(tree, train=dataclasses.replace(
+                train, max_val_problems=cap))
+        return tree
+
+    tree = config.resolve(args, _offline_base(args, args.quick), adjust=quick_cap,
+                          values={"train.seed": args.seed, "train.candidate_chunk": args.chunk})
     _require_data_dir(args.data_dir)
     scene = None if args.all else args.test_scene
-    config = fit.TrainConfig()
-    overrides = {k: v for k, v in {
-        "epochs": args.epochs, "batch_size": args.batch_size, "learning_rate": args.lr,
-        "max_problems": args.max_problems, "candidate_sets": args.candidate_sets,
-        "seed": args.seed, "label_kind": args.label, "candidate_chunk": args.chunk,
-        "candidate_buckets": None if args.buckets is None else tuple(args.buckets)}.items()
-        if v is not None}
-    if args.quick:
-        cap = args.max_problems or 256
-        overrides = {"epochs": 1, "max_problems": 256, "max_val_problems": min(128, cap),
-                     "candidate_sets": 1,
-                     "candidate_chunk": 64, "candidate_buckets": (), **overrides}
-    if args.regenerate:
-        overrides["candidate_sets"] = None
-    config = dataclasses.replace(config, **overrides)
     sub = "" if args.candidates == "ours" else f"{args.candidates}/"
     out = args.out or f"checkpoints/{sub}{scene or 'all'}.msgpack"
-    generator, gcfg = _candidate_generator(args)
+    generator = tree.candidates
     from shine_jax import sharding
 
     if args.distributed:
         sharding.initialize_distributed()
-    params, meta = fit.train(scene, config, args.data_dir, guidance_config=gcfg,
-                             candidates=generator, progress=sys.stderr.isatty(),
+    params, meta = fit.train(scene, tree.train, args.data_dir,
+                             guidance_config=generator.guidance(), candidates=generator,
+                             progress=sys.stderr.isatty(),
                              device_list=sharding.devices(args.devices) if args.devices else None)
     from shine_jax.network import NetworkConfig
 
@@ -115,29 +139,23 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _candidate_generator(args: argparse.Namespace):
-    """(CandidateConfig, GuidanceConfig) of --candidates, with --samples applied."""
-    from shine_train import candidates
-
-    generator = candidates.CandidateConfig.named(args.candidates)
-    return generator, generator.guidance(**({} if args.samples is None
-                                            else {"n_samples": args.samples}))
-
-
 def _evaluate_prediction(args: argparse.Namespace) -> int:
+    from shine_cli import config
     from shine_train import evaluate
 
+    tree = config.resolve(args, _offline_base(args), values={"seed": args.seed})
     _require_data_dir(args.data_dir)
     weights = args.weights
     if weights is None and not args.checkpoint_dir:
         weights = evaluate.shipped_weights_for(args.scenes, args.candidates)
     ckpts = evaluate.load_checkpoints(args.scenes, args.checkpoint_dir, weights=weights)
-    generator, gcfg = _candidate_generator(args)
+    generator = tree.candidates
     result = evaluate.table(args.scenes, ckpts, data_dir=args.data_dir,
-                            max_samples=args.max_samples, seed=args.seed, candidates=generator,
-                            guidance_config=gcfg, hard_subset=args.hard_subset,
+                            max_samples=args.max_samples, seed=tree.seed, candidates=generator,
+                            guidance_config=generator.guidance(), hard_subset=args.hard_subset,
                             progress=sys.stderr.isatty(), chunk=args.chunk,
                             buckets=None if args.buckets is None else tuple(args.buckets))
+    result["config"] = config.config_dict(tree)
     js, md = evaluate.write(result, args.out)
     print(evaluate.markdown(result))
     print(f"wrote {js} and {md}")
@@ -151,10 +169,9 @@ def _add_candidate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--candidates", choices=CANDIDATE_CHOICES, default="ours",
                         help="candidate generator: ours, or the reference implementation's sets "
                         "(longest member first, from rest, no straight or bridge paths, equal "
-                        "goal costs, 1000 uniform samples; docs/reference_quirks.md) "
+                        "goal costs, 1000 uniform samples; docs/reference_quirks.md): the "
+                        "preset of the candidates section, --set candidates.KEY on top "
                         "(default: %(default)s)")
-    parser.add_argument("--samples", type=_positive_int, metavar="N", help="guidance samples "
-                        "per candidate plan (default: the generator's: 256 ours, 1000 reference)")
 
 
 def _planner_list(text: str) -> list[str]:
@@ -171,21 +188,34 @@ def _planner_list(text: str) -> list[str]:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from shine_cli import config
     from shine_sim import bench
 
     from shine_jax import sharding
 
-    if args.distributed:
+    if args.distributed:  # before anything starts a jax backend
         sharding.initialize_distributed()
-    if args.scenario not in ("corridor", "crossflow") and args.n_peds != 12:
-        raise UserError(f"--n-peds applies to the corridor and crossflow only (scenario "
-                        f"{args.scenario} has fixed pedestrians)")
-    bench.run(args.scenario, args.episodes, args.seed, args.n_peds, args.planners, args.out,
-              args.plant, args.chunk, args.devices, args.weights, args.samples,
-              args.timeout_steps, progress=sys.stderr.isatty(), half_planes=args.half_planes,
-              outer_iterations=args.solver_iterations, on_failure=args.on_failure,
-              keep_previous_path=args.keep_previous_path)
+    tree = config.resolve(args, config.bench_base(), values={
+        "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed})
+    bench.run(tree, planners=args.planners, out=args.out, chunk=args.chunk,
+              devices=args.devices, weights=args.weights, progress=sys.stderr.isatty())
     return 0
+
+
+def _planner_command(handler_name: str):
+    """`shine export` / `shine latency`: resolve the tree (--planner is planner.kind), then
+    the shine_jax.latency handler with its planner config."""
+    def handler(args: argparse.Namespace) -> int:
+        from shine_cli import config
+
+        from shine_jax import latency
+
+        tree = config.resolve(args, config.planner_base(args.planner),
+                              values={"planner.kind": args.planner})
+        args.planner_config = tree.planner
+        args.config_tree = config.config_dict(tree)
+        return getattr(latency, handler_name)(args)
+    return handler
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -239,28 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", metavar="FILE", help="checkpoint path (default: "
                     "checkpoints/SCENE.msgpack, checkpoints/reference/SCENE.msgpack for "
                     "--candidates reference)")
-    tr.add_argument("--epochs", type=_positive_int, help="epochs (default 10)")
-    tr.add_argument("--batch-size", type=_positive_int, help="batch size (default 32)")
-    tr.add_argument("--lr", type=float, help="initial learning rate (default 1e-3)")
-    tr.add_argument("--max-problems", type=_positive_int, help="cap on training problems")
-    tr.add_argument("--candidate-sets", type=_positive_int, metavar="N", help="plan N candidate "
-                    "sets once and cycle through them (default 3)")
-    tr.add_argument("--regenerate", action="store_true", help="plan fresh candidates every "
-                    "epoch (the reference's choice; instead of --candidate-sets)")
-    tr.add_argument("--label", choices=("mse", "sqrt_l1"), help="regression target: the public "
-                    "code's sqrt-L1 of H vectors (default) or the paper's MSE")
     _add_candidate_arguments(tr)
     tr.add_argument("--chunk", type=_positive_int, metavar="N", help="problems per jitted "
-                    "candidate batch (default 256; larger on a GPU)")
-    tr.add_argument("--buckets", type=_positive_int, nargs="*", metavar="M", help="neighbour-slot "
-                    "capacities, one compilation each (default 8 16 32 80; none: one shape)")
+                    "candidate batch: train.candidate_chunk (default 256; larger on a GPU)")
     tr.add_argument("--devices", type=_positive_int, metavar="N", help="split candidate "
                     "generation over the first N devices (default: one)")
     tr.add_argument("--distributed", action="store_true", help="multi-host: call "
                     "jax.distributed.initialize() first (cluster from the environment)")
-    tr.add_argument("--seed", type=int, help="random seed (default 0)")
+    tr.add_argument("--seed", type=int, help="random seed: train.seed (default 0)")
     tr.add_argument("--quick", action="store_true", help="a tiny smoke run (1 epoch, 256 "
-                    "problems)")
+                    "problems; --set on top)")
+    overrides.add_arguments(tr)
     tr.set_defaults(func=_train)
 
     ev = sub.add_parser(
@@ -286,11 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "human's class)")
     ev.add_argument("--max-samples", type=_positive_int, metavar="N", help="evaluate a random "
                     "subset of N problems per scene")
-    ev.add_argument("--seed", type=int, default=0, help="candidate planning seed (default 0)")
+    ev.add_argument("--seed", type=int, help="candidate planning seed: seed (default 0)")
     ev.add_argument("--chunk", type=_positive_int, metavar="N", help="problems per jitted "
                     "candidate batch (default 256)")
     ev.add_argument("--buckets", type=_positive_int, nargs="*", metavar="M", help="neighbour-slot "
                     "capacities, one compilation each (default 8 16 32 80; none: one shape)")
+    overrides.add_arguments(ev)
     ev.set_defaults(func=_evaluate_prediction)
 
     be = sub.add_parser(
@@ -301,23 +321,16 @@ def build_parser() -> argparse.ArgumentParser:
         "and writes DIR/metrics.json, metrics.csv, tables.md and figures (trajectories, metric "
         "bars, guidance classes).")
     be.add_argument("--scenario", choices=("corridor", "crossflow", "crossing", "head_on"),
-                    default="corridor",
-                    help="corridor: Table II's two streams; crossflow: seeded pedestrians "
-                    "crossing the robot's path (Table III's passing behaviour); crossing, "
-                    "head_on: the fixed scenes of the paper's Figs. 4 and 3 "
-                    "(default: %(default)s)")
-    be.add_argument("--episodes", type=_positive_int, default=50, help="episodes per planner "
-                    "(default: %(default)s)")
-    be.add_argument("--seed", type=int, default=0, help="episode e of seed s is fully "
-                    "determined (default: %(default)s)")
-    be.add_argument("--n-peds", type=_positive_int, default=12, help="pedestrians of the "
-                    "corridor or crossflow (default: %(default)s)")
+                    help="scenario: corridor: Table II's two streams; crossflow: seeded "
+                    "pedestrians crossing the robot's path (Table III's passing behaviour); "
+                    "crossing, head_on: the fixed scenes of the paper's Figs. 4 and 3 "
+                    "(default: corridor)")
+    be.add_argument("--episodes", type=_positive_int, help="episodes: per planner (default: 50)")
+    be.add_argument("--seed", type=int, help="seed: episode e of seed s is fully determined "
+                    "(default: 0)")
     be.add_argument("--planners", type=_planner_list, default="social_force,lmpcc,gmpcc,shine",
                     metavar="LIST", help="comma-separated planners (default: %(default)s)")
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "
-                    "(default: %(default)s)")
-    be.add_argument("--plant", choices=("planar", "kinematic", "wheels"), default="planar",
-                    help="robot plant: MJX planar base, pure-JAX unicycle or MJX wheel contact "
                     "(default: %(default)s)")
     be.add_argument("--chunk", type=_positive_int, metavar="E", help="episodes per compiled "
                     "batch (default: min(episodes, 50))")
@@ -327,24 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "jax.distributed.initialize() first; --devices then counts all hosts' devices")
     be.add_argument("--weights", metavar="FILE", help="SHINE checkpoint (default: the shipped "
                     "all-scene model)")
-    be.add_argument("--samples", type=_positive_int, metavar="N", help="guidance samples per "
-                    "plan (default 64)")
-    be.add_argument("--timeout-steps", type=_positive_int, metavar="T", help="episode length "
-                    "in 0.05 s steps (default 600 = 30 s)")
-    be.add_argument("--half-planes", action="store_true", help="hold the guided MPC to its "
-                    "class's side of every pedestrian (T-MPC's half-plane constraints); the "
-                    "reference SHINE guided the MPC through its warm start only")
-    be.add_argument("--solver-iterations", type=_positive_int, metavar="N", help="MPC budget: "
-                    "N multiplier updates of 3 Gauss-Newton steps each (default 16; on a GPU "
-                    "every solve runs all of them)")
-    be.add_argument("--on-failure", choices=("brake", "least_violation"), default="brake",
-                    help="MPC planners' command when no feasible plan is found: brake (the "
-                    "reference), or follow the solver's plan where it violates the clearances of "
-                    "the next second less than braking would (default: %(default)s)")
-    be.add_argument("--keep-previous-path", choices=("never", "dwell", "always"),
-                    default="never", help="guided planners: when sampling misses the class "
-                    "followed last, re-add its previous path as a candidate: never, only within "
-                    "the 0.5 s dwell after a class change, or always (default: %(default)s)")
+    overrides.add_arguments(be)
     be.set_defaults(func=_bench)
 
     from shine_jax import latency
@@ -355,7 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
         "with jax.export, weights included, as one artifact that shine_jax.runtime.load runs "
         "with only jax imported (no flax, no mujoco). CPU, plus CUDA when a GPU is visible.")
     latency.add_export_arguments(exp)
-    exp.set_defaults(func=latency.run_export)
+    overrides.add_arguments(exp)
+    exp.set_defaults(func=_planner_command("run_export"))
 
     lat = sub.add_parser(
         "latency", help="p50/p99 ms of the full planner step for one scene",
@@ -363,7 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
         "after compilation, in process and through the exported artifact; writes "
         "DIR/latency.json.")
     latency.add_latency_arguments(lat)
-    lat.set_defaults(func=latency.run_latency)
+    overrides.add_arguments(lat)
+    lat.set_defaults(func=_planner_command("run_latency"))
     return parser
 
 

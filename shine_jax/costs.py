@@ -8,8 +8,8 @@ spline through the path samples, at N_tau = 100 evenly spaced times over [0, N d
 
 The spline is clamped to the robot's start velocity when one is given (as the guidance spline is),
 natural otherwise; it is a fixed linear map of the samples, built once per shape in NumPy.
-`select` is the argmin over candidate costs with the previously selected class favoured by the
-consistency factor. Everything is pure and jit/vmap-able; shapes and options are static.
+`select_favouring` is the argmin over candidate costs with the previously selected class favoured
+by the consistency factor. Everything is pure and jit/vmap-able; shapes and options are static.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from shine_jax.homology import match_class
+from shine_jax.numerics import norm
 
 #: J_acc's spline samples and discount (docs/reference.md, 'Heuristic costs and selection').
 N_TAU = 100
@@ -97,19 +97,12 @@ def _acc_operator(n_points: int, dt: float, n_tau: int, clamped: bool):
     return acc, acc_v
 
 
-def _norm(x: jax.Array) -> jax.Array:
-    """Euclidean norm over the last axis with a finite gradient at 0."""
-    sq = jnp.sum(x * x, axis=-1)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
 # --- costs ---------------------------------------------------------------------------------------
 
 
 def path_length(path: jax.Array) -> jax.Array:
     """J_len: polyline length (m) of path (..., N+1, 2) -> (...)."""
-    return jnp.sum(_norm(jnp.diff(path, axis=-2)), axis=-1)
+    return jnp.sum(norm(jnp.diff(path, axis=-2)), axis=-1)
 
 
 def acceleration_cost(path: jax.Array, dt: float, start_velocity: jax.Array | None = None,
@@ -126,12 +119,7 @@ def acceleration_cost(path: jax.Array, dt: float, start_velocity: jax.Array | No
         v0 = jnp.asarray(start_velocity, path.dtype)
         acc = acc + jnp.asarray(acc_v, path.dtype)[:, None] * v0[..., None, :]
     weights = jnp.asarray(decay ** np.arange(n_tau) / n_tau, path.dtype)
-    return jnp.sum(weights * _norm(acc), axis=-1)
-
-
-def mix_cost(path: jax.Array, dt: float, start_velocity: jax.Array | None = None) -> jax.Array:
-    """J_mix = J_len + J_acc of path (..., N+1, 2) -> (...)."""
-    return path_length(path) + acceleration_cost(path, dt, start_velocity)
+    return jnp.sum(weights * norm(acc), axis=-1)
 
 
 #: Heuristic costs of Table I by name, from per-path J_len and J_acc.
@@ -150,23 +138,6 @@ def heuristic(name: str, length: jax.Array, acceleration: jax.Array) -> jax.Arra
 
 
 # --- selection -----------------------------------------------------------------------------------
-
-
-def select(costs: jax.Array, valid: jax.Array, h: jax.Array, previous_h: jax.Array,
-           previous_valid: jax.Array, consistency: float = 1.33,
-           mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
-    """Index of the candidate to follow: argmin of costs over valid candidates.
-
-    costs (K,), valid (K,) bool, h (K, M) candidate H vectors; previous_h (M,) and previous_valid
-    () bool: the class selected at the last replan; mask (M,) bool obstacles that count. The valid
-    candidate in the previous class (homology.match_class) has its cost favoured by `consistency`
-    (see select_favouring). Returns (index, found) as select_favouring does.
-    """
-    valid = jnp.asarray(valid, bool)
-    prev_idx, prev_found = match_class(previous_h, h, valid, mask)
-    prev_found = prev_found & jnp.asarray(previous_valid, bool)
-    is_prev = (jnp.arange(valid.shape[-1]) == prev_idx) & prev_found
-    return select_favouring(costs, valid, is_prev, consistency)
 
 
 def select_favouring(costs: jax.Array, valid: jax.Array, favoured: jax.Array,

@@ -1,4 +1,4 @@
-"""Export the planner step as one compiled artifact for the robot (loaded by shine_jax.runtime).
+"""Export the planner step as one artifact file (shine_jax.artifact) for shine_jax.runtime.
 
     planner = build_planner("shine")                       # shipped weights ("all")
     state, obs = planner.init(blank_observation()), blank_observation()
@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import warnings
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export as jax_export
 
-from shine_jax import atomic, checkpoint, network, runtime
+from shine_jax import artifact, atomic, checkpoint, network
+from shine_jax.errors import UserError
 from shine_jax.planner import KINDS, Observation, Planner, PlannerConfig, PlannerState
-from shine_jax.runtime import UserError
 
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")  #: platform names jax.export lowers for
 _NESTED = ("guidance", "mpc", "network", "kalman")  # PlannerConfig fields that are configs
@@ -105,8 +107,6 @@ def default_planner(fallback_random: bool = True) -> Planner:
         except checkpoint.CheckpointError as e:
             if not fallback_random or checkpoint.shipped_path("all").is_file():
                 raise
-            import warnings
-
             warnings.warn(f"{e}; using random weights", stacklevel=2)
             _DEFAULT[key] = build_planner(params="random")
     return _DEFAULT[key]
@@ -116,10 +116,11 @@ _DEFAULT: dict[bool, Planner] = {}
 
 
 def blank_observation(n_pedestrians: int = 12, dtype=jnp.float32) -> Observation:
-    """An all-zero Observation with n_pedestrians slots (none tracked): shapes for export."""
+    """An all-zero Observation with n_pedestrians slots (none tracked; 0 for a robot without
+    pedestrian tracking): shapes for export."""
     p = int(n_pedestrians)
-    if p < 1:
-        raise UserError(f"need at least one pedestrian slot, got {n_pedestrians}")
+    if p < 0:
+        raise UserError(f"need a non-negative number of pedestrian slots, got {n_pedestrians}")
     z = lambda *shape: jnp.zeros(shape, dtype)
     return Observation(robot_pose=z(3), robot_velocity=z(2), goal=z(2),
                        pedestrian_positions=z(p, 2), pedestrian_velocities=z(p, 2),
@@ -170,9 +171,9 @@ def _export(planner: Planner, example_state: PlannerState, example_observation: 
                                             jax.tree_util.tree_unflatten(obs_def, obs_leaves))
         if jax.tree_util.tree_structure(state) != state_def:
             raise UserError("the planner step changed the state's structure")
-        names["info"] = runtime.leaf_specs(info)
-        names["state"] = runtime.leaf_specs(state)
-        names["command"] = runtime.leaf_specs({"command": command})[0]
+        names["info"] = artifact.leaf_specs(info)
+        names["state"] = artifact.leaf_specs(state)
+        names["command"] = artifact.leaf_specs({"command": command})[0]
         return command, jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(info)
 
     def flat_init(obs_leaves, key):
@@ -183,13 +184,13 @@ def _export(planner: Planner, example_state: PlannerState, example_observation: 
     step = jax_export.export(jax.jit(flat_step), platforms=platforms)(state_specs, obs_specs)
     init = jax_export.export(jax.jit(flat_init), platforms=platforms)(
         obs_specs, jax.ShapeDtypeStruct(np.shape(example_state.key), example_state.key.dtype))
-    inputs = {"state": runtime.leaf_specs(example_state),
-              "observation": runtime.leaf_specs(example_observation)}
+    inputs = {"state": artifact.leaf_specs(example_state),
+              "observation": artifact.leaf_specs(example_observation)}
     if names["state"] != inputs["state"]:
         bad = next(a for a, b in zip(names["state"], inputs["state"], strict=True) if a != b)
         raise UserError(f"the planner step returns state leaf {bad['name']!r} as {bad['shape']} "
                         f"{bad['dtype']}, unlike the example state")
-    init_specs = [runtime.leaf_specs(x)[0] for x in init.out_avals]
+    init_specs = [artifact.leaf_specs(x)[0] for x in init.out_avals]
     if [(s["shape"], s["dtype"]) for s in init_specs] != [
             (s["shape"], s["dtype"]) for s in inputs["state"]]:
         raise UserError("planner.init gives a state unlike the example state")
@@ -199,7 +200,7 @@ def _export(planner: Planner, example_state: PlannerState, example_observation: 
 
 
 def export_step(planner: Planner, example_state: PlannerState,
-                example_observation: Observation, platforms: Sequence[str] = ("cpu",)) -> bytes:
+                example_observation: Observation, *, platforms: Sequence[str] = ("cpu",)) -> bytes:
     """jax.export serialization of the flat step (see the module docstring) for platforms.
 
     Only the shapes and dtypes of the examples matter (P pedestrian slots are fixed here).
@@ -217,9 +218,9 @@ def weights_fingerprint(params: Any) -> str | None:
     return digest.hexdigest()
 
 
-def header(planner: Planner, exported: _Exported, platforms: Sequence[str],
+def header(planner: Planner, exported: _Exported, platforms: Sequence[str], *,
            meta: Mapping[str, Any] | None = None) -> dict:
-    """The artifact header (without format, version and payload sizes: runtime.pack adds them)."""
+    """The artifact header (without format, version and payload sizes: artifact.pack adds them)."""
     cfg = planner.config
     return {
         "planner": {"kind": cfg.kind, "prediction": cfg.prediction,
@@ -239,15 +240,81 @@ def header(planner: Planner, exported: _Exported, platforms: Sequence[str],
 
 
 def write_artifact(path: str | os.PathLike, planner: Planner, example_state: PlannerState,
-                   example_observation: Observation, platforms: Sequence[str] | None = None,
+                   example_observation: Observation, *, platforms: Sequence[str] | None = None,
                    meta: Mapping[str, Any] | None = None) -> Path:
     """Export the step and init for platforms (default: default_platforms()) into one file.
 
-    The file (format in shine_jax.runtime) is written to a temporary file beside path and
+    The file (format in shine_jax.artifact) is written to a temporary file beside path and
     renamed, so it is never half-written. meta: free JSON-able notes (e.g. the weights' origin).
     """
     platforms = _check_platforms(default_platforms() if platforms is None else platforms)
     exported = _export(planner, example_state, example_observation, platforms)
-    data = runtime.pack(header(planner, exported, platforms, meta),
-                        [("step", exported.step), ("init", exported.init)])
+    data = artifact.pack(header(planner, exported, platforms, meta=meta),
+                         [("step", exported.step), ("init", exported.init)])
     return atomic.write_bytes(path, data)
+
+
+# -- the example scene and the in-process reference step (tests, demos, latency checks) ----------
+
+_JITTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def jitted_step(planner: Planner):
+    """jax.jit(planner.step), cached per planner (one compilation per planner object)."""
+    if planner not in _JITTED:
+        _JITTED[planner] = jax.jit(planner.step)
+    return _JITTED[planner]
+
+
+def example_observation(t: float, *, seed: int = 0, n_pedestrians: int = 12,
+                        robot_speed: float = 1.0) -> Observation:
+    """The example scene at time t (s, <= 0; the present is t = 0), as a planner Observation.
+
+    Open loop, constant velocity: the robot drives along +x at robot_speed m/s and is at the
+    origin at t = 0, goal (10, 0) m; n_pedestrians walkers at 0.8 - 1.4 m/s in random
+    directions (seeded), at t = 0 in x 1.5 - 9 m, y -4 - 4 m (all tracked).
+    """
+    rng = np.random.default_rng(seed)
+    p = n_pedestrians
+    final = np.stack([rng.uniform(1.5, 9.0, p), rng.uniform(-4.0, 4.0, p)], -1)
+    angle = rng.uniform(-np.pi, np.pi, p)
+    speed = rng.uniform(0.8, 1.4, p)
+    vel = np.stack([np.cos(angle), np.sin(angle)], -1) * speed[:, None]
+    f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
+    return Observation(
+        robot_pose=f32([robot_speed * t, 0.0, 0.0]), robot_velocity=f32([robot_speed, 0.0]),
+        goal=f32([10.0, 0.0]), pedestrian_positions=f32(final + vel * t),
+        pedestrian_velocities=f32(vel), pedestrian_mask=jnp.ones((p,), bool))
+
+
+def example_inputs(*, seed: int = 0, planner: Planner | None = None, n_pedestrians: int = 12,
+                   step: Any = None) -> tuple[PlannerState, Observation]:
+    """(planner_state, observation) pytrees of a realistic scene with full history buffers.
+
+    The planner (default: default_planner(), the default export's planner) steps once per
+    control period over the example_observation scene for buffer_length + 3 periods (2.9 s at
+    the defaults) before t = 0; its commands are not applied (the scene is open loop). Returns
+    the state after those steps and the observation at t = 0. step: the step function to use
+    (default jitted_step(planner)).
+    """
+    planner = default_planner() if planner is None else planner
+    step = jitted_step(planner) if step is None else step
+    dt = planner.config.mpc.control_period
+    n = planner.config.buffer_length + 3
+    scene = lambda t: example_observation(t, seed=seed, n_pedestrians=n_pedestrians)
+    state = planner.init(scene(-n * dt), key=jax.random.PRNGKey(seed))
+    for k in range(n):
+        state = step(state, scene((k - n) * dt))[1]
+    return state, scene(0.0)
+
+
+def reference_step(planner_state: PlannerState, observation: Observation,
+                   planner: Planner | None = None):
+    """The in-process jitted planner step: (command, next state, StepInfo) pytrees.
+
+    planner: default default_planner(), the planner of the default export (kind shine, Kalman
+    prediction, shipped weights; random weights with a warning while the shipped ones are
+    missing).
+    """
+    return jitted_step(default_planner() if planner is None else planner)(planner_state,
+                                                                           observation)

@@ -58,8 +58,7 @@ velocity, goal or goal cost, or an unmasked obstacle with a non-finite position 
 negative radius gives status INVALID_INPUT and no valid path (masked obstacles' data is ignored,
 and may be NaN padding). Goals inside an inflated obstacle at step N are unusable; if all are, the
 status is GOAL_IN_COLLISION. A start inside an inflated obstacle gives START_IN_COLLISION. Unused
-slots are copies of the start with valid False. `validate_inputs` is the host-side check that
-raises ValueError for the CLI boundary.
+slots are copies of the start with valid False.
 
 Approximations relative to the reference: the acceleration limit is checked at connectors and
 bridge waypoints only (not where two connectors meet at a guard, nor against the start velocity);
@@ -440,23 +439,40 @@ def _smoothing_operator(n: int, dt: float, n_knots: int):
     return pos @ interp, pos_v
 
 
-# --- the planner ----------------------------------------------------------------------------------
+# --- the planner, phase by phase -----------------------------------------------------------------
 
 
-def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax.Array,
-         goal_costs: jax.Array, obstacles: jax.Array, obstacle_radii: jax.Array,
-         config: GuidanceConfig, obstacle_mask: jax.Array | None = None) -> GuidanceResult:
-    """Plan up to config.n_paths guidance paths in distinct homology classes.
+@dataclasses.dataclass(frozen=True)
+class _Scene:
+    """Sanitised inputs of one plan (nothing non-finite left) and their feasibility flags.
 
-    key: PRNG key; start (2,) m; start_velocity (2,) m/s; goals (G, 2) m, reached at step N;
-    goal_costs (G,); obstacles (M, N+1, 2) m at t_k = k dt; obstacle_radii (M,) m (the robot radius
-    is added); obstacle_mask (M,) bool, True for obstacles that count (default all).
-    jit with config static; vmap over scenes. See the module docstring for the algorithm and the
-    handling of bad input.
+    start, start_velocity (2,); goals (G, 2), goal_costs (G,); obstacles (M, N+1, 2) (0 where
+    masked); mask (M,) bool, maskf (M,) as floats; check2 (M,) squared radius + robot_radius (the
+    acceptance test), clear2 (M,) squared planning radius (+ clearance_margin), plan_r (M,) that
+    radius (m); -1 where masked. input_ok, start_ok, plannable () bool; goal_ok (G,) bool.
     """
-    cfg = config
+
+    start: jax.Array
+    start_velocity: jax.Array
+    goals: jax.Array
+    goal_costs: jax.Array
+    obstacles: jax.Array
+    mask: jax.Array
+    maskf: jax.Array
+    check2: jax.Array
+    plan_r: jax.Array
+    clear2: jax.Array
+    input_ok: jax.Array
+    start_ok: jax.Array
+    goal_ok: jax.Array
+    plannable: jax.Array
+
+
+def _prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
+                   obstacle_mask, cfg: GuidanceConfig) -> _Scene:
+    """Casts plan's inputs to one float dtype, checks their shapes (ValueError) and sanitises
+    them so that nothing non-finite enters the computation (see the module docstring)."""
     n = cfg.horizon_steps
-    n_s, n_k = cfg.n_samples, cfg.n_paths
     if n < 2:
         raise ValueError("horizon_steps must be >= 2")
     dtype = jnp.result_type(jnp.float32, jnp.asarray(obstacles).dtype, jnp.asarray(start).dtype)
@@ -472,7 +488,6 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     mask = (jnp.ones((m,), bool) if obstacle_mask is None
             else jnp.asarray(obstacle_mask, bool))
 
-    # --- input sanity: sanitise so that nothing non-finite enters the computation -----------------
     obs_finite = jnp.all(jnp.isfinite(obstacles), axis=(1, 2))
     bad_obstacle = mask & (~obs_finite | ~jnp.isfinite(radii) | (radii < 0))
     input_ok = (jnp.all(jnp.isfinite(start)) & jnp.all(jnp.isfinite(start_velocity))
@@ -488,16 +503,46 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     check2 = jnp.where(mask, radius * radius, -1.0)  # the acceptance test
     plan_r = radius + cfg.clearance_margin
     clear2 = jnp.where(mask, plan_r * plan_r, -1.0)  # planning, slightly inflated
-    maskf = mask.astype(dtype)
 
     start_ok = jnp.all(_sq(start - obstacles[:, 0]) >= clear2)
     goal_ok = jnp.all(_sq(goals[:, None] - obstacles[None, :, n]) >= clear2, axis=1)  # (G,)
     goal_ok = goal_ok & input_ok
-    plannable = input_ok & start_ok & jnp.any(goal_ok)
+    return _Scene(start=start, start_velocity=start_velocity, goals=goals, goal_costs=goal_costs,
+                  obstacles=obstacles, mask=mask, maskf=mask.astype(dtype), check2=check2,
+                  plan_r=plan_r, clear2=clear2, input_ok=input_ok, start_ok=start_ok,
+                  goal_ok=goal_ok, plannable=input_ok & start_ok & jnp.any(goal_ok))
 
-    # --- 1. samples ---------------------------------------------------------------------------
-    # One draw of uniforms for everything.
-    r, n_pb = cfg.sample_retries, cfg.bridge_partners
+
+@dataclasses.dataclass(frozen=True)
+class _Samples:
+    """The roadmap's samples (S = n_samples) and the uniforms left for later phases.
+
+    p (S, 2) m; k (S,) int32 and k_f (S,) float steps; active (S,) bool (a draw passed and the
+    scene is plannable); n_seed, n_seed_partners: static counts; seed_on, seed_rank (n_seed,)
+    (None without seeds, see _seed_draws); u_bridge (n_bridge_partners + 1, S) and u_pair
+    (n_seed, n_seed) uniforms for the bridge partners.
+    """
+
+    p: jax.Array
+    k: jax.Array
+    k_f: jax.Array
+    active: jax.Array
+    n_seed: int
+    n_seed_partners: int
+    seed_on: jax.Array | None
+    seed_rank: jax.Array | None
+    u_bridge: jax.Array
+    u_pair: jax.Array
+
+
+def _sample(key: jax.Array, sc: _Scene, cfg: GuidanceConfig) -> _Samples:
+    """Phase 1: one draw of uniforms for everything; the samples, each the first of its
+    sample_retries draws that is collision-free and inside the speed cones of the start and a
+    goal; the first n_seed slots draw beside the pedestrians nearest the straight line."""
+    dtype = sc.start.dtype
+    n, m = cfg.horizon_steps, sc.obstacles.shape[0]
+    n_s, r, n_pb = cfg.n_samples, cfg.sample_retries, cfg.bridge_partners
+    start, goals, goal_ok = sc.start, sc.goals, sc.goal_ok
     # Seeds: the first n_seed sample slots, beside the pedestrians nearest the straight line.
     n_seed = 2 * (int(cfg.seed_share * n_s) // 2) if cfg.seed_pedestrians > 0 and m > 0 else 0
     n_spb = min(cfg.seed_partners, max(n_seed - 1, 0))
@@ -509,17 +554,18 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     hi = jnp.maximum(start, jnp.max(anchors, 0)) + cfg.sample_margin
     draw_p = lo + u_xy.reshape(n_s, r, 2) * (hi - lo)
     draw_k = jnp.clip(1 + jnp.floor(u_k.reshape(n_s, r) * (n - 1)).astype(jnp.int32), 1, n - 1)
+    seed_on = seed_rank = None
     if n_seed > 0:  # the seeds' draws replace the uniform ones of the first n_seed slots
-        line_goal = jnp.argmin(jnp.where(goal_ok, jnp.sqrt(_sq(goals - start)) + goal_costs,
+        line_goal = jnp.argmin(jnp.where(goal_ok, jnp.sqrt(_sq(goals - start)) + sc.goal_costs,
                                          jnp.inf))
         seed_p, seed_k, seed_on, seed_rank = _seed_draws(
-            u_seed.reshape(n_seed, r, 3), start, goals[line_goal], obstacles, plan_r, mask,
-            cfg.seed_pedestrians)
+            u_seed.reshape(n_seed, r, 3), start, goals[line_goal], sc.obstacles, sc.plan_r,
+            sc.mask, cfg.seed_pedestrians)
         draw_p = draw_p.at[:n_seed].set(jnp.where(seed_on[:, None, None], seed_p,
                                                   draw_p[:n_seed]))
         draw_k = draw_k.at[:n_seed].set(jnp.where(seed_on[:, None], seed_k, draw_k[:n_seed]))
-    at_k = obstacles[:, draw_k]  # (M, S, R, 2)
-    draw_free = jnp.all(_sq(draw_p - at_k) >= clear2[:, None, None], axis=0)
+    at_k = sc.obstacles[:, draw_k]  # (M, S, R, 2)
+    draw_free = jnp.all(_sq(draw_p - at_k) >= sc.clear2[:, None, None], axis=0)
     vdt = cfg.max_velocity * cfg.dt
     from_start = _sq(draw_p - start) <= (vdt * draw_k) ** 2
     to_goal = jnp.any(goal_ok & (_sq(draw_p[..., None, :] - goals)
@@ -528,56 +574,120 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     pick = jnp.argmax(draw_good, axis=1)
     sample_p = jnp.take_along_axis(draw_p, pick[:, None, None], axis=1)[:, 0]  # (S, 2)
     sample_k = jnp.take_along_axis(draw_k, pick[:, None], axis=1)[:, 0]  # (S,)
-    active = jnp.any(draw_good, axis=1) & plannable
-    k_s = sample_k.astype(dtype)
-    order = jnp.arange(n_s)
+    return _Samples(p=sample_p, k=sample_k, k_f=sample_k.astype(dtype),
+                    active=jnp.any(draw_good, axis=1) & sc.plannable, n_seed=n_seed,
+                    n_seed_partners=n_spb, seed_on=seed_on, seed_rank=seed_rank,
+                    u_bridge=u_bridge.reshape(n_pb + 1, n_s), u_pair=u_pair)
 
-    # --- 2. visibility of the samples and the start to the start and the goals -----------------
+
+@dataclasses.dataclass(frozen=True)
+class _Visibility:
+    """Who sees whom. start (S,), goal (S, G), direct (G,) (the start to each goal), sees_goal
+    (S,) bool; goal_dist (S, G) m; guard candidates cand_idx (Gc,) (the first max_guards shadow
+    samples), cand_on (Gc,), cand (S, Gc) sample sees candidate; can_pair (S, S) bridgeable
+    pairs, partner (S, Pb) each sample's random bridge partners, bridge (S, Pb) partner usable."""
+
+    start: jax.Array
+    goal: jax.Array
+    direct: jax.Array
+    sees_goal: jax.Array
+    goal_dist: jax.Array
+    cand_idx: jax.Array
+    cand_on: jax.Array
+    cand: jax.Array
+    can_pair: jax.Array
+    partner: jax.Array
+    bridge: jax.Array
+
+
+def _visibility(sc: _Scene, s: _Samples, cfg: GuidanceConfig) -> _Visibility:
+    """Phase 2: visibility in two vectorised rounds: every sample (and the start) against the
+    start and the goals; then every sample against the first max_guards shadow samples (those
+    that see neither: possible guards) and its bridge partners (random later samples that see a
+    goal, within the speed limit)."""
+    dtype = sc.start.dtype
+    n, n_s, n_gc = cfg.horizon_steps, cfg.n_samples, cfg.max_guards
+    start, goals, obstacles, clear2 = sc.start, sc.goals, sc.obstacles, sc.clear2
+    sample_p, k_s = s.p, s.k_f
     src_p = jnp.concatenate([sample_p, start[None]])  # (S+1, 2); row S is the start
     src_k = jnp.concatenate([k_s, jnp.zeros((1,), dtype)])
     dst_p = jnp.concatenate([start[None], goals])  # (1+G, 2); column 0 is the start
     dst_k = jnp.concatenate([jnp.zeros((1,), dtype), jnp.full(goals.shape[:1], float(n), dtype)])
     vis = _visible(src_p[:, None], src_k[:, None], dst_p[None], dst_k[None], obstacles, clear2,
                    cfg)
-    vis_start = vis[:n_s, 0] & active & start_ok  # (S,)
-    vis_goal = vis[:n_s, 1:] & active[:, None] & goal_ok[None]  # (S, G)
-    vis_direct = vis[n_s, 1:] & goal_ok & plannable  # (G,)
+    vis_start = vis[:n_s, 0] & s.active & sc.start_ok  # (S,)
+    vis_goal = vis[:n_s, 1:] & s.active[:, None] & sc.goal_ok[None]  # (S, G)
+    vis_direct = vis[n_s, 1:] & sc.goal_ok & sc.plannable  # (G,)
     sees_goal = jnp.any(vis_goal, axis=1)
     goal_dist = jnp.sqrt(_sq(goals[None] - sample_p[:, None]))  # (S, G)
 
-    # Second round: samples to the first max_guards shadow samples (possible guards) and to
-    # their bridge partners (random later samples that see a goal, within the speed limit).
-    n_gc = cfg.max_guards
-    shadow = active & ~vis_start & ~sees_goal
+    shadow = s.active & ~vis_start & ~sees_goal
     cand_idx, cand_on = _first_true(shadow, n_gc)
-    reach = vdt * (k_s[None] - k_s[:, None])
+    reach = cfg.max_velocity * cfg.dt * (k_s[None] - k_s[:, None])
     can_pair = (vis_start[:, None] & sees_goal[None] & (k_s[None] > k_s[:, None])
                 & (_sq(sample_p[None] - sample_p[:, None]) <= reach * reach))  # (S, S)
     # Partner p of sample i: the allowed sample with the largest frac(u_j + w_ip), a random
     # rotation of one random order per row (cheap randomness: 2 S uniforms per partner).
-    u_bridge = u_bridge.reshape(n_pb + 1, n_s)
+    u_bridge = s.u_bridge
     score = jnp.mod(u_bridge[0][None, None, :] + u_bridge[1:, :, None].transpose(1, 0, 2), 1.0)
     partner = jnp.argmax(jnp.where(can_pair[:, None], score, -1.0), axis=-1)  # (S, Pb)
     partner_on = jnp.take_along_axis(can_pair, partner, axis=1)  # (S, Pb)
     dst2 = jnp.concatenate([jnp.broadcast_to(cand_idx, (n_s, n_gc)), partner], axis=1)
-    vis2 = _visible(sample_p[:, None], sample_k[:, None], sample_p[dst2], sample_k[dst2],
-                    obstacles, clear2, cfg) & active[:, None]  # (S, Gc + Pb)
-    vis_cand = vis2[:, :n_gc] & cand_on[None]
-    bridge_on = vis2[:, n_gc:] & partner_on
+    vis2 = _visible(sample_p[:, None], s.k[:, None], sample_p[dst2], s.k[dst2],
+                    obstacles, clear2, cfg) & s.active[:, None]  # (S, Gc + Pb)
+    return _Visibility(start=vis_start, goal=vis_goal, direct=vis_direct, sees_goal=sees_goal,
+                       goal_dist=goal_dist, cand_idx=cand_idx, cand_on=cand_on,
+                       cand=vis2[:, :n_gc] & cand_on[None], can_pair=can_pair, partner=partner,
+                       bridge=vis2[:, n_gc:] & partner_on)
 
-    # --- 3. node rules ----------------------------------------------------------------------------
-    # A shadow sample becomes a guard iff it sees no earlier guard (sample order).
+
+def _velocity(p0, k0, p1, k1, dt: float) -> jax.Array:
+    """Velocity (..., 2) m/s from (p0 (..., 2), step k0 (...)) to (p1, k1); at least a step."""
+    return (p1 - p0) / (jnp.maximum(k1 - k0, 1.0) * dt)[..., None]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Connectors:
+    """Candidate connectors, one per sample (S,): cand bool (a connector by the node rules);
+    g_from, c_to nodes (0 the start, j + 1 guard candidate j, goal_node = max_guards + 1 the
+    goals); p_a (S, 2), k_a (S,) the from-guard; end_p (S, 2), end_k (S,) the far end (a guard or
+    the best goal, best_goal (S,)); smooth (S,) |dv| m/s; edge_cost (S,) m (+ goal cost);
+    goal_score (S, G) distance + goal cost; is_guard (Gc,) bool."""
+
+    cand: jax.Array
+    g_from: jax.Array
+    c_to: jax.Array
+    p_a: jax.Array
+    k_a: jax.Array
+    end_p: jax.Array
+    end_k: jax.Array
+    best_goal: jax.Array
+    smooth: jax.Array
+    edge_cost: jax.Array
+    goal_score: jax.Array
+    is_guard: jax.Array
+
+
+def _node_rules(sc: _Scene, s: _Samples, vis: _Visibility, cfg: GuidanceConfig) -> _Connectors:
+    """Phase 3: guards (shadow samples that see no earlier guard; a lax.scan in sample order)
+    and connectors (samples that see two guards, or one earlier guard and a goal, within the
+    acceleration limit); see the module docstring."""
+    dtype = sc.start.dtype
+    n, n_gc = cfg.horizon_steps, cfg.max_guards
+    order = jnp.arange(cfg.n_samples)
+    sample_p, k_s, cand_idx, cand_on = s.p, s.k_f, vis.cand_idx, vis.cand_on
+
     def guard_step(guard, j):
-        seen = vis_cand[cand_idx[j]] & guard
+        seen = vis.cand[cand_idx[j]] & guard
         return guard.at[j].set(cand_on[j] & ~jnp.any(seen)), None
 
     is_guard, _ = jax.lax.scan(guard_step, jnp.zeros((n_gc,), bool), jnp.arange(n_gc),
                                unroll=True)
     # Nodes: 0 is the start, j + 1 guard candidate j. Each sample sees the guards made before it.
-    node_p = jnp.concatenate([start[None], sample_p[cand_idx]])
+    node_p = jnp.concatenate([sc.start[None], sample_p[cand_idx]])
     node_k = jnp.concatenate([jnp.zeros((1,), dtype), k_s[cand_idx]])
     earlier = cand_idx[None] < order[:, None]
-    seen = jnp.concatenate([vis_start[:, None], vis_cand & is_guard[None] & earlier], axis=1)
+    seen = jnp.concatenate([vis.start[:, None], vis.cand & is_guard[None] & earlier], axis=1)
     n_seen = jnp.sum(seen, axis=1)
     idx = jnp.arange(n_gc + 1)
     first = jnp.argmax(seen, axis=1)
@@ -588,86 +698,137 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     k_a = node_k[g_from]
     p_a = node_p[g_from]
     a_lim = cfg.max_acceleration * 0.5 * cfg.dt  # |dv| <= a_max * (mean of the two durations)
-
-    def velocity(p0, k0, p1, k1):
-        return (p1 - p0) / (jnp.maximum(k1 - k0, 1.0) * cfg.dt)[..., None]
-
-    v_in = velocity(p_a, k_a, sample_p, k_s)
+    v_in = _velocity(p_a, k_a, sample_p, k_s, cfg.dt)
     # Guard -> connector -> guard.
     k_b = node_k[g_to]
-    dv_gg = jnp.sqrt(_sq(velocity(sample_p, k_s, node_p[g_to], k_b) - v_in))
-    two = (active & (n_seen == 2) & ~sees_goal & (k_a < k_s) & (k_s < k_b)
+    dv_gg = jnp.sqrt(_sq(_velocity(sample_p, k_s, node_p[g_to], k_b, cfg.dt) - v_in))
+    two = (s.active & (n_seen == 2) & ~vis.sees_goal & (k_a < k_s) & (k_s < k_b)
            & (dv_gg <= a_lim * (k_b - k_a)))
     # Guard -> connector -> goal.
-    v_goal = velocity(sample_p[:, None], k_s[:, None], goals[None], float(n))  # (S, G, 2)
+    v_goal = _velocity(sample_p[:, None], k_s[:, None], sc.goals[None], float(n),
+                       cfg.dt)  # (S, G, 2)
     dv_goal = jnp.sqrt(_sq(v_goal - v_in[:, None]))
-    goal_fits = vis_goal & (dv_goal <= (a_lim * (n - k_a))[:, None])
-    goal_score = goal_dist + goal_costs[None]
+    goal_fits = vis.goal & (dv_goal <= (a_lim * (n - k_a))[:, None])
+    goal_score = vis.goal_dist + sc.goal_costs[None]
     best_goal = jnp.argmin(jnp.where(goal_fits, goal_score, jnp.inf), axis=1)
-    one = active & (n_seen == 1) & sees_goal & (k_a < k_s) & jnp.any(goal_fits, axis=1)
-    cand = two | one
+    one = s.active & (n_seen == 1) & vis.sees_goal & (k_a < k_s) & jnp.any(goal_fits, axis=1)
     goal_node = n_gc + 1  # the "to" node of goal connectors
-    c_to = jnp.where(two, g_to, goal_node)
-    end_p = jnp.where(two[:, None], node_p[g_to], goals[best_goal])
-    end_k = jnp.where(two, k_b, float(n))
-    smooth = jnp.where(two, dv_gg, dv_goal[order, best_goal])
-    edge_cost = (jnp.sqrt(_sq(sample_p - p_a)) + jnp.sqrt(_sq(end_p - sample_p))
-                 + jnp.where(two, 0.0, goal_costs[best_goal]))
+    end_p = jnp.where(two[:, None], node_p[g_to], sc.goals[best_goal])
+    return _Connectors(
+        cand=two | one, g_from=g_from, c_to=jnp.where(two, g_to, goal_node), p_a=p_a, k_a=k_a,
+        end_p=end_p, end_k=jnp.where(two, k_b, float(n)), best_goal=best_goal,
+        smooth=jnp.where(two, dv_gg, dv_goal[order, best_goal]),
+        edge_cost=(jnp.sqrt(_sq(sample_p - p_a)) + jnp.sqrt(_sq(end_p - sample_p))
+                   + jnp.where(two, 0.0, sc.goal_costs[best_goal])),
+        goal_score=goal_score, is_guard=is_guard)
 
-    # Bridges: start, sample, partner, partner's best goal; random partners, and every ordered
-    # pair of seeds (the seeds beside two pedestrians combine their two sides).
-    b_from = jnp.repeat(order, n_pb)
-    b_to = partner.reshape(-1)
-    bridge_on = bridge_on.reshape(-1)
+
+@dataclasses.dataclass(frozen=True)
+class _Bridges:
+    """Bridge candidates (B,): waypoints k (B, 4) steps, p (B, 4, 2) m (start, sample, partner,
+    goal), ok (B,) bool, cost (B,) m (+ goal cost), goal (B,) goal index."""
+
+    k: jax.Array
+    p: jax.Array
+    ok: jax.Array
+    cost: jax.Array
+    goal: jax.Array
+
+
+def _bridges(sc: _Scene, s: _Samples, vis: _Visibility, con: _Connectors,
+             cfg: GuidanceConfig) -> _Bridges:
+    """Phase 3b: bridges start -> sample -> partner -> partner's best goal: the random partners,
+    and each seed's seed_partners random later seeds beside other pedestrians (combining their
+    two sides); within the acceleration limit at both waypoints."""
+    n, n_pb, n_seed, n_spb = (cfg.horizon_steps, cfg.bridge_partners, s.n_seed,
+                              s.n_seed_partners)
+    sample_p, k_s, start, goals = s.p, s.k_f, sc.start, sc.goals
+    b_from = jnp.repeat(jnp.arange(cfg.n_samples), n_pb)
+    b_to = vis.partner.reshape(-1)
+    bridge_on = vis.bridge.reshape(-1)
     if n_spb > 0:  # each seed: seed_partners random later seeds beside other pedestrians
         seeds = jnp.arange(n_seed)
-        allowed = (can_pair[:n_seed, :n_seed] & (active[:n_seed] & seed_on)[:, None]
-                   & (active[:n_seed] & seed_on)[None]
-                   & (seed_rank[:, None] != seed_rank[None]))
-        pair_score = jnp.where(allowed, u_pair.reshape(n_seed, n_seed), -1.0)
+        seed_on = s.active[:n_seed] & s.seed_on
+        allowed = (vis.can_pair[:n_seed, :n_seed] & seed_on[:, None] & seed_on[None]
+                   & (s.seed_rank[:, None] != s.seed_rank[None]))
+        pair_score = jnp.where(allowed, s.u_pair.reshape(n_seed, n_seed), -1.0)
         top_score, s_to = jax.lax.top_k(pair_score, n_spb)  # (Q, n_spb)
         s_from, s_to = jnp.repeat(seeds, n_spb), s_to.reshape(-1)
         s_on = ((top_score.reshape(-1) >= 0)
-                & _visible(sample_p[s_from], k_s[s_from], sample_p[s_to], k_s[s_to], obstacles,
-                           clear2, cfg))
+                & _visible(sample_p[s_from], k_s[s_from], sample_p[s_to], k_s[s_to],
+                           sc.obstacles, sc.clear2, cfg))
         b_from = jnp.concatenate([b_from, s_from])
         b_to = jnp.concatenate([b_to, s_to])
         bridge_on = jnp.concatenate([bridge_on, s_on])
-    b_goal = jnp.argmin(jnp.where(vis_goal[b_to], goal_score[b_to], jnp.inf), axis=1)
-    v1 = velocity(start, 0.0, sample_p[b_from], k_s[b_from])
-    v2 = velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to])
-    v3 = velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n))
-    bridge_ok = (bridge_on
-                 & (jnp.sqrt(_sq(v2 - v1)) <= a_lim * k_s[b_to])
-                 & (jnp.sqrt(_sq(v3 - v2)) <= a_lim * (n - k_s[b_from])))
-    bridge_k = jnp.stack([jnp.zeros_like(k_s[b_from]), k_s[b_from], k_s[b_to],
-                          jnp.full_like(k_s[b_to], float(n))], 1)
-    bridge_p = jnp.stack([jnp.broadcast_to(start, (b_to.size, 2)), sample_p[b_from],
-                          sample_p[b_to], goals[b_goal]], 1)
-    bridge_cost = (jnp.sqrt(_sq(sample_p[b_from] - start))
-                   + jnp.sqrt(_sq(sample_p[b_to] - sample_p[b_from]))
-                   + goal_dist[b_to, b_goal] + goal_costs[b_goal])
+    b_goal = jnp.argmin(jnp.where(vis.goal[b_to], con.goal_score[b_to], jnp.inf), axis=1)
+    v1 = _velocity(start, 0.0, sample_p[b_from], k_s[b_from], cfg.dt)
+    v2 = _velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to], cfg.dt)
+    v3 = _velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n), cfg.dt)
+    a_lim = cfg.max_acceleration * 0.5 * cfg.dt
+    ok = (bridge_on
+          & (jnp.sqrt(_sq(v2 - v1)) <= a_lim * k_s[b_to])
+          & (jnp.sqrt(_sq(v3 - v2)) <= a_lim * (n - k_s[b_from])))
+    way_k = jnp.stack([jnp.zeros_like(k_s[b_from]), k_s[b_from], k_s[b_to],
+                       jnp.full_like(k_s[b_to], float(n))], 1)
+    way_p = jnp.stack([jnp.broadcast_to(start, (b_to.size, 2)), sample_p[b_from],
+                       sample_p[b_to], goals[b_goal]], 1)
+    cost = (jnp.sqrt(_sq(sample_p[b_from] - start))
+            + jnp.sqrt(_sq(sample_p[b_to] - sample_p[b_from]))
+            + vis.goal_dist[b_to, b_goal] + sc.goal_costs[b_goal])
+    return _Bridges(k=way_k, p=way_p, ok=ok, cost=cost, goal=b_goal)
 
-    # Classes, in one fan computation: each connector's sub-path guard-connector-end against its
-    # chord (for the replacement rule), the triangle (start, end, guard) that adds the chord to a
-    # path's guard polygon (so a searched path's class is the sum over its connectors, as linking
-    # numbers add over loops that share chords), and the bridges.
-    sub_k = jnp.where(cand[:, None], jnp.stack([k_a, k_s, end_k], 1),
+
+def _roadmap_classes(sc: _Scene, s: _Samples, con: _Connectors, br: _Bridges
+                     ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Phase 3c: H-signatures in one fan computation (_pierce_counts): each connector's sub-path
+    guard-connector-end against its chord (for the replacement rule), the triangle (start, end,
+    guard) that adds the chord to a path's guard polygon (so a searched path's class is the sum
+    over its connectors, as linking numbers add over loops that share chords), and the bridges.
+    Returns h_sub (S, M), h_poly (S, M), h_bridge (B, M)."""
+    dtype, m = sc.start.dtype, sc.obstacles.shape[0]
+    cand, k_a, p_a = con.cand, con.k_a, con.p_a
+    sub_k = jnp.where(cand[:, None], jnp.stack([k_a, s.k_f, con.end_k], 1),
                       jnp.array([0.0, 1.0, 2.0], dtype))
-    sub_p = jnp.stack([p_a, sample_p, end_p], 1)
-    poly_k = jnp.where(cand[:, None], jnp.stack([jnp.zeros_like(k_a), k_a, end_k], 1),
+    sub_p = jnp.stack([p_a, s.p, con.end_p], 1)
+    poly_k = jnp.where(cand[:, None], jnp.stack([jnp.zeros_like(k_a), k_a, con.end_k], 1),
                        jnp.array([0.0, 1.0, 2.0], dtype))
-    poly_p = jnp.stack([jnp.broadcast_to(start, p_a.shape), p_a, end_p], 1)
-    fans = [_fan(sub_p, sub_k), _fan(poly_p, poly_k), _fan(bridge_p, bridge_k)]
+    poly_p = jnp.stack([jnp.broadcast_to(sc.start, p_a.shape), p_a, con.end_p], 1)
+    fans = [_fan(sub_p, sub_k), _fan(poly_p, poly_k), _fan(br.p, br.k)]
     pierced = _pierce_counts(*(jnp.concatenate([f[i].reshape((-1,) + f[i].shape[2:])
-                                                for f in fans]) for i in range(4)), obstacles)
+                                                for f in fans]) for i in range(4)), sc.obstacles)
     splits = np.cumsum([f[1].size for f in fans])[:-1]
-    h_sub, h_poly, h_bridge = (part.reshape(f[1].shape + (m,)).sum(1) * maskf
+    h_sub, h_poly, h_bridge = (part.reshape(f[1].shape + (m,)).sum(1) * sc.maskf
                                for part, f in zip(jnp.split(pierced, splits), fans, strict=True))
+    return h_sub, h_poly, h_bridge
 
-    # Class-aware replacement, in parallel: per (from, to, class) keep the smoothest (earliest).
+
+@dataclasses.dataclass(frozen=True)
+class _Roadmap:
+    """The admitted connectors (C = max_connectors slots): on (C,) bool; from_node, to_node,
+    goal (C,); cost (C,) m; h (C, M) class contribution to a searched path; p (C, 2), k (C,) the
+    connector sample; end_p (C, 2), end_k (C,) its far end; goal_node the goals' node index."""
+
+    on: jax.Array
+    from_node: jax.Array
+    to_node: jax.Array
+    goal: jax.Array
+    cost: jax.Array
+    h: jax.Array
+    p: jax.Array
+    k: jax.Array
+    end_p: jax.Array
+    end_k: jax.Array
+    goal_node: int
+
+
+def _admit_connectors(sc: _Scene, s: _Samples, con: _Connectors, h_sub, h_poly,
+                      cfg: GuidanceConfig) -> _Roadmap:
+    """Phase 3d: class-aware replacement, in parallel: per (from, to, class) keep the smoothest
+    (earliest on ties); classes admitted in order of first appearance up to max_connectors."""
+    cand, g_from, c_to, smooth = con.cand, con.g_from, con.c_to, con.smooth
+    order = jnp.arange(cfg.n_samples)
     same = (cand[:, None] & cand[None] & (g_from[:, None] == g_from[None])
-            & (c_to[:, None] == c_to[None]) & same_class(h_sub[:, None], h_sub[None], mask))
+            & (c_to[:, None] == c_to[None]) & same_class(h_sub[:, None], h_sub[None], sc.mask))
     better = ((smooth[None] < smooth[:, None])
               | ((smooth[None] == smooth[:, None]) & (order[None] < order[:, None])))
     best = cand & ~jnp.any(same & better, axis=1)
@@ -675,17 +836,22 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     is_leader = cand & (leader == order)
     admitted = is_leader & (jnp.cumsum(is_leader) <= cfg.max_connectors)
     keep = best & admitted[leader]
-    n_c = cfg.max_connectors
-    slot, c_on = _first_true(keep, n_c)
-    c_from, c_to, c_goal = g_from[slot], c_to[slot], best_goal[slot]
-    c_cost = edge_cost[slot]
-    c_h = (h_sub + h_poly)[slot]  # (C, M): class contribution to a searched path
-    c_p, c_k = sample_p[slot], k_s[slot]
-    c_end_p, c_end_k = end_p[slot], end_k[slot]
+    slot, c_on = _first_true(keep, cfg.max_connectors)
+    return _Roadmap(on=c_on, from_node=g_from[slot], to_node=c_to[slot],
+                    goal=con.best_goal[slot], cost=con.edge_cost[slot],
+                    h=(h_sub + h_poly)[slot], p=s.p[slot], k=s.k_f[slot],
+                    end_p=con.end_p[slot], end_k=con.end_k[slot],
+                    goal_node=cfg.max_guards + 1)
 
-    # --- 4. path search: beam over connectors, forward in time -------------------------------
-    n_b, n_h = cfg.beam_width, cfg.max_hops
-    to_goal_c = c_to == goal_node
+
+def _beam_search(rm: _Roadmap, cfg: GuidanceConfig) -> tuple[jax.Array, jax.Array]:
+    """Phase 4a: beam search from the start over connectors, forward in time, up to max_hops
+    connectors, beam_width partial and complete paths by cost. Returns the complete paths' cost
+    (B,) (inf: none) and connector sequences (B, H) int32 (-1 after the last hop)."""
+    dtype = rm.cost.dtype
+    n_b, n_h, n_c = cfg.beam_width, cfg.max_hops, cfg.max_connectors
+    c_on, c_from, c_to, c_cost = rm.on, rm.from_node, rm.to_node, rm.cost
+    to_goal_c = c_to == rm.goal_node
 
     def beam_step(carry, depth):
         cur, cost, seq, done_cost, done_seq = carry
@@ -708,9 +874,39 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
             jnp.full((n_b, n_h), -1, jnp.int32))
     (_, _, _, done_cost, done_seq), _ = jax.lax.scan(beam_step, init, jnp.arange(n_h),
                                                       unroll=True)
+    return done_cost, done_seq
 
-    # --- candidate paths as waypoints (start, ..., goal; trailing repeats of the goal) ---------
-    # Searched paths: start, then (connector, end) per hop.
+
+@dataclasses.dataclass(frozen=True)
+class _Candidates:
+    """All candidate paths (Q = 1 + beam_width + bridges: the straight segment, the searched
+    paths, the bridges) as waypoints k (Q, W) steps, p (Q, W, 2) m (start, ..., goal; trailing
+    repeats of the goal); ok (Q,) bool, cost (Q,), goal (Q,) int32, h (Q, M) H_ref."""
+
+    k: jax.Array
+    p: jax.Array
+    ok: jax.Array
+    cost: jax.Array
+    goal: jax.Array
+    h: jax.Array
+
+
+def _pad_waypoints(way_k, way_p, width: int):
+    """Pads waypoints (B, W), (B, W, 2) to width by repeating the last one."""
+    extra = width - way_k.shape[1]
+    return (jnp.concatenate([way_k, jnp.repeat(way_k[:, -1:], extra, 1)], 1),
+            jnp.concatenate([way_p, jnp.repeat(way_p[:, -1:], extra, 1)], 1))
+
+
+def _candidates(sc: _Scene, vis: _Visibility, rm: _Roadmap, br: _Bridges, h_bridge, done_cost,
+                done_seq, cfg: GuidanceConfig) -> _Candidates:
+    """Phase 4b: the candidates as waypoints: the searched paths (start, then (connector, end)
+    per hop), the straight start-goal segment (to its cheapest visible goal) and the bridges
+    (h_bridge (B, M) their classes)."""
+    dtype, m = sc.start.dtype, sc.obstacles.shape[0]
+    n, n_b, n_h = cfg.horizon_steps, cfg.beam_width, cfg.max_hops
+    start, goals, goal_costs = sc.start, sc.goals, sc.goal_costs
+    c_k, c_p, c_end_k, c_end_p = rm.k, rm.p, rm.end_k, rm.end_p
     used = done_seq >= 0  # (B, H), a prefix of each row
     last = done_seq[jnp.arange(n_b), jnp.maximum(jnp.sum(used, axis=1) - 1, 0)]
     hop = jnp.where(used, done_seq, 0)
@@ -723,52 +919,60 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     search_p = jnp.concatenate([jnp.broadcast_to(start, (n_b, 1, 2)),
                                 jnp.stack([mid_p, end_p_h], -2).reshape(n_b, -1, 2)], 1)
     search_ok = jnp.isfinite(done_cost)
-    h_search = jnp.sum(jnp.where(used[..., None], c_h[hop], 0.0), axis=1)  # (B, M)
-    search_goal = c_goal[last]
+    h_search = jnp.sum(jnp.where(used[..., None], rm.h[hop], 0.0), axis=1)  # (B, M)
+    search_goal = rm.goal[last]
     # The straight start-goal segment.
     direct_score = jnp.sqrt(_sq(goals - start)) + goal_costs
-    direct_goal = jnp.argmin(jnp.where(vis_direct, direct_score, jnp.inf))
-
-    def pad(way_k, way_p, width):
-        extra = width - way_k.shape[1]
-        return (jnp.concatenate([way_k, jnp.repeat(way_k[:, -1:], extra, 1)], 1),
-                jnp.concatenate([way_p, jnp.repeat(way_p[:, -1:], extra, 1)], 1))
+    direct_goal = jnp.argmin(jnp.where(vis.direct, direct_score, jnp.inf))
 
     width = max(2 * n_h + 1, 4)
     direct_k = jnp.array([[0.0, float(n)]], dtype)
     direct_p = jnp.stack([start, goals[direct_goal]])[None]
-    parts = [pad(direct_k, direct_p, width), pad(search_k, search_p, width),
-             pad(bridge_k, bridge_p, width)]
-    way_k = jnp.concatenate([p[0] for p in parts])
-    way_p = jnp.concatenate([p[1] for p in parts])
-    direct_ok = jnp.any(vis_direct) & cfg.direct_candidate
-    cand_ok = jnp.concatenate([direct_ok[None], search_ok, bridge_ok]) & plannable
-    cand_cost = jnp.concatenate([direct_score[direct_goal][None],
-                                 jnp.where(search_ok, done_cost, 0.0), bridge_cost])
-    cand_goal = jnp.concatenate([direct_goal[None], search_goal, b_goal]).astype(jnp.int32)
+    parts = [_pad_waypoints(direct_k, direct_p, width), _pad_waypoints(search_k, search_p, width),
+             _pad_waypoints(br.k, br.p, width)]
+    direct_ok = jnp.any(vis.direct) & cfg.direct_candidate
+    return _Candidates(
+        k=jnp.concatenate([p[0] for p in parts]), p=jnp.concatenate([p[1] for p in parts]),
+        ok=jnp.concatenate([direct_ok[None], search_ok, br.ok]) & sc.plannable,
+        cost=jnp.concatenate([direct_score[direct_goal][None],
+                              jnp.where(search_ok, done_cost, 0.0), br.cost]),
+        goal=jnp.concatenate([direct_goal[None], search_goal, br.goal]).astype(jnp.int32),
+        h=jnp.concatenate([jnp.zeros((1, m), dtype), h_search, h_bridge]))  # straight: 0
 
-    # --- dedupe by class, cheapest member first; keep the K cheapest classes ------------------
-    h_cand = jnp.concatenate([jnp.zeros((1, m), dtype), h_search, h_bridge])  # straight: 0
+
+def _pick_classes(sc: _Scene, cands: _Candidates, cfg: GuidanceConfig
+                  ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Phase 4c: sort the candidates (candidate_order), deduplicate by class and keep the
+    n_paths first classes, each by its first member, resampled at every step. Returns pwl
+    (K, N+1, 2), slot_ok (K,) bool, goal_index (K,) int32 and rep (Q,) bool, the class
+    representatives among all candidates."""
     if cfg.candidate_order == "longest":  # the reference: 1000 x goal cost - length, ascending
-        cand_len = jnp.sum(jnp.sqrt(_sq(jnp.diff(way_p, axis=1))), axis=1)
-        sort_key = 1000.0 * goal_costs[cand_goal] - cand_len
+        cand_len = jnp.sum(jnp.sqrt(_sq(jnp.diff(cands.p, axis=1))), axis=1)
+        sort_key = 1000.0 * sc.goal_costs[cands.goal] - cand_len
     else:
-        sort_key = cand_cost
-    rank = jnp.argsort(jnp.where(cand_ok, sort_key, jnp.inf))
-    rep = first_of_class(h_cand[rank], cand_ok[rank], mask)
-    pick, slot_ok = _first_true(rep, n_k)
+        sort_key = cands.cost
+    rank = jnp.argsort(jnp.where(cands.ok, sort_key, jnp.inf))
+    rep = first_of_class(cands.h[rank], cands.ok[rank], sc.mask)
+    pick, slot_ok = _first_true(rep, cfg.n_paths)
     chosen = rank[pick]
-    slot_ok = slot_ok & cand_ok[chosen]
-    pwl = jax.vmap(_resample, in_axes=(0, 0, None))(way_k[chosen], way_p[chosen], n)
-    goal_index = cand_goal[chosen]
+    slot_ok = slot_ok & cands.ok[chosen]
+    pwl = jax.vmap(_resample, in_axes=(0, 0, None))(cands.k[chosen], cands.p[chosen],
+                                                    cfg.horizon_steps)
+    return pwl, slot_ok, cands.goal[chosen], rep
 
-    # --- 5. smoothing -----------------------------------------------------------------------------
-    # The spline, or failing that the strongest blend pwl + a (spline - pwl) that is collision-free
-    # and within the speed limit at every step (splines overshoot the speed of paths that run at
-    # v_max); then the class is checked with h_signature, falling back to pwl.
+
+def _smooth(sc: _Scene, pwl, slot_ok, cfg: GuidanceConfig
+            ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Phase 5: the spline, or failing that the strongest blend pwl + a (spline - pwl) that is
+    collision-free and within the speed limit at every step (splines overshoot the speed of
+    paths that run at v_max); then the class is checked with h_signature, falling back to pwl.
+    pwl (K, N+1, 2), slot_ok (K,) -> final paths (K, N+1, 2) (the start where invalid), valid
+    (K,) bool, h (K, M), alpha (K,)."""
+    dtype, n, n_k = sc.start.dtype, cfg.horizon_steps, cfg.n_paths
+    obstacles, check2, mask = sc.obstacles, sc.check2, sc.mask
     op, op_v = _smoothing_operator(n, float(cfg.dt), cfg.spline_knots)
     spline = (jnp.einsum("ij,kjd->kid", jnp.asarray(op, dtype), pwl)
-              + jnp.asarray(op_v, dtype)[None, :, None] * start_velocity)
+              + jnp.asarray(op_v, dtype)[None, :, None] * sc.start_velocity)
     spline = spline.at[:, 0].set(pwl[:, 0]).at[:, -1].set(pwl[:, -1])
     alphas = jnp.asarray(_BLENDS, dtype)
     blends = pwl[None] + alphas[:, None, None, None] * (spline - pwl)[None]  # (A, K, N+1, 2)
@@ -776,38 +980,69 @@ def plan(key: jax.Array, start: jax.Array, start_velocity: jax.Array, goals: jax
     first_ok = jnp.argmax(blend_ok, axis=0)  # strongest passing blend per path
     alpha = jnp.where(jnp.any(blend_ok, axis=0), alphas[first_ok], 0.0)
     smooth_path = pwl + alpha[:, None, None] * (spline - pwl)
-    h_both = h_signature(jnp.concatenate([pwl, smooth_path]), obstacles) * maskf
+    h_both = h_signature(jnp.concatenate([pwl, smooth_path]), obstacles) * sc.maskf
     h_pwl, h_smooth = h_both[:n_k], h_both[n_k:]
     alpha = jnp.where(same_class(h_smooth, h_pwl, mask), alpha, 0.0)
     final = pwl + alpha[:, None, None] * (spline - pwl)
     valid = slot_ok & _path_ok(final, obstacles, check2, cfg)
     valid = first_of_class(h_pwl, valid, mask)  # guard against roadmap/h_signature ties
-    final = jnp.where(valid[:, None, None], final, start)
-    h_final = jnp.where(valid[:, None], h_pwl, 0.0)
-    alpha = jnp.where(valid, alpha, 0.0)
+    final = jnp.where(valid[:, None, None], final, sc.start)
+    return (final, valid, jnp.where(valid[:, None], h_pwl, 0.0), jnp.where(valid, alpha, 0.0))
+
+
+def _status(sc: _Scene, n_valid: jax.Array) -> jax.Array:
+    """GuidanceResult.status: the highest code that applies, () int32."""
+    status = jnp.where(n_valid > 0, STATUS_OK, STATUS_NO_PATH)
+    status = jnp.where(jnp.any(sc.goal_ok), status, STATUS_GOAL_IN_COLLISION)
+    status = jnp.where(sc.start_ok, status, STATUS_START_IN_COLLISION)
+    return jnp.where(sc.input_ok, status, STATUS_INVALID_INPUT).astype(jnp.int32)
+
+
+def plan(key: jax.Array, *, start: jax.Array, start_velocity: jax.Array, goals: jax.Array,
+         goal_costs: jax.Array, obstacles: jax.Array, obstacle_radii: jax.Array,
+         config: GuidanceConfig, obstacle_mask: jax.Array | None = None) -> GuidanceResult:
+    """Plan up to config.n_paths guidance paths in distinct homology classes.
+
+    key: PRNG key; start (2,) m; start_velocity (2,) m/s; goals (G, 2) m, reached at step N;
+    goal_costs (G,); obstacles (M, N+1, 2) m at t_k = k dt; obstacle_radii (M,) m (the robot radius
+    is added); obstacle_mask (M,) bool, True for obstacles that count (default all).
+    jit with static_argnames="config"; vmap over scenes. See the module docstring for the
+    algorithm (its numbered phases are the private functions called here) and the handling of
+    bad input.
+    """
+    cfg = config
+    sc = _prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
+                        obstacle_mask, cfg)
+    samples = _sample(key, sc, cfg)
+    vis = _visibility(sc, samples, cfg)
+    con = _node_rules(sc, samples, vis, cfg)
+    br = _bridges(sc, samples, vis, con, cfg)
+    h_sub, h_poly, h_bridge = _roadmap_classes(sc, samples, con, br)
+    rm = _admit_connectors(sc, samples, con, h_sub, h_poly, cfg)
+    done_cost, done_seq = _beam_search(rm, cfg)
+    cands = _candidates(sc, vis, rm, br, h_bridge, done_cost, done_seq, cfg)
+    pwl, slot_ok, goal_index, rep = _pick_classes(sc, cands, cfg)
+    final, valid, h_final, alpha = _smooth(sc, pwl, slot_ok, cfg)
 
     n_valid = jnp.sum(valid).astype(jnp.int32)
-    status = jnp.where(n_valid > 0, STATUS_OK, STATUS_NO_PATH)
-    status = jnp.where(jnp.any(goal_ok), status, STATUS_GOAL_IN_COLLISION)
-    status = jnp.where(start_ok, status, STATUS_START_IN_COLLISION)
-    status = jnp.where(input_ok, status, STATUS_INVALID_INPUT).astype(jnp.int32)
-    zero = jnp.zeros((n_k,), dtype)
+    zero = jnp.zeros((cfg.n_paths,), final.dtype)
     return GuidanceResult(
         paths=final,
         valid=valid,
         h=h_final,
         length=jnp.where(valid, costs.path_length(final), zero),
-        acceleration=jnp.where(valid, costs.acceleration_cost(final, cfg.dt, start_velocity),
+        acceleration=jnp.where(valid, costs.acceleration_cost(final, cfg.dt, sc.start_velocity),
                                zero),
         goal_index=jnp.where(valid, goal_index, 0).astype(jnp.int32),
-        goal_cost=jnp.where(valid, goal_costs[goal_index], zero),
+        goal_cost=jnp.where(valid, sc.goal_costs[goal_index], zero),
         smoothed=alpha > 0,
         smoothing=alpha,
         n_valid=n_valid,
-        status=status,
+        status=_status(sc, n_valid),
         n_classes=jnp.sum(rep).astype(jnp.int32),
-        n_guards=(start_ok & plannable).astype(jnp.int32) + jnp.sum(is_guard).astype(jnp.int32),
-        n_connectors=jnp.sum(c_on).astype(jnp.int32),
+        n_guards=((sc.start_ok & sc.plannable).astype(jnp.int32)
+                  + jnp.sum(con.is_guard).astype(jnp.int32)),
+        n_connectors=jnp.sum(rm.on).astype(jnp.int32),
     )
 
 
@@ -845,50 +1080,3 @@ def with_path(result: GuidanceResult, path: jax.Array, h: jax.Array, start_veloc
         n_valid=jnp.sum(valid).astype(jnp.int32),
         status=jnp.where(insert, STATUS_OK, result.status).astype(jnp.int32),
     ), jnp.where(insert, slot, -1).astype(jnp.int32)
-
-
-#: plan, jitted with the config static.
-plan_jit = jax.jit(plan, static_argnames=("config",))
-
-
-def validate_inputs(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
-                    config: GuidanceConfig, obstacle_mask=None) -> None:
-    """Host-side check of plan's inputs; raises ValueError with a one-line message."""
-    n = config.horizon_steps
-    arrays = {
-        "start": (np.asarray(start, float), (2,)),
-        "start_velocity": (np.asarray(start_velocity, float), (2,)),
-    }
-    for name, (value, shape) in arrays.items():
-        if value.shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {value.shape}")
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"{name} must be finite")
-    goals = np.asarray(goals, float)
-    goal_costs = np.asarray(goal_costs, float)
-    if goals.ndim != 2 or goals.shape[1] != 2 or goals.shape[0] < 1:
-        raise ValueError(f"goals must have shape (G, 2) with G >= 1, got {goals.shape}")
-    if goal_costs.shape != goals.shape[:1]:
-        raise ValueError(f"goal_costs must have shape {goals.shape[:1]}, got {goal_costs.shape}")
-    if not (np.all(np.isfinite(goals)) and np.all(np.isfinite(goal_costs))):
-        raise ValueError("goals and goal_costs must be finite")
-    obstacles = np.asarray(obstacles, float)
-    radii = np.asarray(obstacle_radii, float)
-    if obstacles.ndim != 3 or obstacles.shape[1:] != (n + 1, 2):
-        raise ValueError(f"obstacles must have shape (M, {n + 1}, 2), got {obstacles.shape}")
-    m = obstacles.shape[0]
-    if radii.shape != (m,):
-        raise ValueError(f"obstacle_radii must have shape ({m},), got {radii.shape}")
-    mask = np.ones(m, bool) if obstacle_mask is None else np.asarray(obstacle_mask)
-    if mask.shape != (m,):
-        raise ValueError(f"obstacle_mask must have shape ({m},), got {mask.shape}")
-    mask = mask.astype(bool)
-    if not np.all(np.isfinite(obstacles[mask])):
-        raise ValueError("unmasked obstacle positions must be finite")
-    if not np.all(np.isfinite(radii[mask])) or np.any(radii[mask] < 0):
-        raise ValueError("unmasked obstacle radii must be finite and >= 0")
-    reach = radii[mask] + config.robot_radius
-    final = obstacles[mask][:, n]
-    dist = np.linalg.norm(goals[:, None] - final[None], axis=-1)
-    if m and np.any(mask) and np.all(np.any(dist < reach[None], axis=1)):
-        raise ValueError("every goal lies inside an (inflated) obstacle at the final step")

@@ -149,14 +149,3 @@ def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None
     earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
     duplicate = jnp.any(eq & earlier & valid[..., None, :], axis=-1)
     return valid & ~duplicate
-
-
-def match_class(h_query: jax.Array, h: jax.Array, valid: jax.Array,
-                mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
-    """Index of the first valid row of h (K, M) in the class of h_query (M,).
-
-    Returns (index, found): index is 0 when nothing matches (then found is False).
-    """
-    hit = same_class(h, h_query[..., None, :], None if mask is None else mask[..., None, :])
-    hit = hit & valid
-    return jnp.argmax(hit, axis=-1), jnp.any(hit, axis=-1)

@@ -84,7 +84,7 @@ def _time(fn, args, repeats: int, warmup: int) -> list[float]:
 def measure(kind: str = "shine", repeats: int = 200, warmup: int = 5,
             single_thread: bool = False, device: str | None = None, params: Any = None,
             n_pedestrians: int = 12, config_overrides: dict | None = None) -> dict:
-    """Latency of one full step (ms) on the example scene (runtime.example_inputs), after
+    """Latency of one full step (ms) on the example scene (export.example_inputs), after
     compilation, in process (jax.jit) and through an exported artifact loaded by the runtime.
 
     The same inputs every repeat (one scene); the exported path includes the runtime's input
@@ -119,7 +119,8 @@ def measure(kind: str = "shine", repeats: int = 200, warmup: int = 5,
         t = time.perf_counter()
         compiled = jax.jit(planner.step).lower(state0, obs0).compile()
         compile_s = time.perf_counter() - t
-        state, obs = runtime.example_inputs(0, planner, n_pedestrians, step=compiled)
+        state, obs = export.example_inputs(seed=0, planner=planner, n_pedestrians=n_pedestrians,
+                                           step=compiled)
         state, obs = jax.device_put((state, obs), dev)
         in_process = {"compile_s": compile_s, **_stats(_time(compiled, (state, obs), repeats,
                                                                warmup))}
@@ -190,11 +191,28 @@ def add_latency_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     return parser
 
 
+def planner_overrides(args: argparse.Namespace) -> dict:
+    """build_planner keyword arguments of args.planner_config (a PlannerConfig set by the
+    `shine` command: every field but kind and network, which come from --planner and the
+    checkpoint); without one, the robot's defaults (Kalman prediction)."""
+    import dataclasses
+
+    config = getattr(args, "planner_config", None)
+    if config is None:
+        return {"prediction": "kalman"}
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+            if f.name not in ("kind", "network")}
+
+
 def run_latency(args: argparse.Namespace) -> int:
     if args.single_thread:
         limit_to_one_thread()  # before jax: measure() imports it
+    given = getattr(args, "planner_config", None) is not None  # from `shine latency`
     result = measure(args.planner, args.repeats, args.warmup, args.single_thread, args.device,
-                     params="random" if args.random_weights else None)
+                     params="random" if args.random_weights else None,
+                     **({"config_overrides": planner_overrides(args)} if given else {}))
+    if getattr(args, "config_tree", None) is not None:
+        result["config"] = args.config_tree
     if args.single_thread and not result["single_thread"]:
         print("shine: warning: jax had started; --single-thread had no effect", file=sys.stderr)
     path = atomic.write_text(Path(args.out) / "latency.json", json.dumps(result, indent=2) + "\n")
@@ -231,8 +249,6 @@ def add_export_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     weights.add_argument("--random-weights", action="store_true", help="random network weights "
                          "(a demo; default: the shipped 'all' checkpoint)")
     weights.add_argument("--checkpoint", metavar="FILE", help="network checkpoint to embed")
-    parser.add_argument("--prediction", choices=("kalman", "observed"), default="kalman",
-                        help="pedestrian prediction (default: %(default)s)")
     parser.add_argument("--pedestrians", type=positive_int, default=12, metavar="P",
                         help="pedestrian slots, fixed in the artifact (default: %(default)s)")
     parser.set_defaults(func=run_export)
@@ -247,7 +263,7 @@ def run_export(args: argparse.Namespace) -> int:
     if args.planner == "shine":
         weights = ("random" if args.random_weights else args.checkpoint
                    or f"shipped all ({checkpoint.shipped_path('all').name})")
-    planner = export.build_planner(args.planner, params=params, prediction=args.prediction)
+    planner = export.build_planner(args.planner, params=params, **planner_overrides(args))
     obs = export.blank_observation(args.pedestrians)
     out = Path(args.out or f"out/{args.planner}.step")
     path = export.write_artifact(out, planner, planner.init(obs), obs, platforms=args.platforms,

@@ -4,6 +4,12 @@
     state = planner.init(observation)
     command, state, info = planner.step(state, observation)     # jit/vmap/scan/export-able
 
+The step is five pure stages, each callable on its own (figures and benchmarks use them):
+predict (sanitised observation, pedestrian predictions, histories), guide (guidance candidates
+and the previous class among them), score (class costs: heuristic or network), select (the class
+choice: consistency factor and dwell) and solve (MPC, unguided backup, command). PlannerLike is
+the interface every planner of the simulator implements.
+
 Kinds (the closed-loop baselines of Table II share this interface):
 - "lmpcc":  the MPC alone, tracking the straight line to the goal (no guidance);
 - "gmpcc":  guidance + the J_len heuristic + consistency, the MPC on the selected class;
@@ -29,7 +35,7 @@ the brake command with ``info.invalid_input`` set.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -101,6 +107,22 @@ class StepInfo:
     class_lengths: jax.Array
 
 
+@runtime_checkable
+class PlannerLike(Protocol):
+    """What the simulator needs of a planner (Planner, shine_sim.baselines.SocialForceRobot).
+
+    init(observation, key=None) -> state: a pytree, for a robot that has just started observing
+    (key: its PRNG key, where the planner is random); step(state, observation) -> (command (2,)
+    [v m/s, omega rad/s], next state, StepInfo). Both pure and traceable (jit, vmap, lax.scan);
+    shine_sim.env treats the planner object as static.
+    """
+
+    def init(self, observation: Observation, key: jax.Array | None = None) -> Any: ...
+
+    def step(self, state: Any, observation: Observation
+             ) -> tuple[jax.Array, Any, StepInfo]: ...
+
+
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """Static planner settings; SHINE's closed-loop defaults (docs/reference.md).
@@ -123,16 +145,16 @@ class PlannerConfig:
     the same label can name the other physical side a few replans later (in the head-on switch the
     label stays 0 while the robot changes side). previous_max_age: control periods a previous path
     stays comparable while no class is found. keep_previous_path: when to re-add that path as a
-    candidate if sampling missed its class (see _previous_class). "never" (default); "always" raised
-    Guidance-MPCC's corridor collisions from 0.02 to 0.06 by holding on to closing gaps; "dwell"
-    only within min_dwell_steps of a class change, so that the dwell holds a fresh class even on
-    replans whose samples miss it (True / False: "always" / "never"). min_dwell_steps: for this many
-    control periods after a class change, the new class is kept whenever a candidate continues it
-    (0: the consistency factor alone, as in the reference). The learned cost can differ by orders of
-    magnitude between classes and its H_ref input relabels a physical class when the straight line
-    sweeps over a pedestrian, so without a dwell the followed class can flip back and forth within a
-    few replans (the gentle head-on switch, switch_y=-4: 2 or more changes); 0.5 s is shorter than a
-    human side change.
+    candidate if sampling missed its class (see previous_class). "never" (default); "always":
+    whenever it is missed, which can hold on to closing gaps (BENCHMARKS.md has the corridor
+    collision rates); "dwell" only within min_dwell_steps of a class change, so that the dwell
+    holds a fresh class even on replans whose samples miss it (True / False: "always" / "never").
+    min_dwell_steps: for this many control periods after a class change, the new class is kept
+    whenever a candidate continues it (0: the consistency factor alone, as in the reference). The
+    learned cost can differ by orders of magnitude between classes and its H_ref input relabels a
+    physical class when the straight line sweeps over a pedestrian, so without a dwell the followed
+    class can flip back and forth within a few replans (the gentle head-on switch, switch_y=-4);
+    0.5 s is shorter than a human side change.
     """
 
     kind: str = "shine"
@@ -158,7 +180,8 @@ class PlannerConfig:
     #: When the guided MPC fails, also solve the unguided one (LMPCC's straight-line warm
     #: start) and follow it if it succeeds, instead of braking (T-MPC++'s non-guided planner).
     #: A lax.cond: one robot pays the second solve only at failures (under vmap: every step).
-    #: In the corridor it cut SHINE's brake steps from 0.66 to 0.12 per episode (BENCHMARKS.md).
+    #: It replaces brake steps by driving on where the guided problem is infeasible
+    #: (BENCHMARKS.md has the corridor's brake steps with and without it).
     unguided_backup: bool = True
     #: How the backup runs. "cond": only where the guided solve failed (a lax.cond; under vmap
     #: it becomes a select, so a batch pays both solves one after the other). "parallel": the
@@ -295,12 +318,355 @@ def _agent_frame(points: jax.Array, origin: jax.Array, heading: jax.Array) -> ja
     return jnp.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
+# --- the stages of one step -----------------------------------------------------------------------
+
+
+@struct.dataclass
+class Prediction:
+    """What the step knows of the world: the sanitised observation, the pedestrian predictions
+    and the histories the network reads (the output of ``predict``).
+
+    robot_ok () bool: the robot pose, velocity and goal are finite; pose (3,), velocity (2,)
+    [v, omega], goal (2,): the observation's (zeros, and the goal at the position, where not
+    robot_ok); measured_speed () m/s the observed v where finite, else 0 (the brake's start).
+    pedestrians (P, 2) m observed positions (0 where not seen); seen (P,) bool
+    tracked with a finite position. obstacles (P, N+1, 2) m predicted positions at t_k = k dt
+    (0 where masked); mask (P,) bool the predicted pedestrians; radii (P,) m
+    (PlannerConfig.pedestrian_radius). robot_buffer (L, 2), robot_present (L,),
+    pedestrian_buffer (P, L, 2), pedestrian_present (P, L): the histories with this step
+    appended; kalman: the updated tracks.
+    """
+
+    robot_ok: jax.Array
+    pose: jax.Array
+    velocity: jax.Array
+    measured_speed: jax.Array
+    goal: jax.Array
+    pedestrians: jax.Array
+    seen: jax.Array
+    obstacles: jax.Array
+    mask: jax.Array
+    radii: jax.Array
+    robot_buffer: jax.Array
+    robot_present: jax.Array
+    pedestrian_buffer: jax.Array
+    pedestrian_present: jax.Array
+    kalman: prediction.KalmanState
+
+    @property
+    def start_velocity(self) -> jax.Array:
+        """The robot's world velocity (2,) m/s: v along the heading."""
+        return self.velocity[0] * jnp.stack([jnp.cos(self.pose[2]), jnp.sin(self.pose[2])])
+
+    @property
+    def mpc_state(self) -> jax.Array:
+        """The MPC's state (4,) [x, y, psi, v]."""
+        return jnp.stack([self.pose[0], self.pose[1], self.pose[2], self.velocity[0]])
+
+
+@struct.dataclass
+class Guidance:
+    """Guidance candidates of one step (the output of ``guide``).
+
+    result: the guidance.GuidanceResult (K paths), with the previous path re-added when
+    PlannerConfig.keep_previous_path says so; continues (K,) bool the valid candidates in the
+    class followed at the last replan; known () bool a class was followed within
+    previous_max_age control periods.
+    """
+
+    result: guidance.GuidanceResult
+    continues: jax.Array
+    known: jax.Array
+
+
+@struct.dataclass
+class Selection:
+    """The class choice of one step (the output of ``select``): index () int32 the candidate
+    to follow (0 when none), has_class () bool; same () bool it continues the previous class
+    and the last MPC solution is valid (the MPC warm-starts from it)."""
+
+    index: jax.Array
+    has_class: jax.Array
+    same: jax.Array
+
+
+@struct.dataclass
+class Solution:
+    """The MPC result of one step (the output of ``solve``).
+
+    mpc: the mpc.Solution followed (guided, or the unguided backup's where it rescued a failed
+    solve); index () int32 the class followed (with mpc_all_classes the best-ranked feasible
+    one; -1 without guidance); reference (N+1, 2) m the path the MPC tracked; command (2,)
+    [v, omega] (the brake command for a bad robot state or a non-finite solution); fallback ()
+    bool no feasible plan or a bad robot state.
+    """
+
+    mpc: mpc.Solution
+    index: jax.Array
+    reference: jax.Array
+    command: jax.Array
+    fallback: jax.Array
+
+
+def predict(config: PlannerConfig, state: PlannerState, observation: Observation) -> Prediction:
+    """Stage 1: sanitise the observation (non-finite pedestrians dropped, non-finite velocities
+    zeroed), predict the pedestrians over the horizon (PlannerConfig.prediction) and append this
+    step to the histories. Shapes as in Prediction."""
+    mcfg = config.mpc
+    n = mcfg.horizon_steps
+    obs = observation
+    robot_ok = (_finite(obs.robot_pose) & _finite(obs.robot_velocity) & _finite(obs.goal))
+    pose = jnp.where(robot_ok, obs.robot_pose, 0.0)
+    velocity = jnp.where(robot_ok, obs.robot_velocity, 0.0)
+    goal = jnp.where(robot_ok, obs.goal, pose[:2])
+    ped_ok = obs.pedestrian_mask & jnp.all(jnp.isfinite(obs.pedestrian_positions), -1)
+    ped_pos = jnp.where(ped_ok[:, None], obs.pedestrian_positions, 0.0)
+
+    kalman, _ = prediction.kalman_step(state.kalman, obs.pedestrian_positions, ped_ok,
+                                       mcfg.control_period, config.kalman)
+    if config.prediction == "kalman":
+        pred, ped_mask = prediction.kalman_predict(kalman, n, mcfg.dt)
+        ped_mask = ped_mask & obs.pedestrian_mask
+    else:
+        vel_ok = ped_ok & jnp.all(jnp.isfinite(obs.pedestrian_velocities), -1)
+        ped_vel = jnp.where(vel_ok[:, None], obs.pedestrian_velocities, 0.0)
+        pred = prediction.constant_velocity(ped_pos, ped_vel, n, mcfg.dt)
+        ped_mask = ped_ok
+    pred = jnp.where(ped_mask[:, None, None], pred, 0.0)
+    return Prediction(
+        robot_ok=robot_ok, pose=pose, velocity=velocity,
+        measured_speed=jnp.where(jnp.isfinite(obs.robot_velocity[0]), obs.robot_velocity[0], 0.0),
+        goal=goal, pedestrians=ped_pos,
+        seen=ped_ok, obstacles=pred, mask=ped_mask,
+        radii=jnp.full(ped_mask.shape, config.pedestrian_radius, pred.dtype),
+        # Histories (for the network), one entry per control period.
+        robot_buffer=_roll_in(state.robot_buffer, pose[:2], 0),
+        robot_present=_roll_in(state.robot_present, robot_ok, 0),
+        pedestrian_buffer=_roll_in(state.pedestrian_buffer, ped_pos, 1),
+        pedestrian_present=_roll_in(state.pedestrian_present, ped_ok, 1), kalman=kalman)
+
+
+def guide(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
+          key: jax.Array) -> Guidance:
+    """Stage 2: guidance candidates toward the goal grid (guidance.plan with the PRNG key), and
+    which of them continue the class followed at the last replan (previous_class)."""
+    position, start_velocity = predicted.pose[:2], predicted.start_velocity
+    goals, goal_costs = goal_grid(position, predicted.goal, config)
+    g = guidance.plan(key, start=position, start_velocity=start_velocity, goals=goals,
+                      goal_costs=goal_costs, obstacles=predicted.obstacles,
+                      obstacle_radii=predicted.radii, config=config.guidance,
+                      obstacle_mask=predicted.mask)
+    g, continues, known = previous_class(config, state, g, predicted)
+    return Guidance(result=g, continues=continues, known=known)
+
+
+def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.GuidanceResult,
+                   predicted: Prediction) -> tuple[guidance.GuidanceResult, jax.Array, jax.Array]:
+    """Finds the class followed at the last replan among the candidates g (K paths).
+
+    Returns (g, continues (K,) bool, known () bool): known when a class was followed within
+    previous_max_age control periods; continues marks the valid candidates in it. With
+    class_match="path", when sampling missed that class but the previous path, shifted by the
+    elapsed time and re-anchored at the robot, is still collision-free, it is added as a
+    candidate (guidance.with_path, per keep_previous_path) so the consistency factor can keep it.
+    """
+    cfg = config
+    pred, ped_mask = predicted.obstacles, predicted.mask
+    age = state.previous_age + 1
+    known = state.previous_valid & (age <= cfg.previous_max_age)
+    if cfg.class_match == "h_ref":
+        hit = homology.same_class(g.h, state.previous_h[None], ped_mask[None])
+        return g, hit & g.valid & known, known
+    n = cfg.mpc.horizon_steps
+    before = homology.shift_path(state.previous_path, age * cfg.mpc.control_period,
+                                 cfg.guidance.dt)
+    fade = (1.0 - jnp.arange(n + 1, dtype=before.dtype) / n)[:, None]
+    before = before + fade * (predicted.pose[:2] - before[0])
+    rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
+    hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
+    if cfg.keep_previous_path == "never":
+        return g, hit, known
+    keep = (known & ~jnp.any(hit)
+            & guidance.path_clear(before, pred, predicted.radii, cfg.guidance, ped_mask))
+    if cfg.keep_previous_path == "dwell":
+        keep = keep & (state.dwell < cfg.min_dwell_steps)
+    h = homology.h_signature(before, pred) * ped_mask
+    g, slot = guidance.with_path(g, before, h, predicted.start_velocity, cfg.guidance, keep)
+    hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
+    return g, hit, known
+
+
+def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Prediction, *,
+          params: Any = None) -> jax.Array:
+    """Stage 3: the class costs (K,) of the candidates, lower is better: the heuristic
+    (PlannerConfig.heuristic) for gmpcc, the SHINE network (params) on the agent-frame
+    histories for shine (network.INVALID_COST where invalid). The consistency factor is applied
+    by ``select``."""
+    cfg = config
+    if cfg.kind == "gmpcc":
+        return costs_lib.heuristic(cfg.heuristic, g.length, g.acceleration)
+    pose = predicted.pose
+    idx = jnp.arange(cfg.history_steps) * cfg.history_stride
+    r_hist = _agent_frame(predicted.robot_buffer[idx], pose[:2], pose[2])
+    p_hist = _agent_frame(predicted.pedestrian_buffer[:, idx], pose[:2], pose[2])
+    near = jnp.sqrt(jnp.sum(p_hist[:, -1] ** 2, -1)) < cfg.neighbour_range
+    p_present = predicted.pedestrian_present[:, idx] & (near & predicted.mask)[:, None]
+    feats = network.featurize(r_hist, predicted.robot_present[idx], p_hist, p_present, g.h,
+                              g.valid, cfg.history_stride * cfg.mpc.control_period)
+    out = network.cost(params, feats, cfg.network)
+    return jnp.where(g.valid, out, network.INVALID_COST)
+
+
+def select(config: PlannerConfig, state: PlannerState, guided: Guidance, *,
+           class_costs: jax.Array) -> Selection:
+    """Stage 4: the class to follow: the least class cost (K,), the previous class's cost divided
+    by the consistency factor (costs.select_favouring); within min_dwell_steps of a class change
+    only candidates that continue the class are eligible when any does (the dwell)."""
+    continues = guided.continues
+    hold = jnp.any(continues) & (state.dwell < config.min_dwell_steps)
+    index, has_class = costs_lib.select_favouring(
+        class_costs, jnp.where(hold, continues, guided.result.valid), continues,
+        config.consistency)
+    return Selection(index=index, has_class=has_class,
+                     same=has_class & continues[index] & state.controls_valid)
+
+
+def mpc_problem(config: PlannerConfig, predicted: Prediction) -> mpc.Problem:
+    """The step's MPC problem (straight reference to the goal, the predicted pedestrians as
+    obstacles; mpc.make_problem) before a guidance path replaces the reference."""
+    return mpc.make_problem(predicted.mpc_state, predicted.goal, predicted.obstacles,
+                            config.mpc, radii=predicted.radii, mask=predicted.mask)
+
+
+def solve(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
+          guided: Guidance | None = None, selection: Selection | None = None,
+          class_costs: jax.Array | None = None) -> Solution:
+    """Stage 5: the MPC on the selected class's path (the straight line without guidance, as
+    lmpcc; with mpc_all_classes on every class), the unguided backup where configured, and the
+    command: the brake for a bad robot state or a non-finite solution. guided, selection and
+    class_costs: the outputs of guide, select and score (None: no guidance)."""
+    cfg = config
+    mcfg = cfg.mpc
+    mpc_state = predicted.mpc_state
+    problem = mpc_problem(cfg, predicted)
+    warm = jnp.where(state.controls_valid, mpc.shift(state.controls, mcfg), 0.0)
+    if guided is None:
+        reference = problem.reference
+        init = jnp.where(state.controls_valid, warm,
+                         mpc.warm_start_from_path(mpc_state, reference, mcfg))
+        sol = mpc.solve(problem, mcfg, init)
+        index = jnp.full((), -1, jnp.int32)
+    else:
+        g, index, has_class, same = (guided.result, selection.index, selection.has_class,
+                                     selection.same)
+        parallel_backup = cfg.unguided_backup and cfg.backup_schedule == "parallel"
+        reference = jnp.where(has_class, g.paths[index], problem.reference)
+        init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
+        if cfg.mpc_all_classes:
+            sol, index = _solve_all(mcfg, problem, g, class_costs, index, has_class, warm, same)
+            reference = jnp.where(has_class, g.paths[index], problem.reference)
+            parallel_backup = False
+        elif parallel_backup:
+            sol = _solve_beside_backup(mcfg, problem, reference, init, mpc_state, warm,
+                                       state.controls_valid)
+        else:
+            sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
+        if cfg.unguided_backup and not parallel_backup:
+            sol = _with_backup(mcfg, sol, problem, mpc_state, warm, state.controls_valid)
+
+    # Bad robot state: brake from the measured speed when that is finite, else stop.
+    robot_ok = predicted.robot_ok
+    brake = mpc.brake_command(mpc_state.at[3].set(jnp.where(robot_ok, predicted.velocity[0],
+                                                            predicted.measured_speed)), mcfg)
+    command = jnp.where(robot_ok, sol.command, brake)
+    command = jnp.where(jnp.all(jnp.isfinite(command)), command, brake)
+    return Solution(mpc=sol, index=index, reference=reference, command=command,
+                    fallback=sol.fallback | ~robot_ok)
+
+
+def initial_state(config: PlannerConfig, observation: Observation, *,
+                  key: jax.Array | None = None) -> PlannerState:
+    """Initial state for a robot that has just started observing: empty histories, no previous
+    class, no warm start; key: the guidance's PRNG key (None: PRNGKey(0))."""
+    cfg = config
+    p = check_observation(observation)
+    n, ln = cfg.mpc.horizon_steps, cfg.buffer_length
+    dtype = observation.robot_pose.dtype
+    key = jax.random.PRNGKey(0) if key is None else key
+    return PlannerState(
+        key=key, steps=jnp.zeros((), jnp.int32), controls=jnp.zeros((n, 2), dtype),
+        controls_valid=jnp.zeros((), bool), previous_h=jnp.zeros((p,), dtype),
+        previous_path=jnp.zeros((n + 1, 2), dtype), previous_age=jnp.zeros((), jnp.int32),
+        previous_valid=jnp.zeros((), bool),
+        dwell=jnp.full((), cfg.min_dwell_steps, jnp.int32),
+        robot_buffer=jnp.zeros((ln, 2), dtype),
+        robot_present=jnp.zeros((ln,), bool), pedestrian_buffer=jnp.zeros((p, ln, 2), dtype),
+        pedestrian_present=jnp.zeros((p, ln), bool),
+        kalman=prediction.KalmanState.empty(p))
+
+
+def _backup_init(config: mpc.MPCConfig, problem, mpc_state, warm, warm_valid):
+    """The backup's initial controls: the warm start, else the straight line's."""
+    return jnp.where(warm_valid, warm, mpc.warm_start_from_path(mpc_state, problem.reference,
+                                                                config))
+
+
+def _rescued(sol, backup):
+    """sol where it is feasible, else backup where that is, else sol."""
+    use = ~sol.feasible & backup.feasible
+    return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
+
+
+def _unguided(problem):
+    """The backup's problem: the straight reference, no half-planes (T-MPC++'s non-guided
+    planner)."""
+    return problem.replace(plane_mask=jnp.zeros(problem.obstacle_mask.shape, bool))
+
+
+def _with_backup(config: mpc.MPCConfig, sol, problem, mpc_state, warm, warm_valid):
+    """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
+    def rescue(sol):
+        init = _backup_init(config, problem, mpc_state, warm, warm_valid)
+        return _rescued(sol, mpc.solve(_unguided(problem), config, init))
+
+    return jax.lax.cond(sol.feasible, lambda s: s, rescue, sol)
+
+
+def _solve_beside_backup(config: mpc.MPCConfig, problem, reference, init, mpc_state, warm,
+                         warm_valid):
+    """The guided solve and the unguided backup as one vmapped solve of two problems."""
+    refs = jnp.stack([reference, problem.reference])
+    inits = jnp.stack([init, _backup_init(config, problem, mpc_state, warm, warm_valid)])
+    planes = jnp.stack([jnp.ones_like(problem.obstacle_mask), jnp.zeros_like(
+        problem.obstacle_mask)])  # the guided solve keeps its half-planes, the backup none
+    both = jax.vmap(lambda r, u, m: mpc.solve(problem.replace(reference=r, plane_mask=m),
+                                              config, u))(refs, inits, planes)
+    return _rescued(jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both))
+
+
+def _solve_all(config: mpc.MPCConfig, problem, g, class_costs, index, has_class, warm, same):
+    """MPC on every class in parallel; the best-ranked feasible class wins."""
+    k = g.valid.shape[0]
+    inits = jax.vmap(lambda p: mpc.warm_start_from_path(problem.state, p, config))(g.paths)
+    inits = jnp.where((same & (jnp.arange(k) == index))[:, None, None], warm, inits)
+    sols = jax.vmap(lambda ref, u: mpc.solve(problem.replace(reference=ref), config, u,
+                                             multi_start=False))(g.paths, inits)
+    # Rank: the selection cost, with the selected (consistency-adjusted) class first.
+    rank = jnp.where(jnp.arange(k) == index, -jnp.inf, class_costs)
+    eligible = g.valid & sols.feasible
+    pick = jnp.argmin(jnp.where(eligible, rank, jnp.inf))
+    pick = jnp.where(jnp.any(eligible), pick, index)
+    best = jax.tree_util.tree_map(lambda a: a[pick], sols)
+    return best, jnp.where(has_class, pick, index)
+
+
 class Planner:
     """A planner of one kind with its network parameters (None for lmpcc and gmpcc).
 
     `init` and `step` are pure functions of arrays (the config and parameters are closed over),
     so `jax.jit(planner.step)`, vmap over scenes and lax.scan over an episode all work, and
-    `shine_jax.runtime` exports the step with the weights included.
+    `shine_jax.runtime` exports the step with the weights included. The step is the composition
+    of the module's stages predict, guide, score, select and solve (lmpcc: predict and solve).
     """
 
     def __init__(self, config: PlannerConfig = PlannerConfig(), params: Any = None):
@@ -312,22 +678,8 @@ class Planner:
 
     # -- state ------------------------------------------------------------------------------------
     def init(self, observation: Observation, key: jax.Array | None = None) -> PlannerState:
-        """Initial state for a robot that has just started observing (empty histories)."""
-        cfg = self.config
-        p = check_observation(observation)
-        n, ln = cfg.mpc.horizon_steps, cfg.buffer_length
-        dtype = observation.robot_pose.dtype
-        key = jax.random.PRNGKey(0) if key is None else key
-        return PlannerState(
-            key=key, steps=jnp.zeros((), jnp.int32), controls=jnp.zeros((n, 2), dtype),
-            controls_valid=jnp.zeros((), bool), previous_h=jnp.zeros((p,), dtype),
-            previous_path=jnp.zeros((n + 1, 2), dtype), previous_age=jnp.zeros((), jnp.int32),
-            previous_valid=jnp.zeros((), bool),
-            dwell=jnp.full((), cfg.min_dwell_steps, jnp.int32),
-            robot_buffer=jnp.zeros((ln, 2), dtype),
-            robot_present=jnp.zeros((ln,), bool), pedestrian_buffer=jnp.zeros((p, ln, 2), dtype),
-            pedestrian_present=jnp.zeros((p, ln), bool),
-            kalman=prediction.KalmanState.empty(p))
+        """Initial state for a robot that has just started observing (initial_state)."""
+        return initial_state(self.config, observation, key=key)
 
     # -- one control step --------------------------------------------------------------------------
     def step(self, state: PlannerState, observation: Observation
@@ -346,104 +698,41 @@ class Planner:
     def _step(self, state: PlannerState, observation: Observation
               ) -> tuple[jax.Array, PlannerState, StepInfo]:
         cfg = self.config
-        mcfg, gcfg = cfg.mpc, cfg.guidance
-        n = mcfg.horizon_steps
-        obs = observation
-        robot_ok = (_finite(obs.robot_pose) & _finite(obs.robot_velocity) & _finite(obs.goal))
-        pose = jnp.where(robot_ok, obs.robot_pose, 0.0)
-        velocity = jnp.where(robot_ok, obs.robot_velocity, 0.0)
-        goal = jnp.where(robot_ok, obs.goal, pose[:2])
-        ped_ok = obs.pedestrian_mask & jnp.all(jnp.isfinite(obs.pedestrian_positions), -1)
-        ped_pos = jnp.where(ped_ok[:, None], obs.pedestrian_positions, 0.0)
-
-        # Prediction.
-        kalman, _ = prediction.kalman_step(state.kalman, obs.pedestrian_positions, ped_ok,
-                                           mcfg.control_period, cfg.kalman)
-        if cfg.prediction == "kalman":
-            pred, ped_mask = prediction.kalman_predict(kalman, n, mcfg.dt)
-            ped_mask = ped_mask & obs.pedestrian_mask
-        else:
-            vel_ok = ped_ok & jnp.all(jnp.isfinite(obs.pedestrian_velocities), -1)
-            ped_vel = jnp.where(vel_ok[:, None], obs.pedestrian_velocities, 0.0)
-            pred = prediction.constant_velocity(ped_pos, ped_vel, n, mcfg.dt)
-            ped_mask = ped_ok
-        pred = jnp.where(ped_mask[:, None, None], pred, 0.0)
-
-        # Histories (for the network), one entry per control period.
-        robot_buffer = _roll_in(state.robot_buffer, pose[:2], 0)
-        robot_present = _roll_in(state.robot_present, robot_ok, 0)
-        ped_buffer = _roll_in(state.pedestrian_buffer, ped_pos, 1)
-        ped_present = _roll_in(state.pedestrian_present, ped_ok, 1)
-
-        mpc_state = jnp.stack([pose[0], pose[1], pose[2], velocity[0]])
-        radii = jnp.full(ped_mask.shape, cfg.pedestrian_radius, pred.dtype)
-        problem = mpc.make_problem(mpc_state, goal, pred, mcfg, radii=radii, mask=ped_mask)
-        warm = jnp.where(state.controls_valid, mpc.shift(state.controls, mcfg), 0.0)
+        n = cfg.mpc.horizon_steps
+        predicted = predict(cfg, state, observation)
         key, k_plan = jax.random.split(state.key)
-
+        dtype = predicted.obstacles.dtype
         if cfg.kind == "lmpcc":
-            reference = problem.reference
-            init = jnp.where(state.controls_valid, warm,
-                             mpc.warm_start_from_path(mpc_state, reference, mcfg))
-            sol = mpc.solve(problem, mcfg, init)
-            k = 1
-            paths = jnp.zeros((k, n + 1, 2), pred.dtype)
-            g_valid = jnp.zeros((k,), bool)
-            class_costs = jnp.full((k,), jnp.inf, pred.dtype)
-            class_lengths = class_costs
+            solution = solve(cfg, state, predicted)
+            paths = jnp.zeros((1, n + 1, 2), dtype)
+            g_valid = jnp.zeros((1,), bool)
+            class_costs = class_lengths = jnp.full((1,), jnp.inf, dtype)
             h = jnp.zeros_like(state.previous_h)
             has_class = jnp.zeros((), bool)
             index = jnp.full((), -1, jnp.int32)
             n_classes = jnp.zeros((), jnp.int32)
             status = jnp.full((), -1, jnp.int32)
-            followed_path = problem.reference
+            followed_path = solution.reference
             changed = jnp.zeros((), bool)
         else:
-            heading_vec = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
-            goals, goal_costs = goal_grid(pose[:2], goal, cfg)
-            g = guidance.plan(k_plan, pose[:2], velocity[0] * heading_vec, goals, goal_costs,
-                              pred, radii, gcfg, obstacle_mask=ped_mask)
-            g, continues, known = self._previous_class(state, g, pose[:2],
-                                                       velocity[0] * heading_vec, pred, radii,
-                                                       ped_mask)
-            class_costs = self._class_costs(g, robot_buffer, robot_present, ped_buffer,
-                                            ped_present, pose, ped_mask)
-            hold = jnp.any(continues) & (state.dwell < cfg.min_dwell_steps)
-            index, has_class = costs_lib.select_favouring(
-                class_costs, jnp.where(hold, continues, g.valid), continues, cfg.consistency)
-            same = has_class & continues[index] & state.controls_valid
-            parallel_backup = cfg.unguided_backup and cfg.backup_schedule == "parallel"
-            reference = jnp.where(has_class, g.paths[index], problem.reference)
-            init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
-            if cfg.mpc_all_classes:
-                sol, index = self._solve_all(problem, g, class_costs, index, has_class, warm,
-                                             same)
-                reference = jnp.where(has_class, g.paths[index], problem.reference)
-                parallel_backup = False
-            elif parallel_backup:
-                sol = self._solve_beside_backup(problem, reference, init, mpc_state, warm,
-                                                state.controls_valid)
-            else:
-                sol = mpc.solve(problem.replace(reference=reference), mcfg, init)
-            if cfg.unguided_backup and not parallel_backup:
-                sol = self._with_backup(sol, problem, mpc_state, warm, state.controls_valid)
+            guided = guide(cfg, state, predicted, key=k_plan)
+            g = guided.result
+            class_costs = score(cfg, g, predicted, params=self.params)
+            chosen = select(cfg, state, guided, class_costs=class_costs)
+            solution = solve(cfg, state, predicted, guided=guided, selection=chosen,
+                             class_costs=class_costs)
+            has_class, index = chosen.has_class, solution.index
             followed_path = g.paths[index]
-            changed = has_class & known & ~continues[index]
+            changed = has_class & guided.known & ~guided.continues[index]
             h = jnp.where(has_class, g.h[index], 0.0)
             paths, g_valid = g.paths, g.valid
             class_costs = jnp.where(g.valid, class_costs, jnp.inf)
-            class_lengths = jnp.where(g.valid, g.length, jnp.inf).astype(pred.dtype)
+            class_lengths = jnp.where(g.valid, g.length, jnp.inf).astype(dtype)
             n_classes = g.n_valid.astype(jnp.int32)
             status = g.status.astype(jnp.int32)
             index = jnp.where(has_class, index, -1).astype(jnp.int32)
 
-        # Bad robot state: brake from the measured speed when that is finite, else stop.
-        v_seen = jnp.where(jnp.isfinite(obs.robot_velocity[0]), obs.robot_velocity[0], 0.0)
-        brake = mpc._brake_command(mpc_state.at[3].set(jnp.where(robot_ok, velocity[0], v_seen)),
-                                   mcfg)
-        command = jnp.where(robot_ok, sol.command, brake)
-        fallback = sol.fallback | ~robot_ok
-        command = jnp.where(jnp.all(jnp.isfinite(command)), command, brake)
+        sol, robot_ok = solution.mpc, predicted.robot_ok
         new_state = PlannerState(
             key=key, steps=state.steps + 1, controls=jnp.where(sol.feasible, sol.controls, 0.0),
             controls_valid=sol.feasible & robot_ok,
@@ -453,115 +742,14 @@ class Planner:
                                                              cfg.previous_max_age + 1)),
             previous_valid=(has_class | state.previous_valid) & robot_ok,
             dwell=jnp.where(changed, 0, jnp.minimum(state.dwell + 1, cfg.min_dwell_steps)),
-            robot_buffer=robot_buffer,
-            robot_present=robot_present, pedestrian_buffer=ped_buffer,
-            pedestrian_present=ped_present, kalman=kalman)
+            robot_buffer=predicted.robot_buffer, robot_present=predicted.robot_present,
+            pedestrian_buffer=predicted.pedestrian_buffer,
+            pedestrian_present=predicted.pedestrian_present, kalman=predicted.kalman)
         info = StepInfo(
             h=h, has_class=has_class, class_index=index, n_classes=n_classes,
-            guidance_status=status, mpc_feasible=sol.feasible, fallback=fallback,
+            guidance_status=status, mpc_feasible=sol.feasible, fallback=solution.fallback,
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
-            reference=reference, guidance_paths=paths, guidance_valid=g_valid,
+            reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
             class_costs=class_costs, class_changed=changed & robot_ok,
             class_lengths=class_lengths)
-        return command, new_state, info
-
-    # -- pieces ------------------------------------------------------------------------------------
-    def _class_costs(self, g, robot_buffer, robot_present, ped_buffer, ped_present, pose,
-                     ped_mask) -> jax.Array:
-        cfg = self.config
-        if cfg.kind == "gmpcc":
-            return costs_lib.heuristic(cfg.heuristic, g.length, g.acceleration)
-        idx = jnp.arange(cfg.history_steps) * cfg.history_stride
-        r_hist = _agent_frame(robot_buffer[idx], pose[:2], pose[2])
-        p_hist = _agent_frame(ped_buffer[:, idx], pose[:2], pose[2])
-        near = jnp.sqrt(jnp.sum(p_hist[:, -1] ** 2, -1)) < cfg.neighbour_range
-        p_present = ped_present[:, idx] & (near & ped_mask)[:, None]
-        feats = network.featurize(r_hist, robot_present[idx], p_hist, p_present, g.h, g.valid,
-                                  cfg.history_stride * cfg.mpc.control_period)
-        out = network.cost(self.params, feats, cfg.network)
-        return jnp.where(g.valid, out, network.INVALID_COST)
-
-    def _previous_class(self, state: PlannerState, g, position, start_velocity, pred, radii,
-                        ped_mask):
-        """Finds the class followed at the last replan among the candidates.
-
-        Returns (g, continues (K,) bool, known () bool): known when a class was followed within
-        previous_max_age control periods; continues marks the valid candidates in it. With
-        class_match="path", when sampling missed that class but the previous path, shifted by
-        the elapsed time and re-anchored at the robot, is still collision-free, it is added as a
-        candidate (guidance.with_path) so the consistency factor can keep it.
-        """
-        cfg = self.config
-        age = state.previous_age + 1
-        known = state.previous_valid & (age <= cfg.previous_max_age)
-        if cfg.class_match == "h_ref":
-            hit = homology.same_class(g.h, state.previous_h[None], ped_mask[None])
-            return g, hit & g.valid & known, known
-        n = cfg.mpc.horizon_steps
-        before = homology.shift_path(state.previous_path, age * cfg.mpc.control_period,
-                                     cfg.guidance.dt)
-        fade = (1.0 - jnp.arange(n + 1, dtype=before.dtype) / n)[:, None]
-        before = before + fade * (position - before[0])
-        rel = homology.relative_h(g.paths, before[None], pred[None])  # (K, P)
-        hit = jnp.all((rel == 0) | ~ped_mask[None], axis=-1) & g.valid & known
-        if cfg.keep_previous_path == "never":
-            return g, hit, known
-        keep = (known & ~jnp.any(hit)
-                & guidance.path_clear(before, pred, radii, cfg.guidance, ped_mask))
-        if cfg.keep_previous_path == "dwell":
-            keep = keep & (state.dwell < cfg.min_dwell_steps)
-        h = homology.h_signature(before, pred) * ped_mask
-        g, slot = guidance.with_path(g, before, h, start_velocity, cfg.guidance, keep)
-        hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
-        return g, hit, known
-
-    def _backup_init(self, problem, mpc_state, warm, warm_valid):
-        return jnp.where(warm_valid, warm,
-                         mpc.warm_start_from_path(mpc_state, problem.reference, self.config.mpc))
-
-    @staticmethod
-    def _rescued(sol, backup):
-        """sol where it is feasible, else backup where that is, else sol."""
-        use = ~sol.feasible & backup.feasible
-        return jax.tree.map(lambda b, a: jnp.where(use, b, a), backup, sol)
-
-    @staticmethod
-    def _unguided(problem):
-        """The backup's problem: the straight reference, no half-planes (T-MPC++'s non-guided
-        planner)."""
-        return problem.replace(plane_mask=jnp.zeros(problem.obstacle_mask.shape, bool))
-
-    def _with_backup(self, sol, problem, mpc_state, warm, warm_valid):
-        """sol, or the unguided MPC's solution where sol failed and the unguided one did not."""
-        def rescue(sol):
-            init = self._backup_init(problem, mpc_state, warm, warm_valid)
-            return self._rescued(sol, mpc.solve(self._unguided(problem), self.config.mpc, init))
-
-        return jax.lax.cond(sol.feasible, lambda s: s, rescue, sol)
-
-    def _solve_beside_backup(self, problem, reference, init, mpc_state, warm, warm_valid):
-        """The guided solve and the unguided backup as one vmapped solve of two problems."""
-        refs = jnp.stack([reference, problem.reference])
-        inits = jnp.stack([init, self._backup_init(problem, mpc_state, warm, warm_valid)])
-        planes = jnp.stack([jnp.ones_like(problem.obstacle_mask), jnp.zeros_like(
-            problem.obstacle_mask)])  # the guided solve keeps its half-planes, the backup none
-        both = jax.vmap(lambda r, u, m: mpc.solve(problem.replace(reference=r, plane_mask=m),
-                                                  self.config.mpc, u))(refs, inits, planes)
-        return self._rescued(jax.tree.map(lambda x: x[0], both),
-                             jax.tree.map(lambda x: x[1], both))
-
-    def _solve_all(self, problem, g, class_costs, index, has_class, warm, same):
-        """MPC on every class in parallel; the best-ranked feasible class wins."""
-        mcfg = self.config.mpc
-        k = g.valid.shape[0]
-        inits = jax.vmap(lambda p: mpc.warm_start_from_path(problem.state, p, mcfg))(g.paths)
-        inits = jnp.where((same & (jnp.arange(k) == index))[:, None, None], warm, inits)
-        sols = jax.vmap(lambda ref, u: mpc.solve(problem.replace(reference=ref), mcfg, u,
-                                                 multi_start=False))(g.paths, inits)
-        # Rank: the selection cost, with the selected (consistency-adjusted) class first.
-        rank = jnp.where(jnp.arange(k) == index, -jnp.inf, class_costs)
-        eligible = g.valid & sols.feasible
-        pick = jnp.argmin(jnp.where(eligible, rank, jnp.inf))
-        pick = jnp.where(jnp.any(eligible), pick, index)
-        best = jax.tree_util.tree_map(lambda a: a[pick], sols)
-        return best, jnp.where(has_class, pick, index)
+        return solution.command, new_state, info

@@ -21,18 +21,6 @@ def constant_velocity(position: jax.Array, velocity: jax.Array, steps: int, dt: 
     return position[..., None, :] + t[:, None] * velocity[..., None, :]
 
 
-def velocity_from_history(history: jax.Array, present: jax.Array, dt: float) -> jax.Array:
-    """Velocity (..., 2) by the backward difference of the last two steps of history (..., H, 2).
-
-    Zero where either of the last two steps is absent (present (..., H) bool) or not finite.
-    """
-    last, prev = history[..., -1, :], history[..., -2, :]
-    ok = present[..., -1] & present[..., -2]
-    v = (last - prev) / dt
-    ok = ok & jnp.all(jnp.isfinite(v), -1)
-    return jnp.where(ok[..., None], v, 0.0)
-
-
 @dataclasses.dataclass(frozen=True)
 class KalmanConfig:
     """Constant-velocity Kalman filter. acceleration_std: white-acceleration process noise
@@ -100,17 +88,3 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
 def kalman_predict(state: KalmanState, steps: int, dt: float) -> tuple[jax.Array, jax.Array]:
     """Constant-velocity forecast of the filtered tracks: positions (M, steps+1, 2), mask (M,)."""
     return constant_velocity(state.mean[:, :2], state.mean[:, 2:], steps, dt), state.tracked
-
-
-def filter_track(measurements: jax.Array, present: jax.Array, dt: float,
-                 config: KalmanConfig = KalmanConfig()) -> KalmanState:
-    """Run the filter over a history of measurements (T, M, 2) with present (T, M); lax.scan."""
-
-    def body(s, xs):
-        z, p = xs
-        s, _ = kalman_step(s, z, p, dt, config)
-        return s, None
-
-    state, _ = jax.lax.scan(body, KalmanState.empty(measurements.shape[1]),
-                            (measurements, present))
-    return state

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 from shine_sim import social_force as sf
 
+from shine_jax.numerics import wrap_angle
 from shine_jax.planner import Observation, StepInfo
 
 
@@ -58,12 +59,9 @@ class SocialForceRobotState:
     steps: jax.Array
 
 
-def _wrap(a: jax.Array) -> jax.Array:
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
 class SocialForceRobot:
-    """The Social Force robot baseline; pure `init`/`step`, hashable by its config."""
+    """The Social Force robot baseline; pure `init`/`step` (shine_jax.planner.PlannerLike),
+    hashable by its config."""
 
     def __init__(self, config: SocialForceRobotConfig = SocialForceRobotConfig()):
         self.config = config
@@ -122,7 +120,8 @@ class SocialForceRobot:
         speed = jnp.sqrt(jnp.sum(u * u))
         moving = speed > 1e-6
         u_dir = jnp.where(moving, u, jnp.array([1.0, 0.0], dtype))
-        err = jnp.where(moving, _wrap(jnp.arctan2(u_dir[1], u_dir[0]) - safe.robot_pose[2]), 0.0)
+        err = jnp.where(moving,
+                        wrap_angle(jnp.arctan2(u_dir[1], u_dir[0]) - safe.robot_pose[2]), 0.0)
         omega = jnp.clip(err / cfg.heading_time, -cfg.omega_max, cfg.omega_max)
         v = jnp.minimum(speed, cfg.v_max)
         v = jnp.where(jnp.abs(err) >= cfg.hard_angle, jnp.minimum(v, cfg.hard_turn_speed), v)

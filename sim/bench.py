@@ -38,43 +38,35 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
     return ("fixed", "parallel", 5) if gpu else ("adaptive", "cond", 1)
 
 
-def make_planner(name: str, weights: str | None = None, samples: int | None = None,
-                 mpc_schedule: str = "auto", stage_unroll: int | None = None,
-                 backup_schedule: str = "auto", half_planes: bool = False,
-                 outer_iterations: int | None = None, on_failure: str = "brake",
-                 keep_previous_path: str = "never"):
-    """A planner object with init/step for a benchmark name (shine: the shipped all-scene
-    network, or the checkpoint `weights`); mpc_schedule / stage_unroll: MPCConfig's,
-    backup_schedule: PlannerConfig's ("auto" / None: `batch_schedules()`); half_planes:
-    MPCConfig's (the guided solve held to its class's side of every pedestrian);
-    outer_iterations: MPCConfig's solver budget (None: its default, 16); on_failure: MPCConfig's
-    command when no feasible plan is found (brake or least_violation); keep_previous_path:
-    PlannerConfig's (never, dwell or always)."""
-    from shine_jax import checkpoint, guidance, mpc, planner
+def planner_config(kind: str = "shine"):
+    """The PlannerConfig `shine bench` gives a planner kind by default: PlannerConfig's
+    defaults with this backend's `batch_schedules()`."""
+    from shine_jax import mpc, planner
 
-    auto = batch_schedules()
-    mpc_schedule = auto[0] if mpc_schedule == "auto" else mpc_schedule
-    backup_schedule = auto[1] if backup_schedule == "auto" else backup_schedule
-    stage_unroll = auto[2] if stage_unroll is None else stage_unroll
+    schedule, backup, unroll = batch_schedules()
+    return planner.PlannerConfig(kind=kind, mpc=mpc.MPCConfig(schedule=schedule,
+                                                              stage_unroll=unroll),
+                                 backup_schedule=backup)
+
+
+def make_planner(name: str, config=None, *, weights: str | None = None, robot=None):
+    """A planner object with init/step for a benchmark name: the Social Force robot (robot: its
+    SocialForceRobotConfig, None: the defaults) or a Planner of PlannerConfig `config` with its
+    kind set to name (None: `planner_config(name)`); shine: the shipped all-scene network, or
+    the checkpoint `weights`."""
+    from shine_jax import checkpoint, planner
+
     if name == "social_force":
-        from shine_sim.baselines import SocialForceRobot
+        from shine_sim.baselines import SocialForceRobot, SocialForceRobotConfig
 
-        return SocialForceRobot()
+        return SocialForceRobot(robot or SocialForceRobotConfig())
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; choose from {','.join(PLANNERS)}")
-    gcfg = guidance.GuidanceConfig()
-    if samples is not None:
-        gcfg = dataclasses.replace(gcfg, n_samples=samples)
+    config = planner_config(name) if config is None else dataclasses.replace(config, kind=name)
     params = None
     if name == "shine":
         params = (checkpoint.load(weights) if weights else checkpoint.load_shipped("all"))[0]
-    mcfg = mpc.MPCConfig(schedule=mpc_schedule, stage_unroll=stage_unroll,
-                         half_planes=half_planes, on_failure=on_failure)
-    if outer_iterations is not None:
-        mcfg = dataclasses.replace(mcfg, outer_iterations=outer_iterations)
-    return planner.Planner(planner.PlannerConfig(kind=name, guidance=gcfg, mpc=mcfg,
-                                                 backup_schedule=backup_schedule,
-                                                 keep_previous_path=keep_previous_path), params)
+    return planner.Planner(config, params)
 
 
 def uses_guidance(planner) -> bool:
@@ -112,57 +104,63 @@ def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=No
 
 def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     """guidance_classes.png: the guidance classes of the robot's planning problem at `step` of
-    one episode (constant-velocity predictions of the pedestrians it saw then)."""
+    one episode, from the planner's predict and guide stages (constant-velocity predictions of
+    the pedestrians it saw then; only those are drawn)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
     from shine_sim import figures
 
-    from shine_jax import guidance, planner, prediction
+    from shine_jax import guidance, planner
 
     gcfg = gcfg or guidance.GuidanceConfig()
     step = int(min(step, int(traj.end_step)))
-    pose = jnp.asarray(traj.robot_pose[step])
-    v = float(traj.robot_velocity[step][0])
-    obstacles = prediction.constant_velocity(jnp.asarray(traj.pedestrian_positions[step]),
-                                             jnp.asarray(traj.pedestrian_velocities[step]),
-                                             gcfg.horizon_steps, gcfg.dt)
-    cfg = planner.PlannerConfig(kind="gmpcc", guidance=gcfg)
-    goals, goal_costs = planner.goal_grid(pose[:2], jnp.asarray(traj.goal), cfg)
-    radii = jnp.full(obstacles.shape[0], cfg.pedestrian_radius)
-    g = jax.jit(guidance.plan, static_argnums=7)(
-        jax.random.PRNGKey(step), pose[:2], v * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])]),
-        goals, goal_costs, obstacles, radii, gcfg, jnp.asarray(traj.pedestrian_mask))
-    return Path(figures.guidance_classes(pose[:2], traj.goal, obstacles, g.paths, g.valid, g.h,
-                                         out / "guidance_classes.png", radius=0.3,
-                                         dt=gcfg.dt))
+    obs = planner.Observation(
+        robot_pose=jnp.asarray(traj.robot_pose[step]),
+        robot_velocity=jnp.asarray(traj.robot_velocity[step]), goal=jnp.asarray(traj.goal),
+        pedestrian_positions=jnp.asarray(traj.pedestrian_positions[step]),
+        pedestrian_velocities=jnp.asarray(traj.pedestrian_velocities[step]),
+        pedestrian_mask=jnp.asarray(traj.pedestrian_mask, bool))
+    robot = planner.Planner(planner.PlannerConfig(kind="gmpcc", guidance=gcfg))
+    cfg = robot.config
+
+    @jax.jit
+    def stages(state, obs):
+        predicted = planner.predict(cfg, state, obs)
+        guided = planner.guide(cfg, state, predicted, key=jax.random.PRNGKey(step))
+        return predicted, guided.result
+
+    predicted, g = stages(robot.init(obs), obs)
+    seen = np.asarray(predicted.mask)
+    return Path(figures.guidance_classes(
+        np.asarray(predicted.pose[:2]), traj.goal, np.asarray(predicted.obstacles)[seen],
+        g.paths, g.valid, np.asarray(g.h)[:, seen], out / "guidance_classes.png",
+        radius=cfg.pedestrian_radius, dt=gcfg.dt))
 
 
-def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: int = 12,
-        planners=PLANNERS, out: str | Path = "out/bench", plant: str = "planar",
-        chunk: int | None = None, devices: int | None = None, weights: str | None = None,
-        samples: int | None = None, timeout_steps: int | None = None, progress: bool = True,
-        log=print, half_planes: bool = False, outer_iterations: int | None = None,
-        on_failure: str = "brake", keep_previous_path: str = "never") -> dict:
-    """Run the benchmark and write its files; returns the metrics document."""
+def run(config, *, planners=PLANNERS, out: str | Path = "out/bench", chunk: int | None = None,
+        devices: int | None = None, weights: str | None = None, progress: bool = True,
+        log=print) -> dict:
+    """Run the benchmark of a resolved config tree (shine_cli.config.Config: its scenario,
+    episodes, seed, n_peds, env, planner, social_force_robot and metrics) and write its files;
+    returns the metrics document, which records the tree under "config"."""
     import jax
     from shine_sim import env, figures, metrics
     from shine_sim.scenarios import episode_keys
 
-    from shine_jax import sharding
-    from shine_jax.mpc import MPCConfig as mpc_defaults
+    from shine_jax import overrides, sharding
 
+    scenario, episodes, seed = config.scenario, config.episodes, config.seed
     out = Path(out)
     device_list = sharding.devices(devices) if devices else None
     n_dev = len(device_list) if device_list else 1
     chunk = chunk or min(episodes, 50)
     chunk = -(-chunk // n_dev) * n_dev
-    env_config = env.EnvConfig(plant=plant, early_exit=True, **(
-        {} if timeout_steps is None else {"timeout_steps": timeout_steps}))
-    objects = {name: make_planner(name, weights, samples, half_planes=half_planes,
-                                  outer_iterations=outer_iterations, on_failure=on_failure,
-                                  keep_previous_path=keep_previous_path)
+    env_config = config.env
+    objects = {name: make_planner(name, config.planner, weights=weights,
+                                  robot=config.social_force_robot)
                for name in planners}
-    scenarios = env.make_scenarios(scenario, seed, episodes, n_peds)
+    scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
     bar = None
     if progress:
@@ -174,7 +172,7 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
             bar.set_postfix(planner=name)
         traj, first_s, rest_s = run_planner(obj, scenarios, env_config, keys, chunk,
                                             device_list, bar)
-        per_episode = metrics.batch_metrics(traj, env_config.control_dt)
+        per_episode = metrics.batch_metrics(traj, env_config.control_dt, config.metrics)
         summaries[name] = metrics.summarize(per_episode)
         if uses_guidance(obj):  # else metrics.json's "guidance" is null
             summaries[name]["guidance"] = metrics.summarize_guidance(
@@ -197,13 +195,10 @@ def run(scenario: str = "corridor", episodes: int = 50, seed: int = 0, n_peds: i
         bar.close()
     reference = "social_force" if "social_force" in summaries else next(iter(summaries))
     result = metrics.results_json(summaries, reference)
-    result["config"] = {"scenario": scenario, "episodes": episodes, "seed": seed,
-                        "n_peds": n_peds, "plant": plant, "reference": reference,
-                        "device": jax.devices()[0].device_kind, "devices": n_dev,
-                        "timeout_steps": env_config.timeout_steps,
-                        "batch_schedules": list(batch_schedules()), "half_planes": half_planes,
-                        "outer_iterations": outer_iterations or mpc_defaults.outer_iterations,
-                        "on_failure": on_failure, "keep_previous_path": keep_previous_path}
+    result["config"] = overrides.to_dict(config)
+    result["run"] = {"planners": list(planners), "reference": reference,
+                     "device": jax.devices()[0].device_kind, "devices": n_dev, "chunk": chunk,
+                     "weights": weights, "batch_schedules": list(batch_schedules())}
     result["timing"] = timing
     target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
     if target is not None and len(summaries) > 1:

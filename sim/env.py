@@ -16,9 +16,10 @@ their last values, recorded velocities and commands are zero, planner diagnostic
 the scan has a fixed length T = timeout_steps. Exactly one of reached_goal, collided, timed_out
 holds.
 
-The crowd model is `EnvConfig.social_force` with the scenario's walls. The planner is any object
-with `init(observation)` and `step(state, observation) -> (command, state, StepInfo)`; `run_batch`
-treats it as static by identity (one compile per planner object, config and shape). Plants are
+The crowd model is `EnvConfig.social_force` with the scenario's walls. The planner is any
+`shine_jax.planner.PlannerLike`: `init(observation)` and `step(state, observation) -> (command,
+state, StepInfo)`; `run_batch` treats it as static by identity (one compile per planner object,
+config and shape). Plants are
 built once per (variant, PlantConfig) and reused (`make_plant`), so MJX models compile once.
 """
 
@@ -35,7 +36,7 @@ from shine_sim import social_force as sf
 from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
 from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
-from shine_jax.planner import Observation
+from shine_jax.planner import Observation, PlannerLike
 
 PLANTS = ("planar", "kinematic", "wheels")
 
@@ -149,7 +150,7 @@ def _zeros_unless(flag, x):
     return jnp.where(flag, x, jnp.zeros_like(x))
 
 
-def episode_start(planner: Any, scenario: Scenario, config: EnvConfig, key: jax.Array | None
+def episode_start(planner: PlannerLike, scenario: Scenario, config: EnvConfig, key: jax.Array | None
                   = None):
     """Row 0 of an episode: (plant state, crowd, planner state, collision, success)."""
     plant = make_plant(config.plant, config.plant_config)
@@ -162,8 +163,8 @@ def episode_start(planner: Any, scenario: Scenario, config: EnvConfig, key: jax.
     return plant0, crowd0, planner0, coll0, goal0
 
 
-def advance(planner: Any, scenario: Scenario, config: EnvConfig, plant_s, crowd: sf.CrowdState,
-            pstate, running: jax.Array, t: jax.Array):
+def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, plant_s,
+            crowd: sf.CrowdState, pstate, running: jax.Array, t: jax.Array):
     """One control period of one episode from row t: the planner's command, the plant and the
     crowd; nothing moves unless `running`. Returns (plant state, crowd, planner state, command,
     info, collision, success) of row t + 1."""
@@ -186,7 +187,7 @@ def advance(planner: Any, scenario: Scenario, config: EnvConfig, plant_s, crowd:
     return plant_next, crowd_next, pstate_next, command, info, coll, success
 
 
-def run_episode(planner: Any, scenario: Scenario, config: EnvConfig = EnvConfig(),
+def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = EnvConfig(),
                 key: jax.Array | None = None) -> Trajectory:
     """Simulate one (unbatched) scenario for config.timeout_steps steps; pure and traceable.
 
@@ -294,7 +295,7 @@ def _jitted(planner: _ByIdentity, config: EnvConfig):
     return jax.jit(_batched(planner, config))
 
 
-def run_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig(),
+def run_batch(planner: PlannerLike, scenarios: Scenario, config: EnvConfig = EnvConfig(),
               keys: jax.Array | None = None, device_list=None) -> Trajectory:
     """jit(vmap(run_episode)) over scenarios with a leading E axis; Trajectory with axis E.
 
@@ -310,14 +311,14 @@ def run_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig()
     return _jitted(wrapped, config)(scenarios, keys)
 
 
-def compile_batch(planner: Any, scenarios: Scenario, config: EnvConfig = EnvConfig(),
+def compile_batch(planner: PlannerLike, scenarios: Scenario, config: EnvConfig = EnvConfig(),
                   keys: jax.Array | None = None):
     """run_batch compiled ahead of time for these shapes: returns f(scenarios, keys)."""
     wrapped, keys = _prepare(planner, scenarios, config, keys)
     return _jitted(wrapped, config).lower(scenarios, keys).compile()
 
 
-def _prepare(planner: Any, scenarios: Scenario, config: EnvConfig, keys):
+def _prepare(planner: PlannerLike, scenarios: Scenario, config: EnvConfig, keys):
     """(hashable planner wrapper, keys) for run_batch / compile_batch."""
     make_plant(config.plant, config.plant_config)  # build (and cache) outside the trace
     n = jax.tree.leaves(scenarios)[0].shape[0]

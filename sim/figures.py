@@ -32,9 +32,10 @@ from shine_sim.metrics import (
     MOTION_METRICS,
     PLANNER_LABELS,
     RATE_METRICS,
-    atomic_write,
     valid_rows,
 )
+
+from shine_jax import atomic
 
 CORRIDOR_WALLS = ((-6.5, -3.5, 39.5, -3.5), (-6.5, 3.5, 39.5, 3.5))  # (x0, y0, x1, y1) m
 
@@ -47,7 +48,8 @@ def _new_figure(width: float, height: float, dpi: int = 100) -> Figure:
 
 def _save(fig: Figure, path: str | os.PathLike) -> str:
     """Write the figure as PNG atomically; returns the path."""
-    return atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
+    return os.fspath(atomic.write_with(path, lambda f: fig.savefig(f, format="png"),
+                                       binary=True))
 
 
 def _colour(i: int) -> tuple:

@@ -48,6 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from shine_jax.numerics import norm as _norm  # |v|, 0 with a finite gradient at v = 0
+
 CORRIDOR_WALLS = ((-6.5, -3.5, 39.5, -3.5), (-6.5, 3.5, 39.5, 3.5))  # (x0, y0, x1, y1) m
 
 
@@ -86,6 +88,15 @@ class SocialForceConfig:
     max_speed_factor: float = 1.3  # |v| <= factor x desired speed
     integrator: str = "euler"  # "euler" (explicit) | "semi_implicit"
 
+    def __post_init__(self):
+        for name, options in (("ped_model", ("elliptic2", "elliptic1", "moussaid")),
+                              ("anisotropy", ("cosine", "fov", "none")),
+                              ("wall_model", ("exponential", "points")),
+                              ("integrator", ("euler", "semi_implicit"))):
+            if getattr(self, name) not in options:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; expected one of "
+                                 f"{options}")
+
     @classmethod
     def pysocialforce(cls, dt: float = 0.05, **overrides) -> SocialForceConfig:
         """pysocialforce 1.1.2's default simulator (Moussaid social force, point walls)."""
@@ -118,13 +129,6 @@ class ForceTerms:
     @property
     def total(self) -> jax.Array:
         return self.goal + self.social + self.walls
-
-
-def _norm(v: jax.Array) -> jax.Array:
-    """|v| over the last axis, with a finite gradient at 0."""
-    sq = jnp.sum(v * v, axis=-1)
-    pos = sq > 0.0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
 def _unit(v: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from benchmarks.mpc_problems import random_problem
 from shine_jax import guidance, homology, mpc
 from shine_jax import planner as pl
 
@@ -96,7 +97,7 @@ FIXTURE_CONTROLS = [[2.0, -1.100000023841858], [2.0, -0.9299771785736084],
 
 def test_twelve_pedestrians_unchanged():
     cfg = mpc.MPCConfig()
-    p = jax.jit(lambda key: mpc.random_problem(key, cfg))(jax.random.PRNGKey(11))
+    p = jax.jit(lambda key: random_problem(key, cfg))(jax.random.PRNGKey(11))
     assert p.obstacles.shape[0] == cfg.max_obstacles == 12
     assert mpc.fit_obstacles(p, cfg) is p
     s = jax.jit(lambda q: mpc.solve(q, cfg))(p)
@@ -140,9 +141,6 @@ def test_other_shape_errors():
         mpc.make_problem(STATE, GOAL, jnp.zeros((4, N, 2)), CFG)
     with pytest.raises(ValueError, match=r"radii must have shape \(P,\) = \(4,\)"):
         mpc.make_problem(STATE, GOAL, p.obstacles, CFG, radii=jnp.zeros(3))
-    with pytest.raises(ValueError, match=r"h_ref must have shape \(2, 4\)"):
-        mpc.solve_classes(p, jnp.stack([p.reference] * 2), jnp.ones(2, bool), CFG,
-                          h_ref=jnp.zeros((2, 12)))
 
 
 def test_homology_any_count():

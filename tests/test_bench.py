@@ -21,8 +21,8 @@ GUIDANCE_KEYS = {"classes_per_replan", "multi_class_share", "differs_from_len_sh
 
 def test_bench_writes_tables_and_figures(tmp_path, capsys):
     out = tmp_path / "bench"
-    assert main(["bench", "--episodes", "3", "--chunk", "2", "--timeout-steps", "30",
-                 "--plant", "kinematic", "--planners", "social_force,lmpcc,gmpcc",
+    assert main(["bench", "--episodes", "3", "--chunk", "2", "--set", "env.timeout_steps=30",
+                 "--set", "env.plant=kinematic", "--planners", "social_force,lmpcc,gmpcc",
                  "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
     assert set(doc["planners"]) == {"social_force", "lmpcc", "gmpcc"}
@@ -71,23 +71,26 @@ def test_bench_choices_match_the_configs():
     """The CLI spells its choices out (no jax at --help); they must be the configs' own."""
     import argparse
 
-    import mpc
-    import planner
     import shine_cli as cli
+    from shine_cli import config
+    from shine_sim.scenarios import SCENARIOS
+
+    from shine_jax import mpc
 
     (subparsers,) = [a for a in cli.build_parser()._actions
                      if isinstance(a, argparse._SubParsersAction)]
     sub = subparsers.choices["bench"]
     choices = {a.dest: tuple(a.choices) for a in sub._actions if a.choices}
-    assert choices["on_failure"] == mpc.ON_FAILURE
-    assert choices["keep_previous_path"] == planner.KEEP_PREVIOUS
+    assert set(choices["scenario"]) == set(config.SCENARIOS) == set(SCENARIOS)
+    assert set(config.MPC_SCHEDULES) == {"auto", *mpc.SCHEDULES}
 
 
 @pytest.mark.parametrize("args", [["--planners", "shine,foo"], ["--episodes", "0"],
-                                  ["--plant", "legs"], ["--scenario", "maze"],
-                                  ["--scenario", "head_on", "--n-peds", "3"],
-                                  ["--solver-iterations", "0"], ["--on-failure", "swerve"],
-                                  ["--keep-previous-path", "sometimes"]])
+                                  ["--set", "env.plant=legs"], ["--scenario", "maze"],
+                                  ["--scenario", "head_on", "--set", "n_peds=3"],
+                                  ["--set", "planner.mpc.outer_iterations=0"],
+                                  ["--set", "planner.mpc.on_failure=swerve"],
+                                  ["--set", "planner.keep_previous_path=sometimes"]])
 def test_bad_flags_one_line(args):
     r = subprocess.run([sys.executable, "-m", "shine_cli", "bench", *args],
                        capture_output=True, text=True, timeout=120)
@@ -147,11 +150,15 @@ def test_batch_schedules_per_backend():
 
     assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5)
     assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1)
-    planner = bench.make_planner("lmpcc", backup_schedule="parallel", stage_unroll=2)
+    from shine_cli import config
+
+    tree = config.resolve_tree(config.bench_base(), assignments=[
+        "run.backup_schedule=parallel", "run.stage_unroll=2", "planner.mpc.outer_iterations=6"])
+    planner = bench.make_planner("lmpcc", tree.planner)
     assert planner.config.backup_schedule == "parallel" and planner.config.mpc.stage_unroll == 2
+    assert planner.config.kind == "lmpcc" and planner.config.mpc.outer_iterations == 6
     assert bench.make_planner("gmpcc").config.mpc.schedule == bench.batch_schedules()[0]
     assert bench.make_planner("lmpcc").config.mpc.outer_iterations == 16
-    assert bench.make_planner("lmpcc", outer_iterations=6).config.mpc.outer_iterations == 6
 
 
 @pytest.mark.parametrize("stream", [False, True])
@@ -161,8 +168,8 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     extra = ["--stream", "--stream-steps", "20"] if stream else []
     r = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--out", str(out),
                         "--planners", "social_force", "--episodes", "2", "--repeats", "0",
-                        "--plant", "kinematic", "--timeout-steps", "30",
-                        "--keep-previous-path", "dwell", *extra],
+                        "--set", "env.plant=kinematic", "--set", "env.timeout_steps=30",
+                        "--set", "planner.keep_previous_path=dwell", *extra],
                        capture_output=True, text=True, timeout=300,
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert r.returncode == 0, r.stderr[-2000:]

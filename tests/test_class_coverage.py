@@ -368,9 +368,10 @@ def test_static_pedestrian_sides_match_h():
     n = config.horizon_steps
     ped = np.broadcast_to(np.array([5.0, 0.05], np.float32), (1, n + 1, 2))
     r = jax.jit(guidance.plan, static_argnames="config")(
-        jax.random.PRNGKey(1), np.zeros(2, np.float32), np.array([1.0, 0.0], np.float32),
-        np.array([[10.0, 0.0]], np.float32), np.zeros(1, np.float32), ped,
-        np.full(1, 0.3, np.float32), config)
+        jax.random.PRNGKey(1), start=np.zeros(2, np.float32),
+        start_velocity=np.array([1.0, 0.0], np.float32),
+        goals=np.array([[10.0, 0.0]], np.float32), goal_costs=np.zeros(1, np.float32),
+        obstacles=ped, obstacle_radii=np.full(1, 0.3, np.float32), config=config)
     seen = set()
     for k in np.flatnonzero(np.asarray(r.valid)):
         path = np.asarray(r.paths[k])

@@ -66,11 +66,11 @@ def test_candidates_flag_parsing(capsys):
     parser = build_parser()
     assert parser.parse_args(["train", "--all"]).candidates == "ours"
     args = parser.parse_args(["train", "--test-scene", "eth", "--candidates", "reference"])
-    assert args.candidates == "reference" and args.samples is None
+    assert args.candidates == "reference" and args.set == []
     args = parser.parse_args(["evaluate-prediction", "--candidates", "reference",
-                              "--hard-subset", "1000", "--samples", "64"])
-    assert (args.candidates, args.hard_subset, args.samples, args.weights) == (
-        "reference", 1000, 64, None)
+                              "--hard-subset", "1000", "--set", "candidates.n_samples=64"])
+    assert (args.candidates, args.hard_subset, args.set, args.weights) == (
+        "reference", 1000, ["candidates.n_samples=64"], None)
     assert parser.parse_args(["evaluate-prediction"]).candidates == "ours"
     for bad in (["train", "--all", "--candidates", "paper"],
                 ["evaluate-prediction", "--candidates", "paper"],

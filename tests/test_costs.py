@@ -9,12 +9,13 @@ from hypothesis import strategies as st
 from scipy.interpolate import CubicSpline
 
 from shine_jax import costs
+from shine_jax.homology import same_class
 
 N, DT = 12, 0.4
 length_jit = jax.jit(costs.path_length)
 acc_jit = jax.jit(costs.acceleration_cost, static_argnames=("dt", "n_tau", "decay"))
 acc_natural_jit = jax.jit(lambda p: costs.acceleration_cost(p, DT))
-select_jit = jax.jit(costs.select)
+select_jit = jax.jit(costs.select_favouring)
 
 coord = st.floats(-20.0, 20.0, allow_nan=False, width=32)
 point = st.tuples(coord, coord)
@@ -111,7 +112,6 @@ def test_spline_operator_against_scipy():
 def test_mix_and_heuristics():
     path = jnp.asarray(np.random.default_rng(5).normal(size=(N + 1, 2)), jnp.float32)
     length, acc = costs.path_length(path), costs.acceleration_cost(path, DT)
-    assert float(costs.mix_cost(path, DT)) == pytest.approx(float(length + acc), rel=1e-6)
     assert float(costs.heuristic("length", length, acc)) == float(length)
     assert float(costs.heuristic("acceleration", length, acc)) == float(acc)
     assert float(costs.heuristic("mix", length, acc)) == pytest.approx(float(length + acc))
@@ -124,10 +124,18 @@ def test_mix_and_heuristics():
 H = np.array([[0, 0], [1, 0], [0, -1], [1, -1]], np.float32)
 
 
+def _favoured(valid, prev_h, prev_valid, h=H, mask=None):
+    """The first valid candidate in the previous class (prev_h (M,)), where prev_valid."""
+    same = same_class(jnp.asarray(h), jnp.asarray(prev_h, jnp.float32)[None],
+                      None if mask is None else jnp.asarray(mask)[None])
+    same = np.asarray(same) & np.asarray(valid, bool)
+    return (np.arange(len(same)) == np.argmax(same)) & same.any() & bool(prev_valid)
+
+
 def _select(c, valid, prev_h, prev_valid, consistency=1.33, h=H, mask=None):
-    i, found = select_jit(jnp.asarray(c, jnp.float32), jnp.asarray(valid), jnp.asarray(h),
-                          jnp.asarray(prev_h, jnp.float32), jnp.asarray(prev_valid),
-                          consistency=consistency, mask=mask)
+    i, found = select_jit(jnp.asarray(c, jnp.float32), jnp.asarray(valid),
+                          jnp.asarray(_favoured(valid, prev_h, prev_valid, h, mask)),
+                          consistency=consistency)
     return int(i), bool(found)
 
 
@@ -174,8 +182,7 @@ def test_select_properties(c, valid, prev, prev_valid, consistency):
 def test_select_vmaps():
     c = jnp.asarray(np.random.default_rng(0).normal(size=(5, 4)), jnp.float32)
     valid = jnp.asarray(np.random.default_rng(1).random((5, 4)) > 0.3)
-    idx, found = jax.vmap(lambda a, v: costs.select(a, v, jnp.asarray(H), jnp.zeros(2), False))(
-        c, valid)
+    idx, found = jax.vmap(lambda a, v: costs.select_favouring(a, v, jnp.zeros(4, bool)))(c, valid)
     for b in range(5):
         assert (int(idx[b]), bool(found[b])) == _select(np.asarray(c[b]), np.asarray(valid[b]),
                                                         np.zeros(2), False)

@@ -24,8 +24,9 @@ FIELDS = ("start", "start_velocity", "goals", "goal_costs", "obstacles", "obstac
 
 
 def _plan(key, start, start_velocity, goals, goal_costs, obstacles, radii, mask):
-    return guidance.plan(key, start, start_velocity, goals, goal_costs, obstacles, radii, CFG,
-                         obstacle_mask=mask)
+    return guidance.plan(key, start=start, start_velocity=start_velocity, goals=goals,
+                         goal_costs=goal_costs, obstacles=obstacles, obstacle_radii=radii,
+                         config=CFG, obstacle_mask=mask)
 
 
 plan_one = jax.jit(_plan)
@@ -149,7 +150,8 @@ def test_candidate_switches():
 
     def lengths(**kw):
         cfg = dataclasses.replace(small, **kw)
-        f = jax.vmap(lambda k: guidance.plan(k, *args[:6], cfg, obstacle_mask=args[6]))
+        scene = dict(zip(FIELDS, args, strict=True))
+        f = jax.vmap(lambda k: guidance.plan(k, **scene, config=cfg))
         res = jax.jit(f)(keys)
         assert np.all(np.asarray(res.valid[:, 0]))
         return np.asarray(res.length[:, 0])
@@ -289,23 +291,6 @@ def test_bad_input_is_flagged_never_nan():
     np.testing.assert_array_equal(res.paths[-1], res.paths[-2])
 
 
-def test_validate_inputs():
-    good, bad = _bad_scenes()
-    guidance.validate_inputs(**good, config=CFG)
-    masked = {k: v.copy() for k, v in good.items()}
-    masked["obstacles"][5] = np.nan
-    guidance.validate_inputs(**masked, config=CFG)
-    for name, scene in bad.items():
-        with pytest.raises(ValueError) as err:
-            guidance.validate_inputs(**scene, config=CFG)
-        assert "\n" not in str(err.value), name
-    on_goal = make_scene([walker((6.0, 0.0), (0, 0))], radius=1.0)
-    with pytest.raises(ValueError, match="inside"):
-        guidance.validate_inputs(**on_goal, config=CFG)
-    with pytest.raises(ValueError, match="obstacles must have shape"):
-        guidance.validate_inputs(**{**good, "obstacles": good["obstacles"][:, :5]}, config=CFG)
-
-
 # --- building blocks ---------------------------------------------------------------------------
 
 
@@ -362,8 +347,9 @@ def test_training_preset():
     t = np.arange(tr.horizon_steps + 1) * tr.dt
     peds = np.stack([np.stack([4 + 0 * t, -3 + t], -1), np.stack([8 + 0 * t, 3 - t], -1)])
     res = jax.jit(guidance.plan, static_argnames="config")(
-        jax.random.PRNGKey(0), jnp.zeros(2), jnp.array([1.0, 0.0]), jnp.array([[12.0, 0.0]]),
-        jnp.zeros(1), jnp.asarray(peds, jnp.float32), jnp.full(2, 0.45), tr)
+        jax.random.PRNGKey(0), start=jnp.zeros(2), start_velocity=jnp.array([1.0, 0.0]),
+        goals=jnp.array([[12.0, 0.0]]), goal_costs=jnp.zeros(1),
+        obstacles=jnp.asarray(peds, jnp.float32), obstacle_radii=jnp.full(2, 0.45), config=tr)
     assert int(res.status) == guidance.STATUS_OK and int(res.n_valid) >= 2
     paths = np.asarray(res.paths)[np.asarray(res.valid)]
     dist = np.linalg.norm(paths[:, None] - peds[None], axis=-1)

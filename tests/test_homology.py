@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from shine_jax.homology import (
     first_of_class,
     h_signature,
-    match_class,
     reference_path,
     relative_h,
     same_class,
@@ -223,14 +222,6 @@ def test_first_of_class_marks_one_per_class_among_valid():
     np.testing.assert_array_equal(first, [False, True, True, True, False])
     batched = jax.vmap(first_of_class)(jnp.stack([h, h]), jnp.stack([valid, valid]))
     np.testing.assert_array_equal(batched[1], first)
-
-
-def test_match_class():
-    h = jnp.array([[1, 0], [0, 0], [0, 1]], jnp.float32)
-    idx, found = match_class(jnp.array([0.0, 1.0]), h, jnp.array([True, True, True]))
-    assert int(idx) == 2 and bool(found)
-    idx, found = match_class(jnp.array([0.0, 1.0]), h, jnp.array([True, True, False]))
-    assert not bool(found)
 
 
 # --- classes across replans: relative_h and shift_path -------------------------------------------

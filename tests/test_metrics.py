@@ -1,5 +1,5 @@
-"""shine_sim.metrics: per-episode metrics on constructed trajectories, passing behaviour,
-aggregation.
+"""shine_sim.episode_metrics, stats and reports (and their re-export shine_sim.metrics):
+per-episode metrics on constructed trajectories, passing behaviour, intervals, aggregation.
 
 Trajectories are built here with a local flax dataclass of shine_sim.env.Trajectory's fields (duck
 typing: the metrics never import shine_sim.env).
@@ -16,13 +16,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shine_sim import metrics as M
+from shine_sim import episode_metrics as EM
+from shine_sim import metrics
+from shine_sim import reports as R
+from shine_sim import stats as S
 from shine_sim.env import Trajectory
 
 DT = 0.05
 T, P = 200, 3  # one shape for all tests: each jit compiles once (compiles dominate)
-episode = jax.jit(M.episode_metrics, static_argnames=("dt", "config"))
-passing = jax.jit(M.passing, static_argnames="config")
+episode = jax.jit(EM.episode_metrics, static_argnames=("dt", "config"))
+passing = jax.jit(EM.passing, static_argnames="config")
 
 
 Traj = Trajectory  # the env's record: metrics read exactly its fields
@@ -107,12 +110,12 @@ def test_acceleration_and_jerk_from_measured_speed_and_commands():
     out = as_float(episode(traj, DT))
     assert out["avg_acceleration"] == pytest.approx(0.1, rel=1e-3)
     assert out["avg_jerk"] == pytest.approx(0.0, abs=1e-3)
-    cfg = M.MetricsConfig(motion_source="command")
+    cfg = EM.MetricsConfig(motion_source="command")
     out_cmd = as_float(episode(traj, DT, cfg))
     assert out_cmd["avg_acceleration"] == pytest.approx(0.0, abs=1e-6)
     assert out_cmd["avg_angular_velocity"] == pytest.approx(0.2, rel=1e-6)
     with pytest.raises(ValueError):
-        M.MetricsConfig(motion_source="imu")
+        EM.MetricsConfig(motion_source="imu")
 
 
 def crossing(before: bool, t=T):
@@ -154,10 +157,10 @@ def test_path_passing_matches_episode_passing(before):
     """Sampled paths (headings and velocities from differences) classify like the episode."""
     traj = crossing(before=before)
     want = passing(traj)
-    got = M.path_passing(jnp.asarray(traj.robot_pose[:, :2]),
+    got = EM.path_passing(jnp.asarray(traj.robot_pose[:, :2]),
                          jnp.swapaxes(jnp.asarray(traj.pedestrian_positions), 0, 1),
                          jnp.asarray(traj.pedestrian_mask), DT)
-    for key in M.PASSING_KEYS + ("encountered",):
+    for key in EM.PASSING_KEYS + ("encountered",):
         assert np.asarray(got[key]).tolist() == np.asarray(want[key]).tolist(), key
 
 
@@ -223,11 +226,11 @@ def test_no_nan_for_collision_at_step_one_or_no_motion():
 def test_batch_matches_single_episodes():
     trajs = [straight(), straight(end_step=10, reached=False, collided=True), crossing(True)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *trajs)
-    out = M.batch_metrics(batch, DT)
-    assert set(out) == set(M.EPISODE_KEYS)
+    out = EM.batch_metrics(batch, DT)
+    assert set(out) == set(EM.EPISODE_KEYS)
     for e, traj in enumerate(trajs):
         single = as_float(episode(traj, DT))
-        for key in M.EPISODE_KEYS:
+        for key in EM.EPISODE_KEYS:
             assert float(out[key][e]) == pytest.approx(single[key], rel=1e-5, abs=1e-6), key
 
 
@@ -238,7 +241,7 @@ def fake_episodes(n, success_p, scale, rng, n_enc=3):
     success = rng.random(n) < success_p
     collision = ~success & (rng.random(n) < 0.7)
     per = {"success": success, "collision": collision, "timeout": ~success & ~collision}
-    for i, key in enumerate(M.MOTION_METRICS):
+    for i, key in enumerate(R.MOTION_METRICS):
         per[key] = scale * (1.0 + i) * (1.0 + 0.05 * rng.standard_normal(n))
     per["n_encounters"] = np.full(n, n_enc)
     per["n_left"] = rng.integers(0, n_enc + 1, n)
@@ -249,22 +252,22 @@ def fake_episodes(n, success_p, scale, rng, n_enc=3):
 
 
 def test_intervals():
-    assert M.wilson_interval(0, 10)[0] == 0.0
-    lo, hi = M.wilson_interval(5, 10)
+    assert S.wilson_interval(0, 10)[0] == 0.0
+    lo, hi = S.wilson_interval(5, 10)
     assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
-    assert all(math.isnan(x) for x in M.wilson_interval(0, 0))
+    assert all(math.isnan(x) for x in S.wilson_interval(0, 0))
     stats = pytest.importorskip("scipy.stats")
     for df in (1, 2, 3, 5, 10, 49, 200):
-        assert M.t_quantile(0.975, df) == pytest.approx(stats.t.ppf(0.975, df), rel=2e-3)
-    mean, (lo, hi) = M.mean_interval(np.array([1.0, 2.0, 3.0]))
+        assert S.t_quantile(0.975, df) == pytest.approx(stats.t.ppf(0.975, df), rel=2e-3)
+    mean, (lo, hi) = S.mean_interval(np.array([1.0, 2.0, 3.0]))
     assert mean == 2.0 and hi - mean == pytest.approx(stats.t.ppf(0.975, 2) / math.sqrt(3))
-    assert math.isnan(M.mean_interval(np.array([1.0]))[1][0])
+    assert math.isnan(S.mean_interval(np.array([1.0]))[1][0])
 
 
 def test_summarize_and_table2_relative():
     rng = np.random.default_rng(0)
-    results = {"social_force": M.summarize(fake_episodes(50, 0.7, 1.0, rng)),
-               "shine": M.summarize(fake_episodes(50, 0.95, 0.8, rng))}
+    results = {"social_force": R.summarize(fake_episodes(50, 0.7, 1.0, rng)),
+               "shine": R.summarize(fake_episodes(50, 0.95, 0.8, rng))}
     s = results["shine"]
     assert s["n_episodes"] == 50
     assert s["mean"]["success_rate"] + s["mean"]["collision_rate"] + s["mean"]["timeout_rate"] \
@@ -273,10 +276,10 @@ def test_summarize_and_table2_relative():
     assert lo < s["mean"]["path_length"] < hi
     assert s["n"]["path_length"] == s["n_success"]
     assert sum(s["passing"][k] for k in ("left", "right")) == pytest.approx(1.0)
-    tab = M.table2(results)
-    for metric in M.TABLE_METRICS:
+    tab = R.table2(results)
+    for metric in R.TABLE_METRICS:
         ref = tab["social_force"]["relative"][metric]
-        if metric in M.RATE_METRICS:
+        if metric in R.RATE_METRICS:
             assert ref == results["social_force"]["mean"][metric]
             assert tab["shine"]["relative"][metric] == s["mean"][metric]
         else:
@@ -287,17 +290,17 @@ def test_summarize_and_table2_relative():
 def test_summarize_motion_over_success_or_all():
     per = {"success": np.array([True, False]), "collision": np.array([False, True]),
            "timeout": np.array([False, False]), "n_encounters": np.zeros(2, int)}
-    for key in M.MOTION_METRICS:
+    for key in R.MOTION_METRICS:
         per[key] = np.array([1.0, 3.0])
-    for key in M.PASSING_KEYS:
+    for key in EM.PASSING_KEYS:
         per[f"n_{key}"] = np.zeros(2, int)
-    a = M.summarize(per)
-    b = M.summarize(per, motion_over="all")
+    a = R.summarize(per)
+    b = R.summarize(per, motion_over="all")
     assert a["mean"]["path_length"] == 1.0 and b["mean"]["path_length"] == 2.0
     assert a["mean"]["time_to_goal"] == b["mean"]["time_to_goal"] == 1.0  # successes only
     assert math.isnan(a["passing"]["left"])
     with pytest.raises(ValueError):
-        M.summarize(per, motion_over="some")
+        R.summarize(per, motion_over="some")
 
 
 REQUIRED_KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_to_goal",
@@ -307,13 +310,13 @@ REQUIRED_KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length"
 
 def result_doc():
     rng = np.random.default_rng(1)
-    summaries = {name: M.summarize(fake_episodes(20, p, s, rng))
+    summaries = {name: R.summarize(fake_episodes(20, p, s, rng))
                  for name, p, s in (("social_force", 0.7, 1.0), ("lmpcc", 0.9, 0.9),
                                     ("gmpcc", 0.9, 0.85), ("shine", 0.95, 0.8))}
-    summaries["never"] = M.summarize(fake_episodes(5, 0.0, 1.0, rng))  # no success: nulls
+    summaries["never"] = R.summarize(fake_episodes(5, 0.0, 1.0, rng))  # no success: nulls
     for name in ("gmpcc", "shine"):
-        summaries[name]["guidance"] = M.summarize_guidance(fake_guidance(20, rng))
-    return M.results_json(summaries)
+        summaries[name]["guidance"] = R.summarize_guidance(fake_guidance(20, rng))
+    return R.results_json(summaries)
 
 
 def fake_guidance(n, rng):
@@ -334,28 +337,28 @@ def test_results_json_structure(tmp_path):
         assert set(entry["passing"]) == {"left", "right", "before", "after"}
         assert isinstance(entry["n_episodes"], int)
         assert all(len(v) == 2 for v in entry["ci95"].values())
-        assert set(M.TABLE_METRICS) <= set(entry["ci95"]) and set(entry["relative"]) == set(
-            M.TABLE_METRICS)
+        assert set(R.TABLE_METRICS) <= set(entry["ci95"]) and set(entry["relative"]) == set(
+            R.TABLE_METRICS)
     assert doc["planners"]["social_force"]["relative"]["avg_jerk"] == pytest.approx(1.0)
     assert doc["planners"]["never"]["path_length"] is None
     assert doc["planners"]["lmpcc"]["guidance"] is None  # no guidance: null
     guide = doc["planners"]["shine"]["guidance"]
-    assert set(M.GUIDANCE_KEYS) <= set(guide) and set(guide["ci95"]) == set(M.GUIDANCE_KEYS)
+    assert set(R.GUIDANCE_KEYS) <= set(guide) and set(guide["ci95"]) == set(R.GUIDANCE_KEYS)
     assert all(isinstance(v, list) and len(v) == 2 for v in guide["ci95"].values())
-    path = M.write_json(doc, tmp_path / "out" / "table2.json")
+    path = R.write_json(doc, tmp_path / "out" / "table2.json")
     assert json.loads(open(path).read()) == doc
     assert os.listdir(tmp_path / "out") == ["table2.json"]  # no temp file left
 
 
 def test_csv_and_markdown(tmp_path):
     doc = result_doc()
-    path = M.to_csv(doc, tmp_path / "table2.csv")
+    path = R.to_csv(doc, tmp_path / "table2.csv")
     with open(path) as f:
         rows = list(csv.DictReader(f))
     assert [r["planner"] for r in rows] == list(doc["planners"])
     assert float(rows[0]["relative_path_length"]) == pytest.approx(1.0)
     assert "passing_left_ci95_lo" in rows[0] and rows[-1]["path_length"] == ""
-    text = M.markdown_tables(doc, tmp_path / "tables.md")
+    text = R.markdown_tables(doc, tmp_path / "tables.md")
     assert (tmp_path / "tables.md").read_text() == text
     assert "Table II" in text and "Table III" in text
     assert "DRL (paper)" in text and "SHINE (ours, n=20)" in text and "0.814" in text
@@ -365,7 +368,7 @@ def test_csv_and_markdown(tmp_path):
     assert "Guidance classes in the closed loop" in text
     guide_rows = [line for line in text.splitlines() if "classes per replan" in line
                   or line.startswith(("| Guidance-MPCC (ours", "| SHINE (ours")) and
-                  line.count("|") == len(M.GUIDANCE_KEYS) + 3]
+                  line.count("|") == len(R.GUIDANCE_KEYS) + 3]
     assert len(guide_rows) == 3  # header, Guidance-MPCC, SHINE (LMPCC: no guidance, no row)
     assert "guidance_differs_from_len_share_ci95_hi" in rows[0]
     assert rows[0]["guidance_classes_per_replan"] == ""  # social_force: no guidance
@@ -375,26 +378,26 @@ def test_csv_and_markdown(tmp_path):
 
 
 def test_mcnemar_exact_values():
-    assert M.mcnemar_p(0, 0) == 1.0
-    assert M.mcnemar_p(3, 3) == 1.0
-    assert M.mcnemar_p(0, 6) == pytest.approx(2 / 64)  # 2 * 0.5**6
-    assert M.mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)
-    assert M.mcnemar_p(9, 1) == M.mcnemar_p(1, 9)
+    assert S.mcnemar_p(0, 0) == 1.0
+    assert S.mcnemar_p(3, 3) == 1.0
+    assert S.mcnemar_p(0, 6) == pytest.approx(2 / 64)  # 2 * 0.5**6
+    assert S.mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)
+    assert S.mcnemar_p(9, 1) == S.mcnemar_p(1, 9)
 
 
 def test_paired_outcomes_and_episode_rows(tmp_path):
-    ep = lambda s, c: {**{k: np.zeros(4) for k in M.EPISODE_KEYS},
+    ep = lambda s, c: {**{k: np.zeros(4) for k in EM.EPISODE_KEYS},
                        "success": np.array(s, bool), "collision": np.array(c, bool),
                        "timeout": ~np.array(s, bool) & ~np.array(c, bool),
                        "n_encounters": np.array([2, 0, 1, 3])}
     per = {"lmpcc": ep([1, 0, 1, 0], [0, 1, 0, 0]), "shine": ep([1, 1, 0, 1], [0, 0, 1, 0])}
-    out = M.paired_outcomes(per, "shine")
+    out = S.paired_outcomes(per, "shine")
     assert out == {"lmpcc": {"both": 1, "only_shine": 2, "only_other": 1, "neither": 0,
                              "mcnemar_p": 1.0}}
-    assert M.paired_outcomes(per, "gmpcc") == {}
+    assert S.paired_outcomes(per, "gmpcc") == {}
     with pytest.raises(ValueError, match="same episodes"):
-        M.paired_outcomes({**per, "x": ep([1], [0])}, "shine")
-    path = M.episodes_csv(per, tmp_path / "episodes.csv")
+        S.paired_outcomes({**per, "x": ep([1], [0])}, "shine")
+    path = R.episodes_csv(per, tmp_path / "episodes.csv")
     with open(path) as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 8 and rows[0]["planner"] == "lmpcc" and rows[4]["planner"] == "shine"
@@ -402,7 +405,7 @@ def test_paired_outcomes_and_episode_rows(tmp_path):
     assert [int(r["n_encounters"]) for r in rows[4:]] == [2, 0, 1, 3]
     assert [r["episode"] for r in rows[4:]] == ["0", "1", "2", "3"]
     doc = {**result_doc(), "paired": {"target": "shine", "outcomes": out}}
-    text = M.markdown_tables(doc)
+    text = R.markdown_tables(doc)
     assert "Paired success" in text and "| LMPCC | 1 | 2 | 1 | 0 | 1 |" in text
 
 
@@ -413,7 +416,7 @@ def test_guidance_counts_ignore_steps_after_the_end():
     """Hand-made per-step arrays: 5 replans of 8 steps (steps 5..7 after the end hold values
     that must not count)."""
     replan = np.array([1, 1, 1, 1, 1, 0, 0, 0], bool)
-    out = M.guidance_counts(
+    out = EM.guidance_counts(
         replan=replan, n_classes=np.array([1, 3, 2, 0, 2, 4, 4, 4]),
         has_class=np.array([1, 1, 1, 0, 1, 1, 1, 1], bool),
         differs_from_len=np.array([0, 1, 0, 1, 1, 1, 1, 1], bool),  # step 3: no class
@@ -422,7 +425,7 @@ def test_guidance_counts_ignore_steps_after_the_end():
     assert {k: int(v) for k, v in out.items()} == {
         "n_replans": 5, "n_classes_total": 8, "n_multi_class": 3, "n_with_class": 4,
         "n_differs_from_len": 2, "n_differs_from_straight": 2, "n_class_changes": 2}
-    s = M.summarize_guidance({k: np.asarray(v)[None] for k, v in out.items()})
+    s = R.summarize_guidance({k: np.asarray(v)[None] for k, v in out.items()})
     assert s["classes_per_replan"] == pytest.approx(8 / 5)
     assert s["multi_class_share"] == pytest.approx(3 / 5)
     assert s["differs_from_len_share"] == pytest.approx(2 / 4)
@@ -445,8 +448,8 @@ def test_episode_guidance_from_a_trajectory_and_batch():
                         differs_from_len=jnp.asarray(np.arange(t) % 2 == 0))
     want = {"n_replans": 3, "n_classes_total": 6, "n_multi_class": 3, "n_with_class": 3,
             "n_differs_from_len": 2, "n_differs_from_straight": 1, "n_class_changes": 3}
-    assert {k: int(v) for k, v in M.episode_guidance(traj).items()} == want
-    batch = M.batch_guidance(jax.tree.map(lambda *x: jnp.stack(x), traj, straight()))
+    assert {k: int(v) for k, v in EM.episode_guidance(traj).items()} == want
+    batch = EM.batch_guidance(jax.tree.map(lambda *x: jnp.stack(x), traj, straight()))
     assert {k: int(v[0]) for k, v in batch.items()} == want
     assert int(batch["n_replans"][1]) == T and int(batch["n_with_class"][1]) == 0
 
@@ -454,20 +457,28 @@ def test_episode_guidance_from_a_trajectory_and_batch():
 def test_ratio_interval_is_clustered_by_episode():
     """Pooled ratio with the linearised standard error over episodes (hand-computed)."""
     num, den = np.array([1.0, 3.0, 0.0, 4.0]), np.array([2.0, 4.0, 2.0, 4.0])
-    ratio, (lo, hi) = M.ratio_interval(num, den)
+    ratio, (lo, hi) = S.ratio_interval(num, den)
     assert ratio == pytest.approx(8 / 12)
     resid = num - ratio * den
     se = math.sqrt(np.sum(resid ** 2) / (4 * 3)) / 3.0
-    assert hi - ratio == pytest.approx(M.t_quantile(0.975, 3) * se)
+    assert hi - ratio == pytest.approx(S.t_quantile(0.975, 3) * se)
     assert ratio - lo == pytest.approx(hi - ratio)
-    same, (lo, hi) = M.ratio_interval(np.array([1.0, 2.0]), np.array([2.0, 4.0]))
+    same, (lo, hi) = S.ratio_interval(np.array([1.0, 2.0]), np.array([2.0, 4.0]))
     assert same == lo == hi == 0.5  # every episode has the same share
-    assert math.isnan(M.ratio_interval(np.zeros(3), np.zeros(3))[0])  # no replan with a class
+    assert math.isnan(S.ratio_interval(np.zeros(3), np.zeros(3))[0])  # no replan with a class
     # Shares are clipped to [0, 1]; an empty denominator gives NaN, null in JSON.
-    per = {k: np.array([0, 0]) for k in M.GUIDANCE_EPISODE_KEYS}
+    per = {k: np.array([0, 0]) for k in EM.GUIDANCE_EPISODE_KEYS}
     per.update(n_replans=np.array([10, 10]), n_multi_class=np.array([0, 10]),
                n_classes_total=np.array([10, 30]))
-    s = M.summarize_guidance(per)
+    s = R.summarize_guidance(per)
     assert s["multi_class_share"] == 0.5 and s["ci95"]["multi_class_share"] == (0.0, 1.0)
     assert math.isnan(s["differs_from_len_share"])
-    assert M.json_safe(s)["differs_from_len_share"] is None
+    assert R.json_safe(s)["differs_from_len_share"] is None
+
+
+def test_metrics_reexports_the_split_modules():
+    """`shine_sim.metrics.X` is the same object as X in its own module, for every public name."""
+    for name in metrics.__all__:
+        home = next(m for m in (EM, R, S) if hasattr(m, name))
+        assert getattr(metrics, name) is getattr(home, name), name
+    assert metrics.MetricsConfig is EM.MetricsConfig

@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from shine_jax import dynamics, homology, mpc
+from benchmarks.mpc_problems import compare_with_slsqp
+from benchmarks.mpc_problems import random_problem as make_random_problem
+from shine_jax import dynamics, mpc
 
 CFG = mpc.MPCConfig()
 N, M = CFG.horizon_steps, CFG.max_obstacles
@@ -15,7 +17,7 @@ solve = jax.jit(lambda p: mpc.solve(p, CFG))
 solve_batch = jax.jit(jax.vmap(lambda p: mpc.solve(p, CFG)))
 
 
-random_problem = jax.jit(lambda key: mpc.random_problem(key, CFG))
+random_problem = jax.jit(lambda key: make_random_problem(key, CFG))
 
 
 def random_problems(seed, n):
@@ -60,7 +62,7 @@ def test_shapes_bounds_and_command(batch):
 
 def test_quality_against_slsqp(batch):
     problems, sols = batch
-    report = mpc.compare_with_slsqp(problems, CFG, sols, maxiter=100)
+    report = compare_with_slsqp(problems, CFG, sols, maxiter=100)
     assert report["feasible_rate"] == 1.0
     assert report["max_violation_max"] <= CFG.tolerance
     assert report["n_compared"] >= 5
@@ -177,7 +179,8 @@ def test_shift_and_warm_start():
     assert float(jnp.max(jnp.linalg.norm(states[:, :2] - path, axis=-1))) < 0.15
 
 
-def test_solve_classes_selection_and_consistency():
+def test_plane_mask_off_drops_the_half_planes():
+    """plane_mask all False: the half-planes drop out (the same solution as without them)."""
     cfg = mpc.MPCConfig(half_planes=True)
     state = jnp.array([0.0, 0.0, 0.0, 1.0])
     goal = jnp.array([8.0, 0.0])
@@ -185,29 +188,7 @@ def test_solve_classes_selection_and_consistency():
     p = mpc.make_problem(state, goal, peds, cfg)
     straight = mpc.straight_reference(state, goal, cfg)
     bump = jnp.sin(jnp.pi * jnp.clip(straight[:, 0] / 8.0, 0, 1))[:, None] * jnp.array([0.0, 1.2])
-    refs = jnp.stack([straight + bump, straight - bump, straight])  # left, right, invalid
-    valid = jnp.array([True, True, False])
-    h = homology.h_signature(refs, p.obstacles[None])
-    run = jax.jit(lambda prev, found: mpc.solve_classes(p, refs, valid, cfg, h_ref=h,
-                                                        previous_h=prev, previous_found=found))
-    out = run(h[0], False)
-    assert out.solutions.controls.shape == (3, N, 2) and no_nan(out.solutions)
-    assert bool(out.found) and int(out.index) == 1  # passing right (away from y = 0.3) is cheaper
-    assert float(out.objectives[1]) < float(out.objectives[0])
-    assert np.isinf(out.costs[2])  # invalid class never wins
-    # Each class stays on its side of the pedestrian (half-planes).
-    for cls, side in ((0, 1.0), (1, -1.0)):
-        xy = np.asarray(out.solutions.states[cls, :, :2])
-        k = int(np.argmin(np.abs(xy[:, 0] - 4.0)))
-        assert side * (xy[k, 1] - 0.3) > 0.5
-    # Consistency: the previous class's cost is divided by 1.33.
-    kept = run(h[0], True)
-    np.testing.assert_allclose(kept.costs[0], kept.objectives[0] / cfg.consistency, rtol=1e-6)
-    np.testing.assert_allclose(kept.costs[1], kept.objectives[1], rtol=1e-6)
-    assert int(kept.index) == int(np.argmin(np.asarray(kept.costs)))
-    np.testing.assert_array_equal(kept.h, h[int(kept.index)])
-    # plane_mask off: the half-planes drop out (the same solution as without them).
-    free = p.replace(reference=refs[0], plane_mask=jnp.zeros((cfg.max_obstacles,), bool))
+    free = p.replace(reference=straight + bump, plane_mask=jnp.zeros((cfg.max_obstacles,), bool))
     a = jax.jit(lambda q: mpc.solve(q, cfg, multi_start=False))(free)
     b = jax.jit(lambda q: mpc.solve(q, mpc.MPCConfig(), multi_start=False))(
         free.replace(plane_mask=None))
@@ -258,3 +239,14 @@ def test_failure_command_least_violation():
         mpc.MPCConfig(on_failure="swerve")
     with pytest.raises(ValueError, match="failure_stages"):
         mpc.MPCConfig(failure_stages=0)
+
+
+@pytest.mark.parametrize("field, valid", [("schedule", mpc.SCHEDULES),
+                                          ("on_failure", mpc.ON_FAILURE),
+                                          ("penalty_update", mpc.PENALTY_UPDATES)])
+def test_unknown_string_options_are_rejected(field, valid):
+    for value in valid:
+        mpc.MPCConfig(**{field: value})
+    with pytest.raises(ValueError, match=f"MPCConfig.{field} 'nope'") as err:
+        mpc.MPCConfig(**{field: "nope"})
+    assert str(valid) in str(err.value) and "\n" not in str(err.value)

@@ -109,7 +109,7 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
 
     @jax.jit
     def run(sol):
-        return planner._with_backup(sol, problem, state, warm, jnp.zeros((), bool))
+        return pl._with_backup(cfg, sol, problem, state, warm, jnp.zeros((), bool))
 
     shapes = jax.eval_shape(lambda: mpc.solve(problem, cfg))
     failed = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes).replace(
@@ -123,13 +123,14 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
 
 def test_parallel_backup_gives_the_cond_backups_solutions():
     """backup_schedule="parallel" (one vmapped solve of two) returns what "cond" does."""
+    from benchmarks.mpc_problems import random_problem
     from shine_jax import mpc
 
     cfg = mpc.MPCConfig(outer_iterations=4)  # a short budget: some guided solves fail
     cond = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL, mpc=cfg))
     par = pl.Planner(pl.PlannerConfig(kind="gmpcc", guidance=SMALL, mpc=cfg,
                                       backup_schedule="parallel"))
-    problems = jax.vmap(lambda k: mpc.random_problem(k, cfg, brake_safe=False))(
+    problems = jax.vmap(lambda k: random_problem(k, cfg, brake_safe=False))(
         jax.random.split(jax.random.PRNGKey(3), 24))
     ramp = jnp.minimum(1.0, jnp.arange(cfg.horizon_steps + 1) / 10.0)[:, None]
     guided = problems.reference + 3.0 * ramp * jnp.array([0.0, 1.0])  # swing 3 m left
@@ -139,11 +140,11 @@ def test_parallel_backup_gives_the_cond_backups_solutions():
     def with_cond(p, ref):
         init = mpc.warm_start_from_path(p.state, ref, cfg)
         sol = mpc.solve(p.replace(reference=ref), cfg, init)
-        return sol.feasible, cond._with_backup(sol, p, p.state, warm, no)
+        return sol.feasible, pl._with_backup(cond.config.mpc, sol, p, p.state, warm, no)
 
     def with_parallel(p, ref):
         init = mpc.warm_start_from_path(p.state, ref, cfg)
-        return par._solve_beside_backup(p, ref, init, p.state, warm, no)
+        return pl._solve_beside_backup(par.config.mpc, p, ref, init, p.state, warm, no)
 
     first, a = jax.jit(jax.vmap(with_cond))(problems, guided)
     b = jax.jit(jax.vmap(with_parallel))(problems, guided)
@@ -211,18 +212,18 @@ def test_keep_previous_path_dwell_re_adds_the_path_only_within_the_dwell():
                           previous_age=jnp.zeros((), jnp.int32))
     pred = jnp.broadcast_to(obs.pedestrian_positions[:, None], (2, n + 1, 2))
     radii = jnp.full((2,), 0.3)
-    g = guidance.plan_jit(jax.random.PRNGKey(1), obs.robot_pose[:2], jnp.array([1.0, 0.0]),
-                          jnp.array([[20.0, 0.0]]), jnp.zeros(1), pred, radii, SMALL,
-                          obstacle_mask=obs.pedestrian_mask)
+    g = jax.jit(guidance.plan, static_argnames="config")(
+        jax.random.PRNGKey(1), start=obs.robot_pose[:2], start_velocity=jnp.array([1.0, 0.0]),
+        goals=jnp.array([[20.0, 0.0]]), goal_costs=jnp.zeros(1), obstacles=pred,
+        obstacle_radii=radii, config=SMALL, obstacle_mask=obs.pedestrian_mask)
     g = g.replace(valid=jnp.zeros_like(g.valid))  # sampling missed every class
 
     def continues(keep, dwells):
         p = pl.Planner(dataclasses.replace(planner.config, keep_previous_path=keep))
 
         def count(dwell):
-            _, hit, known = p._previous_class(state.replace(dwell=dwell), g, obs.robot_pose[:2],
-                                              jnp.array([1.0, 0.0]), pred, radii,
-                                              obs.pedestrian_mask)
+            seen = pl.predict(p.config, state, obs).replace(obstacles=pred)
+            _, hit, known = pl.previous_class(p.config, state.replace(dwell=dwell), g, seen)
             return jnp.where(known, jnp.sum(hit), -1)
 
         return [int(c) for c in jax.jit(jax.vmap(count))(jnp.asarray(dwells, jnp.int32))]

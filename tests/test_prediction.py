@@ -18,13 +18,6 @@ def test_constant_velocity_shapes_and_values():
     np.testing.assert_allclose(out[1, 10], [0.0, -1.0], atol=1e-5)
 
 
-def test_velocity_from_history_masks_gaps_and_nan():
-    hist = jnp.array([[[0, 0], [0.4, 0]], [[0, 0], [jnp.nan, 0]], [[0, 0], [1.0, 1.0]]])
-    present = jnp.array([[True, True], [True, True], [False, True]])
-    v = pred.velocity_from_history(hist, present, 0.4)
-    np.testing.assert_allclose(v, [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]], atol=1e-6)
-
-
 def simulate(seed=0, steps=100, m=3, noise=0.1):
     rng = np.random.default_rng(seed)
     p0, v = rng.uniform(-5, 5, (m, 2)), rng.uniform(-1.5, 1.5, (m, 2))
@@ -33,7 +26,17 @@ def simulate(seed=0, steps=100, m=3, noise=0.1):
     return truth, truth + rng.normal(0, noise, truth.shape), v
 
 
-filter_jit = jax.jit(pred.filter_track, static_argnums=(2,))
+def filter_track(measurements, present, dt):
+    """The filter over a history of measurements (T, M, 2) with present (T, M); lax.scan."""
+
+    def body(s, xs):
+        return pred.kalman_step(s, *xs, dt)[0], None
+
+    return jax.lax.scan(body, pred.KalmanState.empty(measurements.shape[1]),
+                        (measurements, present))[0]
+
+
+filter_jit = jax.jit(filter_track, static_argnames="dt")
 
 
 def test_kalman_filter_recovers_velocity_from_noisy_tracks():

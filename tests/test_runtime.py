@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+from shine_jax import artifact as file_format
 from shine_jax import checkpoint, export, latency, runtime
 from shine_jax.errors import ShineError
 from shine_jax.runtime import CheckpointError, UserError
@@ -26,7 +27,7 @@ def planner():
 
 @pytest.fixture(scope="module")
 def scene(planner):
-    return runtime.example_inputs(seed=0, planner=planner)
+    return export.example_inputs(seed=0, planner=planner)
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def test_example_scene_has_history(planner, scene):
 def test_loaded_step_matches_reference(planner, scene, loaded, artifact):
     state, obs = scene
     command, new_state, info = loaded(*runtime.flatten_inputs(state, obs))
-    ref_command, ref_state, ref_info = runtime.reference_step(state, obs, planner)
+    ref_command, ref_state, ref_info = export.reference_step(state, obs, planner)
     _close(command, ref_command, "command")
     assert isinstance(new_state, list) and len(new_state) == len(loaded.state_names)
     for name, a, b in zip(loaded.state_names, new_state, jax.tree_util.tree_leaves(ref_state),
@@ -232,12 +233,43 @@ def test_runtime_needs_no_flax(artifact, scene, tmp_path):
         f"obs = dict(np.load({str(tmp_path / 'obs.npz')!r}))\n"
         "state = step.init(obs)\n"
         "assert len(state) == len(step.state_names)\n"
-        "bad = [m for m in ('flax', 'shine_jax.planner', 'mujoco') if m in sys.modules]\n"
+        "bad = [m for m in ('flax', 'shine_jax.planner', 'shine_jax.export', 'mujoco')\n"
+        "       if m in sys.modules]\n"
         "assert not bad, bad\n"
         "print('ok')\n")
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+def test_artifact_pack_unpack_round_trip():
+    """The shared file format: format and version lead the header, payloads come back whole."""
+    leaf = {"name": "command", "shape": [2], "dtype": "float32"}
+    head = {"version": 7, "platforms": ["cpu"], "inputs": {"state": [leaf], "observation": []},
+            "outputs": {"command": leaf, "state": [leaf], "info": []}}
+    payloads = [("step", b"\x00step\n"), ("init", b"")]
+    data = file_format.pack(head, payloads)
+    assert data.startswith(file_format.MAGIC + b',"version":1,"platforms"')
+    got, out = file_format.unpack(data, "memory")
+    assert out == dict(payloads) and got["functions"][0]["bytes"] == 6
+    assert runtime.read_header is file_format.read_header and runtime.MAGIC is file_format.MAGIC
+
+
+def test_export_and_runtime_do_not_import_each_other():
+    """Both sit on shine_jax.artifact; neither imports the other, not even lazily."""
+    import ast
+
+    for name, other in (("export", "runtime"), ("runtime", "export"), ("artifact", "export"),
+                        ("artifact", "runtime")):
+        tree = ast.parse((REPO / "shine_jax" / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            assert f"shine_jax.{other}" not in names, (name, other, ast.unparse(node))
 
 
 def test_build_planner_errors(planner, monkeypatch, tmp_path):

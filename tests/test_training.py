@@ -58,7 +58,7 @@ def test_short_training_lowers_the_loss(zara_slice):
 
 def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
     ckpt = tmp_path / "ck" / "hotel.msgpack"
-    assert main(["train", "--test-scene", "hotel", "--quick", "--max-problems", "64",
+    assert main(["train", "--test-scene", "hotel", "--quick", "--set", "train.max_problems=64",
                  "--data-dir", str(data_dir), "--out", str(ckpt)]) == 0
     params, config, meta = checkpoint.load(ckpt)
     assert meta["test_scene"] == "hotel" and "biwi_hotel.txt" not in meta["train_files"]
@@ -77,17 +77,19 @@ def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
 
 def test_cli_train_then_evaluate_reference_candidates(data_dir, tmp_path, capsys):
     ckpt = tmp_path / "ck" / "eth.msgpack"
-    assert main(["train", "--test-scene", "eth", "--quick", "--max-problems", "64",
-                 "--candidates", "reference", "--samples", "32",
+    assert main(["train", "--test-scene", "eth", "--quick", "--set", "train.max_problems=64",
+                 "--candidates", "reference", "--set", "candidates.n_samples=32",
                  "--data-dir", str(data_dir), "--out", str(ckpt)]) == 0
     _, _, meta = checkpoint.load(ckpt)
     assert meta["candidates"] == "reference" and checkpoint.generator(meta) == "reference"
-    assert meta["candidate_config"] == dataclasses.asdict(cand.CandidateConfig.reference())
+    assert meta["candidate_config"] == dataclasses.asdict(dataclasses.replace(
+        cand.CandidateConfig.reference(), n_samples=32))
     assert meta["guidance"]["candidate_order"] == "longest"
     assert meta["guidance"]["n_samples"] == 32 and not meta["guidance"]["direct_candidate"]
     out = tmp_path / "t1"
     assert main(["evaluate-prediction", "--scenes", "eth", "--max-samples", "48",
-                 "--candidates", "reference", "--samples", "32", "--hard-subset", "5",
+                 "--candidates", "reference", "--set", "candidates.n_samples=32",
+                 "--hard-subset", "5",
                  "--data-dir", str(data_dir), "--checkpoint-dir", str(ckpt.parent),
                  "--out", str(out)]) == 0
     table = json.loads((out / "table1.json").read_text())

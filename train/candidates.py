@@ -149,8 +149,9 @@ def _batched(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_
     def one(key, start_velocity, goals, obstacles, mask):
         radii = jnp.full(obstacles.shape[0], RADIUS, jnp.float32)
         v0 = jnp.zeros_like(start_velocity) if at_rest else start_velocity
-        r = guidance.plan(key, jnp.zeros(2), v0, goals, costs, obstacles, radii, config,
-                          obstacle_mask=mask)
+        r = guidance.plan(key, start=jnp.zeros(2), start_velocity=v0, goals=goals,
+                          goal_costs=costs, obstacles=obstacles, obstacle_radii=radii,
+                          config=config, obstacle_mask=mask)
         return r.h, r.valid, r.length, r.acceleration, r.paths
 
     return jax.vmap(one)

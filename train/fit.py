@@ -59,6 +59,14 @@ class TrainConfig:
     candidate_buckets: tuple[int, ...] = cand.BUCKETS
     seed: int = 0
 
+    def __post_init__(self):
+        if self.label_kind not in ("mse", "sqrt_l1"):
+            raise ValueError(f"unknown label_kind {self.label_kind!r}; expected one of "
+                             "('mse', 'sqrt_l1')")
+        for name in ("epochs", "batch_size", "candidate_chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+
 
 def load_problems(ranges, data_dir=None, max_problems: int | None = None, seed: int = 0
                   ) -> problems.Problems:

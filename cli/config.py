@@ -1,0 +1,195 @@
+"""The one config tree of every command and benchmark script, and its command-line glue.
+
+    Config
+      scenario, episodes, seed, n_peds       the closed-loop run (`shine bench`)
+      env                                   shine_sim.env.EnvConfig: the robot body, control
+                                            period, plant (env.plant_config) and crowd
+                                            (env.social_force)
+      planner                               shine_jax.planner.PlannerConfig: prediction
+                                            (planner.kalman), guidance, network, selection,
+                                            mpc (costs, limits, solver)
+      social_force_robot                    shine_sim.baselines.SocialForceRobotConfig
+      metrics                               shine_sim.metrics.MetricsConfig
+      train, candidates                     shine_train.fit.TrainConfig, CandidateConfig
+      run                                   RunConfig: batch schedules ("auto" per backend)
+
+Every command adds `--set KEY=VALUE`, `--config FILE` and `--print-config`
+(`add_config_arguments`) and calls `resolve(args, base)`. Each physical quantity has one
+settable key; the keys of DERIVED are filled from it (docs/config.md lists them, and the
+quantities that are distinct on purpose).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from shine_sim.baselines import SocialForceRobotConfig
+from shine_sim.env import EnvConfig
+from shine_sim.metrics import MetricsConfig
+from shine_train.candidates import CandidateConfig
+from shine_train.fit import TrainConfig
+
+from shine_jax import overrides
+from shine_jax.overrides import ConfigError
+from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
+
+SCENARIOS = ("corridor", "crossflow", "crossing", "head_on")  # == shine_sim.scenarios.SCENARIOS
+#: Scenarios whose pedestrian count is n_peds (the others have fixed pedestrians).
+SEEDED_CROWDS = ("corridor", "crossflow")
+MPC_SCHEDULES = ("auto", "adaptive", "fixed")  # "auto" + shine_jax.mpc.SCHEDULES
+RUN_BACKUP_SCHEDULES = ("auto", *BACKUP_SCHEDULES)
+
+__all__ = ["DERIVED", "Config", "ConfigError", "RunConfig", "add_config_arguments",
+           "bench_base", "config_dict", "planner_base", "resolve"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """How batches run (not physics; the iterates are the same either way up to rounding).
+
+    mpc_schedule: MPCConfig.schedule, backup_schedule: PlannerConfig.backup_schedule,
+    stage_unroll: MPCConfig.stage_unroll; "auto" / None: `shine_sim.bench.batch_schedules()`
+    (fixed, parallel, 5 on a GPU; adaptive, cond, 1 on the CPU).
+    """
+
+    mpc_schedule: str = "auto"
+    backup_schedule: str = "auto"
+    stage_unroll: int | None = None
+
+    def __post_init__(self):
+        if self.mpc_schedule not in MPC_SCHEDULES:
+            raise ValueError(f"unknown mpc_schedule {self.mpc_schedule!r}; expected one of "
+                             f"{MPC_SCHEDULES}")
+        if self.backup_schedule not in RUN_BACKUP_SCHEDULES:
+            raise ValueError(f"unknown backup_schedule {self.backup_schedule!r}; expected one "
+                             f"of {RUN_BACKUP_SCHEDULES}")
+        if self.stage_unroll is not None and self.stage_unroll < 1:
+            raise ValueError(f"stage_unroll must be >= 1 (or none: auto), got "
+                             f"{self.stage_unroll}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything a run is made of; defaults: the reference values (docs/reference.md).
+
+    scenario, episodes, seed, n_peds: the closed-loop run (n_peds: corridor and crossflow
+    only). The other sections are the leaf configs of the library, simulator and training.
+    """
+
+    scenario: str = "corridor"
+    episodes: int = 50
+    seed: int = 0
+    n_peds: int = 12
+    env: EnvConfig = EnvConfig()
+    planner: PlannerConfig = PlannerConfig()
+    social_force_robot: SocialForceRobotConfig = SocialForceRobotConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    train: TrainConfig = TrainConfig()
+    candidates: CandidateConfig = CandidateConfig()
+    run: RunConfig = RunConfig()
+
+    def __post_init__(self):
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {self.scenario!r}; expected one of {SCENARIOS}")
+        if self.episodes < 1 or self.n_peds < 1:
+            raise ValueError(f"episodes and n_peds must be >= 1, got {self.episodes} and "
+                             f"{self.n_peds}")
+        if self.scenario not in SEEDED_CROWDS and self.n_peds != 12:
+            raise ValueError(f"n_peds applies to the corridor and crossflow only (scenario "
+                             f"{self.scenario} has fixed pedestrians)")
+        if self.planner.mpc.outer_iterations < 1 or self.planner.mpc.inner_iterations < 1:
+            raise ValueError("planner.mpc.outer_iterations and inner_iterations must be >= 1")
+
+
+def _auto(index: int):
+    def pick(value):
+        if value in ("auto", None):
+            from shine_sim.bench import batch_schedules
+
+            return batch_schedules()[index]
+        return value
+    return pick
+
+
+def _history_dt(stride: int, control_dt: float) -> float:
+    return round(stride * control_dt, 12)
+
+
+#: Derived key -> its one source (or (sources, function)); not settable, filled by resolve.
+DERIVED: Mapping[str, Any] = {
+    # the robot's body radius
+    "planner.guidance.robot_radius": "env.robot_radius",
+    # the planning horizon and step, shared by guidance, MPC and the Social Force robot's plan
+    "planner.guidance.horizon_steps": "planner.mpc.horizon_steps",
+    "planner.guidance.dt": "planner.mpc.dt",
+    "social_force_robot.horizon_steps": "planner.mpc.horizon_steps",
+    "social_force_robot.plan_dt": "planner.mpc.dt",
+    # the robot's speed and acceleration limits of the planner
+    "planner.guidance.max_velocity": "planner.mpc.v_max",
+    "planner.guidance.max_acceleration": "planner.mpc.a_max",
+    # the control period
+    "planner.mpc.control_period": "env.control_dt",
+    "env.plant_config.control_dt": "env.control_dt",
+    "env.social_force.dt": "env.control_dt",
+    "social_force_robot.social_force.dt": "env.control_dt",
+    # the planner's safe pedestrian radius
+    "planner.mpc.pedestrian_radius": "planner.pedestrian_radius",
+    # the network's history: steps and their spacing
+    "planner.network.history_steps": "planner.history_steps",
+    "planner.network.dt": (("planner.history_stride", "env.control_dt"), _history_dt),
+    # batch schedules ("auto": per backend)
+    "planner.mpc.schedule": ("run.mpc_schedule", _auto(0)),
+    "planner.backup_schedule": ("run.backup_schedule", _auto(1)),
+    "planner.mpc.stage_unroll": ("run.stage_unroll", _auto(2)),
+}
+
+
+def bench_base() -> Config:
+    """The base tree of `shine bench` and the closed-loop benchmarks (early exit on)."""
+    return Config(env=EnvConfig(early_exit=True))
+
+
+def planner_base(kind: str = "shine") -> Config:
+    """The base tree of `shine export` / `shine latency`: the robot's planner (Kalman
+    prediction, the one-robot schedules adaptive / cond / 1)."""
+    return Config(planner=PlannerConfig(kind=kind, prediction="kalman"),
+                  run=RunConfig(mpc_schedule="adaptive", backup_schedule="cond",
+                                stage_unroll=1))
+
+
+def offline_base() -> Config:
+    """The base tree of training and evaluation (explicit schedules: no jax backend is started
+    while resolving, so jax.distributed can still initialise)."""
+    return Config(run=RunConfig(mpc_schedule="adaptive", backup_schedule="cond",
+                                stage_unroll=1))
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add --set KEY=VALUE, --config FILE and --print-config to a command's parser."""
+    return overrides.add_arguments(parser)
+
+
+def resolve(args: argparse.Namespace, base: Config | None = None, *,
+            values: Mapping[str, Any] | None = None, adjust=None) -> Config:
+    """The tree of a command: base (default Config()), its --config files, the everyday flags
+    given (values: {dotted key: value}, None entries skipped), then --set; derived keys filled;
+    then adjust(tree) if given. Bad keys or values: one line on stderr and exit 2;
+    --print-config prints the tree and exits 0."""
+    values = {k: v for k, v in (values or {}).items() if v is not None}
+    return overrides.from_args(args, Config() if base is None else base, values=values,
+                               derived=DERIVED, adjust=adjust)
+
+
+def resolve_tree(base: Config | None = None, *, files=(), assignments=(),
+                 values: Mapping[str, Any] | None = None) -> Config:
+    """resolve() without argparse: raises ConfigError instead of exiting."""
+    return overrides.resolve(Config() if base is None else base, files=files,
+                             assignments=assignments, values=values, derived=DERIVED)
+
+
+def config_dict(config: Config) -> dict:
+    """The tree as the plain dict every result file records under "config"."""
+    return overrides.to_dict(config)

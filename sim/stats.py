@@ -1,0 +1,119 @@
+"""Interval estimates and a paired test for benchmark rates and means (numpy and math only).
+
+- `wilson_interval`: the Wilson score interval of a binomial rate k / n.
+- `mean_interval`: the Student t interval of a mean, mean +- t_{level, n-1} s / sqrt(n).
+- `ratio_interval`: a ratio pooled over clusters (e.g. replans pooled over episodes) with the
+  ratio estimator's linearised (cluster-robust) standard error.
+- `t_quantile`: the Student t quantile (exact for df <= 2, else a Cornish-Fisher expansion,
+  error < 4e-3).
+- `mcnemar_p`, `paired_outcomes`: McNemar's exact test of paired successes (the same
+  scenarios run by two planners).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+
+def t_quantile(p: float, df: int) -> float:
+    """Student t quantile (exact for df <= 2, Cornish-Fisher expansion otherwise)."""
+    if df < 1:
+        raise ValueError("df must be >= 1")
+    if df == 1:
+        return math.tan(math.pi * (p - 0.5))
+    if df == 2:
+        return (2 * p - 1) / math.sqrt(2 * p * (1 - p))
+    z = statistics.NormalDist().inv_cdf(p)
+    g1 = (z**3 + z) / 4
+    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
+    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
+    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
+    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
+
+
+def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate k / n (NaNs when n = 0)."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    z = statistics.NormalDist().inv_cdf(0.5 + level / 2)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    lo = 0.0 if k <= 0 else max(0.0, centre - half)
+    hi = 1.0 if k >= n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def mean_interval(x: np.ndarray, level: float = 0.95) -> tuple[float, tuple[float, float]]:
+    """(mean, Student t interval) of samples x (NaN mean when empty, NaN interval when n < 2)."""
+    x = np.asarray(x, np.float64)
+    n = x.size
+    if n == 0:
+        return math.nan, (math.nan, math.nan)
+    mean = float(np.mean(x))
+    if n < 2:
+        return mean, (math.nan, math.nan)
+    half = t_quantile(0.5 + level / 2, n - 1) * float(np.std(x, ddof=1)) / math.sqrt(n)
+    return mean, (mean - half, mean + half)
+
+
+def ratio_interval(num: np.ndarray, den: np.ndarray, level: float = 0.95
+                   ) -> tuple[float, tuple[float, float]]:
+    """(sum num / sum den, interval) of a ratio pooled over E clusters (episodes): num, den (E,).
+
+    The interval is R +- t_{level, E-1} se with the linearised (cluster-robust) standard error
+    se = sqrt(sum_e (num_e - R den_e)^2 / (E (E - 1))) / mean(den). NaN value when sum den = 0,
+    NaN interval when E < 2.
+    """
+    num, den = np.asarray(num, np.float64).reshape(-1), np.asarray(den, np.float64).reshape(-1)
+    n, total = num.size, float(np.sum(den))
+    if n == 0 or total <= 0:
+        return math.nan, (math.nan, math.nan)
+    ratio = float(np.sum(num)) / total
+    if n < 2:
+        return ratio, (math.nan, math.nan)
+    se = math.sqrt(float(np.sum((num - ratio * den) ** 2)) / (n * (n - 1))) / (total / n)
+    half = t_quantile(0.5 + level / 2, n - 1) * se
+    return ratio, (ratio - half, ratio + half)
+
+
+def mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of b vs c discordant pairs (binomial, p = 1/2)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],
+                    target: str) -> dict[str, dict[str, Any]]:
+    """Success of `target` against each other planner on the same episodes (paired).
+
+    per_episode: {planner: dict of (E,) arrays (EPISODE_KEYS)}, every planner on the same E
+    scenarios in the same order. Returns {other: {"both", "only_<target>", "only_other",
+    "neither" (episode counts), "mcnemar_p" (exact, two-sided, on the discordant pairs)}}; {} if
+    the target is missing. Pairing removes the scenario-to-scenario variance that the unpaired
+    Wilson intervals of the success rates carry.
+    """
+    if target not in per_episode:
+        return {}
+    a = np.asarray(per_episode[target]["success"], bool).reshape(-1)
+    out = {}
+    for name, ep in per_episode.items():
+        if name == target:
+            continue
+        b = np.asarray(ep["success"], bool).reshape(-1)
+        if b.shape != a.shape:
+            raise ValueError(f"paired outcomes need the same episodes: {target} has {a.size}, "
+                             f"{name} has {b.size}")
+        only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
+        out[name] = {"both": int(np.sum(a & b)), f"only_{target}": only_a, "only_other": only_b,
+                     "neither": int(np.sum(~a & ~b)), "mcnemar_p": mcnemar_p(only_a, only_b)}
+    return out
