@@ -399,7 +399,7 @@ def guidance_inputs(snapshots: dict[str, np.ndarray], planner_config) -> dict[st
         pos = jnp.where(ped_ok[:, None], ped_pos, 0.0)
         vel_ok = ped_ok & jnp.all(jnp.isfinite(ped_vel), -1)
         vel = jnp.where(vel_ok[:, None], ped_vel, 0.0)
-        pred = prediction.constant_velocity(pos, vel, mcfg.horizon_steps, mcfg.dt)
+        pred = prediction.constant_velocity(pos, vel, steps=mcfg.horizon_steps, dt=mcfg.dt)
         pred = jnp.where(ped_ok[:, None, None], pred, 0.0)
         goals, goal_costs = goal_grid(pose[:2], goal, planner_config)
         heading = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
@@ -413,7 +413,7 @@ def guidance_inputs(snapshots: dict[str, np.ndarray], planner_config) -> dict[st
     return _stack(list(zip(*[np.asarray(a) for a in arrays], strict=True)))
 
 
-def corridor_scenes(rng: np.random.Generator, n: int, seed: int, episodes: int, every_s: float,
+def corridor_scenes(rng: np.random.Generator, n: int, *, seed: int, episodes: int, every_s: float,
                     cache: Path, progress: bool = False) -> dict[str, np.ndarray]:
     """n corridor snapshots (all of them when fewer), picked with rng from the cached (else
     simulated) snapshots of corridor_snapshots, as guidance inputs (guidance_inputs)."""
@@ -508,8 +508,8 @@ def family_scenes(family: str, n: int, seed: int, config, args) -> dict[str, np.
     if family.startswith("crowd"):
         return crowd_scenes(rng, n, config, int(family[len("crowd"):]))
     if family == "corridor":
-        return corridor_scenes(rng, n, seed, args.corridor_episodes, args.snapshot_every,
-                               args.oracle_cache, progress=True)
+        return corridor_scenes(rng, n, seed=seed, episodes=args.corridor_episodes,
+                               every_s=args.snapshot_every, cache=args.oracle_cache, progress=True)
     if family == "eth_ucy":
         return eth_ucy_scenes(rng, n, args.data_dir)
     raise ValueError(f"unknown family {family!r}")

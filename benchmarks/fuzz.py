@@ -449,7 +449,7 @@ def export_step(planner, slots: int, directory: str | os.PathLike):
 
     obs = export.blank_observation(slots)
     path = Path(directory) / f"{planner.config.kind}-{slots}.step"
-    export.write_artifact(path, planner, planner.init(obs), obs)
+    export.write_artifact(path, planner, example_state=planner.init(obs), example_observation=obs)
     return runtime.load(path)
 
 

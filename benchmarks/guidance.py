@@ -110,13 +110,13 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     key0 = jax.random.PRNGKey(args.seed)
 
-    def plan_scene(key, start, v0, goals, goal_costs, obstacles, radii, config):
+    def plan_scene(key, start, v0, goals, goal_costs, obstacles, radii, *, config):
         return guidance.plan(key, start=start, start_velocity=v0, goals=goals,
                              goal_costs=goal_costs, obstacles=obstacles, obstacle_radii=radii,
                              config=config)
 
     def batched(config):
-        return jax.jit(jax.vmap(lambda k, *a: plan_scene(k, *a, config)))
+        return jax.jit(jax.vmap(lambda k, *a: plan_scene(k, *a, config=config)))
 
     report = {
         "device": str(jax.devices()[0]), "backend": jax.default_backend(),
@@ -134,14 +134,14 @@ def main(argv=None) -> int:
         for s in args.samples:
             cfg = dataclasses.replace(base, n_samples=s)
             t0 = time.perf_counter()
-            jax.block_until_ready(one(key0, *map(jnp.asarray, scenes[0]), cfg))
+            jax.block_until_ready(one(key0, *map(jnp.asarray, scenes[0]), config=cfg))
             compile_s = time.perf_counter() - t0
             times, n_valid = [], []
             for i, sc in enumerate(scenes):
                 a = [jnp.asarray(x) for x in sc]
                 jax.block_until_ready(a)
                 t0 = time.perf_counter()
-                res = jax.block_until_ready(one(jax.random.fold_in(key0, i), *a, cfg))
+                res = jax.block_until_ready(one(jax.random.fold_in(key0, i), *a, config=cfg))
                 times.append(time.perf_counter() - t0)
                 n_valid.append(int(res.n_valid))
             row = {"pedestrians": m, "samples": s, "compile_s": round(compile_s, 2),

@@ -12,7 +12,6 @@ from shine_jax.mpc import (
     Problem,
     Solution,
     brake_controls,
-    constant_velocity,
     constraints,
     make_problem,
     objective,
@@ -21,6 +20,7 @@ from shine_jax.mpc import (
 )
 from shine_jax.mpc.config import NORM_EPS
 from shine_jax.numerics import smooth_norm
+from shine_jax.prediction import constant_velocity
 
 
 def random_problem(key: jax.Array, config: MPCConfig = MPCConfig(), *,
@@ -51,7 +51,8 @@ def random_problem(key: jax.Array, config: MPCConfig = MPCConfig(), *,
     heading = jax.random.uniform(ks[5], shape, minval=-jnp.pi, maxval=jnp.pi)
     speed = jax.random.uniform(ks[6], shape, minval=0.5, maxval=1.6)
     vel = speed[..., None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
-    paths = jax.vmap(lambda p, v: constant_velocity(p, v, config))(pos, vel)  # (T, P, N+1, 2)
+    paths = jax.vmap(lambda p, v: constant_velocity(p, v, steps=config.horizon_steps,
+                                                    dt=config.dt))(pos, vel)  # (T, P, N+1, 2)
     mask = jnp.ones((n_pedestrians,), bool)
     if brake_safe:
         brake = rollout(state, brake_controls(state, config), config)[1:, :2]
@@ -62,7 +63,7 @@ def random_problem(key: jax.Array, config: MPCConfig = MPCConfig(), *,
         mask = jnp.any(ok, 0)
     else:
         paths = paths[0]
-    return make_problem(state, goal, paths, config, mask=mask)
+    return make_problem(state, goal, paths, config=config, mask=mask)
 
 
 def _to_float64(tree):

@@ -132,7 +132,7 @@ def _train(args: argparse.Namespace) -> int:
                              device_list=sharding.devices(args.devices) if args.devices else None)
     from shine_jax.network import NetworkConfig
 
-    path = checkpoint.save(out, params, NetworkConfig(), meta)
+    path = checkpoint.save(out, params, NetworkConfig(), meta=meta)
     print(f"saved {path} (best val accuracy {meta['val_accuracy']:.3f} at epoch "
           f"{meta['best_epoch']}, {meta['seconds']:.0f} s on {meta['device']}, "
           f"{meta['candidates']} candidates)")

@@ -44,8 +44,8 @@ SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
 CANDIDATE_GENERATORS = ("ours", "reference")
 
 
-def save(path: str | os.PathLike, params, config: network.NetworkConfig, meta: dict | None = None
-         ) -> Path:
+def save(path: str | os.PathLike, params, config: network.NetworkConfig, *,
+         meta: dict | None = None) -> Path:
     path = Path(path)
     """Write params (the network's parameter tree), its config and meta to path atomically."""
     payload = {

@@ -105,7 +105,7 @@ def path_length(path: jax.Array) -> jax.Array:
     return jnp.sum(norm(jnp.diff(path, axis=-2)), axis=-1)
 
 
-def acceleration_cost(path: jax.Array, dt: float, start_velocity: jax.Array | None = None,
+def acceleration_cost(path: jax.Array, dt: float, start_velocity: jax.Array | None = None, *,
                       n_tau: int = N_TAU, decay: float = DECAY) -> jax.Array:
     """J_acc (m/s^2): (1/n_tau) sum_i decay^i |a(t_i)| along the cubic spline through path.
 
@@ -140,7 +140,7 @@ def heuristic(name: str, length: jax.Array, acceleration: jax.Array) -> jax.Arra
 # --- selection -----------------------------------------------------------------------------------
 
 
-def select_favouring(costs: jax.Array, valid: jax.Array, favoured: jax.Array,
+def select_favouring(costs: jax.Array, valid: jax.Array, favoured: jax.Array, *,
                      consistency: float = 1.33) -> tuple[jax.Array, jax.Array]:
     """argmin of costs (K,) over valid (K,) candidates, with the favoured (K,) ones (the previous
     class) having their cost divided by `consistency` (multiplied when the cost is negative).

@@ -26,7 +26,7 @@ def rk4_step(state: jax.Array, control: jax.Array, dt: float) -> jax.Array:
     return state + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def rollout(state: jax.Array, controls: jax.Array, dt: float, unroll: int | bool = 1
+def rollout(state: jax.Array, controls: jax.Array, dt: float, *, unroll: int | bool = 1
             ) -> jax.Array:
     """States (N+1, 4) from the initial state (4,) under controls (N, 2), each held for dt (s).
 

@@ -2,7 +2,8 @@
 
     planner = build_planner("shine")                       # shipped weights ("all")
     state, obs = planner.init(blank_observation()), blank_observation()
-    write_artifact("out/shine.step", planner, state, obs)  # platforms: cpu (+ cuda if a GPU)
+    write_artifact("out/shine.step", planner,              # platforms: cpu (+ cuda if a GPU)
+                   example_state=state, example_observation=obs)
     step = shine_jax.runtime.load("out/shine.step")        # jax only
 
 The exported functions are `step(state_leaves, observation_leaves) -> (command, state_leaves,
@@ -239,8 +240,8 @@ def header(planner: Planner, exported: _Exported, platforms: Sequence[str], *,
     }
 
 
-def write_artifact(path: str | os.PathLike, planner: Planner, example_state: PlannerState,
-                   example_observation: Observation, *, platforms: Sequence[str] | None = None,
+def write_artifact(path: str | os.PathLike, planner: Planner, *, example_state: PlannerState,
+                   example_observation: Observation, platforms: Sequence[str] | None = None,
                    meta: Mapping[str, Any] | None = None) -> Path:
     """Export the step and init for platforms (default: default_platforms()) into one file.
 

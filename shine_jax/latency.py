@@ -81,7 +81,7 @@ def _time(fn, args, repeats: int, warmup: int) -> list[float]:
     return out
 
 
-def measure(kind: str = "shine", repeats: int = 200, warmup: int = 5,
+def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
             single_thread: bool = False, device: str | None = None, params: Any = None,
             n_pedestrians: int = 12, config_overrides: dict | None = None) -> dict:
     """Latency of one full step (ms) on the example scene (export.example_inputs), after
@@ -127,8 +127,8 @@ def measure(kind: str = "shine", repeats: int = 200, warmup: int = 5,
         platform = "cpu" if dev.platform == "cpu" else "cuda"
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
-            path = export.write_artifact(Path(tmp) / "step.shine", planner, state, obs,
-                                         platforms=(platform,))
+            path = export.write_artifact(Path(tmp) / "step.shine", planner, example_state=state,
+                                         example_observation=obs, platforms=(platform,))
             export_s = time.perf_counter() - t
             step = runtime.load(path, device=dev)
         flat = runtime.flatten_inputs(state, obs)
@@ -208,7 +208,8 @@ def run_latency(args: argparse.Namespace) -> int:
     if args.single_thread:
         limit_to_one_thread()  # before jax: measure() imports it
     given = getattr(args, "planner_config", None) is not None  # from `shine latency`
-    result = measure(args.planner, args.repeats, args.warmup, args.single_thread, args.device,
+    result = measure(args.planner, repeats=args.repeats, warmup=args.warmup,
+                     single_thread=args.single_thread, device=args.device,
                      params="random" if args.random_weights else None,
                      **({"config_overrides": planner_overrides(args)} if given else {}))
     if getattr(args, "config_tree", None) is not None:
@@ -266,7 +267,8 @@ def run_export(args: argparse.Namespace) -> int:
     planner = export.build_planner(args.planner, params=params, **planner_overrides(args))
     obs = export.blank_observation(args.pedestrians)
     out = Path(args.out or f"out/{args.planner}.step")
-    path = export.write_artifact(out, planner, planner.init(obs), obs, platforms=args.platforms,
+    path = export.write_artifact(out, planner, example_state=planner.init(obs),
+                                 example_observation=obs, platforms=args.platforms,
                                  meta={"weights": weights})
     from shine_jax import runtime
 

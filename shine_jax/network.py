@@ -98,7 +98,7 @@ def shared_recent_steps(robot_present: jax.Array, neighbour_present: jax.Array) 
     return jnp.sum(run, axis=-1)
 
 
-def featurize(robot_positions: jax.Array, robot_present: jax.Array,
+def featurize(robot_positions: jax.Array, robot_present: jax.Array, *,
               neighbour_positions: jax.Array, neighbour_present: jax.Array, h: jax.Array,
               candidate_mask: jax.Array, dt: float = 0.4) -> Features:
     """Features from agent-frame position histories.
@@ -186,8 +186,8 @@ class ShineNetwork(nn.Module):
         return jnp.where(f.candidate_mask, cost, INVALID_COST)
 
 
-def init_params(key: jax.Array, config: NetworkConfig = NetworkConfig(), n_neighbours: int = 4,
-                n_candidates: int = 4):
+def init_params(key: jax.Array, config: NetworkConfig = NetworkConfig(), *,
+                n_neighbours: int = 4, n_candidates: int = 4):
     """Fresh parameters (a pytree) for the given sizes (shapes do not depend on M or K)."""
     h = config.history_steps
     dummy = Features(jnp.zeros((h, STATE_DIM)), jnp.ones((h,), bool),
@@ -197,7 +197,7 @@ def init_params(key: jax.Array, config: NetworkConfig = NetworkConfig(), n_neigh
     return jax.jit(ShineNetwork(config).init)(key, dummy)["params"]
 
 
-def cost(params, features: Features, config: NetworkConfig = NetworkConfig(),
+def cost(params, features: Features, config: NetworkConfig = NetworkConfig(), *,
          dropout_key: jax.Array | None = None) -> jax.Array:
     """Costs (K,) of the candidates: a pure function the jitted planner step can call.
 

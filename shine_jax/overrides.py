@@ -220,7 +220,8 @@ def parse_text(text: str, annotation: Any, key: str = "value") -> Any:
     raise ConfigError(f"{key}: cannot parse a value of type {_describe(annotation)}")
 
 
-def coerce(value: Any, annotation: Any, key: str = "value", parse_strings: bool = False) -> Any:
+def coerce(value: Any, annotation: Any, key: str = "value", *, parse_strings: bool = False
+           ) -> Any:
     """A JSON/TOML value checked against (and converted to) the annotated type: lists become
     tuples, ints floats where a float is expected. parse_strings: strings are parsed as text."""
     if parse_strings and isinstance(value, str):
@@ -233,7 +234,7 @@ def coerce(value: Any, annotation: Any, key: str = "value", parse_strings: bool 
             if a is type(None):
                 continue
             try:
-                return coerce(value, a, key, parse_strings)
+                return coerce(value, a, key, parse_strings=parse_strings)
             except ConfigError:
                 pass
         raise ConfigError(f"bad value {value!r} for {key}: expected {_describe(annotation)}")
@@ -245,11 +246,12 @@ def coerce(value: Any, annotation: Any, key: str = "value", parse_strings: bool 
         if not args:
             return tuple(_freeze(v) for v in value)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(coerce(v, args[0], key, parse_strings) for v in value)
+            return tuple(coerce(v, args[0], key, parse_strings=parse_strings) for v in value)
         if len(args) != len(value):
             raise ConfigError(f"bad value {_show(value)} for {key}: expected {len(args)} "
                               f"values ({_describe(annotation)})")
-        return tuple(coerce(v, a, key, parse_strings) for v, a in zip(value, args, strict=True))
+        return tuple(coerce(v, a, key, parse_strings=parse_strings)
+                     for v, a in zip(value, args, strict=True))
     if annotation is bool:
         if isinstance(value, bool):
             return value
@@ -286,9 +288,11 @@ def load_file(path: str | Path) -> dict:
     file that holds the tree under "config" (e.g. metrics.json) gives that tree."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as e:
         raise ConfigError(f"cannot read config file {path}: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"config file {path} is not UTF-8 text (byte {e.start})") from None
     try:
         if path.suffix.lower() == ".toml":
             import tomllib
@@ -356,8 +360,13 @@ def resolve(base: Any, *, files: Sequence[str | Path | Mapping] = (),
         data = item if isinstance(item, Mapping) else load_file(item)
         where = "config" if isinstance(item, Mapping) else str(item)
         for key, value in flatten(data).items():
-            annotation = check_key(key)
-            value = coerce(value, annotation, key)
+            try:
+                annotation = check_key(key)
+                value = coerce(value, annotation, key)
+            except ConfigError as e:
+                if isinstance(item, Mapping):
+                    raise
+                raise ConfigError(f"{where}: {e}") from None
             if key in derived:
                 recorded[key] = (value, where)
                 continue
@@ -389,7 +398,13 @@ def resolve(base: Any, *, files: Sequence[str | Path | Mapping] = (),
             raise ConfigError(f"{where}: {key} = {_show(got)} disagrees with its source "
                               f"{source} = {_show(current[source])}; {key} is derived: set "
                               f"{source} instead")
-    return _build(base, current)
+    try:
+        return _build(base, current)
+    except ConfigError as e:  # an invalid combination: say which files took part
+        paths = [str(item) for item in files if not isinstance(item, Mapping)]
+        if not paths:
+            raise
+        raise ConfigError(f"{e} (settings from {', '.join(paths)})") from None
 
 
 # -- argparse ------------------------------------------------------------------------------------

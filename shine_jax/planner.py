@@ -423,14 +423,14 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
     ped_pos = jnp.where(ped_ok[:, None], obs.pedestrian_positions, 0.0)
 
     kalman, _ = prediction.kalman_step(state.kalman, obs.pedestrian_positions, ped_ok,
-                                       mcfg.control_period, config.kalman)
+                                       dt=mcfg.control_period, config=config.kalman)
     if config.prediction == "kalman":
         pred, ped_mask = prediction.kalman_predict(kalman, n, mcfg.dt)
         ped_mask = ped_mask & obs.pedestrian_mask
     else:
         vel_ok = ped_ok & jnp.all(jnp.isfinite(obs.pedestrian_velocities), -1)
         ped_vel = jnp.where(vel_ok[:, None], obs.pedestrian_velocities, 0.0)
-        pred = prediction.constant_velocity(ped_pos, ped_vel, n, mcfg.dt)
+        pred = prediction.constant_velocity(ped_pos, ped_vel, steps=n, dt=mcfg.dt)
         ped_mask = ped_ok
     pred = jnp.where(ped_mask[:, None, None], pred, 0.0)
     return Prediction(
@@ -456,11 +456,11 @@ def guide(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
                       goal_costs=goal_costs, obstacles=predicted.obstacles,
                       obstacle_radii=predicted.radii, config=config.guidance,
                       obstacle_mask=predicted.mask)
-    g, continues, known = previous_class(config, state, g, predicted)
+    g, continues, known = previous_class(config, state, g, predicted=predicted)
     return Guidance(result=g, continues=continues, known=known)
 
 
-def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.GuidanceResult,
+def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.GuidanceResult, *,
                    predicted: Prediction) -> tuple[guidance.GuidanceResult, jax.Array, jax.Array]:
     """Finds the class followed at the last replan among the candidates g (K paths).
 
@@ -487,11 +487,13 @@ def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.Guida
     if cfg.keep_previous_path == "never":
         return g, hit, known
     keep = (known & ~jnp.any(hit)
-            & guidance.path_clear(before, pred, predicted.radii, cfg.guidance, ped_mask))
+            & guidance.path_clear(before, pred, predicted.radii, config=cfg.guidance,
+                                  obstacle_mask=ped_mask))
     if cfg.keep_previous_path == "dwell":
         keep = keep & (state.dwell < cfg.min_dwell_steps)
     h = homology.h_signature(before, pred) * ped_mask
-    g, slot = guidance.with_path(g, before, h, predicted.start_velocity, cfg.guidance, keep)
+    g, slot = guidance.with_path(g, before, h, start_velocity=predicted.start_velocity,
+                                 config=cfg.guidance, insert=keep)
     hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
     return g, hit, known
 
@@ -511,8 +513,9 @@ def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Predicti
     p_hist = _agent_frame(predicted.pedestrian_buffer[:, idx], pose[:2], pose[2])
     near = jnp.sqrt(jnp.sum(p_hist[:, -1] ** 2, -1)) < cfg.neighbour_range
     p_present = predicted.pedestrian_present[:, idx] & (near & predicted.mask)[:, None]
-    feats = network.featurize(r_hist, predicted.robot_present[idx], p_hist, p_present, g.h,
-                              g.valid, cfg.history_stride * cfg.mpc.control_period)
+    feats = network.featurize(r_hist, predicted.robot_present[idx], neighbour_positions=p_hist,
+                              neighbour_present=p_present, h=g.h, candidate_mask=g.valid,
+                              dt=cfg.history_stride * cfg.mpc.control_period)
     out = network.cost(params, feats, cfg.network)
     return jnp.where(g.valid, out, network.INVALID_COST)
 
@@ -526,7 +529,7 @@ def select(config: PlannerConfig, state: PlannerState, guided: Guidance, *,
     hold = jnp.any(continues) & (state.dwell < config.min_dwell_steps)
     index, has_class = costs_lib.select_favouring(
         class_costs, jnp.where(hold, continues, guided.result.valid), continues,
-        config.consistency)
+        consistency=config.consistency)
     return Selection(index=index, has_class=has_class,
                      same=has_class & continues[index] & state.controls_valid)
 
@@ -535,7 +538,7 @@ def mpc_problem(config: PlannerConfig, predicted: Prediction) -> mpc.Problem:
     """The step's MPC problem (straight reference to the goal, the predicted pedestrians as
     obstacles; mpc.make_problem) before a guidance path replaces the reference."""
     return mpc.make_problem(predicted.mpc_state, predicted.goal, predicted.obstacles,
-                            config.mpc, radii=predicted.radii, mask=predicted.mask)
+                            config=config.mpc, radii=predicted.radii, mask=predicted.mask)
 
 
 def solve(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 
-def constant_velocity(position: jax.Array, velocity: jax.Array, steps: int, dt: float
+def constant_velocity(position: jax.Array, velocity: jax.Array, *, steps: int, dt: float
                       ) -> jax.Array:
     """Positions (..., steps+1, 2) from position (..., 2) moving at velocity (..., 2) m/s."""
     t = dt * jnp.arange(steps + 1, dtype=position.dtype)
@@ -50,7 +50,7 @@ def _transition(dt: float, q: float):
     return f, q**2 * g @ g.T
 
 
-def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, dt: float,
+def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, *, dt: float,
                 config: KalmanConfig = KalmanConfig()) -> tuple[KalmanState, jax.Array]:
     """Advance every slot by dt and fuse the position measurements (M, 2) where present.
 
@@ -87,4 +87,5 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
 
 def kalman_predict(state: KalmanState, steps: int, dt: float) -> tuple[jax.Array, jax.Array]:
     """Constant-velocity forecast of the filtered tracks: positions (M, steps+1, 2), mask (M,)."""
-    return constant_velocity(state.mean[:, :2], state.mean[:, 2:], steps, dt), state.tracked
+    positions = constant_velocity(state.mean[:, :2], state.mean[:, 2:], steps=steps, dt=dt)
+    return positions, state.tracked

@@ -2,11 +2,22 @@
 
 `SocialForceRobot` (docs/reference.md, "Social Force robot"): the robot is one Social Force
 agent whose goal is a carrot `carrot_distance` (6 m) ahead on the straight line to the goal (the
-goal itself when closer). Each control step it takes one explicit Euler step of the social force
-model (goal force toward the carrot at `desired_speed`, elliptic-II repulsion of the observed
-pedestrians with their observed velocities, no walls: the robot perceives only pedestrians) from
-its measured world velocity v (cos psi, sin psi), and turns the resulting velocity u into a
-differential-drive command:
+goal itself when closer). Each control step it takes one explicit Euler step of a social force
+model from its measured world velocity v (cos psi, sin psi), with the observed pedestrians at
+their observed velocities (no walls: the robot perceives only pedestrians), and turns the
+resulting velocity u into a differential-drive command. Two variants (`variant`):
+
+- "reference" (default): the reference's robot, the social-force policy of its crowd-navigation
+  code: one step of `policy` (`REFERENCE_POLICY`: elliptic I with the other's step along its
+  walking direction, V = v0 exp(-b / sigma), v0 = 5 m^2/s^2, sigma = 1.5 m, i.e. strength
+  v0 / sigma = 3.33 m/s^2 and range 1.5 m; ellipse and integration step 0.25 s; tau 0.5 s; a
+  200 degree field of view, weight 0.5 outside it), pedestrians' goals at position + velocity,
+  goal force toward the carrot at `desired_speed` (1.5 m/s) and u capped at
+  policy.max_speed_factor x desired_speed (1.3 x 1.5 = 1.95 m/s) as that simulator caps speeds.
+- "crowd": the crowd's own model (`social_force`: elliptic II, A = 3 m/s^2, B = 0.5 m, the
+  control period as step, no cap inside the step), the baseline of earlier versions.
+
+The command, for both:
 
     omega = clip(wrap(angle(u) - psi) / heading_time, +-omega_max)   (heading_time 0.25 s,
                                                                        omega_max = pi / 1.5)
@@ -29,11 +40,21 @@ from shine_sim import social_force as sf
 from shine_jax.numerics import wrap_angle
 from shine_jax.planner import Observation, StepInfo
 
+SOCIAL_FORCE_ROBOT_VARIANTS = ("reference", "crowd")
+
+#: The reference robot's one-step Social Force simulation (docs/reference.md, "Social Force
+#: robot"): V = v0 exp(-b / sigma) with v0 = 5, sigma = 1.5 is strength v0 / sigma, range sigma.
+REFERENCE_POLICY = sf.SocialForceConfig(
+    dt=0.25, tau=0.5, ped_model="elliptic1", strength=5.0 / 1.5, range=1.5, ellipse_dt=0.25,
+    anisotropy="fov", fov_phi_deg=100.0, fov_factor=0.5, walls=(), max_speed_factor=1.3)
+
 
 @dataclasses.dataclass(frozen=True)
 class SocialForceRobotConfig:
-    """Social Force robot parameters (SI units)."""
+    """Social Force robot parameters (SI units); `variant` picks the force model: "reference"
+    (`policy`, its own step policy.dt) or "crowd" (`social_force`, the control period)."""
 
+    variant: str = "reference"  # "reference" | "crowd"
     carrot_distance: float = 6.0  # m ahead toward the goal
     desired_speed: float = 1.5  # m/s, v0 of the robot's goal force
     v_max: float = 1.5  # m/s
@@ -41,9 +62,15 @@ class SocialForceRobotConfig:
     heading_time: float = 0.25  # s: omega = heading error / heading_time
     hard_turn_angle: float | None = None  # rad; None: heading_time x omega_max (saturation)
     hard_turn_speed: float = 0.2  # m/s, speed cap when turning hard
-    social_force: sf.SocialForceConfig = sf.SocialForceConfig(walls=())
+    social_force: sf.SocialForceConfig = sf.SocialForceConfig(walls=())  # "crowd"
+    policy: sf.SocialForceConfig = REFERENCE_POLICY  # "reference"
     horizon_steps: int = 30  # stages of the (straight) plan reported in StepInfo
     plan_dt: float = 0.2  # s per plan stage
+
+    def __post_init__(self):
+        if self.variant not in SOCIAL_FORCE_ROBOT_VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; expected one of "
+                             f"{SOCIAL_FORCE_ROBOT_VARIANTS}")
 
     @property
     def hard_angle(self) -> float:
@@ -101,8 +128,13 @@ class SocialForceRobot:
             desired_speed=jnp.concatenate([jnp.full((1,), cfg.desired_speed, dtype),
                                            jnp.ones(ped_ok.shape, dtype)]),
             mask=jnp.concatenate([jnp.ones((1,), bool), ped_ok]))
-        acc = sf.forces(agents, None, None, cfg.social_force)[0]
-        return vel + cfg.social_force.dt * acc
+        if cfg.variant == "crowd":
+            acc = sf.forces(agents, None, None, cfg.social_force)[0]
+            return vel + cfg.social_force.dt * acc
+        u = vel + cfg.policy.dt * sf.forces(agents, None, None, cfg.policy)[0]
+        cap = cfg.policy.max_speed_factor * cfg.desired_speed
+        speed = jnp.sqrt(jnp.sum(u * u))
+        return u * jnp.minimum(1.0, cap / jnp.maximum(speed, 1e-9))
 
     def step(self, state: SocialForceRobotState, observation: Observation
              ) -> tuple[jax.Array, SocialForceRobotState, StepInfo]:

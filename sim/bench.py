@@ -16,7 +16,6 @@ DIR/guidance_classes.png.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -28,10 +27,10 @@ PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
 def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
     """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll) for batches
     on this backend. On a GPU ("fixed", "parallel", 5): no data-dependent loops, half the
-    sequential depth, fewer kernel launches (one H100, 4,096 corridor scenes, 2026-12-14: a SHINE
-    step of 139 ms with the cond backup, 106 ms parallel, 84 ms unrolled by 5). Else
-    ("adaptive", "cond", 1): on the CPU the fixed schedule costs 2x. The iterates are the same
-    either way (up to rounding)."""
+    sequential depth, fewer kernel launches, each choice a faster batched step. Else ("adaptive",
+    "cond", 1): on the CPU the fixed schedule is the slower one. See BENCHMARKS.md, section
+    "Closed-loop throughput" ("Where a batched step spends its time"), for the step times. The
+    iterates are the same either way (up to rounding)."""
     import jax
 
     gpu = (backend or jax.default_backend()) == "gpu"
@@ -74,7 +73,7 @@ def uses_guidance(planner) -> bool:
     return getattr(getattr(planner, "config", None), "kind", None) in ("gmpcc", "shine")
 
 
-def run_planner(planner, scenarios, env_config, keys, chunk: int, device_list=None,
+def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list=None,
                 progress=None):
     """All episodes of one planner in chunks of `chunk` (the last one padded); numpy Trajectory
     leaves with the leading axis E, and the seconds of the first chunk (compile + run) and of the
@@ -134,8 +133,8 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     seen = np.asarray(predicted.mask)
     return Path(figures.guidance_classes(
         np.asarray(predicted.pose[:2]), traj.goal, np.asarray(predicted.obstacles)[seen],
-        g.paths, g.valid, np.asarray(g.h)[:, seen], out / "guidance_classes.png",
-        radius=cfg.pedestrian_radius, dt=gcfg.dt))
+        paths=g.paths, valid=g.valid, h=np.asarray(g.h)[:, seen],
+        path=out / "guidance_classes.png", radius=cfg.pedestrian_radius, dt=gcfg.dt))
 
 
 def run(config, *, planners=PLANNERS, out: str | Path = "out/bench", chunk: int | None = None,
@@ -170,8 +169,8 @@ def run(config, *, planners=PLANNERS, out: str | Path = "out/bench", chunk: int 
     for name, obj in objects.items():
         if bar is not None:
             bar.set_postfix(planner=name)
-        traj, first_s, rest_s = run_planner(obj, scenarios, env_config, keys, chunk,
-                                            device_list, bar)
+        traj, first_s, rest_s = run_planner(obj, scenarios, env_config, keys=keys, chunk=chunk,
+                                            device_list=device_list, progress=bar)
         per_episode = metrics.batch_metrics(traj, env_config.control_dt, config.metrics)
         summaries[name] = metrics.summarize(per_episode)
         if uses_guidance(obj):  # else metrics.json's "guidance" is null
@@ -229,7 +228,3 @@ def _take(tree, index):
 
 def _episode(traj, e: int):
     return _take(traj, e)
-
-
-def timing_summary(result: dict) -> str:
-    return json.dumps(result.get("timing", {}), indent=2)

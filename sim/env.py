@@ -163,7 +163,7 @@ def episode_start(planner: PlannerLike, scenario: Scenario, config: EnvConfig, k
     return plant0, crowd0, planner0, coll0, goal0
 
 
-def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, plant_s,
+def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, *, plant_s,
             crowd: sf.CrowdState, pstate, running: jax.Array, t: jax.Array):
     """One control period of one episode from row t: the planner's command, the plant and the
     crowd; nothing moves unless `running`. Returns (plant state, crowd, planner state, command,
@@ -200,7 +200,8 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
         plant_s, crowd, pstate, ended, end_step, collided, reached = carry
         running = ~ended
         plant_next, crowd_next, pstate_next, command, info, coll, success = advance(
-            planner, scenario, config, plant_s, crowd, pstate, running, t)
+            planner, scenario, config, plant_s=plant_s, crowd=crowd, pstate=pstate,
+            running=running, t=t)
         pose = plant_s.pose
         new_end = running & (coll | success)
         carry = (plant_next, crowd_next, pstate_next, ended | new_end,

@@ -235,7 +235,7 @@ def _h_text(key: np.ndarray) -> str:
         " ..." if len(nonzero) > 4 else "")
 
 
-def guidance_classes(start: Any, goal: Any, obstacles: Any, paths: Any, valid: Any, h: Any,
+def guidance_classes(start: Any, goal: Any, obstacles: Any, *, paths: Any, valid: Any, h: Any,
                      path: str | os.PathLike, radius: float = 0.45,
                      dt: float | None = None) -> str:
     """Fig. 1-style picture of the guidance classes of one planning problem; returns path.

@@ -106,6 +106,12 @@ class SocialForceConfig:
         params.update(overrides)
         return cls(**params)
 
+    @classmethod
+    def calibrated(cls, dt: float = 0.05, **overrides) -> SocialForceConfig:
+        """The calibrated crowd preset: CALIBRATED over the defaults (benchmarks.crowd_realism;
+        the same values as configs/crowd_calibrated.toml)."""
+        return cls(**{"dt": dt, **CALIBRATED, **overrides})
+
 
 @struct.dataclass
 class CrowdState:
@@ -321,3 +327,9 @@ def rollout(state: CrowdState, robot_positions=None, robot_velocities=None,
 
     final, traj = jax.lax.scan(body, state, xs, length=n_steps)
     return final, jnp.concatenate([state.positions[None], traj], axis=0)
+
+
+#: The calibrated crowd (benchmarks/crowd_realism.py): Social Force parameters whose
+#: pedestrian-pedestrian minimum distances in the corridor match ETH/UCY's; the rest as the
+#: default. configs/crowd_calibrated.toml holds the same values for --config.
+CALIBRATED = {"strength": 6.0, "range": 0.75, "anisotropy_lambda": 0.7}

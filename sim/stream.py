@@ -88,7 +88,8 @@ def _stream(planner: Any, pool: Scenario, keys: jax.Array, config: EnvConfig, sl
     n = keys.shape[0]
     t_max = config.timeout_steps
     start = jax.vmap(lambda s, k: episode_start(planner, s, config, k))
-    step = jax.vmap(lambda s, p, c, q, r, t: advance(planner, s, config, p, c, q, r, t))
+    step = jax.vmap(lambda s, p, c, q, r, t: advance(planner, s, config, plant_s=p, crowd=c,
+                                                     pstate=q, running=r, t=t))
 
     def record(results, where, index, **values):
         """Outcomes of the slots flagged `where` into their pool entries."""

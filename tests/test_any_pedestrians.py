@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks.mpc_problems import random_problem
-from shine_jax import guidance, homology, mpc
+from shine_jax import guidance, homology, mpc, prediction
 from shine_jax import planner as pl
 
 N = 10
@@ -27,7 +27,8 @@ def problem(positions, velocities=None, config=CFG, **kw):
     vel = jnp.zeros_like(pos) if velocities is None else jnp.asarray(velocities, jnp.float32)
     m = pos.shape[0]
     return mpc.Problem(STATE, GOAL, mpc.straight_reference(STATE, GOAL, config),
-                       mpc.constant_velocity(pos, vel, config), jnp.full((m,), 0.3),
+                       prediction.constant_velocity(pos, vel, steps=config.horizon_steps,
+                                                    dt=config.dt), jnp.full((m,), 0.3),
                        jnp.ones((m,), bool), **kw)
 
 
@@ -109,9 +110,9 @@ def test_twelve_pedestrians_unchanged():
 
 def test_make_problem_any_count():
     for m in (0, 1, 20):
-        peds = mpc.constant_velocity(jnp.asarray(far_crowd(m), jnp.float32),
-                                     jnp.zeros((m, 2)), CFG)
-        p = mpc.make_problem(STATE, GOAL, peds, CFG)
+        peds = prediction.constant_velocity(jnp.asarray(far_crowd(m), jnp.float32),
+                                            jnp.zeros((m, 2)), steps=N, dt=CFG.dt)
+        p = mpc.make_problem(STATE, GOAL, peds, config=CFG)
         assert p.obstacles.shape == (CAP, N + 1, 2)
         assert int(p.obstacle_mask.sum()) == min(m, CAP)
 
@@ -138,16 +139,16 @@ def test_other_shape_errors():
     with pytest.raises(ValueError, match=r"init_controls must have shape \(N, 2\) = \(10, 2\)"):
         mpc.solve(p, CFG, jnp.zeros((N + 1, 2)))
     with pytest.raises(ValueError, match=r"positions must have shape \(P, N\+1, 2\)"):
-        mpc.make_problem(STATE, GOAL, jnp.zeros((4, N, 2)), CFG)
+        mpc.make_problem(STATE, GOAL, jnp.zeros((4, N, 2)), config=CFG)
     with pytest.raises(ValueError, match=r"radii must have shape \(P,\) = \(4,\)"):
-        mpc.make_problem(STATE, GOAL, p.obstacles, CFG, radii=jnp.zeros(3))
+        mpc.make_problem(STATE, GOAL, p.obstacles, config=CFG, radii=jnp.zeros(3))
 
 
 def test_homology_any_count():
     path = mpc.straight_reference(STATE, GOAL, CFG)
     for m in (0, 1, 20):
-        obst = mpc.constant_velocity(jnp.asarray(far_crowd(m), jnp.float32),
-                                     jnp.zeros((m, 2)), CFG)
+        obst = prediction.constant_velocity(jnp.asarray(far_crowd(m), jnp.float32),
+                                            jnp.zeros((m, 2)), steps=N, dt=CFG.dt)
         assert homology.h_signature(path, obst).shape == (m,)
 
 

@@ -34,7 +34,7 @@ def damaged_copies(data: bytes, seed: int = 0):
 def saved(tmp_path_factory):
     path = tmp_path_factory.mktemp("ck") / "net.msgpack"
     checkpoint.save(path, network.init_params(jax.random.PRNGKey(0)), network.NetworkConfig(),
-                    {"test_scene": "eth"})
+                    meta={"test_scene": "eth"})
     return path
 
 
@@ -96,3 +96,56 @@ def test_damaged_data_files_fail_with_one_line(data_dir, tmp_path):
         assert "\n" not in text and name in text, (what, text)
         caught += 1
     assert caught == FLIPS + 4
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from shine_jax import export
+
+    planner = export.build_planner("lmpcc")
+    state, obs = export.example_inputs(seed=0, planner=planner)
+    path = tmp_path_factory.mktemp("step") / "lmpcc.step"
+    return export.write_artifact(path, planner, example_state=state, example_observation=obs,
+                                 platforms=("cpu",))
+
+
+def test_damaged_exported_steps_fail_with_one_line(exported, tmp_path):
+    from shine_jax import runtime
+
+    for what, data in damaged_copies(exported.read_bytes(), seed=2):
+        path = tmp_path / "bad.step"
+        path.write_bytes(data)
+        with pytest.raises(ShineError) as e:
+            runtime.load(path)
+        one_line_naming(e.value, path)
+        assert what
+    with pytest.raises(ShineError) as e:  # a checkpoint handed in as an exported step
+        runtime.load(checkpoint.shipped_path("eth"))
+    one_line_naming(e.value, checkpoint.shipped_path("eth"))
+
+
+def test_damaged_config_files_fail_with_one_line_or_parse(tmp_path):
+    """A config file is text a person edits: a damaged copy either parses into a (different)
+    valid tree or fails with one line naming the file; never a traceback."""
+    from shine_cli.config import resolve_tree
+
+    good = tmp_path / "run.toml"
+    good.write_text('n_peds = 16\n[env]\nplant = "kinematic"\n'
+                    '[planner.mpc]\nouter_iterations = 8\n')
+    assert resolve_tree(files=[good]).n_peds == 16
+    failed = 0
+    for _, data in damaged_copies(good.read_bytes(), seed=3):
+        path = tmp_path / "bad.toml"
+        path.write_bytes(data)
+        try:
+            resolve_tree(files=[path])
+        except ShineError as e:
+            one_line_naming(e, path)
+            failed += 1
+    assert failed > FLIPS // 2
+    unknown = tmp_path / "unknown.json"
+    unknown.write_text('{"planner": {"mpc": {"outer_iteration": 8}}}')
+    with pytest.raises(ShineError) as e:
+        resolve_tree(files=[unknown])
+    one_line_naming(e.value, unknown)
+    assert "outer_iterations" in str(e.value)  # the nearest valid key

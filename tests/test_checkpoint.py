@@ -18,7 +18,7 @@ def params():
 
 def test_round_trip(params, tmp_path):
     path = checkpoint.save(tmp_path / "a" / "eth.msgpack", params, network.NetworkConfig(),
-                           {"test_scene": "eth", "epochs": 2})
+                           meta={"test_scene": "eth", "epochs": 2})
     loaded, config, meta = checkpoint.load(path)
     assert config == network.NetworkConfig() and meta == {"test_scene": "eth", "epochs": 2}
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(loaded), strict=True):
@@ -97,12 +97,12 @@ def test_shipped_reference_weights_load_and_record_their_generator(params, monke
                                                                    tmp_path):
     monkeypatch.setattr(checkpoint, "_weights_root", lambda: tmp_path)
     checkpoint.save(tmp_path / "reference" / "eth.msgpack", params, network.NetworkConfig(),
-                    {"test_scene": "eth", "candidates": "reference"})
+                    meta={"test_scene": "eth", "candidates": "reference"})
     _, _, meta = checkpoint.load_shipped("eth", candidates="reference")
     assert checkpoint.generator(meta) == "reference"
     assert checkpoint.generator({"test_scene": "eth"}) == "ours"  # older checkpoints
     checkpoint.save(tmp_path / "reference" / "hotel.msgpack", params, network.NetworkConfig(),
-                    {"test_scene": "hotel"})
+                    meta={"test_scene": "hotel"})
     with pytest.raises(CheckpointError, match="trained on 'ours' candidates, expected "
                        "'reference'"):
         checkpoint.load_shipped("hotel", candidates="reference")

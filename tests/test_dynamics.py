@@ -23,7 +23,7 @@ def closed_form(state, control, t):
     return np.stack([x0 + dx, y0 + dy, psi, v], axis=-1)
 
 
-rollout_jit = jax.jit(rollout, static_argnums=2)
+rollout_jit = jax.jit(rollout, static_argnames="dt")
 
 
 @pytest.mark.parametrize("control", [(0.0, 0.0), (0.5, 0.0), (-0.3, 0.8), (1.0, -1.1), (0.2, 1e-3)])

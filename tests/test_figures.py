@@ -51,6 +51,6 @@ def test_guidance_classes(tmp_path, dt):
     h = np.array([[1, 0, 0], [0, -1, 0], [0, 0, 0], [0, 0, 0]], float)
     assert paths.shape == (k, n + 1, 2)
     begin = time.perf_counter()
-    path = figures.guidance_classes(start, goal, obstacles, paths, valid, h,
-                                    tmp_path / f"classes_{dt}.png", dt=dt)
+    path = figures.guidance_classes(start, goal, obstacles, paths=paths, valid=valid, h=h,
+                                    path=tmp_path / f"classes_{dt}.png", dt=dt)
     check_png(path, begin)

@@ -380,21 +380,26 @@ def test_with_path_adds_a_candidate_and_path_clear_checks_it():
         n_classes=jnp.ones((), jnp.int32), n_guards=jnp.ones((), jnp.int32),
         n_connectors=jnp.zeros((), jnp.int32))
     h = jnp.array([1.0, 0.0])
-    out, slot = guidance.with_path(base, straight, h, jnp.array([1.0, 0.0]), cfg, jnp.array(True))
+    out, slot = guidance.with_path(base, straight, h, start_velocity=jnp.array([1.0, 0.0]),
+                                   config=cfg, insert=jnp.array(True))
     assert int(slot) == 1 and int(out.n_valid) == 2
     np.testing.assert_array_equal(out.valid, [True, True, False])
     np.testing.assert_allclose(out.length[1], 2.0, atol=1e-5)
     np.testing.assert_allclose(out.acceleration[1], 0.0, atol=1e-4)
     np.testing.assert_array_equal(out.h[1], h)
     full = base.replace(valid=jnp.ones(k, bool))
-    assert int(guidance.with_path(full, straight, h, jnp.zeros(2), cfg, jnp.array(True))[1]) == 2
-    same, none = guidance.with_path(base, straight, h, jnp.zeros(2), cfg, jnp.array(False))
+    assert int(guidance.with_path(full, straight, h, start_velocity=jnp.zeros(2), config=cfg,
+                                  insert=jnp.array(True))[1]) == 2
+    same, none = guidance.with_path(base, straight, h, start_velocity=jnp.zeros(2), config=cfg,
+                                    insert=jnp.array(False))
     assert int(none) == -1 and bool(jnp.all(same.valid == base.valid))
 
     peds = jnp.stack([jnp.broadcast_to(jnp.array([1.0, 0.2]), (11, 2)),
                       jnp.broadcast_to(jnp.array([1.0, 5.0]), (11, 2))])
     radii = jnp.array([0.3, 0.3])
-    assert not bool(guidance.path_clear(straight, peds, radii, cfg))
-    assert bool(guidance.path_clear(straight, peds, radii, cfg, jnp.array([False, True])))
+    assert not bool(guidance.path_clear(straight, peds, radii, config=cfg))
+    assert bool(guidance.path_clear(straight, peds, radii, config=cfg,
+                                    obstacle_mask=jnp.array([False, True])))
     too_fast = straight * 2.0
-    assert not bool(guidance.path_clear(too_fast, peds, radii, cfg, jnp.array([False, True])))
+    assert not bool(guidance.path_clear(too_fast, peds, radii, config=cfg,
+                                        obstacle_mask=jnp.array([False, True])))

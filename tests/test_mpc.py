@@ -7,7 +7,7 @@ import pytest
 
 from benchmarks.mpc_problems import compare_with_slsqp
 from benchmarks.mpc_problems import random_problem as make_random_problem
-from shine_jax import dynamics, mpc
+from shine_jax import dynamics, mpc, prediction
 
 CFG = mpc.MPCConfig()
 N, M = CFG.horizon_steps, CFG.max_obstacles
@@ -80,9 +80,10 @@ def test_vmap_equals_loop(batch):
 
 def _gradient_problem():
     state = jnp.array([0.0, 0.0, 0.0, 1.0])
-    peds = mpc.constant_velocity(jnp.array([[4.0, 0.3], [6.0, -2.0]]),
-                                 jnp.array([[-0.5, 0.0], [0.0, 0.6]]), CFG)
-    return mpc.make_problem(state, jnp.array([8.0, 0.0]), peds, CFG,
+    peds = prediction.constant_velocity(jnp.array([[4.0, 0.3], [6.0, -2.0]]),
+                                        jnp.array([[-0.5, 0.0], [0.0, 0.6]]),
+                                        steps=CFG.horizon_steps, dt=CFG.dt)
+    return mpc.make_problem(state, jnp.array([8.0, 0.0]), peds, config=CFG,
                             weights=mpc.CostWeights.from_config(CFG))
 
 
@@ -122,10 +123,11 @@ def test_gradient_matches_finite_differences():
 
 
 def _problem(state, goal, positions, velocities):
-    peds = mpc.constant_velocity(jnp.asarray(positions, jnp.float32).reshape(-1, 2),
-                                 jnp.asarray(velocities, jnp.float32).reshape(-1, 2), CFG)
+    peds = prediction.constant_velocity(jnp.asarray(positions, jnp.float32).reshape(-1, 2),
+                                        jnp.asarray(velocities, jnp.float32).reshape(-1, 2),
+                                        steps=CFG.horizon_steps, dt=CFG.dt)
     return mpc.make_problem(jnp.asarray(state, jnp.float32), jnp.asarray(goal, jnp.float32),
-                            peds, CFG)
+                            peds, config=CFG)
 
 
 @pytest.mark.parametrize("name, problem, feasible", [
@@ -155,11 +157,12 @@ def test_edge_cases(name, problem, feasible):
 def test_nearest_obstacles_and_padding():
     state = jnp.array([0.0, 0.0, 0.0, 0.0])
     pos = jnp.stack([jnp.arange(20.0) + 1.0, jnp.zeros(20)], -1)[::-1]  # farthest first
-    peds = mpc.constant_velocity(pos, jnp.zeros((20, 2)), CFG)
-    p = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds, CFG)
+    peds = prediction.constant_velocity(pos, jnp.zeros((20, 2)), steps=CFG.horizon_steps,
+                                        dt=CFG.dt)
+    p = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds, config=CFG)
     assert p.obstacles.shape == (M, N + 1, 2) and bool(jnp.all(p.obstacle_mask))
     np.testing.assert_allclose(np.sort(p.obstacles[:, 0, 0]), np.arange(1.0, 13.0))
-    few = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds[:3], CFG)
+    few = mpc.make_problem(state, jnp.array([5.0, 0.0]), peds[:3], config=CFG)
     assert int(few.obstacle_mask.sum()) == 3
     c = mpc.constraints(jnp.zeros((N, 2)), few, CFG).reshape(N, C)
     np.testing.assert_allclose(c[:, :M][:, ~np.asarray(few.obstacle_mask)], -1.0)
@@ -184,8 +187,9 @@ def test_plane_mask_off_drops_the_half_planes():
     cfg = mpc.MPCConfig(half_planes=True)
     state = jnp.array([0.0, 0.0, 0.0, 1.0])
     goal = jnp.array([8.0, 0.0])
-    peds = mpc.constant_velocity(jnp.array([[4.0, 0.3]]), jnp.zeros((1, 2)), cfg)
-    p = mpc.make_problem(state, goal, peds, cfg)
+    peds = prediction.constant_velocity(jnp.array([[4.0, 0.3]]), jnp.zeros((1, 2)),
+                                        steps=cfg.horizon_steps, dt=cfg.dt)
+    p = mpc.make_problem(state, goal, peds, config=cfg)
     straight = mpc.straight_reference(state, goal, cfg)
     bump = jnp.sin(jnp.pi * jnp.clip(straight[:, 0] / 8.0, 0, 1))[:, None] * jnp.array([0.0, 1.2])
     free = p.replace(reference=straight + bump, plane_mask=jnp.zeros((cfg.max_obstacles,), bool))

@@ -25,6 +25,12 @@ def scene(seed=0, m=M):
     return robot, jnp.ones(H, bool), neigh, present, h, jnp.array([True, True, True, False])
 
 
+def _featurize(robot, robot_present, neighbours, present, h, candidate_mask):
+    """net.featurize on a scene() tuple's order (its default dt)."""
+    return net.featurize(robot, robot_present, neighbour_positions=neighbours,
+                         neighbour_present=present, h=h, candidate_mask=candidate_mask)
+
+
 def test_parameter_count_matches_reference(params):
     assert 60_000 < net.count_params(params) < 70_000  # reference: about 67 k
 
@@ -50,35 +56,35 @@ def test_shared_recent_steps():
 
 def test_invariant_to_neighbour_order(params):
     robot, rp, neigh, present, h, cm = scene()
-    base = cost_jit(params, net.featurize(robot, rp, neigh, present, h, cm))
+    base = cost_jit(params, _featurize(robot, rp, neigh, present, h, cm))
     perm = np.array([3, 1, 4, 0, 2])
-    f = net.featurize(robot, rp, neigh[perm], present[perm], h[:, perm], cm)
+    f = _featurize(robot, rp, neigh[perm], present[perm], h[:, perm], cm)
     permuted = cost_jit(params, f)
     np.testing.assert_allclose(permuted, base, rtol=1e-5, atol=1e-6)
 
 
 def test_ignores_padded_neighbours_and_candidates(params):
     robot, rp, neigh, present, h, cm = scene()
-    base = cost_jit(params, net.featurize(robot, rp, neigh, present, h, cm))
+    base = cost_jit(params, _featurize(robot, rp, neigh, present, h, cm))
     # Three padded neighbours with garbage positions and H values, never present.
     pad_pos = jnp.concatenate([neigh, 50 * jnp.ones((3, H, 2))], 0)
     pad_present = jnp.concatenate([present, jnp.zeros((3, H), bool)], 0)
     pad_h = jnp.concatenate([h, jnp.ones((K, 3))], 1)
-    padded = cost_jit(params, net.featurize(robot, rp, pad_pos, pad_present, pad_h, cm))
+    padded = cost_jit(params, _featurize(robot, rp, pad_pos, pad_present, pad_h, cm))
     np.testing.assert_allclose(padded, base, rtol=1e-5, atol=1e-6)
     # A padded candidate's H values do not affect the others; its cost is INVALID_COST.
-    other = cost_jit(params, net.featurize(robot, rp, neigh, present, h.at[3].set(-h[3] + 1), cm))
+    other = cost_jit(params, _featurize(robot, rp, neigh, present, h.at[3].set(-h[3] + 1), cm))
     np.testing.assert_allclose(other, base, rtol=1e-6)
     assert float(base[3]) == net.INVALID_COST
 
 
 def test_no_neighbours_and_batches(params):
     robot, rp, neigh, present, h, cm = scene()
-    empty = net.featurize(robot, rp, neigh, jnp.zeros_like(present), h, cm)
+    empty = _featurize(robot, rp, neigh, jnp.zeros_like(present), h, cm)
     c = cost_jit(params, empty)
     assert np.all(np.isfinite(c))
     np.testing.assert_allclose(c[0], c[1])  # without neighbours the classes are indistinguishable
-    feats = [net.featurize(*scene(s)) for s in range(3)]
+    feats = [_featurize(*scene(s)) for s in range(3)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *feats)
     batched = jax.jit(jax.vmap(net.cost, (None, 0)))(params, batch)
     for i, f in enumerate(feats):
@@ -86,7 +92,7 @@ def test_no_neighbours_and_batches(params):
 
 
 def test_dropout_only_with_a_key_and_finite_gradients(params):
-    f = net.featurize(*scene())
+    f = _featurize(*scene())
     train_cost = jax.jit(lambda p, f, k: net.cost(p, f, dropout_key=k))
     a = train_cost(params, f, jax.random.PRNGKey(1))
     b = train_cost(params, f, jax.random.PRNGKey(2))

@@ -104,7 +104,7 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
     cfg = planner.config.mpc
     state = jnp.array([0.0, 0.0, 0.0, 1.0])
     far = jnp.full((cfg.max_obstacles, cfg.horizon_steps + 1, 2), 100.0)
-    problem = mpc.make_problem(state, jnp.array([20.0, 0.0]), far, cfg)
+    problem = mpc.make_problem(state, jnp.array([20.0, 0.0]), far, config=cfg)
     warm = jnp.zeros((cfg.horizon_steps, 2))
 
     @jax.jit
@@ -223,7 +223,8 @@ def test_keep_previous_path_dwell_re_adds_the_path_only_within_the_dwell():
 
         def count(dwell):
             seen = pl.predict(p.config, state, obs).replace(obstacles=pred)
-            _, hit, known = pl.previous_class(p.config, state.replace(dwell=dwell), g, seen)
+            _, hit, known = pl.previous_class(p.config, state.replace(dwell=dwell), g,
+                                              predicted=seen)
             return jnp.where(known, jnp.sum(hit), -1)
 
         return [int(c) for c in jax.jit(jax.vmap(count))(jnp.asarray(dwells, jnp.int32))]

@@ -12,7 +12,7 @@ DT = 0.05
 def test_constant_velocity_shapes_and_values():
     pos = jnp.array([[1.0, 2.0], [0.0, 0.0]])
     vel = jnp.array([[1.0, 0.0], [0.0, -0.5]])
-    out = pred.constant_velocity(pos, vel, 30, 0.2)
+    out = pred.constant_velocity(pos, vel, steps=30, dt=0.2)
     assert out.shape == (2, 31, 2)
     np.testing.assert_allclose(out[0, -1], [7.0, 2.0], atol=1e-5)
     np.testing.assert_allclose(out[1, 10], [0.0, -1.0], atol=1e-5)
@@ -30,7 +30,7 @@ def filter_track(measurements, present, dt):
     """The filter over a history of measurements (T, M, 2) with present (T, M); lax.scan."""
 
     def body(s, xs):
-        return pred.kalman_step(s, *xs, dt)[0], None
+        return pred.kalman_step(s, *xs, dt=dt)[0], None
 
     return jax.lax.scan(body, pred.KalmanState.empty(measurements.shape[1]),
                         (measurements, present))[0]
@@ -60,6 +60,6 @@ def test_kalman_ignores_nan_and_absent_measurements_and_starts_new_tracks():
     assert bool(state.tracked.all())
     np.testing.assert_allclose(state.mean[:, :2], truth[-1], atol=0.3)
     empty = pred.KalmanState.empty(2)
-    s, used = pred.kalman_step(empty, jnp.full((2, 2), jnp.inf), jnp.ones(2, bool), DT)
+    s, used = pred.kalman_step(empty, jnp.full((2, 2), jnp.inf), jnp.ones(2, bool), dt=DT)
     assert not bool(used.any()) and not bool(s.tracked.any())
     assert np.all(np.isfinite(s.mean))

@@ -33,8 +33,9 @@ def scene(planner):
 @pytest.fixture(scope="module")
 def artifact(planner, scene, tmp_path_factory):
     path = tmp_path_factory.mktemp("artifact") / "shine.step"
-    return export.write_artifact(path, planner, *scene, platforms=("cpu",),
-                                 meta={"weights": "random"})
+    state, obs = scene
+    return export.write_artifact(path, planner, example_state=state, example_observation=obs,
+                                 platforms=("cpu",), meta={"weights": "random"})
 
 
 @pytest.fixture(scope="module")
@@ -196,10 +197,12 @@ def test_write_is_atomic(lmpcc, tmp_path, monkeypatch):
 
     monkeypatch.setattr(export.atomic.os, "replace", fail)
     with pytest.raises(OSError, match="disk full"):
-        export.write_artifact(path, planner, state, obs, platforms=("cpu",))
+        export.write_artifact(path, planner, example_state=state, example_observation=obs,
+                              platforms=("cpu",))
     assert [p.name for p in tmp_path.iterdir()] == ["a.step"] and path.read_bytes() == b"old"
     monkeypatch.undo()
-    export.write_artifact(path, planner, state, obs, platforms=("cpu",))
+    export.write_artifact(path, planner, example_state=state, example_observation=obs,
+                              platforms=("cpu",))
     assert [p.name for p in tmp_path.iterdir()] == ["a.step"]
     umask = os.umask(0)
     os.umask(umask)
@@ -209,12 +212,12 @@ def test_write_is_atomic(lmpcc, tmp_path, monkeypatch):
 
 def test_platforms(lmpcc, tmp_path):
     planner, state, obs = lmpcc
-    both = export.write_artifact(tmp_path / "both.step", planner, state, obs,
-                                 platforms=("cpu", "cuda"))
+    both = export.write_artifact(tmp_path / "both.step", planner, example_state=state,
+                                 example_observation=obs, platforms=("cpu", "cuda"))
     assert runtime.read_header(both)["platforms"] == ["cpu", "cuda"]
     runtime.load(both)  # runs here (cpu)
-    gpu_only = export.write_artifact(tmp_path / "gpu.step", planner, state, obs,
-                                     platforms=("cuda",))
+    gpu_only = export.write_artifact(tmp_path / "gpu.step", planner, example_state=state,
+                                     example_observation=obs, platforms=("cuda",))
     if all(d.platform == "cpu" for d in jax.devices()):
         with pytest.raises(CheckpointError, match="cannot run on cpu"):
             runtime.load(gpu_only)

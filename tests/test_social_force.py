@@ -348,3 +348,35 @@ def test_elliptic1_fov_matches_pysocialforce_potential(psf):
                   config).social
     assert np.abs(ref).max() > 0.1
     np.testing.assert_allclose(np.asarray(ours), ref, rtol=1e-4, atol=1e-5)
+
+
+def test_reference_robot_policy_matches_pysocialforce_potential(psf):
+    """The Social Force robot's "reference" policy (shine_sim.baselines.REFERENCE_POLICY:
+    elliptic I, v0 = 5, sigma = 1.5, step 0.25 s, 200 degree field of view) against
+    pysocialforce's PedPedPotential and FieldOfView at those parameters, with every agent's goal
+    at position + velocity as the policy sets the pedestrians' (the robot is agent 0)."""
+    from shine_sim.baselines import REFERENCE_POLICY
+
+    module, _ = psf
+    stateutils = module.utils.stateutils
+    rng = np.random.default_rng(11)
+    pos = np.vstack([[0.0, 0.0], np.stack([rng.uniform(1, 6, 5), rng.uniform(-2, 2, 5)], -1)])
+    vel = np.vstack([[1.2, 0.1], np.stack([rng.uniform(-1.5, 1.5, 5), rng.uniform(-.4, .4, 5)],
+                                          -1)])
+    goals = pos + vel
+    sim = _psf_sim(psf, pos, vel, goals)
+    state = sim.peds.state
+    potential = module.PedPedPotential(0.25, v0=5.0, sigma=1.5)
+    r_ab, speeds = potential.r_ab(state), stateutils.speeds(state)
+    e = stateutils.desired_directions(state)[0]
+    h = 1e-6
+    grad = np.stack([(potential.value_r_ab(r_ab + h * u, speeds, e)
+                      - potential.value_r_ab(r_ab - h * u, speeds, e)) / (2 * h)
+                     for u in np.eye(2)], axis=-1)
+    f_ab = -grad
+    w = module.fieldofview.FieldOfView(phi=100.0, out_of_view_factor=0.5)(e, -f_ab)
+    ref = np.sum(w[..., None] * f_ab, axis=1)
+    ours = _terms(_state(pos, vel, goals, np.ones(6), slots=None), NO_ROBOT,
+                  REFERENCE_POLICY).social
+    assert np.abs(ref).max() > 0.3
+    np.testing.assert_allclose(np.asarray(ours), ref, rtol=1e-4, atol=1e-5)

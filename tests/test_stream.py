@@ -9,8 +9,11 @@ FIELDS = ("end_step", "collided", "reached_goal", "timed_out")
 @pytest.fixture(scope="module")
 def setup():
     from shine_sim import bench, env
+    from shine_sim.baselines import SocialForceRobotConfig
 
-    planner = bench.make_planner("social_force")
+    # The crowd-parameter robot: its episodes end at many different steps (collisions early
+    # and late), which is what the refill has to get right.
+    planner = bench.make_planner("social_force", robot=SocialForceRobotConfig(variant="crowd"))
     config = env.EnvConfig(plant="kinematic", timeout_steps=200, early_exit=True)
     pool = env.make_scenarios("corridor", seed=0, n_episodes=9, n_peds=12)
     return planner, config, pool, env.run_batch(planner, pool, config)

@@ -102,7 +102,7 @@ def test_cli_train_then_evaluate_reference_candidates(data_dir, tmp_path, capsys
 def test_evaluation_refuses_a_fold_that_saw_the_scene(data_dir, tmp_path, capsys):
     params = network.init_params(jax.random.PRNGKey(0))
     checkpoint.save(tmp_path / "eth.msgpack", params, network.NetworkConfig(),
-                    {"test_scene": None})
+                    meta={"test_scene": None})
     assert main(["evaluate-prediction", "--scenes", "eth", "--checkpoint-dir", str(tmp_path),
                  "--data-dir", str(data_dir), "--out", str(tmp_path / "o")]) == 1
     assert "not a clean leave-one-out" in capsys.readouterr().err

@@ -7,12 +7,11 @@ L2 weight decay 1e-5 added to the gradients (PyTorch Adam's weight_decay), Adam 
 per step, batch 32, 10 epochs. Training adds Gaussian noise (std 0.57 m by default) to every past
 position but the current one, robot and neighbours.
 
-Defaults that differ from the paper's fold recipe, chosen by measurement (BENCHMARKS.md, "Training
-recipe"): the regression target is the public code's sqrt-L1 label (the paper's MSE label is
-still what accuracy is measured against) and the learning rate is 1e-3 (the reference's rate for
-its all-scene model) for every fold. On a 4000-problem subset of the zara1 fold, validation
-accuracy after 10 epochs was 0.49 (MSE, 1e-4, the paper's fold recipe), 0.81 (MSE, 1e-3) and
-0.98 (sqrt-L1, 1e-3): MSE labels divided by the neighbour count are tiny (1/40 for one flipped
+Defaults that differ from the paper's fold recipe, chosen by measurement (see BENCHMARKS.md,
+section "Training recipe and time per fold", for the validation accuracies of each choice): the
+regression target is the public code's sqrt-L1 label (the paper's MSE label is still what accuracy
+is measured against) and the learning rate is 1e-3 (the reference's rate for its all-scene model)
+for every fold. MSE labels divided by the neighbour count are tiny (1/40 for one flipped
 pedestrian), so their signal drowns in the history noise.
 
 Candidates: `candidate_sets=3` (default) plans three sets with fresh keys once and cycles through
@@ -99,13 +98,20 @@ def batch_features(p: dict, c: dict, noise_key: jax.Array | None, noise: float):
         past = (jnp.arange(hist.shape[1]) < hist.shape[1] - 1)[:, None]
         hist = hist + noise * past * jax.random.normal(k1, hist.shape)
         nhist = nhist + noise * past * jax.random.normal(k2, nhist.shape)
-    return jax.vmap(network.featurize, (0, 0, 0, 0, 0, 0, None))(
+    return jax.vmap(_featurize, (0, 0, 0, 0, 0, 0, None))(
         hist, present, nhist, p["neighbour_present"], c["h"], c["valid"], 0.4)
+
+
+def _featurize(robot, robot_present, neighbours, neighbour_present, h, candidate_mask, dt):
+    """network.featurize with positional arguments, for vmap's in_axes."""
+    return network.featurize(robot, robot_present, neighbour_positions=neighbours,
+                             neighbour_present=neighbour_present, h=h,
+                             candidate_mask=candidate_mask, dt=dt)
 
 
 def _loss(params, feats, labels, valid, dropout_key, net_config):
     keys = jax.random.split(dropout_key, labels.shape[0])
-    costs = jax.vmap(lambda f, k: network.cost(params, f, net_config, k))(feats, keys)
+    costs = jax.vmap(lambda f, k: network.cost(params, f, net_config, dropout_key=k))(feats, keys)
     err = jnp.where(valid, costs - labels, 0.0)
     n = jnp.maximum(jnp.sum(valid), 1)
     return jnp.sum(err**2) / n

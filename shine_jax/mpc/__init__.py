@@ -36,7 +36,7 @@ v_max are tightened by ``safety_margin`` so that the result is strictly feasible
 from the best of a few scored candidates (``initial_guess``: the given warm start, the reference
 shifted sideways, braking) unless ``multi_start=False``. Why this design: the feedback rollout
 keeps iterates near the dynamics' manifold, so it needs fewer iterations than a dense projected
-Gauss-Newton on the controls (about 13 vs 27 on random crowds, measured), and per iteration it is
+Gauss-Newton on the controls (see BENCHMARKS.md, section "MPC"), and per iteration it is
 O(N) with 4 x 4 algebra; on CPU the small matrix products are written as broadcast-multiply-reduce
 because dot kernels inside scans dominate otherwise.
 
@@ -64,7 +64,6 @@ from __future__ import annotations
 
 from shine_jax.mpc.building import (
     check_problem,
-    constant_velocity,
     fit_obstacles,
     make_problem,
     nearest_obstacles,
@@ -91,10 +90,7 @@ from shine_jax.mpc.warm_start import (
 
 __all__ = [
     "ON_FAILURE", "PENALTY_UPDATES", "SCHEDULES", "CostWeights", "MPCConfig", "Problem",
-    "Solution", "brake_command", "brake_controls", "check_problem", "clip_controls",
-    "constant_velocity", "constraints", "fit_obstacles", "initial_guess", "make_problem",
-    "nearest_obstacles", "objective", "rollout", "shift", "solve", "straight_reference",
-    "warm_start_from_path",
+    "Solution", "brake_command", "brake_controls", "check_problem", "clip_controls", "constraints",
+    "fit_obstacles", "initial_guess", "make_problem", "nearest_obstacles", "objective", "rollout",
+    "shift", "solve", "straight_reference", "warm_start_from_path",
 ]
-
-_brake_command = brake_command  # the former private name, kept for existing callers

@@ -1,7 +1,7 @@
 """Building and checking problems: a Problem from pedestrian predictions (``make_problem``,
-``constant_velocity``, ``straight_reference``), its shapes checked against the config
-(``check_problem``), and any number of pedestrians fitted to the solver's constraint slots
-(``fit_obstacles``, ``nearest_obstacles``)."""
+``straight_reference``; the predictions come from shine_jax.prediction), its shapes checked against
+the config (``check_problem``), and any number of pedestrians fitted to the solver's constraint
+slots (``fit_obstacles``, ``nearest_obstacles``)."""
 
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def nearest_obstacles(state, positions, *, radii, mask, max_obstacles: int):
     return positions[idx], radii[idx], mask[idx]
 
 
-def make_problem(state, goal, positions, config: MPCConfig, *, radii=None, mask=None,
+def make_problem(state, goal, positions, *, config: MPCConfig, radii=None, mask=None,
                  reference=None, weights: CostWeights | None = None) -> Problem:
     """Problem from P >= 0 pedestrians' predictions (P, N+1, 2) (m; an empty array: none).
 
@@ -132,12 +132,6 @@ def make_problem(state, goal, positions, config: MPCConfig, *, radii=None, mask=
     problem = Problem(state, goal, jnp.asarray(ref, state.dtype), obst, r, m, weights)
     check_problem(problem, config)
     return problem
-
-
-def constant_velocity(positions: jax.Array, velocities: jax.Array, config: MPCConfig) -> jax.Array:
-    """Constant-velocity predictions (P, N+1, 2) from positions and velocities (P, 2)."""
-    t = config.dt * jnp.arange(config.horizon_steps + 1, dtype=positions.dtype)
-    return positions[:, None, :] + t[None, :, None] * velocities[:, None, :]
 
 
 def straight_reference(state: jax.Array, goal: jax.Array, config: MPCConfig, *,

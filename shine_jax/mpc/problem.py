@@ -23,7 +23,7 @@ _MASKED = -1.0  # value of constraints of padding pedestrians (and of degenerate
 
 def rollout(state: jax.Array, controls: jax.Array, config: MPCConfig) -> jax.Array:
     """States (N+1, 4) from state (4,) under controls (N, 2) (RK4, stage length config.dt)."""
-    return dynamics.rollout(state, controls, config.dt, config.stage_unroll)
+    return dynamics.rollout(state, controls, config.dt, unroll=config.stage_unroll)
 
 
 def _weights(problem: Problem, config: MPCConfig) -> CostWeights:
