@@ -33,6 +33,7 @@ from shine_train.candidates import CandidateConfig
 from shine_train.fit import TrainConfig
 
 from shine_jax import overrides
+from shine_jax.errors import check_choice
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
 
@@ -60,12 +61,8 @@ class RunConfig:
     stage_unroll: int | None = None
 
     def __post_init__(self):
-        if self.mpc_schedule not in MPC_SCHEDULES:
-            raise ValueError(f"unknown mpc_schedule {self.mpc_schedule!r}; expected one of "
-                             f"{MPC_SCHEDULES}")
-        if self.backup_schedule not in RUN_BACKUP_SCHEDULES:
-            raise ValueError(f"unknown backup_schedule {self.backup_schedule!r}; expected one "
-                             f"of {RUN_BACKUP_SCHEDULES}")
+        check_choice(self.mpc_schedule, MPC_SCHEDULES, name="mpc_schedule")
+        check_choice(self.backup_schedule, RUN_BACKUP_SCHEDULES, name="backup_schedule")
         if self.stage_unroll is not None and self.stage_unroll < 1:
             raise ValueError(f"stage_unroll must be >= 1 (or none: auto), got "
                              f"{self.stage_unroll}")

@@ -20,3 +20,10 @@ class UserError(ShineError):
 
 class DataError(ShineError):
     """ETH/UCY data that cannot be used (missing file, wrong checksum, malformed line)."""
+
+
+def check_choice(value, valid, *, name: str) -> None:
+    """ValueError (one line) unless value is one of valid: the config fields with a closed set
+    of string options check themselves with it at construction."""
+    if value not in valid:
+        raise ValueError(f"unknown {name} {value!r}; expected one of {tuple(valid)}")

@@ -43,6 +43,7 @@ from flax import struct
 
 from shine_jax import costs as costs_lib
 from shine_jax import guidance, homology, mpc, network, prediction
+from shine_jax.errors import check_choice
 
 BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
 MATMUL_PRECISIONS = (None, "default", "high", "highest")  # PlannerConfig.matmul_precision
@@ -198,24 +199,15 @@ class PlannerConfig:
         if isinstance(self.keep_previous_path, bool):
             object.__setattr__(self, "keep_previous_path",
                                "always" if self.keep_previous_path else "never")
-        if self.keep_previous_path not in KEEP_PREVIOUS:
-            raise ValueError(f"unknown keep_previous_path {self.keep_previous_path!r}; expected "
-                             f"one of {KEEP_PREVIOUS}")
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown planner kind {self.kind!r}; expected one of {KINDS}")
-        if self.prediction not in ("observed", "kalman"):
-            raise ValueError(f"unknown prediction {self.prediction!r}; use observed or kalman")
-        if self.class_match not in CLASS_MATCHES:
-            raise ValueError(f"unknown class_match {self.class_match!r}; expected one of "
-                             f"{CLASS_MATCHES}")
-        if self.backup_schedule not in BACKUP_SCHEDULES:
-            raise ValueError(f"unknown backup_schedule {self.backup_schedule!r}; expected one of "
-                             f"{BACKUP_SCHEDULES}")
-        if self.matmul_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f"unknown matmul_precision {self.matmul_precision!r}; expected one "
-                             f"of {MATMUL_PRECISIONS}")
-        if self.heuristic not in costs_lib.HEURISTICS:
-            raise ValueError(f"unknown heuristic {self.heuristic!r}")
+        for value, valid, name in (
+                (self.keep_previous_path, KEEP_PREVIOUS, "keep_previous_path"),
+                (self.kind, KINDS, "planner kind"),
+                (self.prediction, ("observed", "kalman"), "prediction"),
+                (self.class_match, CLASS_MATCHES, "class_match"),
+                (self.backup_schedule, BACKUP_SCHEDULES, "backup_schedule"),
+                (self.matmul_precision, MATMUL_PRECISIONS, "matmul_precision"),
+                (self.heuristic, costs_lib.HEURISTICS, "heuristic")):
+            check_choice(value, valid, name=name)
         if self.guidance.horizon_steps != self.mpc.horizon_steps or abs(
                 self.guidance.dt - self.mpc.dt) > 1e-9:
             raise ValueError("guidance and MPC must share horizon_steps and dt")

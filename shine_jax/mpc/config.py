@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from shine_jax.errors import check_choice
+
 NORM_EPS = 1e-9  #: added inside square roots of squared distances (numerics.smooth_norm)
 NORM_TINY = 1e-24  #: squared norms at or below it count as 0 (numerics.norm)
 SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
@@ -92,9 +94,7 @@ class MPCConfig:
     def __post_init__(self):
         for name, valid in (("schedule", SCHEDULES), ("on_failure", ON_FAILURE),
                             ("penalty_update", PENALTY_UPDATES)):
-            value = getattr(self, name)
-            if value not in valid:
-                raise ValueError(f"unknown MPCConfig.{name} {value!r}; use one of {valid}")
+            check_choice(getattr(self, name), valid, name=f"MPCConfig.{name}")
         if not 1 <= self.failure_stages <= self.horizon_steps:
             raise ValueError("failure_stages must be in 1..horizon_steps")
         if self.stage_unroll < 1:
