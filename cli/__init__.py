@@ -362,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     latency.add_latency_arguments(lat)
     overrides.add_arguments(lat)
     lat.set_defaults(func=_planner_command("run_latency"))
+
+    from shine_cli import train_drl
+    train_drl.add_parser(sub)
+    from shine_cli import sensitivity, tune
+    tune.add_parser(sub)
+    sensitivity.add_parser(sub)
     return parser
 
 

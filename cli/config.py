@@ -11,6 +11,11 @@
       social_force_robot                    shine_sim.baselines.SocialForceRobotConfig
       metrics                               shine_sim.metrics.MetricsConfig
       train, candidates                     shine_train.fit.TrainConfig, CandidateConfig
+      drl, drl_train                        shine_sim.drl.DRLConfig (the DRL baseline and its
+                                            deployment), shine_train.drl.DRLTrainConfig
+      diff, tune, sensitivity               shine_sim.diff.DiffConfig (the differentiable
+                                            episode and its objective), shine_sim.tune.TuneConfig,
+                                            shine_sim.sensitivity.SensitivityConfig
       run                                   RunConfig: batch schedules ("auto" per backend)
 
 Every command adds `--set KEY=VALUE`, `--config FILE` and `--print-config`
@@ -27,9 +32,14 @@ from collections.abc import Mapping
 from typing import Any
 
 from shine_sim.baselines import SocialForceRobotConfig
+from shine_sim.diff import DiffConfig
+from shine_sim.drl import DRLConfig
 from shine_sim.env import EnvConfig
 from shine_sim.metrics import MetricsConfig
+from shine_sim.sensitivity import SensitivityConfig
+from shine_sim.tune import TuneConfig
 from shine_train.candidates import CandidateConfig
+from shine_train.drl import DRLTrainConfig
 from shine_train.fit import TrainConfig
 
 from shine_jax import overrides
@@ -87,6 +97,11 @@ class Config:
     train: TrainConfig = TrainConfig()
     candidates: CandidateConfig = CandidateConfig()
     run: RunConfig = RunConfig()
+    drl: DRLConfig = DRLConfig()
+    drl_train: DRLTrainConfig = DRLTrainConfig()
+    diff: DiffConfig = DiffConfig()
+    tune: TuneConfig = TuneConfig()
+    sensitivity: SensitivityConfig = SensitivityConfig()
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
@@ -124,6 +139,8 @@ DERIVED: Mapping[str, Any] = {
     "planner.guidance.dt": "planner.mpc.dt",
     "social_force_robot.horizon_steps": "planner.mpc.horizon_steps",
     "social_force_robot.plan_dt": "planner.mpc.dt",
+    "drl.horizon_steps": "planner.mpc.horizon_steps",
+    "drl.plan_dt": "planner.mpc.dt",
     # the robot's speed and acceleration limits of the planner
     "planner.guidance.max_velocity": "planner.mpc.v_max",
     "planner.guidance.max_acceleration": "planner.mpc.a_max",

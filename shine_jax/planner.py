@@ -513,37 +513,43 @@ def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Predicti
 
 
 def select(config: PlannerConfig, state: PlannerState, guided: Guidance, *,
-           class_costs: jax.Array) -> Selection:
+           class_costs: jax.Array, consistency: jax.Array | None = None) -> Selection:
     """Stage 4: the class to follow: the least class cost (K,), the previous class's cost divided
-    by the consistency factor (costs.select_favouring); within min_dwell_steps of a class change
-    only candidates that continue the class are eligible when any does (the dwell)."""
+    by the consistency factor (costs.select_favouring; consistency: an array in place of
+    config.consistency); within min_dwell_steps of a class change only candidates that continue
+    the class are eligible when any does (the dwell)."""
     continues = guided.continues
     hold = jnp.any(continues) & (state.dwell < config.min_dwell_steps)
     index, has_class = costs_lib.select_favouring(
         class_costs, jnp.where(hold, continues, guided.result.valid), continues,
-        consistency=config.consistency)
+        consistency=config.consistency if consistency is None else consistency)
     return Selection(index=index, has_class=has_class,
                      same=has_class & continues[index] & state.controls_valid)
 
 
-def mpc_problem(config: PlannerConfig, predicted: Prediction) -> mpc.Problem:
+def mpc_problem(config: PlannerConfig, predicted: Prediction, *,
+                weights: mpc.CostWeights | None = None) -> mpc.Problem:
     """The step's MPC problem (straight reference to the goal, the predicted pedestrians as
-    obstacles; mpc.make_problem) before a guidance path replaces the reference."""
+    obstacles; mpc.make_problem) before a guidance path replaces the reference; weights: the
+    cost weights as arrays (None: config.mpc's)."""
     return mpc.make_problem(predicted.mpc_state, predicted.goal, predicted.obstacles,
-                            config=config.mpc, radii=predicted.radii, mask=predicted.mask)
+                            config=config.mpc, radii=predicted.radii, mask=predicted.mask,
+                            weights=weights)
 
 
 def solve(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
           guided: Guidance | None = None, selection: Selection | None = None,
-          class_costs: jax.Array | None = None) -> Solution:
+          class_costs: jax.Array | None = None,
+          weights: mpc.CostWeights | None = None) -> Solution:
     """Stage 5: the MPC on the selected class's path (the straight line without guidance, as
     lmpcc; with mpc_all_classes on every class), the unguided backup where configured, and the
     command: the brake for a bad robot state or a non-finite solution. guided, selection and
-    class_costs: the outputs of guide, select and score (None: no guidance)."""
+    class_costs: the outputs of guide, select and score (None: no guidance); weights: the MPC's
+    cost weights as arrays (None: config.mpc's)."""
     cfg = config
     mcfg = cfg.mpc
     mpc_state = predicted.mpc_state
-    problem = mpc_problem(cfg, predicted)
+    problem = mpc_problem(cfg, predicted, weights=weights)
     warm = jnp.where(state.controls_valid, mpc.shift(state.controls, mcfg), 0.0)
     if guided is None:
         reference = problem.reference
@@ -655,6 +661,17 @@ def _solve_all(config: mpc.MPCConfig, problem, g, class_costs, index, has_class,
     return best, jnp.where(has_class, pick, index)
 
 
+@struct.dataclass
+class Tunable:
+    """Planner quantities as arrays, so that a step can be differentiated (or vmapped) with
+    respect to them; a None field keeps the config's value. mpc_weights: the MPC's cost weights
+    (mpc.CostWeights); consistency (): the consistency factor (it only enters the class
+    choice, an argmin: its pathwise derivative is zero)."""
+
+    mpc_weights: mpc.CostWeights | None = None
+    consistency: jax.Array | None = None
+
+
 class Planner:
     """A planner of one kind with its network parameters (None for lmpcc and gmpcc).
 
@@ -662,14 +679,22 @@ class Planner:
     so `jax.jit(planner.step)`, vmap over scenes and lax.scan over an episode all work, and
     `shine_jax.runtime` exports the step with the weights included. The step is the composition
     of the module's stages predict, guide, score, select and solve (lmpcc: predict and solve).
+    tunable: arrays that replace config values (``Tunable``; they may be tracers, e.g. inside
+    jax.grad).
+
+    Derivatives: the command is differentiable with respect to the observation and the tunable
+    arrays through prediction and the MPC (``mpc.implicit``); guidance, scoring and the class
+    choice are discrete decisions and pass no gradient (their inputs are stop_gradient).
     """
 
-    def __init__(self, config: PlannerConfig = PlannerConfig(), params: Any = None):
+    def __init__(self, config: PlannerConfig = PlannerConfig(), params: Any = None, *,
+                 tunable: Tunable | None = None):
         if config.kind == "shine" and params is None:
             raise ValueError("the shine planner needs network parameters "
                              "(shine_jax.checkpoint.load_shipped('all'))")
         self.config = config
         self.params = params
+        self.tunable = Tunable() if tunable is None else tunable
 
     # -- state ------------------------------------------------------------------------------------
     def init(self, observation: Observation, key: jax.Array | None = None) -> PlannerState:
@@ -697,8 +722,9 @@ class Planner:
         predicted = predict(cfg, state, observation)
         key, k_plan = jax.random.split(state.key)
         dtype = predicted.obstacles.dtype
+        tune = self.tunable
         if cfg.kind == "lmpcc":
-            solution = solve(cfg, state, predicted)
+            solution = solve(cfg, state, predicted, weights=tune.mpc_weights)
             paths = jnp.zeros((1, n + 1, 2), dtype)
             g_valid = jnp.zeros((1,), bool)
             class_costs = class_lengths = jnp.full((1,), jnp.inf, dtype)
@@ -710,12 +736,14 @@ class Planner:
             followed_path = solution.reference
             changed = jnp.zeros((), bool)
         else:
-            guided = guide(cfg, state, predicted, key=k_plan)
+            discrete = jax.lax.stop_gradient(predicted)  # guidance and choice: no gradient
+            guided = guide(cfg, state, discrete, key=k_plan)
             g = guided.result
-            class_costs = score(cfg, g, predicted, params=self.params)
-            chosen = select(cfg, state, guided, class_costs=class_costs)
+            class_costs = score(cfg, g, discrete, params=jax.lax.stop_gradient(self.params))
+            chosen = select(cfg, state, guided, class_costs=class_costs,
+                            consistency=tune.consistency)
             solution = solve(cfg, state, predicted, guided=guided, selection=chosen,
-                             class_costs=class_costs)
+                             class_costs=class_costs, weights=tune.mpc_weights)
             has_class, index = chosen.has_class, solution.index
             followed_path = g.paths[index]
             changed = has_class & guided.known & ~guided.continues[index]

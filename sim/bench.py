@@ -21,7 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
+#: The planners `shine bench` runs when none are named.
+DEFAULT_PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
+#: Every planner name `--planners` accepts (drl: shine_sim.drl, weights from drl.weights).
+PLANNERS = (*DEFAULT_PLANNERS, "drl")
 
 
 def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
@@ -48,13 +51,18 @@ def planner_config(kind: str = "shine"):
                                  backup_schedule=backup)
 
 
-def make_planner(name: str, config=None, *, weights: str | None = None, robot=None):
+def make_planner(name: str, config=None, *, weights: str | None = None, robot=None, drl=None):
     """A planner object with init/step for a benchmark name: the Social Force robot (robot: its
-    SocialForceRobotConfig, None: the defaults) or a Planner of PlannerConfig `config` with its
-    kind set to name (None: `planner_config(name)`); shine: the shipped all-scene network, or
-    the checkpoint `weights`."""
+    SocialForceRobotConfig, None: the defaults), the DRL policy (drl: its DRLConfig, whose
+    `weights` names the checkpoint, None: the shipped one) or a Planner of PlannerConfig
+    `config` with its kind set to name (None: `planner_config(name)`); shine: the shipped
+    all-scene network, or the checkpoint `weights`."""
     from shine_jax import checkpoint, planner
 
+    if name == "drl":
+        from shine_sim import drl as drl_policy
+
+        return drl_policy.load_planner(drl or drl_policy.DRLConfig())
     if name == "social_force":
         from shine_sim.baselines import SocialForceRobot, SocialForceRobotConfig
 
@@ -137,9 +145,9 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
         path=out / "guidance_classes.png", radius=cfg.pedestrian_radius, dt=gcfg.dt))
 
 
-def run(config, *, planners=PLANNERS, out: str | Path = "out/bench", chunk: int | None = None,
-        devices: int | None = None, weights: str | None = None, progress: bool = True,
-        log=print) -> dict:
+def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
+        chunk: int | None = None, devices: int | None = None, weights: str | None = None,
+        progress: bool = True, log=print) -> dict:
     """Run the benchmark of a resolved config tree (shine_cli.config.Config: its scenario,
     episodes, seed, n_peds, env, planner, social_force_robot and metrics) and write its files;
     returns the metrics document, which records the tree under "config"."""
@@ -157,7 +165,8 @@ def run(config, *, planners=PLANNERS, out: str | Path = "out/bench", chunk: int 
     chunk = -(-chunk // n_dev) * n_dev
     env_config = config.env
     objects = {name: make_planner(name, config.planner, weights=weights,
-                                  robot=config.social_force_robot)
+                                  robot=config.social_force_robot,
+                                  drl=getattr(config, "drl", None))
                for name in planners}
     scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)

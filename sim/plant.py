@@ -106,11 +106,11 @@ class KinematicPlant:
         return hash((KinematicPlant, self.config))
 
     def reset(self, x, y, psi) -> PlantState:
-        """State at rest at (x, y) with heading psi (rad)."""
-        pose = jnp.stack([jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32),
-                          jnp.asarray(psi, jnp.float32)])
-        return PlantState(pose=pose, velocity=jnp.zeros(2, jnp.float32),
-                          time=jnp.zeros((), jnp.float32))
+        """State at rest at (x, y) with heading psi (rad); float32 unless the inputs are
+        float64 arrays."""
+        dtype = jnp.result_type(x, y, psi, jnp.float32)
+        pose = jnp.stack([jnp.asarray(x, dtype), jnp.asarray(y, dtype), jnp.asarray(psi, dtype)])
+        return PlantState(pose=pose, velocity=jnp.zeros(2, dtype), time=jnp.zeros((), dtype))
 
     def step(self, state: PlantState, command: jax.Array) -> PlantState:
         cfg = self.config

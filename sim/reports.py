@@ -57,8 +57,8 @@ GUIDANCE_LABELS = {"classes_per_replan": "classes per replan",
                    "class_changes_per_episode": "class changes per episode"}
 
 # Our planner names -> the paper's column names.
-PLANNER_LABELS = {"social_force": "Social Force", "lmpcc": "LMPCC", "gmpcc": "Guidance-MPCC",
-                  "shine": "SHINE"}
+PLANNER_LABELS = {"social_force": "Social Force", "drl": "DRL", "lmpcc": "LMPCC",
+                  "gmpcc": "Guidance-MPCC", "shine": "SHINE"}
 
 # Table II (corridor, 50 scenarios): rates absolute, other rows / the Social Force robot's.
 PAPER_TABLE2 = {

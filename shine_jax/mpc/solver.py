@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from shine_jax import dynamics
 from shine_jax.mpc.building import _shape_error, fit_obstacles
 from shine_jax.mpc.config import MPCConfig, Problem, Solution
+from shine_jax.mpc.implicit import differentiable_controls
 from shine_jax.mpc.problem import (
     _constraint_values,
     _context,
@@ -250,18 +251,22 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     u0 = clip_controls(init_controls, config)
     u, lam, iterations = _al_solve(u0, fixed, config)
     u = jax.lax.stop_gradient(u)
-    lam = jax.lax.stop_gradient(lam.reshape(-1))
-    states = rollout(fixed.state, u, config)
+    lam = jax.lax.stop_gradient(lam)
     g = constraints(u, fixed, config)
     max_violation = jnp.max(g)
     feasible = max_violation <= config.tolerance
+    # Controls, states and command: implicit derivatives at the solution (mpc.implicit); zero
+    # where the solve failed. Same values as u.
+    u_diff = differentiable_controls(u, problem, lam, feasible, config)
+    states = rollout(problem.state, u_diff, config)
+    lam = lam.reshape(-1)
     # Envelope theorem: value J(u*), derivative of the Lagrangian at (u*, lambda*).
     lagrangian = objective(u, problem, config) + jnp.dot(lam, constraints(u, problem, config))
     value = objective(u, fixed, config) + lagrangian - jax.lax.stop_gradient(lagrangian)
-    v_cmd = jnp.clip(fixed.state[3] + u[0, 0] * config.control_period, config.v_min,
+    v_cmd = jnp.clip(problem.state[3] + u_diff[0, 0] * config.control_period, config.v_min,
                      config.v_max)
-    plan_command = jnp.stack([v_cmd, u[0, 1]])
+    plan_command = jnp.stack([v_cmd, u_diff[0, 1]])
     command = jnp.where(feasible, plan_command, _failure_command(plan_command, g, fixed, config))
-    return Solution(controls=u, states=states, objective=value, max_violation=max_violation,
+    return Solution(controls=u_diff, states=states, objective=value, max_violation=max_violation,
                     feasible=feasible, fallback=~feasible, iterations=iterations,
                     command=command, multipliers=lam)

@@ -1,0 +1,285 @@
+"""The differentiable closed loop: an episode objective as a smooth function of parameters.
+
+    names = resolve_names("mpc.weights,consistency", planner_config, env_config)
+    theta = initial_theta(names, planner_config, env_config)          # {name: () log value}
+    f = make_objective(planner_config=..., params=..., env_config=..., diff=DiffConfig())
+    J, terms = f(theta, scenarios, keys)                               # scenarios batched (E,)
+    grads = jax.grad(lambda th: f(th, scenarios, keys)[0])(theta)
+
+Each episode runs ``DiffConfig.steps`` control periods (a fixed-length lax.scan with done masks:
+after a collision or the goal, everything is frozen as in ``shine_sim.env``) on the kinematic
+plant (``KinematicPlant``: the planar MJX plant's lagged midpoint unicycle in pure JAX, equal
+to it to float precision; differentiating MJX itself is not needed), the Social Force crowd and
+the planner (``shine_jax.planner.Planner`` with a ``Tunable`` built from theta). Gradients flow
+through the dynamics, the crowd, prediction and the MPC (implicit differentiation at each
+solution, ``shine_jax.mpc.implicit``); guidance, the network's scores and the class choice are
+discrete and pass none (stop_gradient). With ``window`` > 0 the carry is cut from the gradient
+every ``window`` steps (truncated backpropagation: long horizons through a chaotic crowd
+explode; each window's terms still depend on theta).
+
+Per episode (``EpisodeTerms``; rows 1..steps that were active):
+- margin: soft minimum over rows and present pedestrians of the clearance |p - q| - (robot +
+  pedestrian radius), -tau log sum exp(-d / tau) (m; a lower bound of the minimum, within
+  tau log(count) of it); min_clearance: the hard minimum (not smooth, reported);
+- progress: displacement along the start-goal direction / (steps x dt) (m/s);
+- jerk: root mean square of the robot's jerk, from its speed (m/s^3); omega: mean of
+  sqrt(omega^2 + eps^2) (rad/s);
+- time_to_goal: the distance to cover at the start / max(progress, 0.05 m/s) (s, extrapolated).
+objective = w_margin s softplus((safe_clearance - margin) / s) + w_jerk jerk + w_omega omega
+            - w_progress progress, with s = temperature; the batch objective is its mean.
+
+Parameters (``PARAMETERS``) are optimised in log space: theta[name] = log(value), so they stay
+positive. "mpc.weights" expands to every positive MPC cost weight of the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from shine_sim import env as env_lib
+
+from shine_jax import mpc
+from shine_jax.numerics import smooth_norm
+from shine_jax.planner import Planner, PlannerConfig, Tunable
+
+#: MPC cost weights that can be tuned (CostWeights fields), by their parameter name.
+MPC_WEIGHTS = ("w_a", "w_omega", "w_goal", "goal_delta", "w_contour", "w_lag", "w_velocity",
+               "reference_velocity")
+#: Social Force crowd parameters (SocialForceConfig fields) that can be differentiated.
+CROWD_PARAMETERS = ("strength", "range", "tau")
+PARAMETERS = tuple(f"mpc.{n}" for n in MPC_WEIGHTS) + ("consistency",) + tuple(
+    f"crowd.{n}" for n in CROWD_PARAMETERS)
+GROUPS = {"mpc.weights": "every positive MPC cost weight (w_a, w_omega, w_goal, w_contour, "
+                         "w_lag, w_velocity)"}
+_SMOOTH_ABS_EPS = 1e-2  # rad/s in sqrt(omega^2 + eps^2)
+_FAR = 10.0  # m: the clearance counted when no pedestrian is present
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffConfig:
+    """The differentiable episode: length, truncation, and the objective's terms (SI units)."""
+
+    steps: int = 200  # control periods per episode (10 s at 20 Hz)
+    window: int = 50  # truncated backpropagation every `window` steps (0: through everything)
+    temperature: float = 0.05  # m, soft minimum of the clearances and the margin penalty
+    safe_clearance: float = 0.2  # m: the margin penalty grows below it
+    w_margin: float = 10.0
+    w_progress: float = 1.0
+    w_jerk: float = 0.02
+    w_omega: float = 0.2
+    float64: bool = False  # check mode: the episode in double precision
+
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ValueError(f"diff.steps must be >= 1, got {self.steps}")
+        if self.window < 0:
+            raise ValueError(f"diff.window must be >= 0, got {self.window}")
+        if self.temperature <= 0:
+            raise ValueError(f"diff.temperature must be > 0, got {self.temperature}")
+
+
+@struct.dataclass
+class EpisodeTerms:
+    """Per-episode terms of the objective (see the module docstring); () each, or (E,)."""
+
+    objective: jax.Array
+    margin: jax.Array
+    min_clearance: jax.Array
+    progress: jax.Array
+    jerk: jax.Array
+    omega: jax.Array
+    time_to_goal: jax.Array
+    collided: jax.Array
+    reached: jax.Array
+
+
+def resolve_names(spec: str | list[str] | tuple[str, ...], planner_config: PlannerConfig
+                  ) -> tuple[str, ...]:
+    """Parameter names from a comma-separated spec (groups expanded, order kept, no repeats).
+    Unknown names, and weights that are 0 (no log), raise a one-line ValueError."""
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    names: list[str] = []
+    for item in (i.strip() for i in items):
+        if not item:
+            continue
+        if item == "mpc.weights":
+            expanded = [f"mpc.{n}" for n in MPC_WEIGHTS[:-1] if n != "goal_delta"
+                        and getattr(planner_config.mpc, n) > 0]
+        elif item in PARAMETERS:
+            expanded = [item]
+        else:
+            raise ValueError(f"unknown parameter {item!r}; choose from "
+                             f"{', '.join(PARAMETERS + tuple(GROUPS))}")
+        names += [n for n in expanded if n not in names]
+    if not names:
+        raise ValueError("no parameters given")
+    for n in names:
+        if n.startswith("mpc.") and getattr(planner_config.mpc, n[4:]) <= 0:
+            raise ValueError(f"{n} is {getattr(planner_config.mpc, n[4:])}: parameters are "
+                             f"tuned in log space; set it > 0 first (--set planner.{n}=...)")
+    return tuple(names)
+
+
+def config_value(name: str, planner_config: PlannerConfig, env_config: env_lib.EnvConfig
+                 ) -> float:
+    """The configured (natural, not log) value of a parameter."""
+    if name.startswith("mpc."):
+        return float(getattr(planner_config.mpc, name[4:]))
+    if name == "consistency":
+        return float(planner_config.consistency)
+    if name.startswith("crowd."):
+        return float(getattr(env_config.social_force, name[6:]))
+    raise ValueError(f"unknown parameter {name!r}")
+
+
+def initial_theta(names, planner_config: PlannerConfig, env_config: env_lib.EnvConfig
+                  ) -> dict[str, jax.Array]:
+    """{name: log(configured value)} as float32 () arrays."""
+    return {n: jnp.log(jnp.asarray(config_value(n, planner_config, env_config), jnp.float32))
+            for n in names}
+
+
+def natural(theta: dict[str, jax.Array]) -> dict[str, float]:
+    """{name: exp(theta)} as Python floats."""
+    return {n: float(jnp.exp(v)) for n, v in theta.items()}
+
+
+def config_overrides(theta: dict[str, jax.Array]) -> dict[str, float]:
+    """The config-tree keys and values of theta (for ``--set`` / ``--config``): planner.mpc.*,
+    planner.consistency, env.social_force.*."""
+    out = {}
+    for n, v in natural(theta).items():
+        if n.startswith("mpc."):
+            out[f"planner.{n}"] = v
+        elif n == "consistency":
+            out["planner.consistency"] = v
+        else:
+            out[f"env.social_force.{n[6:]}"] = v
+    return out
+
+
+def apply_theta(theta: dict[str, jax.Array], planner_config: PlannerConfig,
+                env_config: env_lib.EnvConfig, dtype=jnp.float32):
+    """(Tunable, EnvConfig): theta (log values, possibly tracers) in place of the config's."""
+    weights = mpc.CostWeights.from_config(planner_config.mpc, dtype)
+    changes = {n[4:]: jnp.exp(v).astype(dtype) for n, v in theta.items() if n.startswith("mpc.")}
+    weights = weights.replace(**changes) if changes else weights
+    consistency = (jnp.exp(theta["consistency"]).astype(dtype) if "consistency" in theta
+                   else None)
+    crowd = {n[6:]: jnp.exp(v).astype(dtype) for n, v in theta.items() if n.startswith("crowd.")}
+    if crowd:
+        env_config = dataclasses.replace(
+            env_config, social_force=dataclasses.replace(env_config.social_force, **crowd))
+    return Tunable(mpc_weights=weights, consistency=consistency), env_config
+
+
+def _cut(flag, tree):
+    """tree with no gradient flowing through it where flag (truncation)."""
+    return jax.tree.map(lambda x: jnp.where(flag, jax.lax.stop_gradient(x), x), tree)
+
+
+def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: DiffConfig):
+    """Rows 0..steps of one episode: (pose (S+1, 3), velocity (S+1, 2), pedestrian positions
+    (S+1, P, 2), active (S+1,) bool, collided (), reached ())."""
+    plant0, crowd0, pstate0, coll0, goal0 = env_lib.episode_start(planner, scenario, env_config,
+                                                                  key)
+
+    def body(carry, t):
+        if diff.window:
+            carry = _cut((t > 0) & (t % diff.window == 0), carry)
+        plant_s, crowd, pstate, ended, collided, reached = carry
+        running = ~ended
+        plant_n, crowd_n, pstate_n, _, _, coll, success = env_lib.advance(
+            planner, scenario, env_config, plant_s=plant_s, crowd=crowd, pstate=pstate,
+            running=running, t=t)
+        new_end = running & (coll | success)
+        carry = (plant_n, crowd_n, pstate_n, ended | new_end, collided | (new_end & coll),
+                 reached | (new_end & success & ~coll))
+        return carry, (plant_n.pose, plant_n.velocity, crowd_n.positions, running)
+
+    ended0 = coll0 | goal0
+    init = (plant0, crowd0, pstate0, ended0, coll0, goal0 & ~coll0)
+    (_, _, _, _, collided, reached), rows = jax.lax.scan(
+        body, init, jnp.arange(diff.steps, dtype=jnp.int32))
+    first = lambda x0, xs: jnp.concatenate([x0[None], xs], 0)
+    pose, vel, peds, active = rows
+    return (first(plant0.pose, pose), first(plant0.velocity, vel), first(crowd0.positions, peds),
+            first(~ended0, active), collided, reached)
+
+
+def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfig
+                  ) -> EpisodeTerms:
+    """The smooth per-episode terms (EpisodeTerms) of episode_rows' output."""
+    pose, vel, peds, active, collided, reached = rows
+    dt = env_config.control_dt
+    dtype = pose.dtype
+    # Rows 1..S that were simulated (row t + 1 exists when row t was running).
+    moved = active[:-1]
+    gap = smooth_norm(pose[1:, None, :2] - peds[1:], 1e-12) - env_config.collision_distance
+    counted = moved[:, None] & scenario.crowd.mask[None, :]
+    tau = diff.temperature
+    logits = jnp.where(counted, -gap / tau, -jnp.inf).reshape(-1)
+    logits = jnp.concatenate([logits, jnp.full((1,), -_FAR / tau, dtype)])
+    margin = -tau * jax.nn.logsumexp(logits)
+    min_clearance = jnp.min(jnp.where(counted, gap, _FAR))
+    start, goal = scenario.robot_start[:2], scenario.goal
+    direction = jnp.where(scenario.use_success_x, jnp.array([1.0, 0.0], dtype),
+                          (goal - start) / smooth_norm(goal - start, 1e-12))
+    progress = jnp.dot(pose[-1, :2] - start, direction) / (diff.steps * dt)
+    to_cover = jnp.where(scenario.use_success_x, scenario.success_x - start[0],
+                         smooth_norm(goal - start, 1e-12))
+    time_to_goal = to_cover / jnp.maximum(progress, 0.05)
+    v = vel[:, 0]
+    acc = (v[1:] - v[:-1]) / dt
+    jerk_rows = (acc[1:] - acc[:-1]) / dt
+    jm = moved[1:].astype(dtype)
+    jerk = jnp.sqrt(jnp.sum(jm * jerk_rows**2) / jnp.maximum(jnp.sum(jm), 1.0) + 1e-12)
+    om = moved.astype(dtype)
+    omega = jnp.sum(om * jnp.sqrt(vel[1:, 1] ** 2 + _SMOOTH_ABS_EPS**2)) / jnp.maximum(
+        jnp.sum(om), 1.0)
+    penalty = tau * jax.nn.softplus((diff.safe_clearance - margin) / tau)
+    objective = (diff.w_margin * penalty + diff.w_jerk * jerk + diff.w_omega * omega
+                 - diff.w_progress * progress)
+    return EpisodeTerms(objective=objective, margin=margin, min_clearance=min_clearance,
+                        progress=progress, jerk=jerk, omega=omega, time_to_goal=time_to_goal,
+                        collided=collided, reached=reached)
+
+
+def _as(dtype, tree):
+    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating)
+                        else x, tree)
+
+
+def make_objective(*, planner_config: PlannerConfig, params: Any,
+                   env_config: env_lib.EnvConfig, diff: DiffConfig = DiffConfig()
+                   ) -> Callable[..., tuple[jax.Array, EpisodeTerms]]:
+    """f(theta, scenarios, keys, crowd=None) -> (mean objective (), EpisodeTerms (E,)).
+
+    scenarios: a batched Scenario (E,), keys (E, 2) the planners' PRNG keys; crowd: optional
+    initial crowd states (E,) replacing the scenarios' (the attack's variables). Pure and
+    traceable (jit it; differentiate w.r.t. theta or crowd). The plant is the kinematic one."""
+    env_config = dataclasses.replace(env_config, plant="kinematic", early_exit=False)
+    if diff.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("diff.float64 needs double precision: "
+                         "jax.config.update('jax_enable_x64', True) first")
+    dtype = jnp.float64 if diff.float64 else jnp.float32
+
+    def one(theta, scenario, key):
+        tunable, cfg = apply_theta(theta, planner_config, env_config, dtype)
+        planner = Planner(planner_config, params, tunable=tunable)
+        rows = episode_rows(planner, scenario, cfg, key, diff)
+        return episode_terms(rows, scenario, cfg, diff)
+
+    def f(theta, scenarios, keys, crowd=None):
+        if crowd is not None:
+            scenarios = scenarios.replace(crowd=crowd)
+        theta, scenarios = _as(dtype, theta), _as(dtype, scenarios)
+        terms = jax.vmap(one, in_axes=(None, 0, 0))(theta, scenarios, keys)
+        return jnp.mean(terms.objective), terms
+
+    return f

@@ -1,0 +1,410 @@
+"""`shine tune`: planner parameters tuned by gradient on the differentiable closed loop.
+
+    result = tune(tree, out="out/tune")     # tree: a resolved shine_cli.config.Config
+
+Training: optax Adam on theta (log values of ``tree.tune.params``, ``shine_sim.diff``) against
+the mean episode objective of ``tree.diff`` over ``tree.tune.episodes`` fresh training episodes
+per step (``tree.scenario``, seeds train_seed + step; the kinematic plant). A parameter without a
+pathwise derivative (the consistency factor: it only enters the class choice, an argmin) gets a
+central difference of step fd_step in log space on the same episodes (common random numbers).
+A step whose gradient is not finite is rejected (theta kept, counted). Cost accounting: every
+step is counted in forward-equivalents, the backward pass at its measured cost (the wall time
+of value-and-gradient over that of the objective alone, both compiled, on the same batch).
+
+Comparison (compare_random): a gradient-free (1+1) evolution strategy with the 1/5 success rule
+at the same cost in forward-equivalents: each iteration evaluates the incumbent and one
+Gaussian perturbation (scale random_scale in log space) on the same fresh episodes.
+
+Held-out: the full closed loop (``tree.env``: the planar MJX plant by default, whole episodes)
+on eval_episodes episodes of eval_seed, before and after (and with the random search's theta),
+paired by seed: success, collision and jerk with 95 % intervals, success changes by McNemar.
+
+Writes DIR/tune.json (theta before / after, the objective per step, held-out figures and the
+paired test, the accounting, the config tree with the tuned values: ``shine bench --config
+DIR/tune.json`` replays them) and DIR/tune.png.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shine_jax.errors import check_choice
+
+METHODS = ("adam", "random")
+#: Parameters that enter only discrete decisions: their slope comes from central differences.
+NON_SMOOTH = ("consistency",)
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """`shine tune` settings (theta is in log space: step sizes are relative changes)."""
+
+    params: str = "mpc.weights,consistency"  # comma-separated shine_sim.diff.PARAMETERS
+    steps: int = 50  # optimiser steps
+    episodes: int = 256  # training episodes per step (fresh seeds every step)
+    learning_rate: float = 0.05  # Adam, per step in log space
+    fd_step: float = 0.1  # central-difference step (log space) for NON_SMOOTH parameters
+    train_seed: int = 1000  # step s trains on the episodes of seed train_seed + s
+    eval_seed: int = 2000  # held-out episodes (disjoint from the training seeds)
+    eval_episodes: int = 1000
+    method: str = "adam"  # "adam" | "random" (the (1+1)-ES alone)
+    compare_random: bool = True  # also the (1+1)-ES at equal cost
+    random_scale: float = 0.2  # initial perturbation scale of the (1+1)-ES, log space
+
+    def __post_init__(self):
+        check_choice(self.method, METHODS, name="tune.method")
+        for name in ("steps", "episodes", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"tune.{name} must be >= 1, got {getattr(self, name)}")
+        if self.fd_step <= 0 or self.learning_rate <= 0 or self.random_scale <= 0:
+            raise ValueError("tune.fd_step, learning_rate and random_scale must be > 0")
+        if self.eval_seed in range(self.train_seed, self.train_seed + 4 * self.steps):
+            raise ValueError(f"tune.eval_seed {self.eval_seed} is among the training seeds "
+                             f"{self.train_seed}..{self.train_seed + 4 * self.steps - 1}")
+
+
+def check_params(spec: str, planner_config) -> tuple[str, ...]:
+    """The parameter names of a tune (shine_sim.diff.resolve_names), planner parameters only:
+    tuning the crowd would change the test, not the planner (crowd.* are for `shine
+    sensitivity` and `shine attack`). Bad names: a one-line ValueError."""
+    from shine_sim import diff
+
+    names = diff.resolve_names(spec, planner_config)
+    crowd = [n for n in names if n.startswith("crowd.")]
+    if crowd:
+        raise ValueError(f"tune optimises the planner; {', '.join(crowd)} would change the "
+                         "crowd it is tested on (use them with shine sensitivity)")
+    return names
+
+
+def planner_keys(seed: int, n: int):
+    """The planners' PRNG keys (n, 2) of the episodes of `seed`, as `shine bench` draws them."""
+    import jax
+    from shine_sim.scenarios import episode_keys
+
+    return jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), n)
+
+
+def _batch(tree, seed: int, n: int):
+    from shine_sim import env
+
+    return env.make_scenarios(tree.scenario, seed, n, tree.n_peds), planner_keys(seed, n)
+
+
+def _timed(fn, *args):
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - t0
+
+
+def _terms_mean(terms) -> dict[str, float]:
+    return {k: float(np.mean(np.asarray(v))) for k, v in
+            dataclasses.asdict(terms).items()}
+
+
+class _Problem:
+    """The compiled objective and its gradient for one tree (one compilation per batch size)."""
+
+    def __init__(self, tree, params):
+        import jax
+        from shine_sim import diff
+
+        self.tree = tree
+        self.names = check_params(tree.tune.params, tree.planner)
+        f = diff.make_objective(planner_config=tree.planner, params=params,
+                                env_config=tree.env, diff=tree.diff)
+        self.f = jax.jit(f)
+        smooth = [n for n in self.names if n not in NON_SMOOTH]
+
+        def loss(smooth_theta, rest, scenarios, keys):
+            return f({**smooth_theta, **rest}, scenarios, keys)
+
+        self.value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+        self.smooth, self.rough = smooth, [n for n in self.names if n in NON_SMOOTH]
+        self.backward_cost = None  # forward-equivalents of one value-and-gradient
+
+    def gradient(self, theta, scenarios, keys, fd_step):
+        """(objective, EpisodeTerms, gradient dict, forward-equivalents used)."""
+        import jax.numpy as jnp
+
+        sm = {n: theta[n] for n in self.smooth}
+        rest = {n: theta[n] for n in self.rough}
+        grads = {}
+        if sm:
+            ((value, terms), g), t_vg = _timed(self.value_and_grad, sm, rest, scenarios, keys)
+            grads.update(g)
+            if self.backward_cost is None:  # measure once, both compiled, same batch
+                _timed(self.f, theta, scenarios, keys)  # compile
+                _, t_vg = _timed(self.value_and_grad, sm, rest, scenarios, keys)
+                _, t_f = _timed(self.f, theta, scenarios, keys)
+                self.backward_cost = max(1.0, t_vg / max(t_f, 1e-9))
+            cost = self.backward_cost
+        else:
+            (value, terms) = self.f(theta, scenarios, keys)
+            cost = 1.0
+        for n in self.rough:
+            up = dict(theta, **{n: theta[n] + fd_step})
+            down = dict(theta, **{n: theta[n] - fd_step})
+            grads[n] = (self.f(up, scenarios, keys)[0] - self.f(down, scenarios, keys)[0]) / (
+                2 * fd_step)
+            cost += 2.0
+        grads = {n: jnp.asarray(grads[n], jnp.float32) for n in self.names}
+        return value, terms, grads, cost
+
+
+def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=None) -> dict:
+    """Adam on theta; returns the history and the final theta."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    opt = optax.adam(cfg.learning_rate)
+    theta = dict(theta0)
+    state = opt.init(theta)
+    history, rejected, cost = [], 0, 0.0
+    for step in range(cfg.steps):
+        scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
+        value, terms, grads, c = problem.gradient(theta, scenarios, keys, cfg.fd_step)
+        cost += c
+        ok = bool(jnp.isfinite(value)) and all(bool(jnp.isfinite(g)) for g in grads.values())
+        if ok:
+            updates, state = opt.update(grads, state, theta)
+            theta = optax.apply_updates(theta, updates)
+        else:
+            rejected += 1
+        history.append({"step": step, "objective": float(value), "accepted": ok,
+                        "cost": round(cost, 2),
+                        "gradient": {n: float(g) for n, g in grads.items()},
+                        "theta": {n: float(jnp.exp(v)) for n, v in theta.items()},
+                        "terms": _terms_mean(terms)})
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(J=f"{float(value):.3f}")
+        elif log is not None:
+            log(f"adam step {step + 1}/{cfg.steps}: objective {float(value):.4f}"
+                f"{'' if ok else ' (non-finite gradient: step rejected)'}")
+    return {"theta": jax.device_get(theta), "history": history, "rejected_steps": rejected,
+            "cost_forward_equivalents": cost}
+
+
+def run_random(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: int = 0,
+               progress=None) -> dict:
+    """(1+1)-ES with the 1/5 success rule until `budget` forward-equivalents are spent."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(seed)
+    theta, scale = dict(theta0), cfg.random_scale
+    history, cost, step = [], 0.0, 0
+    while cost + 2.0 <= budget + 1e-9:
+        scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
+        cand = {n: v + jnp.float32(scale * rng.standard_normal()) for n, v in theta.items()}
+        j_inc = float(problem.f(theta, scenarios, keys)[0])
+        j_cand = float(problem.f(cand, scenarios, keys)[0])
+        cost += 2.0
+        better = math.isfinite(j_cand) and j_cand < j_inc
+        if better:
+            theta = cand
+        scale *= math.exp((1.0 if better else -0.25) / 3.0)  # 1/5 rule: stationary at p = 0.2
+        history.append({"step": step, "objective": min(j_inc, j_cand) if better else j_inc,
+                        "accepted": better, "cost": round(cost, 2), "scale": scale,
+                        "theta": {n: float(jnp.exp(v)) for n, v in theta.items()}})
+        step += 1
+        if progress is not None:
+            progress.update(1)
+    return {"theta": theta, "history": history, "cost_forward_equivalents": cost}
+
+
+def tuned_tree(tree, theta, derived=None):
+    """tree with theta's values in place of the configured ones (the same keys as --set;
+    derived: the tree's derived keys, shine_cli.config.DERIVED)."""
+    from shine_sim import diff
+
+    from shine_jax import overrides
+
+    return overrides.resolve(tree, values=diff.config_overrides(theta), derived=derived)
+
+
+def held_out(tree, params_path, *, progress=None) -> dict[str, np.ndarray]:
+    """Per-episode metrics (EPISODE_KEYS) of the full closed loop of tree.planner on the
+    held-out episodes."""
+    from shine_sim import bench, metrics
+
+    cfg = tree.tune
+    planner = bench.make_planner(tree.planner.kind, tree.planner, weights=params_path)
+    scenarios, keys = _batch(tree, cfg.eval_seed, cfg.eval_episodes)
+    chunk = min(cfg.eval_episodes, 256)
+    traj, _, _ = bench.run_planner(planner, scenarios, tree.env, keys=keys, chunk=chunk,
+                                   progress=progress)
+    return metrics.batch_metrics(traj, tree.env.control_dt, tree.metrics)
+
+
+def _summary(per_episode) -> dict:
+    from shine_sim import stats
+
+    n = int(np.asarray(per_episode["success"]).size)
+    out = {"episodes": n}
+    for key in ("success", "collision"):
+        k = int(np.sum(np.asarray(per_episode[key], bool)))
+        out[key] = {"rate": k / n, "interval": list(stats.wilson_interval(k, n))}
+    mean, ci = stats.mean_interval(np.asarray(per_episode["avg_jerk"]))
+    out["jerk"] = {"mean": mean, "interval": list(ci)}
+    return out
+
+
+def paired(before, after) -> dict:
+    """Success and jerk after vs before on the same episodes."""
+    from shine_sim import stats
+
+    a = np.asarray(before["success"], bool)
+    b = np.asarray(after["success"], bool)
+    fixed, broken = int(np.sum(~a & b)), int(np.sum(a & ~b))
+    n = a.size
+    diff = b.astype(float) - a.astype(float)
+    d_mean, d_ci = stats.mean_interval(diff)
+    jerk = np.asarray(after["avg_jerk"], float) - np.asarray(before["avg_jerk"], float)
+    j_mean, j_ci = stats.mean_interval(jerk)
+    base_jerk = float(np.mean(np.asarray(before["avg_jerk"], float)))
+    return {"episodes": n, "fixed": fixed, "broken": broken,
+            "mcnemar_p": stats.mcnemar_p(fixed, broken),
+            "success_change": {"mean": d_mean, "interval": list(d_ci)},
+            "jerk_change": {"mean": j_mean, "interval": list(j_ci),
+                            "relative": j_mean / base_jerk if base_jerk else math.nan}}
+
+
+def figure(result: dict, path: Path) -> Path:
+    """tune.png: the objective per step (Adam and the (1+1)-ES against forward-equivalents)
+    and the parameters' relative change."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for name, run in result["runs"].items():
+        h = run["history"]
+        ax1.plot([r["cost"] for r in h], [r["objective"] for r in h], label=name)
+    ax1.set_xlabel("simulator cost (forward-equivalents)")
+    ax1.set_ylabel("training objective (batch mean)")
+    ax1.legend()
+    before = result["theta_before"]
+    for name, run in result["runs"].items():
+        after = run["theta_after"]
+        ax2.bar([f"{n}\n{name}" for n in after], [after[n] / before[n] for n in after],
+                alpha=0.7, label=name)
+    ax2.axhline(1.0, color="k", lw=0.8)
+    ax2.set_ylabel("after / before")
+    ax2.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
+         progress: bool = True, evaluate: bool = True, log=print) -> dict:
+    """Run `shine tune` for a resolved tree (shine_cli.config.Config: its tune, diff, planner,
+    env, scenario sections; derived: its DERIVED keys); writes DIR/tune.json and DIR/tune.png
+    and returns the result."""
+    import jax
+    from shine_sim import bench, diff
+
+    from shine_jax import overrides
+
+    out = Path(out)
+    cfg = tree.tune
+    t_start = time.time()
+    params = bench.make_planner(tree.planner.kind, tree.planner, weights=weights).params \
+        if tree.planner.kind == "shine" else None
+    problem = _Problem(tree, params)
+    theta0 = diff.initial_theta(problem.names, tree.planner, tree.env)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.steps, unit="step", desc=f"tune {cfg.method}")
+    runs = {}
+    if cfg.method == "adam":
+        adam = run_adam(problem, theta0, cfg, progress=bar, log=log)
+        runs["adam"] = adam
+        budget = adam["cost_forward_equivalents"]
+    else:
+        budget = 2.0 * cfg.steps
+    if bar is not None:
+        bar.close()
+    if cfg.method == "random" or cfg.compare_random:
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=int(budget // 2), unit="iter", desc="tune (1+1)-ES")
+        runs["random"] = run_random(problem, theta0, cfg, budget, progress=bar)
+        if bar is not None:
+            bar.close()
+    t_train = time.time() - t_start
+    # The final thetas on one common batch of held-out-seed episodes (the training objective).
+    scenarios, keys = _batch(tree, cfg.eval_seed, cfg.episodes)
+    final_objective = {"before": float(problem.f(theta0, scenarios, keys)[0])}
+    for name, run in runs.items():
+        final_objective[name] = float(problem.f(run["theta"], scenarios, keys)[0])
+    result: dict[str, Any] = {
+        "params": list(problem.names),
+        "theta_before": diff.natural(theta0),
+        "backward_cost_forward_equivalents": problem.backward_cost,
+        "objective_on_eval_seed": final_objective,
+        "runs": {name: {"theta_after": diff.natural(run["theta"]),
+                        "history": run["history"],
+                        "cost_forward_equivalents": run["cost_forward_equivalents"],
+                        **({"rejected_steps": run["rejected_steps"]}
+                           if "rejected_steps" in run else {})}
+                 for name, run in runs.items()},
+        "train_seconds": round(t_train, 1),
+    }
+    best = "adam" if "adam" in runs else "random"
+    tuned = tuned_tree(tree, runs[best]["theta"], derived)
+    if evaluate:
+        bar = None
+        n_eval = 1 + len(runs)
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=cfg.eval_episodes * n_eval, unit="episode", desc="held-out")
+        per = {"before": held_out(tree, weights, progress=bar)}
+        for name, run in runs.items():
+            per[name] = held_out(tuned_tree(tree, run["theta"], derived), weights,
+                                 progress=bar)
+        if bar is not None:
+            bar.close()
+        result["held_out"] = {name: _summary(p) for name, p in per.items()}
+        result["paired"] = {name: paired(per["before"], per[name]) for name in runs}
+    result["seconds"] = round(time.time() - t_start, 1)
+    result["device"] = jax.devices()[0].device_kind
+    result["config"] = overrides.to_dict(tuned)
+    result["config_before"] = overrides.to_dict(tree)
+    out.mkdir(parents=True, exist_ok=True)
+    from shine_sim import metrics
+
+    metrics.write_json(result, out / "tune.json")
+    figure(result, out / "tune.png")
+    log(f"theta before: {result['theta_before']}")
+    for name, run in result["runs"].items():
+        log(f"{name}: theta after {run['theta_after']} "
+            f"(objective {final_objective['before']:.4f} -> {final_objective[name]:.4f} on the "
+            f"eval seed; cost {run['cost_forward_equivalents']:.1f} forward-equivalents)")
+    if evaluate:
+        for name, p in result["paired"].items():
+            h = result["held_out"]
+            log(f"held-out ({p['episodes']} episodes) {name}: success "
+                f"{h['before']['success']['rate']:.3f} -> {h[name]['success']['rate']:.3f} "
+                f"(change {p['success_change']['mean']:+.3f} "
+                f"[{p['success_change']['interval'][0]:+.3f}, "
+                f"{p['success_change']['interval'][1]:+.3f}], McNemar p {p['mcnemar_p']:.3g}); "
+                f"jerk {p['jerk_change']['relative']:+.1%}")
+    log(f"wrote {out}/tune.json and tune.png ({result['seconds']:.0f} s)")
+    return result

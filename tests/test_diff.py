@@ -1,0 +1,115 @@
+"""The differentiable closed loop (shine_sim.diff) and the commands built on it (tune,
+sensitivity): gradients against central differences, determinism, one-line errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from shine_sim import bench, diff, env, scenarios
+
+STEPS = 30
+
+
+def _head_on_batch():
+    """The head-on scene with the pedestrian 4 m ahead (an encounter within STEPS periods),
+    as a batch of one."""
+    sc = scenarios.head_on_switch()
+    sc = sc.replace(crowd=sc.crowd.replace(positions=sc.crowd.positions.at[0, 0].set(4.0)))
+    return jax.tree.map(lambda x: x[None], sc)
+
+
+@pytest.fixture(scope="module")
+def loop64():
+    """(objective, theta, scenarios, keys) of a converged-solver LMPCC loop in float64."""
+    with jax.enable_x64(True):
+        cfg = bench.planner_config("lmpcc")
+        cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(
+            cfg.mpc, outer_iterations=40, early_stop_rtol=1e-12))
+        names = diff.resolve_names("mpc.w_goal,mpc.w_omega,crowd.strength,crowd.range", cfg)
+        f = diff.make_objective(planner_config=cfg, params=None, env_config=env.EnvConfig(),
+                                diff=diff.DiffConfig(steps=STEPS, window=0, float64=True))
+        theta = diff.initial_theta(names, cfg, env.EnvConfig())
+        yield f, theta, _head_on_batch(), jax.random.split(jax.random.PRNGKey(0), 1)
+
+
+def test_closed_loop_derivative_matches_central_differences(loop64):
+    """Forward mode along a direction of all four parameters against a central difference;
+    the same call twice gives the same numbers, bit for bit."""
+    f, theta, sc, keys = loop64
+    with jax.enable_x64(True):
+        value = jax.jit(lambda th: f(th, sc, keys)[0])
+        direction = {n: jnp.asarray(d, jnp.float32) for n, d in
+                     zip(theta, (1.0, -0.7, 0.5, 0.8), strict=True)}
+        jvp = jax.jit(lambda th, d: jax.jvp(lambda t: f(t, sc, keys)[0], (th,), (d,)))
+        v0, tangent = jvp(theta, direction)
+        h = 1e-3
+        shifted = lambda s: {n: theta[n] + s * h * direction[n] for n in theta}
+        fd = (value(shifted(1.0)) - value(shifted(-1.0))) / (2 * h)
+        assert abs(float(tangent) - float(fd)) <= 0.05 * abs(float(fd)), (tangent, fd)
+        assert abs(float(fd)) > 1e-3  # the encounter makes the objective move
+        v1, t1 = jvp(theta, direction)
+        assert (float(v0), float(tangent)) == (float(v1), float(t1))
+        assert float(value(theta)) == float(v0)
+
+
+def test_terms_are_finite_and_sensible(loop64):
+    f, theta, sc, keys = loop64
+    with jax.enable_x64(True):
+        _, terms = jax.jit(f)(theta, sc, keys)
+    for name, v in dataclasses.asdict(terms).items():
+        assert bool(jnp.all(jnp.isfinite(jnp.asarray(v, float)))), name
+    assert float(terms.margin[0]) <= float(terms.min_clearance[0]) + 1e-9  # soft-min <= min
+    assert float(terms.progress[0]) > 0.5  # the robot drives toward the goal
+
+
+@pytest.mark.slow
+def test_truncation_changes_gradient_not_value():
+    cfg = bench.planner_config("lmpcc")
+    names = ("crowd.strength",)
+    sc, keys = _head_on_batch(), jax.random.split(jax.random.PRNGKey(0), 1)
+    theta = diff.initial_theta(names, cfg, env.EnvConfig())
+    out = {}
+    for window in (0, 5):
+        f = diff.make_objective(planner_config=cfg, params=None, env_config=env.EnvConfig(),
+                                diff=diff.DiffConfig(steps=12, window=window))
+        out[window] = jax.jit(jax.value_and_grad(lambda th, f=f: f(th, sc, keys)[0]))(theta)
+    assert float(out[0][0]) == float(out[5][0])
+    assert np.isfinite(float(out[5][1]["crowd.strength"]))
+
+
+def test_parameter_names():
+    cfg = bench.planner_config("shine")
+    assert diff.resolve_names("mpc.weights,consistency", cfg) == (
+        "mpc.w_a", "mpc.w_omega", "mpc.w_goal", "consistency")
+    with pytest.raises(ValueError, match="unknown parameter 'mpc.w_foo'"):
+        diff.resolve_names("mpc.w_foo", cfg)
+    with pytest.raises(ValueError, match="log space"):
+        diff.resolve_names("mpc.w_contour", cfg)  # 0 by default
+    with pytest.raises(ValueError, match="no parameters"):
+        diff.resolve_names(" , ", cfg)
+    theta = diff.initial_theta(("mpc.w_goal", "crowd.strength"), cfg, env.EnvConfig())
+    assert diff.config_overrides(theta) == pytest.approx(
+        {"planner.mpc.w_goal": 2.0, "env.social_force.strength": 3.0})
+
+
+@pytest.mark.parametrize("argv, code, needle", [
+    (["tune", "--params", "mpc.w_foo"], 1, "unknown parameter"),
+    (["tune", "--params", "crowd.strength"], 1, "would change the crowd"),
+    (["tune", "--set", "tune.stepz=3"], 2, "unknown config key 'tune.stepz'"),
+    (["tune", "--set", "tune.fd_step=-1"], 2, "fd_step"),
+    (["sensitivity", "--params", "consistency,mpc.w_lag"], 1, "log space"),
+    (["sensitivity", "--set", "diff.window=-2"], 2, "diff.window"),
+])
+def test_bad_flags_are_one_line_errors(argv, code, needle):
+    r = subprocess.run([sys.executable, "-m", "shine_cli", *argv], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == code, r.stderr
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,490 @@
+"""Training the DRL baseline (SG-D3QN) in JAX: vmapped circle-crossing episodes, a JAX replay
+buffer, double DQN targets with a target network, RE3 exploration, one-step lookahead.
+
+    params, meta = train(DRLConfig(), DRLTrainConfig(), out="checkpoints/drl.msgpack")
+
+Schedule (docs/drl.md). The reference runs one episode, then 50 batches of 100, 10,000 times.
+Here a round runs n_envs episodes side by side (vmap; each to its end or the time limit, a
+lax.scan of time_limit / model_dt steps, ended episodes frozen), writes their transitions into
+the buffer and then takes batches_per_episode x n_envs gradient steps (a lax.scan), so the
+ratio of gradient steps to episodes and to environment steps is the reference's. The first
+warmup_episodes only fill the buffer; the target network is the online one copied every
+target_update_episodes; the policy is evaluated greedily on eval_episodes fixed episodes every
+eval_interval_episodes (and before training). One round is one jitted call.
+
+Behaviour: the lookahead policy itself (shine_sim.drl.act; epsilon-greedy on top of it only if
+epsilon_start > 0: the reference's epsilon is 0). Each gradient step samples batch_size
+transitions uniformly and minimises, with one Adam (learning_rate) over both networks:
+
+- the Q loss: mean (Q(s, a) - y)^2, y = r + beta r_RE3 + gamma' (1 - terminal) Q_target(s',
+  argmax_a' Q(s', a')) (double DQN; terminal: collision or arrival, a timeout bootstraps);
+- the motion loss: mean squared error of the motion predictor against each present human's
+  displacement and next velocity (shine_sim.drl.motion_targets).
+
+RE3 (Seo et al. 2021): a graph encoder with random weights, never trained, embeds s' in
+re3_dim (128) dimensions; within the batch, r_RE3 = log(1 + distance to the re3_k-th nearest
+other embedding) (the distance, not its index). With re3_normalize it is standardised by its
+running mean and standard deviation over all batches so far (Chan's exact merge of batch
+moments); the zero mean keeps the bonus from paying the robot to stay out of terminal states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from pathlib import Path
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from shine_sim import circle_crossing as cc
+from shine_sim import drl
+from shine_train import replay
+
+
+@dataclasses.dataclass(frozen=True)
+class DRLTrainConfig:
+    """The training recipe; defaults: the reference's budget (docs/drl.md).
+
+    env: the circle-crossing scenario. episodes in all (rounded up to whole rounds of n_envs),
+    batches_per_episode x batch_size per episode after warmup_episodes, buffer_size
+    transitions, Adam learning_rate, target network copied every target_update_episodes.
+    epsilon: epsilon-greedy over the lookahead policy, linear from epsilon_start to epsilon_end
+    over epsilon_decay_episodes (the reference: 0). re3*: the exploration bonus (module
+    docstring). Evaluation every eval_interval_episodes on eval_episodes greedy episodes of
+    seed + 1; seed: everything else.
+    """
+
+    env: cc.CircleCrossingConfig = cc.CircleCrossingConfig()
+    episodes: int = 10_000
+    n_envs: int = 50
+    batches_per_episode: int = 50
+    batch_size: int = 100
+    buffer_size: int = 100_000
+    learning_rate: float = 1e-3
+    target_update_episodes: int = 500
+    warmup_episodes: int = 100
+    epsilon_start: float = 0.0
+    epsilon_end: float = 0.0
+    epsilon_decay_episodes: int = 4000
+    re3: bool = True
+    re3_beta: float = 0.01
+    re3_k: int = 3
+    re3_dim: int = 128
+    re3_normalize: bool = True
+    eval_interval_episodes: int = 500
+    eval_episodes: int = 100
+    seed: int = 0
+    #: Gradient steps per iteration of the update scan (lax.scan's unroll; the same steps):
+    #: None: 4 on a GPU (fewer loop iterations, each a round trip to the host), 1 on the CPU.
+    update_unroll: int | None = None
+
+    def __post_init__(self):
+        for name in ("episodes", "n_envs", "batch_size", "buffer_size", "target_update_episodes",
+                     "eval_interval_episodes", "eval_episodes", "re3_k", "re3_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("batches_per_episode", "warmup_episodes", "epsilon_decay_episodes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.re3 and self.re3_k >= self.batch_size:
+            raise ValueError(f"re3_k ({self.re3_k}) must be below batch_size ({self.batch_size})")
+        if self.update_unroll is not None and self.update_unroll < 1:
+            raise ValueError(f"update_unroll must be >= 1 (or none: auto), got "
+                             f"{self.update_unroll}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+
+    @classmethod
+    def smoke(cls, **overrides) -> DRLTrainConfig:
+        """A trivial run for tests and `shine train-drl --quick` (seconds on a CPU)."""
+        params = dict(env=cc.CircleCrossingConfig(n_humans=2, time_limit=10.0), episodes=32,
+                      n_envs=8, batches_per_episode=4, batch_size=32, buffer_size=4096,
+                      target_update_episodes=16, warmup_episodes=8, eval_interval_episodes=16,
+                      eval_episodes=8, re3_dim=16)
+        params.update(overrides)
+        return cls(**params)
+
+    # -- the schedule in rounds of n_envs episodes --
+    @property
+    def rounds(self) -> int:
+        return -(-self.episodes // self.n_envs)
+
+    def _every(self, episodes: int) -> int:
+        return max(1, round(episodes / self.n_envs))
+
+    @property
+    def warmup_rounds(self) -> int:
+        return -(-self.warmup_episodes // self.n_envs)
+
+    @property
+    def target_rounds(self) -> int:
+        return self._every(self.target_update_episodes)
+
+    @property
+    def eval_rounds(self) -> int:
+        return self._every(self.eval_interval_episodes)
+
+    @property
+    def updates_per_round(self) -> int:
+        return self.batches_per_episode * self.n_envs
+
+    @property
+    def gradient_steps(self) -> int:
+        return max(0, self.rounds - self.warmup_rounds) * self.updates_per_round
+
+    def epsilon(self, episode: int) -> float:
+        if self.epsilon_decay_episodes == 0:
+            return self.epsilon_end
+        frac = min(1.0, episode / self.epsilon_decay_episodes)
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+
+class RandomEncoder(nn.Module):
+    """RE3's fixed random embedding of a state: a graph encoder's robot row, then a linear map."""
+
+    x_dim: int = 32
+    hidden: int = 64
+    out: int = 128
+
+    @nn.compact
+    def __call__(self, robot, humans, mask):
+        h = drl.GraphEncoder(self.x_dim, self.hidden, name="graph")(robot, humans, mask)[0]
+        return drl.Dense(self.out, name="out")(h)
+
+
+@struct.dataclass
+class TrainState:
+    """params ({"q", "motion"}), target (Q parameters), opt_state, re3_params (fixed),
+    re3_stats (3,) [count, mean, M2] of the raw bonus, buffer, key."""
+
+    params: Any
+    target: Any
+    opt_state: Any
+    re3_params: Any
+    re3_stats: jax.Array
+    buffer: replay.Buffer
+    key: jax.Array
+
+
+def _item(world: drl.World) -> dict:
+    """One buffer item's layout (for replay.init)."""
+    return {"robot": world.robot, "humans": world.humans, "mask": world.mask,
+            "action": jnp.zeros((), jnp.int32), "reward": jnp.zeros(()),
+            "terminal": jnp.zeros((), bool), "next_robot": world.robot,
+            "next_humans": world.humans}
+
+
+def _where(flag, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(
+        flag.reshape(flag.shape + (1,) * (x.ndim - flag.ndim)), x, y), a, b)
+
+
+def rollout(drl_config: drl.DRLConfig, config: DRLTrainConfig, params, keys: jax.Array,
+            epsilon, discount):
+    """len(keys) episodes side by side: (Transition with axes (T, N), active (T, N), summary
+    {name: (N,)}: return, success, collision, timeout, length)."""
+    env = config.env
+    n = keys.shape[0]
+    k_reset = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
+    k_steps = jax.random.split(jax.random.fold_in(keys[0], 1), env.max_steps(drl_config.model_dt))
+    states = jax.vmap(lambda k: cc.reset(k, env))(k_reset)
+    policy = jax.vmap(lambda w: drl.act(drl_config, params, w, discount)[0])
+
+    def body(carry, key):
+        states, done = carry
+        worlds = jax.vmap(lambda s: cc.observe(s, env))(states)
+        action = policy(worlds)
+        k_e, k_a = jax.random.split(key)
+        explore = jax.random.uniform(k_e, (n,)) < epsilon
+        action = jnp.where(explore, jax.random.randint(k_a, (n,), 0, drl_config.n_actions),
+                           action)
+        nxt, tr = jax.vmap(lambda s, a: cc.step(s, a, drl_config, env))(states, action)
+        active = ~done
+        states = _where(done, states, nxt)
+        done = done | tr.collision | tr.reached | tr.timeout
+        return (states, done), (tr, active)
+
+    (_, _), (trs, active) = jax.lax.scan(body, (states, jnp.zeros((n,), bool)), k_steps)
+    summary = {"return": jnp.sum(jnp.where(active, trs.reward, 0.0), 0),
+               "success": jnp.any(active & trs.reached, 0),
+               "collision": jnp.any(active & trs.collision, 0),
+               "length": jnp.sum(active, 0)}
+    summary["timeout"] = ~(summary["success"] | summary["collision"])
+    return trs, active, summary
+
+
+def _merge_moments(stats: jax.Array, x: jax.Array) -> jax.Array:
+    """[count, mean, M2] of everything so far merged with the batch x (Chan et al.)."""
+    n_a, mean_a, m2_a = stats[0], stats[1], stats[2]
+    n_b = jnp.asarray(x.size, stats.dtype)
+    mean_b = jnp.mean(x)
+    m2_b = jnp.sum((x - mean_b) ** 2)
+    n = n_a + n_b
+    delta = mean_b - mean_a
+    return jnp.stack([n, mean_a + delta * n_b / n, m2_a + m2_b + delta**2 * n_a * n_b / n])
+
+
+def re3_bonus(embeddings: jax.Array, k: int) -> jax.Array:
+    """log(1 + distance to the k-th nearest other row) for each row of embeddings (B, D)."""
+    d2 = jnp.sum((embeddings[:, None, :] - embeddings[None, :, :]) ** 2, -1)
+    dist = jnp.sqrt(jnp.maximum(d2, 0.0))
+    kth = -jax.lax.top_k(-dist, k + 1)[0][:, k]  # the row itself (distance 0) comes first
+    return jnp.log1p(kth)
+
+
+def make_update(drl_config: drl.DRLConfig, config: DRLTrainConfig, optimiser, discount):
+    """One gradient step: (carry (params, target, opt_state, re3_stats), key, buffer, re3
+    params) -> (carry, metrics). The features of s and s' are computed once, and Q(s') and
+    Q_target(s') are one pass vmapped over both parameter sets (fewer kernels: a step is
+    latency-bound on a GPU)."""
+    qnet, mnet = drl.q_network(drl_config), drl.motion_network(drl_config)
+    encoder = RandomEncoder(drl_config.x_dim, drl_config.embed_hidden, config.re3_dim)
+    features = jax.vmap(lambda w: drl.features(w, drl_config))
+
+    def batched(net, p, robot, humans, mask):
+        return jax.vmap(lambda r, h, m: net.apply({"params": p}, r, h, m))(robot, humans, mask)
+
+    def worlds(batch, prefix=""):
+        return drl.World(robot=batch[prefix + "robot"], humans=batch[prefix + "humans"],
+                         mask=batch["mask"])
+
+    def loss_fn(params, robot, humans, mask, action, y, moved):
+        q = batched(qnet, params["q"], robot, humans, mask)
+        q_sa = jnp.take_along_axis(q, action[:, None], 1)[:, 0]
+        loss_q = jnp.mean((q_sa - y) ** 2)
+        pred = batched(mnet, params["motion"], robot, humans, mask)
+        present = jnp.broadcast_to(mask[..., None], pred.shape)
+        loss_m = jnp.sum(jnp.where(present, (pred - moved) ** 2, 0.0)) / jnp.maximum(
+            jnp.sum(present), 1)
+        return loss_q + loss_m, (loss_q, loss_m, jnp.mean(q_sa))
+
+    def update(carry, key, buffer, re3_params):
+        params, target, opt_state, stats = carry
+        batch = replay.sample(buffer, key, config.batch_size)
+        w, w2 = worlds(batch), worlds(batch, "next_")
+        mask = batch["mask"]
+        (robot, humans), (robot2, humans2) = features(w), features(w2)
+        nets = jax.tree.map(lambda a, b: jnp.stack([a, b]), params["q"], target)
+        q_next, q_next_target = jax.vmap(lambda p: batched(qnet, p, robot2, humans2, mask))(nets)
+        best = jnp.argmax(q_next, -1)
+        bootstrap = jnp.take_along_axis(q_next_target, best[:, None], 1)[:, 0]
+        reward = batch["reward"]
+        bonus = jnp.zeros_like(reward)
+        if config.re3:
+            raw = re3_bonus(batched(encoder, re3_params, robot2, humans2, mask), config.re3_k)
+            stats = _merge_moments(stats, raw)
+            if config.re3_normalize:
+                std = jnp.sqrt(stats[2] / jnp.maximum(stats[0], 1.0))
+                bonus = (raw - stats[1]) / (std + 1e-6)
+            else:
+                bonus = raw
+            reward = reward + config.re3_beta * bonus
+        y = jax.lax.stop_gradient(
+            reward + discount * (1.0 - batch["terminal"].astype(reward.dtype)) * bootstrap)
+        moved = jax.vmap(drl.motion_targets)(w, w2)
+        (_, (loss_q, loss_m, q_mean)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            params, robot, humans, mask, batch["action"], y, moved)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        return (params, target, opt_state, stats), {
+            "loss_q": loss_q, "loss_motion": loss_m, "q": q_mean, "bonus": jnp.mean(bonus)}
+
+    return update
+
+
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """The jitted pieces of a round (one compile each per config and shape)."""
+
+    rollout: Any  # (params, keys, epsilon) -> (transitions, active, summary)
+    store: Any  # (buffer, transitions, active) -> buffer (donated)
+    updates: Any  # (carry, buffer, re3_params, key) -> (carry, metrics): a round's updates
+    optimiser: Any
+
+
+@functools.lru_cache(maxsize=8)
+def programs(drl_config: drl.DRLConfig, config: DRLTrainConfig, discount: float) -> Programs:
+    """The jitted rollout, buffer write and gradient-step scan of these configs (cached)."""
+    optimiser = optax.adam(config.learning_rate)
+    update = make_update(drl_config, config, optimiser, discount)
+
+    def store(buffer, trs, active):
+        items = {"robot": trs.world.robot, "humans": trs.world.humans, "mask": trs.world.mask,
+                 "action": trs.action, "reward": trs.reward,
+                 "terminal": trs.collision | trs.reached, "next_robot": trs.next_world.robot,
+                 "next_humans": trs.next_world.humans}
+        flat = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), items)
+        return replay.add(buffer, flat, active.reshape(-1))
+
+    unroll = config.update_unroll or (4 if jax.default_backend() == "gpu" else 1)
+
+    def updates(carry, buffer, re3_params, key):
+        carry, m = jax.lax.scan(lambda c, k: update(c, k, buffer, re3_params), carry,
+                                jax.random.split(key, config.updates_per_round), unroll=unroll)
+        return carry, {k: jnp.mean(v) for k, v in m.items()}
+
+    return Programs(
+        rollout=jax.jit(lambda params, keys, eps: rollout(drl_config, config, params, keys, eps,
+                                                          discount)),
+        store=jax.jit(store, donate_argnums=0), updates=jax.jit(updates, donate_argnums=0),
+        optimiser=optimiser)
+
+
+def run_round(prog: Programs, config: DRLTrainConfig, state: TrainState, epsilon: float, *,
+              do_update: bool) -> tuple[TrainState, dict]:
+    """One round: n_envs episodes into the buffer, then (do_update) a round's gradient steps.
+    Returns the new state and the round's metrics (device scalars)."""
+    key, k_roll, k_upd = jax.random.split(state.key, 3)
+    keys = jax.random.split(k_roll, config.n_envs)
+    trs, active, summary = prog.rollout(state.params, keys, jnp.float32(epsilon))
+    buffer = prog.store(state.buffer, trs, active)
+    metrics = {k: jnp.mean(v.astype(jnp.float32)) for k, v in summary.items()}
+    metrics["env_steps"] = jnp.sum(active)
+    state = state.replace(buffer=buffer, key=key)
+    if do_update:
+        carry = (state.params, state.target, state.opt_state, state.re3_stats)
+        (params, target, opt_state, stats), m = prog.updates(carry, buffer, state.re3_params,
+                                                             k_upd)
+        state = state.replace(params=params, target=target, opt_state=opt_state,
+                              re3_stats=stats)
+        metrics.update(m)
+    return state, metrics
+
+
+def init_state(drl_config: drl.DRLConfig, config: DRLTrainConfig, key: jax.Array,
+               optimiser) -> TrainState:
+    """The state before training: fresh networks (the target a copy), the RE3 encoder, an
+    empty buffer."""
+    return _init_state(drl_config, config, optimiser)(key)
+
+
+@functools.lru_cache(maxsize=8)
+def _init_state(drl_config: drl.DRLConfig, config: DRLTrainConfig, optimiser):
+    encoder = RandomEncoder(drl_config.x_dim, drl_config.embed_hidden, config.re3_dim)
+
+    @jax.jit
+    def make(key):
+        k_params, k_re3, key = jax.random.split(key, 3)
+        params = drl.init_params(k_params, drl_config)
+        example = cc.observe(cc.reset(jax.random.PRNGKey(0), config.env), config.env)
+        shapes = jax.eval_shape(lambda: encoder.init(
+            jax.random.PRNGKey(0), *drl.features(example, drl_config), example.mask))
+        re3_params = drl.uniform_init(k_re3, shapes["params"])
+        return TrainState(params=params, target=jax.tree.map(jnp.copy, params["q"]),
+                          opt_state=optimiser.init(params), re3_params=re3_params,
+                          re3_stats=jnp.zeros(3),
+                          buffer=replay.init(_item(example), config.buffer_size), key=key)
+
+    return make
+
+
+def evaluation_summary(summary: dict, model_dt: float) -> dict:
+    """Rates and means of an evaluation's per-episode summary (numpy)."""
+    s = {k: np.asarray(v) for k, v in summary.items()}
+    ok = s["success"].astype(bool)
+    return {"success_rate": float(ok.mean()), "collision_rate": float(s["collision"].mean()),
+            "timeout_rate": float(s["timeout"].mean()), "return": float(s["return"].mean()),
+            "time_to_goal": float(s["length"][ok].mean() * model_dt) if ok.any() else None}
+
+
+def train(drl_config: drl.DRLConfig = drl.DRLConfig(),
+          config: DRLTrainConfig = DRLTrainConfig(), *, out: str | Path | None = None,
+          progress: bool = True, log=print) -> tuple[Any, dict]:
+    """Train; returns (params, meta). out: checkpoint written (atomically) after each
+    evaluation and at the end. meta: the schedule, timing, device and the evaluation history."""
+    discount = drl_config.discount(config.env.v_pref)
+    prog = programs(drl_config, config, discount)
+    key = jax.random.PRNGKey(config.seed)
+    state = init_state(drl_config, config, key, prog.optimiser)
+    eval_keys = jax.random.split(jax.random.PRNGKey(config.seed + 1), config.eval_episodes)
+    history, curve = [], []
+    t0 = time.time()
+    gradient_steps = env_steps = 0
+    meta: dict[str, Any] = {}
+
+    def run_eval(episode: int):
+        ev = evaluation_summary(prog.rollout(state.params, eval_keys, jnp.float32(0.0))[2],
+                                drl_config.model_dt)
+        ev.update(episode=episode, gradient_steps=gradient_steps,
+                  seconds=round(time.time() - t0, 1))
+        history.append(ev)
+        line = (f"episode {episode}: eval success {ev['success_rate']:.2f}, collision "
+                f"{ev['collision_rate']:.2f}, timeout {ev['timeout_rate']:.2f}, return "
+                f"{ev['return']:.3f} ({gradient_steps} gradient steps, {ev['seconds']:.0f} s)")
+        (bar.write if bar is not None else log)(line)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=config.rounds * config.n_envs, unit="episode", desc="train-drl")
+    run_eval(0)
+    for r in range(config.rounds):
+        if r % config.target_rounds == 0:
+            state = state.replace(target=jax.tree.map(jnp.copy, state.params["q"]))
+        episode = r * config.n_envs
+        state, m = run_round(prog, config, state, config.epsilon(episode),
+                             do_update=r >= config.warmup_rounds)
+        m = {k: float(v) for k, v in m.items()}
+        env_steps += int(m.pop("env_steps"))
+        if r >= config.warmup_rounds:
+            gradient_steps += config.updates_per_round
+        curve.append({"episode": episode + config.n_envs, **{k: round(v, 5)
+                                                            for k, v in m.items()}})
+        if bar is not None:
+            bar.update(config.n_envs)
+            bar.set_postfix(ret=f"{m['return']:.2f}", success=f"{m['success']:.2f}",
+                            loss=f"{m.get('loss_q', float('nan')):.2g}")
+        if (r + 1) % config.eval_rounds == 0 or r + 1 == config.rounds:
+            run_eval(episode + config.n_envs)
+            meta = _meta(drl_config, config, discount, history, curve, gradient_steps,
+                         env_steps, time.time() - t0)
+            if out is not None:
+                drl.save(out, state.params, drl_config, meta=meta)
+    if bar is not None:
+        bar.close()
+    return state.params, meta
+
+
+def _meta(drl_config, config, discount, history, curve, gradient_steps, env_steps, seconds):
+    from shine_jax import overrides
+
+    return {"discount": discount, "episodes": config.rounds * config.n_envs,
+            "gradient_steps": gradient_steps, "env_steps": env_steps,
+            "seconds": round(seconds, 1), "device": jax.devices()[0].device_kind,
+            "history": history, "curve": curve, "drl": overrides.to_dict(drl_config),
+            "drl_train": overrides.to_dict(config),
+            "estimated_full_gradient_steps": DRLTrainConfig().gradient_steps}
+
+
+def time_per_step(drl_config: drl.DRLConfig = drl.DRLConfig(),
+                  config: DRLTrainConfig = DRLTrainConfig(), *, rounds: int = 2) -> dict:
+    """Seconds per round and per gradient step of this config (compile excluded): runs the
+    warm-up collection once, then `rounds` rounds with updates. For sizing the full run."""
+    discount = drl_config.discount(config.env.v_pref)
+    prog = programs(drl_config, config, discount)
+    state = init_state(drl_config, config, jax.random.PRNGKey(config.seed), prog.optimiser)
+
+    def timed(do_update):
+        nonlocal state
+        t0 = time.time()
+        state, m = run_round(prog, config, state, 0.0, do_update=do_update)
+        jax.block_until_ready(m)
+        return time.time() - t0
+
+    timed(False)  # compile
+    collect_s = timed(False)
+    timed(True)  # compile
+    round_s = sum(timed(True) for _ in range(rounds)) / rounds
+    per_update = max(round_s - collect_s, 0.0) / config.updates_per_round
+    return {"collect_s": collect_s, "round_s": round_s, "update_s": per_update,
+            "device": jax.devices()[0].device_kind,
+            "estimate_s": config.rounds * collect_s + config.gradient_steps * per_update}
