@@ -9,7 +9,9 @@ loop's against central differences, and non-finite gradients over random scenes.
    pedestrians), the jvp of controls, command and objective along a random direction of
    (state, goal, reference, obstacles, cost weights) against central differences of step
    --eps; relative errors (||jvp - fd|| / ||fd||) per output: median, 90th percentile, max,
-   share <= 5 %, over the feasible problems.
+   share <= 5 %, over the feasible non-degenerate problems (the active set, multipliers > 0 and
+   controls at their bounds, is the same at theta and theta +- eps), and separately over the
+   degenerate ones (where the derivative does not exist within the step).
 2. Non-finite gradients: the reverse-mode gradient of a scalar of controls, command and
    objective w.r.t. the same arrays on --nan-scenes random scenes (float32, the default solver,
    not brake-safe: feasible or not), counted.
@@ -63,9 +65,13 @@ def mpc_check(n: int, eps: float, seed: int = 0) -> dict:
         weights = mpc.CostWeights.from_config(cfg, jnp.float64)
         problems = problems.replace(weights=jax.tree.map(lambda w: jnp.full((n,), w), weights))
 
+        hi = jnp.array([cfg.a_max, cfg.w_max])
+
         def f(arrays, p):
             s = mpc.solve(p.replace(**dict(zip(FIELDS, arrays, strict=True))), cfg)
-            return s.controls, s.command, s.objective, s.feasible
+            active = jnp.concatenate([s.multipliers > 0,
+                                      (jnp.abs(s.controls) >= hi - 1e-6).reshape(-1)])
+            return s.controls, s.command, s.objective, s.feasible, active
 
         arrays = tuple(getattr(problems, k) for k in FIELDS)
         leaves, tree = jax.tree.flatten(arrays)
@@ -78,14 +84,22 @@ def mpc_check(n: int, eps: float, seed: int = 0) -> dict:
         plus, minus = batched(shift(1.0), problems), batched(shift(-1.0), problems)
         tangents = jax.jit(jax.vmap(lambda a, da, p: jax.jvp(lambda x: f(x, p)[:3], (a,),
                                                              (da,))[1]))(arrays, d, problems)
-        feasible = np.asarray(batched(arrays, problems)[3])
+        base = batched(arrays, problems)
+        feasible = np.asarray(base[3])
+        # Degenerate within the difference step: the active set (multipliers > 0, controls at
+        # the input bounds) at theta +- eps differs from the one at theta.
+        same = np.all((np.asarray(plus[4]) == np.asarray(base[4]))
+                      & (np.asarray(minus[4]) == np.asarray(base[4])), -1)
         errors = {name: [] for name in ("controls", "command", "objective")}
+        degenerate = {name: [] for name in errors}
         for i in np.flatnonzero(feasible):
             for j, name in enumerate(errors):
                 fd = (plus[j][i] - minus[j][i]) / (2 * eps)
-                errors[name].append(_rel(tangents[j][i], fd))
-    return {"problems": n, "feasible": int(feasible.sum()), "eps": eps,
-            "relative_error": {k: _stats(v) for k, v in errors.items()}}
+                (errors if same[i] else degenerate)[name].append(_rel(tangents[j][i], fd))
+    return {"problems": n, "feasible": int(feasible.sum()),
+            "non_degenerate": int(np.sum(same & feasible)), "eps": eps,
+            "relative_error": {k: _stats(v) for k, v in errors.items()},
+            "relative_error_degenerate": {k: _stats(v) for k, v in degenerate.items()}}
 
 
 def nan_check(n: int, seed: int = 1, chunk: int = 250) -> dict:
