@@ -8,6 +8,8 @@
                                               Table I: accuracy of every cost per scene
     shine bench [--scenario S] [--episodes E] [--planners LIST]   Tables II and III
     shine export | latency [--planner KIND]      the robot's planner step
+    shine attack [--planner shine] [--episodes E] [--steps N] [--out DIR]
+                                              crowds that make the planner collide
 
 Every command that runs the planner, the simulator or training takes the same config options
 (shine_cli.config; docs/config.md): --set KEY=VALUE (dotted keys into the one config tree,
@@ -198,7 +200,8 @@ def _bench(args: argparse.Namespace) -> int:
     tree = config.resolve(args, config.bench_base(), values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed})
     bench.run(tree, planners=args.planners, out=args.out, chunk=args.chunk,
-              devices=args.devices, weights=args.weights, progress=sys.stderr.isatty())
+              devices=args.devices, weights=args.weights, progress=sys.stderr.isatty(),
+              scenarios_file=args.scenarios)
     return 0
 
 
@@ -340,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "jax.distributed.initialize() first; --devices then counts all hosts' devices")
     be.add_argument("--weights", metavar="FILE", help="SHINE checkpoint (default: the shipped "
                     "all-scene model)")
+    be.add_argument("--scenarios", metavar="FILE", help="replay the episodes of a failures "
+                    "file (shine attack's failures.npz) with their planner keys, instead of "
+                    "--scenario/--episodes/--seed")
     overrides.add_arguments(be)
     be.set_defaults(func=_bench)
 
@@ -365,9 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from shine_cli import train_drl
     train_drl.add_parser(sub)
-    from shine_cli import sensitivity, tune
+    from shine_cli import attack, sensitivity, tune
     tune.add_parser(sub)
     sensitivity.add_parser(sub)
+    attack.add_parser(sub)
     return parser
 
 

@@ -16,6 +16,8 @@
       diff, tune, sensitivity               shine_sim.diff.DiffConfig (the differentiable
                                             episode and its objective), shine_sim.tune.TuneConfig,
                                             shine_sim.sensitivity.SensitivityConfig
+      attack                                shine_sim.attack.AttackConfig (`shine attack`; its
+                                            plausibility box: attack.box)
       run                                   RunConfig: batch schedules ("auto" per backend)
 
 Every command adds `--set KEY=VALUE`, `--config FILE` and `--print-config`
@@ -31,6 +33,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from shine_sim.attack import AttackConfig
 from shine_sim.baselines import SocialForceRobotConfig
 from shine_sim.diff import DiffConfig
 from shine_sim.drl import DRLConfig
@@ -102,6 +105,7 @@ class Config:
     diff: DiffConfig = DiffConfig()
     tune: TuneConfig = TuneConfig()
     sensitivity: SensitivityConfig = SensitivityConfig()
+    attack: AttackConfig = AttackConfig()
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:

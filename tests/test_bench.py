@@ -195,6 +195,7 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
         assert not (out / "episodes.csv").exists()
 
 
+@pytest.mark.slow  # 100 s: CI budget (the report is also run by benchmarks.passing_data)
 def test_passing_data_report(tmp_path, data_dir):
     """benchmarks.passing_data: every source and row, fractions in [0, 1]; bad scene: one line."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -185,7 +185,8 @@ def lmpcc_run():
     return planner, groups, _run(planner, groups, steps=2)
 
 
-@pytest.mark.parametrize("kind", ["lmpcc", "gmpcc", "shine"])
+@pytest.mark.parametrize("kind", [pytest.param("lmpcc", marks=pytest.mark.slow),
+                                  pytest.param("gmpcc", marks=pytest.mark.slow), "shine"])
 def test_fuzz_subset(kind, request):
     """SUBSET[kind] (scenes, slot shapes), 2 steps each, through the exported kind's
     Planner.step (vmapped, jitted)."""

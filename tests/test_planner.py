@@ -121,6 +121,7 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
     np.testing.assert_array_equal(kept.controls, rescued.controls + 0.25)
 
 
+@pytest.mark.slow  # 67 s: CI budget
 def test_parallel_backup_gives_the_cond_backups_solutions():
     """backup_schedule="parallel" (one vmapped solve of two) returns what "cond" does."""
     from benchmarks.mpc_problems import random_problem

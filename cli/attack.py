@@ -1,0 +1,117 @@
+"""`shine attack`: crowd initial conditions that make a planner collide (docs/attack.md).
+
+    shine attack [--planner shine] [--episodes 8] [--steps 30] [--horizon 400] [--out DIR]
+                 [--iid-budget N] [--attack-set KEY=VALUE] [--attack-config FILE]
+                 [--set KEY=VALUE] [--config FILE] [--print-config]
+
+The planner, the crowd, the scenario (corridor by default) and the validation plant (planar
+MJX by default) come from the one config tree (--set, --config, --print-config as in every
+command; `--config DIR/attack.json` repeats a run's tree). The attack's own settings are
+shine_sim.attack.AttackConfig ("attack.FIELD", its box "attack.box.FIELD"): the tree's `attack`
+section where the tree has one, then --attack-config (a previous attack.json's "settings"),
+--steps / --horizon and --attack-set (e.g. attack.step_size=0.2, attack.box.position_x=3).
+Defaults are sized for a 2-core CPU: 8 episodes, 30 steps (lmpcc: about 5 minutes with the
+i.i.d. baseline; shine: about 20); a GPU run: --episodes 1024 (docs/attack.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shine_jax import overrides
+from shine_jax.latency import positive_int
+
+DEFAULT_EPISODES = 8
+PLANNERS = ("lmpcc", "gmpcc", "shine")  # == shine_sim.attack.ATTACK_PLANNERS
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register `attack` on the `shine` subparsers."""
+    p = subparsers.add_parser(
+        "attack", help="adversarial crowds: initial conditions that make the planner collide",
+        description="Search crowd initial conditions (start positions, headings, speeds, Social "
+        "Force desired speeds and lanes, inside a plausibility box around the scenario "
+        "generator's sample, with a prior) that make the planner collide, by gradient descent "
+        "with Langevin noise and restarts on the smooth collision margin of the differentiable "
+        "closed loop; validate every candidate with the full closed loop (a collision while "
+        "the robot moves counts), compare with i.i.d. sampling of the same box at the same "
+        "number of closed-loop evaluations, and classify the failures by passing pattern. "
+        "Writes DIR/attack.json, DIR/failures.npz (replayable: shine bench --scenarios), "
+        "DIR/iid_failures.npz and DIR/failures.png.")
+    p.add_argument("--planner", choices=PLANNERS, default="shine",
+                   help="planner to attack (default: %(default)s)")
+    p.add_argument("--episodes", type=positive_int, help="nominal episodes of the scenario, "
+                   f"one attack slot each (default: {DEFAULT_EPISODES}; 1024 on a GPU)")
+    p.add_argument("--seed", type=int, help="seed of the episodes and the attack (default 0)")
+    p.add_argument("--scenario", choices=("corridor", "crossflow", "crossing", "head_on"),
+                   help="scenario (default: corridor)")
+    p.add_argument("--steps", type=positive_int, help="attack iterations per slot, one "
+                   "forward + backward pass each: attack.steps (default 30)")
+    p.add_argument("--horizon", type=positive_int, help="control periods of the "
+                   "differentiable rollout: attack.horizon (default 400 = 20 s)")
+    p.add_argument("--iid-budget", type=positive_int, metavar="N", help="cap the i.i.d. "
+                   "baseline at N replays (default: the attack's budget in closed-loop "
+                   "evaluations; a cap is reported)")
+    p.add_argument("--chunk", type=positive_int, metavar="V", help="episodes per validation "
+                   "replay batch (default: min(episodes, 256))")
+    p.add_argument("--weights", metavar="FILE", help="SHINE checkpoint (default: the shipped "
+                   "all-scene model)")
+    p.add_argument("--out", metavar="DIR", default="out/attack",
+                   help="output directory (default: %(default)s)")
+    p.add_argument("--attack-set", dest="attack_set", action="append", default=[],
+                   metavar="KEY=VALUE", help="an attack setting: attack.FIELD of "
+                   "shine_sim.attack.AttackConfig or attack.box.FIELD of its BoxConfig, e.g. "
+                   "attack.step_size=0.2, attack.box.position_x=3 (repeatable)")
+    p.add_argument("--attack-config", dest="attack_files", action="append", default=[],
+                   metavar="FILE", help="attack settings from JSON or TOML ({\"attack\": {...}}, "
+                   "or an attack.json, whose settings are under \"settings\"); repeatable")
+    overrides.add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def base_tree():
+    """The tree `shine attack` starts from: the benchmark's, with DEFAULT_EPISODES."""
+    import dataclasses
+
+    from shine_cli import config
+
+    return dataclasses.replace(config.bench_base(), episodes=DEFAULT_EPISODES)
+
+
+def settings(args: argparse.Namespace, base=None):
+    """The AttackConfig of a run: base (the config tree's `attack` section where the tree has
+    one, else the defaults), then --attack-config files, --steps / --horizon and --attack-set
+    (keys attack.FIELD and attack.box.FIELD). A bad key or value: overrides.ConfigError."""
+    from shine_sim import attack
+
+    files = []
+    for path in args.attack_files:
+        data = overrides.load_file(path)
+        data = data.get("settings", data) if isinstance(data, dict) else {}
+        files.append({"attack": data["attack"]} if "attack" in data else {})
+    tree = attack.AttackSettings(attack=base or attack.AttackConfig())
+    values = {k: v for k, v in (("attack.steps", args.steps), ("attack.horizon", args.horizon))
+              if v is not None}
+    return overrides.resolve(tree, files=files, assignments=args.attack_set,
+                             values=values).attack
+
+
+def run(args: argparse.Namespace) -> int:
+    from shine_cli import config
+
+    tree = config.resolve(args, base_tree(), values={
+        "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,
+        "planner.kind": args.planner})
+    try:
+        chosen = settings(args, getattr(tree, "attack", None))
+    except overrides.ConfigError as e:
+        print(f"{getattr(args, '_config_prog', 'shine attack')}: error: {e}", file=sys.stderr)
+        return 2
+    from shine_sim import attack
+
+    attack.run(tree, planner=args.planner, out=args.out, config=chosen,
+               iid_budget=args.iid_budget, chunk=args.chunk, weights=args.weights,
+               progress=sys.stderr.isatty())
+    return 0
