@@ -199,9 +199,15 @@ def _bench(args: argparse.Namespace) -> int:
         sharding.initialize_distributed()
     tree = config.resolve(args, config.bench_base(), values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed})
+    replay = None
+    if args.scenarios:
+        from shine_sim import attack
+
+        replay = (args.scenarios, attack.load_failures(args.scenarios),
+                  attack.load_failure_keys(args.scenarios))
     bench.run(tree, planners=args.planners, out=args.out, chunk=args.chunk,
               devices=args.devices, weights=args.weights, progress=sys.stderr.isatty(),
-              scenarios_file=args.scenarios)
+              replay=replay)
     return 0
 
 

@@ -147,12 +147,13 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
 
 def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
         chunk: int | None = None, devices: int | None = None, weights: str | None = None,
-        progress: bool = True, log=print, scenarios_file: str | None = None) -> dict:
+        progress: bool = True, log=print, replay=None) -> dict:
     """Run the benchmark of a resolved config tree (shine_cli.config.Config: its scenario,
     episodes, seed, n_peds, env, planner, social_force_robot and metrics) and write its files;
-    returns the metrics document, which records the tree under "config". scenarios_file: replay
-    the episodes of a failures file (`shine attack`'s failures.npz, shine_sim.attack.load_failures)
-    with their stored planner keys instead of the scenario's seeded episodes."""
+    returns the metrics document, which records the tree under "config". replay: (path,
+    batched Scenario, planner keys or None) of a failures file (`shine attack`'s failures.npz,
+    loaded by shine_sim.attack.load_failures / load_failure_keys): its episodes instead of the
+    scenario's seeded ones."""
     import jax
     from shine_sim import env, figures, metrics
     from shine_sim.scenarios import episode_keys
@@ -160,10 +161,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     from shine_jax import overrides, sharding
 
     scenario, episodes, seed = config.scenario, config.episodes, config.seed
-    if scenarios_file is not None:
-        from shine_sim import attack
-
-        loaded = attack.load_failures(scenarios_file)
+    if replay is not None:
+        scenarios_file, loaded, stored = replay
         episodes = int(loaded.robot_start.shape[0])
         if episodes == 0:
             raise ValueError(f"failures file {scenarios_file}: no episodes to replay")
@@ -179,9 +178,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                for name in planners}
     scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
-    if scenarios_file is not None:
+    if replay is not None:
         scenarios = loaded
-        stored = attack.load_failure_keys(scenarios_file)
         keys = keys if stored is None else stored
     bar = None
     if progress:
@@ -220,7 +218,7 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     result["run"] = {"planners": list(planners), "reference": reference,
                      "device": jax.devices()[0].device_kind, "devices": n_dev, "chunk": chunk,
                      "weights": weights, "batch_schedules": list(batch_schedules()),
-                     "scenarios_file": None if scenarios_file is None else str(scenarios_file)}
+                     "scenarios_file": None if replay is None else str(replay[0])}
     result["timing"] = timing
     target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
     if target is not None and len(summaries) > 1:
