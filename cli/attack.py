@@ -1,15 +1,14 @@
 """`shine attack`: crowd initial conditions that make a planner collide (docs/attack.md).
 
     shine attack [--planner shine] [--episodes 8] [--steps 30] [--horizon 400] [--out DIR]
-                 [--iid-budget N] [--attack-set KEY=VALUE] [--attack-config FILE]
-                 [--set KEY=VALUE] [--config FILE] [--print-config]
+                 [--iid-budget N] [--set KEY=VALUE] [--config FILE] [--print-config]
 
-The planner, the crowd, the scenario (corridor by default) and the validation plant (planar
-MJX by default) come from the one config tree (--set, --config, --print-config as in every
-command; `--config DIR/attack.json` repeats a run's tree). The attack's own settings are
-shine_sim.attack.AttackConfig ("attack.FIELD", its box "attack.box.FIELD"): the tree's `attack`
-section where the tree has one, then --attack-config (a previous attack.json's "settings"),
---steps / --horizon and --attack-set (e.g. attack.step_size=0.2, attack.box.position_x=3).
+The planner, the crowd, the scenario (corridor by default), the validation plant (planar MJX
+by default) and the attack's own settings (the tree's `attack` section,
+shine_sim.attack.AttackConfig: attack.FIELD, its box attack.box.FIELD, e.g. --set
+attack.step_size=0.2 --set attack.box.position_x=3) come from the one config tree (--set,
+--config, --print-config as in every command; `--config DIR/attack.json` repeats a run).
+--steps and --horizon are attack.steps and attack.horizon.
 Defaults are sized for a 2-core CPU: 8 episodes, 30 steps (lmpcc: about 5 minutes with the
 i.i.d. baseline; shine: about 20); a GPU run: --episodes 1024 (docs/attack.md).
 """
@@ -59,13 +58,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "all-scene model)")
     p.add_argument("--out", metavar="DIR", default="out/attack",
                    help="output directory (default: %(default)s)")
-    p.add_argument("--attack-set", dest="attack_set", action="append", default=[],
-                   metavar="KEY=VALUE", help="an attack setting: attack.FIELD of "
-                   "shine_sim.attack.AttackConfig or attack.box.FIELD of its BoxConfig, e.g. "
-                   "attack.step_size=0.2, attack.box.position_x=3 (repeatable)")
-    p.add_argument("--attack-config", dest="attack_files", action="append", default=[],
-                   metavar="FILE", help="attack settings from JSON or TOML ({\"attack\": {...}}, "
-                   "or an attack.json, whose settings are under \"settings\"); repeatable")
     overrides.add_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -80,38 +72,15 @@ def base_tree():
     return dataclasses.replace(config.bench_base(), episodes=DEFAULT_EPISODES)
 
 
-def settings(args: argparse.Namespace, base=None):
-    """The AttackConfig of a run: base (the config tree's `attack` section where the tree has
-    one, else the defaults), then --attack-config files, --steps / --horizon and --attack-set
-    (keys attack.FIELD and attack.box.FIELD). A bad key or value: overrides.ConfigError."""
-    from shine_sim import attack
-
-    files = []
-    for path in args.attack_files:
-        data = overrides.load_file(path)
-        data = data.get("settings", data) if isinstance(data, dict) else {}
-        files.append({"attack": data["attack"]} if "attack" in data else {})
-    tree = attack.AttackSettings(attack=base or attack.AttackConfig())
-    values = {k: v for k, v in (("attack.steps", args.steps), ("attack.horizon", args.horizon))
-              if v is not None}
-    return overrides.resolve(tree, files=files, assignments=args.attack_set,
-                             values=values).attack
-
-
 def run(args: argparse.Namespace) -> int:
     from shine_cli import config
+    from shine_sim import attack
 
     tree = config.resolve(args, base_tree(), values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,
-        "planner.kind": args.planner})
-    try:
-        chosen = settings(args, getattr(tree, "attack", None))
-    except overrides.ConfigError as e:
-        print(f"{getattr(args, '_config_prog', 'shine attack')}: error: {e}", file=sys.stderr)
-        return 2
-    from shine_sim import attack
-
-    attack.run(tree, planner=args.planner, out=args.out, config=chosen,
+        "planner.kind": args.planner, "attack.steps": args.steps,
+        "attack.horizon": args.horizon})
+    attack.run(tree, planner=args.planner, out=args.out, config=tree.attack,
                iid_budget=args.iid_budget, chunk=args.chunk, weights=args.weights,
                progress=sys.stderr.isatty())
     return 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from shine_cli import options
+
 from shine_jax import overrides
 from shine_jax.latency import positive_int
 
@@ -25,24 +27,16 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "by seed. Writes DIR/tune.json (replay the tuned values: shine bench --config "
         "DIR/tune.json) and DIR/tune.png. Settings: the tune and diff sections of the config "
         "tree (docs/differentiable.md).")
-    p.add_argument("--planner", choices=("lmpcc", "gmpcc", "shine"), default="shine",
-                   help="planner.kind (default: %(default)s)")
-    p.add_argument("--params", metavar="LIST", help="tune.params: comma-separated parameters "
-                   "(mpc.weights, mpc.w_a, mpc.w_omega, mpc.w_goal, ..., consistency; default: "
-                   "mpc.weights,consistency)")
+    options.add_differentiable_arguments(
+        p, params_key="tune.params", params_default="mpc.weights,consistency",
+        quick_help="a tiny smoke run (2 steps of 2 episodes, 20-step episodes, the held-out "
+        "loop on the kinematic plant and 5 s episodes; --set on top)", out_default="out/tune")
     p.add_argument("--episodes", type=positive_int, help="tune.episodes: training episodes per "
                    "step (default 256)")
     p.add_argument("--steps", type=positive_int, help="tune.steps: optimiser steps (default 50)")
     p.add_argument("--eval-episodes", type=positive_int, help="tune.eval_episodes: held-out "
                    "episodes (default 1000)")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out closed loop")
-    p.add_argument("--weights", metavar="FILE", help="SHINE checkpoint (default: the shipped "
-                   "all-scene model)")
-    p.add_argument("--quick", action="store_true", help="a tiny smoke run (2 steps of 2 "
-                   "episodes, 20-step episodes, the held-out loop on the kinematic plant and "
-                   "5 s episodes; --set on top)")
-    p.add_argument("--out", metavar="DIR", default="out/tune", help="output directory "
-                   "(default: %(default)s)")
     overrides.add_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -52,11 +46,10 @@ def run(args: argparse.Namespace) -> int:
     from shine_cli import config
     from shine_sim import tune
 
-    values = dict(QUICK) if args.quick else {}
-    given = {"planner.kind": args.planner, "tune.params": args.params,
-             "tune.episodes": args.episodes, "tune.steps": args.steps,
-             "tune.eval_episodes": args.eval_episodes}
-    values.update({k: v for k, v in given.items() if v is not None})
+    values = options.flag_values({
+        "planner.kind": args.planner, "tune.params": args.params, "tune.episodes": args.episodes,
+        "tune.steps": args.steps, "tune.eval_episodes": args.eval_episodes},
+        QUICK if args.quick else None)
     tree = config.resolve(args, config.bench_base(), values=values)
     tune.check_params(tree.tune.params, tree.planner)  # bad names: one line, before any work
     tune.tune(tree, out=args.out, weights=args.weights, derived=config.DERIVED,

@@ -44,26 +44,89 @@ SHIPPED = ("eth", "hotel", "univ", "zara1", "zara2", "all")
 CANDIDATE_GENERATORS = ("ours", "reference")
 
 
+def digest(payload: dict) -> str:
+    """sha256 of the msgpack serialisation of the payload's fields (without "sha256")."""
+    body = {k: v for k, v in payload.items() if k != "sha256"}
+    return hashlib.sha256(serialization.msgpack_serialize(body)).hexdigest()
+
+
+def write_payload(path: str | os.PathLike, payload: dict) -> Path:
+    """Add the digest to payload and write it as msgpack atomically (temporary file, rename)."""
+    payload = dict(payload)
+    payload["sha256"] = digest(payload)
+    return atomic.write_bytes(path, serialization.msgpack_serialize(payload))
+
+
+def read_payload(path: str | os.PathLike, *, format: str, versions: tuple[int, ...],
+                 fields: tuple[str, ...], digest_from: int = 1, what: str = "checkpoint"
+                 ) -> dict:
+    """The checked msgpack payload of a checkpoint file of any kind.
+
+    Checks, each failure a one-line CheckpointError naming the file: the file exists and
+    parses, its "format" is `format`, its "version" is one of `versions`, it has no field
+    outside `fields` (+ "sha256" from version `digest_from` on) and, from `digest_from` on, its
+    digest matches (a truncated, bit-flipped or edited file fails here)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: {what} not found")
+    try:
+        payload = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # msgpack raises several types on corrupt data
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != format:
+        raise CheckpointError(f"{path}: not a {format} checkpoint")
+    version = payload.get("version")
+    if version not in versions:
+        expected = versions[0] if len(versions) == 1 else f"one of {versions}"
+        raise CheckpointError(f"{path}: checkpoint version {version} is not supported "
+                              f"(expected {expected})")
+    signed = version >= digest_from
+    unknown = sorted(set(payload) - set(fields) - ({"sha256"} if signed else set()))
+    if unknown:
+        raise CheckpointError(f"{path}: unknown checkpoint field {unknown[0]!r}")
+    if signed:
+        try:
+            intact = payload.get("sha256") == digest(payload)
+        except Exception:  # a damaged tree that does not serialise again
+            intact = False
+        if not intact:
+            raise CheckpointError(f"{path}: checksum mismatch (the file is damaged or was "
+                                  f"edited)")
+    return payload
+
+
+def restore_params(path: str | os.PathLike, got, template):
+    """The stored parameter tree `got` as float32 numpy arrays, checked against `template` (a
+    parameter tree or its jax.eval_shape): every parameter present with the template's shape,
+    none extra, all finite; a one-line CheckpointError naming the file otherwise. Returns the
+    state-dict tree (nested dicts)."""
+    expected = flatten_dict(serialization.to_state_dict(template))
+    got_flat = flatten_dict(got) if isinstance(got, dict) else {}
+    for name, leaf in expected.items():
+        if name not in got_flat:
+            raise CheckpointError(f"{path}: parameter {'/'.join(name)} is missing")
+        if np.shape(got_flat[name]) != np.shape(leaf):
+            raise CheckpointError(f"{path}: parameter {'/'.join(name)} has shape "
+                                  f"{np.shape(got_flat[name])}, expected {np.shape(leaf)}")
+    extra = sorted(set(got_flat) - set(expected))
+    if extra:
+        raise CheckpointError(f"{path}: unexpected parameter {'/'.join(extra[0])}")
+    params = jax.tree.map(lambda x: np.asarray(x, np.float32), got)
+    if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params)):
+        raise CheckpointError(f"{path}: parameters contain NaN or inf")
+    return params
+
+
 def save(path: str | os.PathLike, params, config: network.NetworkConfig, *,
          meta: dict | None = None) -> Path:
-    path = Path(path)
     """Write params (the network's parameter tree), its config and meta to path atomically."""
-    payload = {
+    return write_payload(path, {
         "config": json.dumps(dataclasses.asdict(config)),
         "format": FORMAT,
         "meta": json.dumps(meta or {}),
         "params": serialization.to_state_dict(jax.tree.map(np.asarray, params)),
         "version": VERSION,
-    }
-    payload["sha256"] = _digest(payload)
-    data = serialization.msgpack_serialize(payload)
-    return atomic.write_bytes(path, data)
-
-
-def _digest(payload: dict) -> str:
-    """sha256 of the msgpack serialisation of the payload's fields (without "sha256")."""
-    body = {k: v for k, v in payload.items() if k != "sha256"}
-    return hashlib.sha256(serialization.msgpack_serialize(body)).hexdigest()
+    })
 
 
 def _config_from(text: str, where: str) -> network.NetworkConfig:
@@ -78,51 +141,15 @@ def _config_from(text: str, where: str) -> network.NetworkConfig:
 
 def load(path: str | os.PathLike):
     """(params, config, meta) from a checkpoint file; CheckpointError on any problem."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint not found")
-    try:
-        payload = serialization.msgpack_restore(path.read_bytes())
-    except Exception as e:  # msgpack raises several types on corrupt data
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
-    if payload.get("version") not in READABLE_VERSIONS:
-        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not "
-                              f"supported (expected one of {READABLE_VERSIONS})")
-    unknown = sorted(set(payload) - set(_FIELDS) - ({"sha256"} if payload["version"] >= 2
-                                                      else set()))
-    if unknown:
-        raise CheckpointError(f"{path}: unknown checkpoint field {unknown[0]!r}")
-    if payload["version"] >= 2:
-        try:
-            intact = payload.get("sha256") == _digest(payload)
-        except Exception:  # a damaged tree that does not serialise again
-            intact = False
-        if not intact:
-            raise CheckpointError(f"{path}: checksum mismatch (the file is damaged or was "
-                                  f"edited)")
+    payload = read_payload(path, format=FORMAT, versions=READABLE_VERSIONS, fields=_FIELDS,
+                           digest_from=2)
     config = _config_from(payload.get("config", ""), str(path))
     try:
         meta = json.loads(payload.get("meta", "{}"))
     except ValueError:
         raise CheckpointError(f"{path}: bad metadata") from None
     template = jax.eval_shape(lambda: network.init_params(jax.random.PRNGKey(0), config))
-    expected = flatten_dict(serialization.to_state_dict(template))
-    got = payload.get("params")
-    got = flatten_dict(got) if isinstance(got, dict) else {}
-    for name, leaf in expected.items():
-        if name not in got:
-            raise CheckpointError(f"{path}: parameter {'/'.join(name)} is missing")
-        if np.shape(got[name]) != np.shape(leaf):
-            raise CheckpointError(f"{path}: parameter {'/'.join(name)} has shape "
-                                  f"{np.shape(got[name])}, expected {np.shape(leaf)}")
-    extra = sorted(set(got) - set(expected))
-    if extra:
-        raise CheckpointError(f"{path}: unexpected parameter {'/'.join(extra[0])}")
-    params = jax.tree.map(lambda x: np.asarray(x, np.float32), payload["params"])
-    if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params)):
-        raise CheckpointError(f"{path}: parameters contain NaN or inf")
+    params = restore_params(path, payload.get("params"), template)
     return params, config, meta
 
 

@@ -173,14 +173,6 @@ class AttackConfig:
             raise ValueError(f"attack temperature must be >= 0, got {self.temperature}")
 
 
-@dataclasses.dataclass(frozen=True)
-class AttackSettings:
-    """The attack's settings as a tree of their own, keyed as in the config tree (attack.FIELD,
-    attack.box.FIELD), for ``shine attack --attack-set`` and ``--attack-config``."""
-
-    attack: AttackConfig = AttackConfig()
-
-
 # -- the box -----------------------------------------------------------------------------------
 
 
@@ -989,7 +981,7 @@ def judge(ctx: Setup, replayer: Replayer, episode: np.ndarray, u: np.ndarray,
 
 
 def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
-        config: AttackConfig = AttackConfig(), iid_budget: int | None = None,
+        config: AttackConfig | None = None, iid_budget: int | None = None,
         chunk: int | None = None, weights: str | None = None, figure_rows: int = 4,
         progress: bool = True, log=print, prepared: Setup | None = None) -> dict[str, Any]:
     """`shine attack` on a resolved config tree (shine_cli.config.Config: scenario, episodes,
@@ -998,7 +990,9 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
     `chunk` (default min(episodes, 256)): the candidates (validation), then the i.i.d. draws
     at the attack's budget in closed-loop evaluations (capped at iid_budget when given);
     patterns; writes out/attack.json, failures.npz, iid_failures.npz, failures.png. Returns the
-    attack.json document. prepared: a ``setup`` of the same arguments to reuse."""
+    attack.json document. config: the attack's settings (default: tree.attack); attack.json
+    records the tree with them as its attack section. prepared: a ``setup`` to reuse (its
+    settings win)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from shine_sim.reports import write_json
@@ -1008,8 +1002,9 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
     t_start = time.time()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ctx = prepared or setup(tree, planner, config, weights)
+    ctx = prepared or setup(tree, planner, tree.attack if config is None else config, weights)
     config = ctx.attack.config
+    tree = dataclasses.replace(tree, attack=config)
     n_ep, dt = tree.episodes, tree.env.control_dt
     chunk = chunk or min(n_ep, 256)
     replay_env = dataclasses.replace(tree.env, early_exit=True)
@@ -1045,7 +1040,6 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
     a_sel["episode"], i_sel["episode"] = a["episode"][fail], iid_episode[ifail]
     result = {
         "planner": ctx.planner_name, "scenario": tree.scenario,
-        "settings": overrides.to_dict(AttackSettings(attack=config)),
         "run": {"support": support(tree.scenario), "episodes": n_ep, "chunk": chunk,
                 "iid_budget_cap": iid_budget, "weights": weights,
                 "validation_plant": replay_env.plant,

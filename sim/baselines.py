@@ -79,6 +79,41 @@ class SocialForceRobotConfig:
         return self.hard_turn_angle
 
 
+def guard_robot(observation: Observation, *, goal_fill: float
+                ) -> tuple[jax.Array, Observation]:
+    """(robot_ok () bool, the observation with a non-finite robot pose, velocity or goal
+    replaced: pose and velocity by 0, goal by goal_fill) for planners that map an observation
+    straight to a command; the caller zeroes the command where not robot_ok."""
+    pose, velocity, goal = observation.robot_pose, observation.robot_velocity, observation.goal
+    robot_ok = (jnp.all(jnp.isfinite(pose)) & jnp.all(jnp.isfinite(velocity))
+                & jnp.all(jnp.isfinite(goal)))
+    return robot_ok, observation.replace(
+        robot_pose=jnp.where(robot_ok, pose, 0.0),
+        robot_velocity=jnp.where(robot_ok, velocity, 0.0),
+        goal=jnp.where(robot_ok, goal, goal_fill))
+
+
+def straight_command_info(pose: jax.Array, command: jax.Array, *, robot_ok: jax.Array,
+                          n_pedestrians: int, horizon_steps: int, plan_dt: float) -> StepInfo:
+    """StepInfo of a planner without guidance or MPC (Social Force robot, DRL): no class, the
+    plan the command held for horizon_steps periods of plan_dt seconds along the heading
+    (horizon_steps + 1, 2) as plan and reference, invalid_input = ~robot_ok. pose (3,) [x, y,
+    theta], command (2,) [v, omega]."""
+    dtype = pose.dtype
+    heading = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
+    t = plan_dt * jnp.arange(horizon_steps + 1, dtype=dtype)
+    plan = pose[:2] + (t * command[0])[:, None] * heading
+    return StepInfo(
+        h=jnp.zeros((n_pedestrians,), dtype), has_class=jnp.zeros((), bool),
+        class_index=jnp.full((), -1, jnp.int32), n_classes=jnp.zeros((), jnp.int32),
+        guidance_status=jnp.full((), -1, jnp.int32), mpc_feasible=jnp.ones((), bool),
+        fallback=jnp.zeros((), bool), invalid_input=~robot_ok,
+        objective=jnp.zeros((), dtype), plan=plan, reference=plan,
+        guidance_paths=jnp.zeros((1, horizon_steps + 1, 2), dtype),
+        guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
+        class_changed=jnp.zeros((), bool), class_lengths=jnp.full((1,), jnp.inf, dtype))
+
+
 @struct.dataclass
 class SocialForceRobotState:
     """steps () int32: calls so far (the robot is otherwise memoryless)."""
@@ -143,11 +178,7 @@ class SocialForceRobot:
         obs = observation
         pose = obs.robot_pose
         dtype = pose.dtype
-        robot_ok = (jnp.all(jnp.isfinite(pose)) & jnp.all(jnp.isfinite(obs.robot_velocity))
-                    & jnp.all(jnp.isfinite(obs.goal)))
-        safe = obs.replace(robot_pose=jnp.where(robot_ok, pose, 0.0),
-                           robot_velocity=jnp.where(robot_ok, obs.robot_velocity, 0.0),
-                           goal=jnp.where(robot_ok, obs.goal, 0.0))
+        robot_ok, safe = guard_robot(obs, goal_fill=0.0)
         u = self.desired_velocity(safe)
         speed = jnp.sqrt(jnp.sum(u * u))
         moving = speed > 1e-6
@@ -159,18 +190,7 @@ class SocialForceRobot:
         v = jnp.where(jnp.abs(err) >= cfg.hard_angle, jnp.minimum(v, cfg.hard_turn_speed), v)
         command = jnp.where(robot_ok, jnp.stack([v, omega]), 0.0).astype(dtype)
 
-        n = cfg.horizon_steps
-        heading = jnp.stack([jnp.cos(safe.robot_pose[2]), jnp.sin(safe.robot_pose[2])])
-        t = cfg.plan_dt * jnp.arange(n + 1, dtype=dtype)
-        plan = safe.robot_pose[:2] + (t * command[0])[:, None] * heading
-        n_peds = obs.pedestrian_positions.shape[0]
-        info = StepInfo(
-            h=jnp.zeros((n_peds,), dtype), has_class=jnp.zeros((), bool),
-            class_index=jnp.full((), -1, jnp.int32), n_classes=jnp.zeros((), jnp.int32),
-            guidance_status=jnp.full((), -1, jnp.int32), mpc_feasible=jnp.ones((), bool),
-            fallback=jnp.zeros((), bool), invalid_input=~robot_ok,
-            objective=jnp.zeros((), dtype), plan=plan, reference=plan,
-            guidance_paths=jnp.zeros((1, n + 1, 2), dtype),
-            guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
-            class_changed=jnp.zeros((), bool), class_lengths=jnp.full((1,), jnp.inf, dtype))
+        info = straight_command_info(safe.robot_pose, command, robot_ok=robot_ok,
+                                     n_pedestrians=obs.pedestrian_positions.shape[0],
+                                     horizon_steps=cfg.horizon_steps, plan_dt=cfg.plan_dt)
         return command, SocialForceRobotState(steps=state.steps + 1), info

@@ -54,7 +54,6 @@ config (NETWORK_FIELDS), free metadata and a sha256 of the rest, written atomica
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -67,9 +66,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
-from flax.traverse_util import flatten_dict
+from shine_sim.baselines import guard_robot, straight_command_info
 
-from shine_jax import atomic
+from shine_jax import checkpoint
 from shine_jax.errors import CheckpointError, check_choice
 from shine_jax.numerics import norm, wrap_angle
 from shine_jax.planner import Observation, StepInfo
@@ -501,28 +500,12 @@ class DRLPlanner:
         obs = observation
         pose = obs.robot_pose
         dtype = pose.dtype
-        robot_ok = (jnp.all(jnp.isfinite(pose)) & jnp.all(jnp.isfinite(obs.robot_velocity))
-                    & jnp.all(jnp.isfinite(obs.goal)))
-        safe = obs.replace(robot_pose=jnp.where(robot_ok, pose, 0.0),
-                           robot_velocity=jnp.where(robot_ok, obs.robot_velocity, 0.0),
-                           goal=jnp.where(robot_ok, obs.goal, 1.0))
+        robot_ok, safe = guard_robot(obs, goal_fill=1.0)
         action, _ = act(cfg, self.params, self.world(safe), self.discount)
         cmd = jnp.where(robot_ok, command(cfg, action, cfg.v_pref), 0.0).astype(dtype)
-
-        n = cfg.horizon_steps
-        heading = jnp.stack([jnp.cos(safe.robot_pose[2]), jnp.sin(safe.robot_pose[2])])
-        t = cfg.plan_dt * jnp.arange(n + 1, dtype=dtype)
-        plan = safe.robot_pose[:2] + (t * cmd[0])[:, None] * heading
-        n_peds = obs.pedestrian_positions.shape[0]
-        info = StepInfo(
-            h=jnp.zeros((n_peds,), dtype), has_class=jnp.zeros((), bool),
-            class_index=jnp.full((), -1, jnp.int32), n_classes=jnp.zeros((), jnp.int32),
-            guidance_status=jnp.full((), -1, jnp.int32), mpc_feasible=jnp.ones((), bool),
-            fallback=jnp.zeros((), bool), invalid_input=~robot_ok,
-            objective=jnp.zeros((), dtype), plan=plan, reference=plan,
-            guidance_paths=jnp.zeros((1, n + 1, 2), dtype),
-            guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
-            class_changed=jnp.zeros((), bool), class_lengths=jnp.full((1,), jnp.inf, dtype))
+        info = straight_command_info(safe.robot_pose, cmd, robot_ok=robot_ok,
+                                     n_pedestrians=obs.pedestrian_positions.shape[0],
+                                     horizon_steps=cfg.horizon_steps, plan_dt=cfg.plan_dt)
         return cmd, DRLState(steps=state.steps + 1, action=action), info
 
 
@@ -534,47 +517,23 @@ def shipped_path() -> Path:
     return Path(str(resources.files("shine_jax") / "weights" / "drl.msgpack"))
 
 
-def _digest(payload: dict) -> str:
-    body = {k: v for k, v in payload.items() if k != "sha256"}
-    return hashlib.sha256(serialization.msgpack_serialize(body)).hexdigest()
-
-
 def save(path: str | os.PathLike, params, config: DRLConfig, *, meta: dict | None = None
          ) -> Path:
     """Write params, the config's network fields and meta to path atomically (a temporary
     file, then a rename)."""
-    payload = {"format": FORMAT, "meta": json.dumps(meta or {}),
-               "network": json.dumps(config.network_fields()),
-               "params": serialization.to_state_dict(jax.tree.map(np.asarray, params)),
-               "version": VERSION}
-    payload["sha256"] = _digest(payload)
-    return atomic.write_bytes(path, serialization.msgpack_serialize(payload))
+    return checkpoint.write_payload(path, {
+        "format": FORMAT, "meta": json.dumps(meta or {}),
+        "network": json.dumps(config.network_fields()),
+        "params": serialization.to_state_dict(jax.tree.map(np.asarray, params)),
+        "version": VERSION})
 
 
 def load(path: str | os.PathLike) -> tuple[dict, dict, dict]:
     """(params, network fields, meta) of a checkpoint; CheckpointError (one line naming the
     file) when it is missing, foreign, damaged or its parameters have the wrong shapes."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: DRL checkpoint not found")
-    try:
-        payload = serialization.msgpack_restore(path.read_bytes())
-    except Exception as e:  # msgpack raises several types on corrupt data
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
-    if payload.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not "
-                              f"supported (expected {VERSION})")
-    unknown = sorted(set(payload) - set(_FIELDS) - {"sha256"})
-    if unknown:
-        raise CheckpointError(f"{path}: unknown checkpoint field {unknown[0]!r}")
-    try:
-        intact = payload.get("sha256") == _digest(payload)
-    except Exception:
-        intact = False
-    if not intact:
-        raise CheckpointError(f"{path}: checksum mismatch (the file is damaged or was edited)")
+    payload = checkpoint.read_payload(path, format=FORMAT, versions=(VERSION,), fields=_FIELDS,
+                                      what="DRL checkpoint")
     try:
         network = json.loads(payload["network"])
         meta = json.loads(payload["meta"])
@@ -583,22 +542,8 @@ def load(path: str | os.PathLike) -> tuple[dict, dict, dict]:
     except (TypeError, ValueError, KeyError) as e:
         raise CheckpointError(f"{path}: bad network fields ({e})") from None
     template = jax.eval_shape(lambda: init_params(jax.random.PRNGKey(0), config))
-    expected = flatten_dict(serialization.to_state_dict(template))
-    got = payload.get("params")
-    got = flatten_dict(got) if isinstance(got, dict) else {}
-    for name, leaf in expected.items():
-        if name not in got:
-            raise CheckpointError(f"{path}: parameter {'/'.join(name)} is missing")
-        if np.shape(got[name]) != np.shape(leaf):
-            raise CheckpointError(f"{path}: parameter {'/'.join(name)} has shape "
-                                  f"{np.shape(got[name])}, expected {np.shape(leaf)}")
-    extra = sorted(set(got) - set(expected))
-    if extra:
-        raise CheckpointError(f"{path}: unexpected parameter {'/'.join(extra[0])}")
     params = serialization.from_state_dict(
-        template, jax.tree.map(lambda x: np.asarray(x, np.float32), payload["params"]))
-    if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(params)):
-        raise CheckpointError(f"{path}: parameters contain NaN or inf")
+        template, checkpoint.restore_params(path, payload.get("params"), template))
     return params, network, meta
 
 

@@ -3,7 +3,6 @@ proposals, determinism, the failures file, the pattern classifier and a tiny end
 
 from __future__ import annotations
 
-import argparse
 import json
 import types
 
@@ -185,26 +184,28 @@ def test_save_load_round_trip_and_bad_files(tmp_path, corridor):
         assert name in str(e.value) and "\n" not in str(e.value)
 
 
-def test_settings_and_bad_keys(tmp_path):
-    """--attack-set / --attack-config resolve the AttackConfig; a bad key is one line."""
+def test_settings_come_from_the_config_tree(tmp_path):
+    """The attack's settings are the tree's attack section: --set attack.*, --steps, a
+    previous attack.json through --config; a bad key is one line (exit 2)."""
+    import shine_cli
     from shine_cli import attack as cli
+    from shine_cli import config
 
     from shine_jax.overrides import ConfigError
 
-    args = argparse.Namespace(attack_files=[], attack_set=["attack.box.position_x=3",
-                                                           "attack.step_size=0.2"],
-                              steps=5, horizon=None)
-    s = cli.settings(args)
-    assert s.box.position_x == 3.0 and s.step_size == 0.2 and s.steps == 5
+    args = shine_cli.build_parser().parse_args(
+        ["attack", "--steps", "5", "--set", "attack.box.position_x=3",
+         "--set", "attack.step_size=0.2"])
+
+    tree = config.resolve(args, cli.base_tree(), values={"attack.steps": args.steps})
+    assert tree.attack.box.position_x == 3.0 and tree.attack.step_size == 0.2
+    assert tree.attack.steps == 5
     f = tmp_path / "attack.json"
-    f.write_text(json.dumps({"settings": {"attack": {"restart_steps": 3,
-                                                     "box": {"lane": 0.5}}}}))
-    s = cli.settings(argparse.Namespace(attack_files=[str(f)], attack_set=[], steps=None,
-                                        horizon=None))
-    assert s.restart_steps == 3 and s.box.lane == 0.5
+    f.write_text(json.dumps({"config": {"attack": {"restart_steps": 3, "box": {"lane": 0.5}}}}))
+    tree = config.resolve_tree(cli.base_tree(), files=[str(f)])
+    assert tree.attack.restart_steps == 3 and tree.attack.box.lane == 0.5
     with pytest.raises(ConfigError) as e:
-        cli.settings(argparse.Namespace(attack_files=[], attack_set=["attack.stepsize=1"],
-                                        steps=None, horizon=None))
+        config.resolve_tree(cli.base_tree(), assignments=["attack.stepsize=1"])
     assert "attack.step_size" in str(e.value) and "\n" not in str(e.value)
 
 
@@ -234,7 +235,36 @@ def test_tiny_attack_runs_end_to_end_and_is_deterministic(tmp_path):
     assert acc["iid_replays"] == int(np.ceil(acc["evaluations_forward_equivalents"]))
     assert doc["rates"]["attack"]["evaluations"] == pytest.approx(
         acc["evaluations_forward_equivalents"])
-    assert doc["config"]["episodes"] == 2 and doc["settings"]["attack"]["horizon"] == 4
+    assert doc["config"]["episodes"] == 2 and doc["config"]["attack"]["horizon"] == 4
     assert set(doc["patterns"]["attack"]["approach"]) == set(attack.PATTERNS)
     assert attack.load_failures(tmp_path / "failures.npz").crowd.mask.shape[0] == \
         result["accounting"]["validated_failures"]
+
+
+def test_bench_replays_a_failures_file_episode_for_episode(tmp_path, capsys):
+    """`shine bench --scenarios FILE` runs the file's episodes with its keys: written from the
+    bench's own episodes and keys, it gives the bench's episodes.csv line for line; a missing
+    file is one line, exit 1."""
+    import shine_cli
+    from shine_sim import env as env_lib
+    from shine_sim.scenarios import episode_keys
+
+    scenarios = env_lib.make_scenarios("corridor", 0, 2, 12)
+    keys = jax.random.split(jax.random.fold_in(episode_keys(0, 1)[0], 1), 2)
+    failures = attack.save_failures(tmp_path / "f.npz", scenarios, keys=keys)
+    common = ["--planners", "lmpcc", "--set", "env.plant=kinematic",
+              "--set", "env.timeout_steps=30"]
+    assert shine_cli.main(["bench", "--episodes", "2", "--out", str(tmp_path / "a")]
+                          + common) == 0
+    assert shine_cli.main(["bench", "--episodes", "7", "--scenarios", str(failures),
+                           "--out", str(tmp_path / "b")] + common) == 0
+    a = (tmp_path / "a" / "episodes.csv").read_text()
+    b = (tmp_path / "b" / "episodes.csv").read_text()
+    assert a == b and len(a.splitlines()) == 3
+    doc = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert doc["run"]["scenarios_file"] == str(failures)
+    capsys.readouterr()
+    assert shine_cli.main(["bench", "--scenarios", str(tmp_path / "none.npz"),
+                           "--out", str(tmp_path / "c")] + common) == 1
+    err = capsys.readouterr().err.strip()
+    assert "none.npz" in err and "\n" not in err and not (tmp_path / "c").exists()
