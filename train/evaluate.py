@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -32,6 +31,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from shine_sim import stats
 from shine_train import candidates as cand
 from shine_train import eth_ucy, fit
 
@@ -53,15 +53,10 @@ PATTERNS = ("H = 0", "one flip", "more")
 _NOT_H0 = 1e6  # m added to the length of candidates that are not the H = 0 class
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> list[float] | None:
-    """95 % Wilson score interval [lo, hi] of the rate k / n; None when n = 0."""
-    if n <= 0:
-        return None
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return [max(0.0, centre - half), min(1.0, centre + half)]
+def wilson(k: int, n: int) -> list[float] | None:
+    """95 % Wilson score interval [lo, hi] of the rate k / n (shine_sim.stats); None when
+    n = 0 (JSON-able)."""
+    return list(stats.wilson_interval(k, n)) if n > 0 else None
 
 
 def h_pattern(h: np.ndarray, neighbour_mask: np.ndarray) -> np.ndarray:
