@@ -39,14 +39,15 @@ from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
-PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
+DEFAULT_PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")  # == shine_sim.bench's
+PLANNERS = (*DEFAULT_PLANNERS, "drl")  # drl: the shipped weights, or --set drl.weights=FILE
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m benchmarks.closed_loop",
                                 description="Corridor episodes per minute per planner.")
     p.add_argument("--out", type=Path, required=True, help="output directory (created)")
-    p.add_argument("--planners", default=",".join(PLANNERS),
+    p.add_argument("--planners", default=",".join(DEFAULT_PLANNERS),
                    help="comma-separated, from " + ",".join(PLANNERS))
     p.add_argument("--episodes", type=int, nargs="+", default=[50, 4096],
                    help="batch sizes (episodes run as one batch)")
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
            "rows": []}
     episodes = {}  # "planner" (or "planner@E" with several sizes): per-episode metrics
     for name in args.planners:
-        planner = bench.make_planner(name, pcfg, robot=tree.social_force_robot)
+        planner = bench.make_planner(name, pcfg, robot=tree.social_force_robot, drl=tree.drl)
         for n in args.episodes:
             pool = 6 * n if args.stream else n
             scenarios = env.make_scenarios(tree.scenario, tree.seed, pool, tree.n_peds)

@@ -161,6 +161,15 @@ def test_batch_schedules_per_backend():
     assert bench.make_planner("lmpcc").config.mpc.outer_iterations == 16
 
 
+def test_closed_loop_benchmark_knows_the_bench_planners():
+    """benchmarks.closed_loop keeps its planner names literal (instant --help); they are the
+    bench's."""
+    from benchmarks import closed_loop
+
+    assert closed_loop.PLANNERS == bench.PLANNERS
+    assert closed_loop.DEFAULT_PLANNERS == bench.DEFAULT_PLANNERS
+
+
 @pytest.mark.parametrize("stream", [False, True])
 def test_closed_loop_report_is_strict_json(tmp_path, stream):
     """benchmarks.closed_loop: one row per planner and size, its outcomes; no NaN in the file."""
