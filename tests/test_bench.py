@@ -164,6 +164,8 @@ def test_batch_schedules_per_backend():
 def test_closed_loop_benchmark_knows_the_bench_planners():
     """benchmarks.closed_loop keeps its planner names literal (instant --help); they are the
     bench's."""
+    from shine_sim import bench
+
     from benchmarks import closed_loop
 
     assert closed_loop.PLANNERS == bench.PLANNERS
