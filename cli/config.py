@@ -2,6 +2,9 @@
 
     Config
       scenario, episodes, seed, n_peds       the closed-loop run (`shine bench`)
+      layout                                shine_sim.scenarios.LayoutConfig: the corridor's
+                                            and the crossflow's layout (layout.corridor.*,
+                                            layout.crossflow.*)
       env                                   shine_sim.env.EnvConfig: the robot body, control
                                             period, plant (env.plant_config) and crowd
                                             (env.social_force)
@@ -39,6 +42,7 @@ from shine_sim.diff import DiffConfig
 from shine_sim.drl import DRLConfig
 from shine_sim.env import EnvConfig
 from shine_sim.metrics import MetricsConfig
+from shine_sim.scenarios import LayoutConfig
 from shine_sim.sensitivity import SensitivityConfig
 from shine_sim.tune import TuneConfig
 from shine_train.candidates import CandidateConfig
@@ -86,13 +90,15 @@ class Config:
     """Everything a run is made of; defaults: the reference values (docs/reference.md).
 
     scenario, episodes, seed, n_peds: the closed-loop run (n_peds: corridor and crossflow
-    only). The other sections are the leaf configs of the library, simulator and training.
+    only); layout: the corridor's and the crossflow's geometry and crowd draw. The other
+    sections are the leaf configs of the library, simulator and training.
     """
 
     scenario: str = "corridor"
     episodes: int = 50
     seed: int = 0
     n_peds: int = 12
+    layout: LayoutConfig = LayoutConfig()
     env: EnvConfig = EnvConfig()
     planner: PlannerConfig = PlannerConfig()
     social_force_robot: SocialForceRobotConfig = SocialForceRobotConfig()

@@ -176,7 +176,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                                   robot=config.social_force_robot,
                                   drl=getattr(config, "drl", None))
                for name in planners}
-    scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds)
+    scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds,
+                                   layout=config.layout)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
     if replay is not None:
         scenarios = loaded
@@ -230,7 +231,7 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     metrics.episodes_csv(episodes_by_planner, out / "episodes.csv")
     tables = metrics.markdown_tables(result, out / "tables.md")
     one = {name: _episode(t, 0) for name, t in trajs.items()}
-    walls = () if scenario != "corridor" else figures.CORRIDOR_WALLS
+    walls = tuple(scenarios.walls)  # static: the scenario's own (the corridor's two)
     figures.trajectories(one, out / "trajectories.png", walls=walls)
     figures.metric_bars(result, out / "metrics.png")
     guided = next((n for n in ("shine", "gmpcc") if n in trajs), None)

@@ -32,6 +32,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from shine_sim import scenarios as scenarios_lib
 from shine_sim import social_force as sf
 from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
 from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
@@ -327,18 +328,21 @@ def _prepare(planner: PlannerLike, scenarios: Scenario, config: EnvConfig, keys)
 
 
 @functools.cache
-def _batched_generator(name: str, n_peds: int):
-    make = SCENARIOS[name]
+def _batched_generator(name: str, n_peds: int, layout: scenarios_lib.LayoutConfig):
+    make = scenarios_lib.generator(name, layout)
     return jax.jit(jax.vmap(lambda k: make(k, n_peds)))
 
 
 def make_scenarios(name: str, seed: int, n_episodes: int, n_peds: int = 12,
-                   n_slots: int | None = None, n_switches: int | None = None) -> Scenario:
-    """Batched Scenario (leading axis n_episodes) of SCENARIOS[name]; episode e uses
-    episode_keys(seed, n)[e]. n_slots / n_switches: pad the crowd / goal switches (see `pad`)."""
+                   n_slots: int | None = None, n_switches: int | None = None, *,
+                   layout: scenarios_lib.LayoutConfig | None = None) -> Scenario:
+    """Batched Scenario (leading axis n_episodes) of SCENARIOS[name] with layout's config
+    (default: the reference layouts); episode e uses episode_keys(seed, n)[e]. n_slots /
+    n_switches: pad the crowd / goal switches (see `pad`)."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; use one of {sorted(SCENARIOS)}")
-    batch = _batched_generator(name, n_peds)(episode_keys(seed, n_episodes))
+    layout = scenarios_lib.LayoutConfig() if layout is None else layout
+    batch = _batched_generator(name, n_peds, layout)(episode_keys(seed, n_episodes))
     if n_slots is not None or n_switches is not None:
         batch = pad(batch, batch.n_slots if n_slots is None else n_slots, n_switches)
     return batch

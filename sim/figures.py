@@ -34,10 +34,9 @@ from shine_sim.metrics import (
     RATE_METRICS,
     valid_rows,
 )
+from shine_sim.social_force import CORRIDOR_WALLS
 
 from shine_jax import atomic
-
-CORRIDOR_WALLS = ((-6.5, -3.5, 39.5, -3.5), (-6.5, 3.5, 39.5, 3.5))  # (x0, y0, x1, y1) m
 
 
 def _new_figure(width: float, height: float, dpi: int = 100) -> Figure:

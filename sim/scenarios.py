@@ -43,6 +43,7 @@ to `goal` is below `goal_radius`. `walls` (static) are the scenario's walls for 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -123,6 +124,19 @@ def build(robot_start, goal, ped_positions, ped_goals, ped_speeds, *, goal_radiu
 # -- corridor ----------------------------------------------------------------------------------
 
 
+def _check_layout(config, ranges: tuple[str, ...]) -> None:
+    """One-line ValueErrors for a layout's (lo, hi) ranges, speeds and candidate count."""
+    name = type(config).__name__
+    for field in ranges:
+        value = getattr(config, field)
+        if len(value) != 2 or not value[0] <= value[1]:
+            raise ValueError(f"{name}.{field} must be (lo, hi) with lo <= hi, got {value}")
+    if config.speed_range[0] <= 0 or config.speed_std < 0:
+        raise ValueError(f"{name}: speed_range must be positive and speed_std >= 0")
+    if config.n_candidates < 1 or config.min_separation < 0:
+        raise ValueError(f"{name}: n_candidates must be >= 1 and min_separation >= 0")
+
+
 @dataclasses.dataclass(frozen=True)
 class CorridorConfig:
     """Corridor benchmark layout (m, m/s); defaults: docs/reference.md, 'Corridor benchmark'."""
@@ -141,6 +155,9 @@ class CorridorConfig:
     goal: tuple[float, float] = (30.0, 0.0)  # beyond the success line: no slowing down at it
     success_x: float = 25.0
     walls: tuple[tuple[float, float, float, float], ...] = CORRIDOR_WALLS
+
+    def __post_init__(self):
+        _check_layout(self, ("forward_x", "backward_x", "start_y", "speed_range"))
 
 
 def _place(key, lo, hi, robot_xy, config: CorridorConfig):
@@ -203,6 +220,12 @@ class CrossflowConfig:
     robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     goal: tuple[float, float] = (24.0, 0.0)
     success_x: float = 20.0
+
+    def __post_init__(self):
+        _check_layout(self, ("cross_x", "speed_range"))
+        if self.robot_speed <= 0 or self.time_jitter < 0:
+            raise ValueError(f"crossflow robot_speed must be > 0 and time_jitter >= 0, got "
+                             f"{self.robot_speed} and {self.time_jitter}")
 
 
 def crossflow(key: jax.Array, n_peds: int = 12, config: CrossflowConfig = CrossflowConfig()
@@ -329,3 +352,22 @@ SCENARIOS = {
     "crossing": _fixed(crossing_fast_slow),
     "crossflow": crossflow,
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class LayoutConfig:
+    """The generated scenarios' layouts: the config tree's `layout` section (layout.corridor.*,
+    layout.crossflow.*); the fixed scenarios have none."""
+
+    corridor: CorridorConfig = CorridorConfig()
+    crossflow: CrossflowConfig = CrossflowConfig()
+
+
+def generator(name: str, layout: LayoutConfig = LayoutConfig()):
+    """SCENARIOS[name] as (key, n_peds) -> Scenario with the layout's config (for corridor and
+    crossflow)."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; use one of {sorted(SCENARIOS)}")
+    own = getattr(layout, name, None)
+    make = SCENARIOS[name]
+    return make if own is None else functools.partial(make, config=own)

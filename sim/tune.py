@@ -94,7 +94,8 @@ def planner_keys(seed: int, n: int):
 def _batch(tree, seed: int, n: int):
     from shine_sim import env
 
-    return env.make_scenarios(tree.scenario, seed, n, tree.n_peds), planner_keys(seed, n)
+    scenarios = env.make_scenarios(tree.scenario, seed, n, tree.n_peds, layout=tree.layout)
+    return scenarios, planner_keys(seed, n)
 
 
 def _timed(fn, *args):

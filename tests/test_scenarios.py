@@ -166,3 +166,36 @@ def test_crossing_fast_and_slow():
     for p in range(2):
         k = int(np.argmax(np.sign(traj[:, p, 1]) != np.sign(traj[0, p, 1])))
         assert k > 0 and 0.0 < traj[k, p, 0] < float(s.goal[0])
+
+
+def test_layouts_are_in_the_config_tree():
+    """layout.corridor.* / layout.crossflow.* reach the generated episodes; the default layout
+    draws the episodes it drew before it was a config section; a bad layout is one line."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+    from shine_cli import config
+    from shine_sim import env
+    from shine_sim.scenarios import SCENARIOS, episode_keys
+
+    from shine_jax.overrides import ConfigError
+
+    plain = env.make_scenarios("corridor", 3, 4, 6)
+    direct = jax.jit(jax.vmap(lambda k: SCENARIOS["corridor"](k, 6)))(episode_keys(3, 4))
+    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(direct), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    tree = config.resolve_tree(config.bench_base(), assignments=[
+        "layout.corridor.success_x=20", "layout.corridor.speed_range=1.0,1.0",
+        "layout.crossflow.goal=30,0"])
+    corridor = env.make_scenarios("corridor", 3, 4, 6, layout=tree.layout)
+    assert np.all(np.asarray(corridor.success_x) == 20.0)
+    np.testing.assert_allclose(np.asarray(corridor.crowd.desired_speed), 1.0)
+    np.testing.assert_array_equal(np.asarray(corridor.crowd.positions),
+                                  np.asarray(plain.crowd.positions))  # same draw otherwise
+    crossflow = env.make_scenarios("crossflow", 0, 2, 4, layout=tree.layout)
+    np.testing.assert_array_equal(np.asarray(crossflow.goal), [[30.0, 0.0]] * 2)
+    assert dataclasses.replace(tree.layout).corridor.walls == plain.walls
+    with pytest.raises(ConfigError) as e:
+        config.resolve_tree(config.bench_base(), assignments=["layout.corridor.start_y=3,-3"])
+    assert "start_y" in str(e.value) and "\n" not in str(e.value)
