@@ -80,12 +80,12 @@ def _runner(args, config, planner, slots, scenarios, keys):
     if args.stream:
         kw = {"slots": slots, "max_steps": args.stream_steps}
         if args.repeats == 0:
-            return stream.compile_stream(planner, scenarios, config, keys, **kw)
-        run = lambda s, k: stream.run_stream(planner, s, config, k, **kw)  # noqa: E731
+            return stream.compile_stream(planner, scenarios, config, keys=keys, **kw)
+        run = lambda s, k: stream.run_stream(planner, s, config, keys=k, **kw)  # noqa: E731
     else:
         if args.repeats == 0:
             return env.compile_batch(planner, scenarios, config, keys)
-        run = lambda s, k: env.run_batch(planner, s, config, k)  # noqa: E731
+        run = lambda s, k: env.run_batch(planner, s, config, keys=k)  # noqa: E731
     jax.block_until_ready(run(scenarios, keys))
     return run
 

@@ -155,7 +155,7 @@ def corridor_tracks(sf_config, *, episodes: int, seed: int, n_peds: int, steps: 
     keys = scenarios.episode_keys(seed, episodes)
     scen = jax.vmap(lambda k: scenarios.corridor(k, n_peds))(keys)
     config = scen.social_force_config(sf_config)
-    run = jax.jit(jax.vmap(lambda s: sf.rollout(s, None, None, config, steps)[1]))
+    run = jax.jit(jax.vmap(lambda s: sf.rollout(s, None, None, config=config, n_steps=steps)[1]))
     traj = np.asarray(run(scen.crowd))[:, ::STRIDE]
     goals = np.asarray(scen.crowd.goals)
     x0, x1 = min(w[0] for w in config.walls), max(w[2] for w in config.walls)

@@ -62,7 +62,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
               "network": np.argmin(np.where(candidates.valid, costs, np.inf), -1)}
     paths = {"human": problems.robot_future}
     paths.update({k: candidates.paths[rows, i] for k, i in chosen.items()})
-    classify = jax.jit(jax.vmap(lambda p, o, m: path_passing(p, o, m, dt, config)))
+    classify = jax.jit(jax.vmap(lambda p, o, m: path_passing(p, o, m, dt, config=config)))
     geometry = encounter_geometry(problems.robot_future, problems.neighbour_future,
                                   config.min_pedestrian_speed, dt)
     h_len = candidates.h[rows, chosen["J_len"]]

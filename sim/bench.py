@@ -94,8 +94,8 @@ def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list
     for lo in range(0, n, chunk):
         idx = np.resize(np.arange(lo, min(lo + chunk, n)), chunk)
         t0 = time.time()
-        traj = env.run_batch(planner, _take(scenarios, idx), env_config, keys[idx],
-                             device_list)
+        traj = env.run_batch(planner, _take(scenarios, idx), env_config, keys=keys[idx],
+                             device_list=device_list)
         traj = jax.tree.map(np.asarray, jax.block_until_ready(traj))
         dt = time.time() - t0
         if lo == 0:

@@ -297,7 +297,7 @@ def _jitted(planner: _ByIdentity, config: EnvConfig):
     return jax.jit(_batched(planner, config))
 
 
-def run_batch(planner: PlannerLike, scenarios: Scenario, config: EnvConfig = EnvConfig(),
+def run_batch(planner: PlannerLike, scenarios: Scenario, config: EnvConfig = EnvConfig(), *,
               keys: jax.Array | None = None, device_list=None) -> Trajectory:
     """jit(vmap(run_episode)) over scenarios with a leading E axis; Trajectory with axis E.
 
@@ -333,8 +333,8 @@ def _batched_generator(name: str, n_peds: int, layout: scenarios_lib.LayoutConfi
     return jax.jit(jax.vmap(lambda k: make(k, n_peds)))
 
 
-def make_scenarios(name: str, seed: int, n_episodes: int, n_peds: int = 12,
-                   n_slots: int | None = None, n_switches: int | None = None, *,
+def make_scenarios(name: str, seed: int, n_episodes: int, n_peds: int = 12, *,
+                   n_slots: int | None = None, n_switches: int | None = None,
                    layout: scenarios_lib.LayoutConfig | None = None) -> Scenario:
     """Batched Scenario (leading axis n_episodes) of SCENARIOS[name] with layout's config
     (default: the reference layouts); episode e uses episode_keys(seed, n)[e]. n_slots /

@@ -172,7 +172,7 @@ def passing(traj: Any, config: MetricsConfig = MetricsConfig()) -> dict[str, jax
                         jnp.asarray(traj.pedestrian_velocities), traj.pedestrian_mask, rows, config)
 
 
-def path_passing(path: jax.Array, pedestrians: jax.Array, mask: jax.Array, dt: float,
+def path_passing(path: jax.Array, pedestrians: jax.Array, mask: jax.Array, dt: float, *,
                  config: MetricsConfig = MetricsConfig()) -> dict[str, jax.Array]:
     """Passing behaviour of a sampled path against pedestrians sampled at the same times.
 

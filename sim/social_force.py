@@ -309,7 +309,7 @@ def step(state: CrowdState, robot_position=None, robot_velocity=None,
                          velocities=jnp.where(m, v_new, state.velocities))
 
 
-def rollout(state: CrowdState, robot_positions=None, robot_velocities=None,
+def rollout(state: CrowdState, robot_positions=None, robot_velocities=None, *,
             config: SocialForceConfig = SocialForceConfig(), n_steps: int | None = None):
     """Scan `step` over time; robot_* (T, 2) or None (then n_steps is required).
 

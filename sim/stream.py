@@ -174,7 +174,7 @@ def _jitted(planner: _ByIdentity, config: EnvConfig, slots: int, max_steps: int)
                                               max_steps))
 
 
-def run_stream(planner: Any, pool: Scenario, config: EnvConfig = EnvConfig(),
+def run_stream(planner: Any, pool: Scenario, config: EnvConfig = EnvConfig(), *,
                keys: jax.Array | None = None, slots: int = 64, max_steps: int = 1200
                ) -> StreamResult:
     """Run the pool's episodes (leading axis N) through `slots` parallel slots for at most
@@ -186,7 +186,7 @@ def run_stream(planner: Any, pool: Scenario, config: EnvConfig = EnvConfig(),
     return _jitted(wrapped, config, slots, max_steps)(pool, keys)
 
 
-def compile_stream(planner: Any, pool: Scenario, config: EnvConfig = EnvConfig(),
+def compile_stream(planner: Any, pool: Scenario, config: EnvConfig = EnvConfig(), *,
                    keys: jax.Array | None = None, slots: int = 64, max_steps: int = 1200):
     """run_stream compiled ahead of time for these shapes: returns f(pool, keys)."""
     wrapped, keys = _prepare(planner, pool, config, keys)

@@ -139,7 +139,7 @@ def test_robot_acts_like_a_pedestrian():
 
 def test_lone_pedestrian_walks_to_goal_at_desired_speed():
     s = _state([[0.0, 0.0]], [[0.0, 0.0]], [[10.0, 1.0]], [1.3])
-    final, traj = rollout(s, None, None, DEFAULT, 300)
+    final, traj = rollout(s, None, None, config=DEFAULT, n_steps=300)
     traj = np.asarray(traj)[:, 0]
     speed = np.linalg.norm(np.diff(traj, axis=0), axis=-1) / 0.05
     assert np.abs(speed[40:120] - 1.3).max() < 0.02  # after 4 tau of acceleration
@@ -152,7 +152,7 @@ def test_head_on_pedestrians_avoid_each_other():
     """Offset 0.4 m = two body radii of 0.2 m: without interaction they would just touch."""
     s = _state([[0.0, 0.2], [10.0, -0.2]], [[1.3, 0.0], [-1.3, 0.0]],
                [[20.0, 0.2], [-10.0, -0.2]], [1.3, 1.3])
-    _, traj = rollout(s, None, None, DEFAULT, 300)
+    _, traj = rollout(s, None, None, config=DEFAULT, n_steps=300)
     traj = np.asarray(traj)
     gap = np.linalg.norm(traj[:, 0] - traj[:, 1], axis=-1)
     assert gap.min() > 0.42  # deflected apart: no contact
@@ -165,7 +165,7 @@ def test_walls_keep_pedestrians_inside():
     vel = [[1.0, 1.0], [0.0, 1.8], [0.5, -1.8], [0.0, 0.0], [0.0, -2.0]]
     goals = [[10.0, 20.0], [5.0, 50.0], [10.0, -50.0], [40.0, 10.0], [0.0, -10.0]]
     s = _state(pos, vel, goals, [1.4, 1.8, 1.8, 1.2, 1.8])
-    _, traj = rollout(s, None, None, DEFAULT, 300)
+    _, traj = rollout(s, None, None, config=DEFAULT, n_steps=300)
     y = np.abs(np.asarray(traj)[:, :5, 1])
     assert y[:, :4].max() < 3.5 - 0.2  # pushed at the wall by their goal force
     assert y[:, 4].max() < 3.5 - 0.1  # started 0.3 m from the wall at 2 m/s toward it
@@ -215,10 +215,10 @@ def test_vmap_over_episodes_equals_single_runs():
     robot = jnp.stack([jnp.linspace(0.0, 2.0, 20), jnp.zeros(20)], -1)
     robot_v = jnp.tile(jnp.array([2.0, 0.0]), (20, 1))
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
-    run = lambda st, rp, rv: sf.rollout(st, rp, rv, DEFAULT)
+    run = lambda st, rp, rv: sf.rollout(st, rp, rv, config=DEFAULT)
     _, traj_b = jax.jit(jax.vmap(run, in_axes=(0, None, None)))(batch, robot, robot_v)
     for k, st in enumerate(states):
-        _, traj = rollout(st, robot, robot_v, DEFAULT)
+        _, traj = rollout(st, robot, robot_v, config=DEFAULT)
         np.testing.assert_allclose(np.asarray(traj_b[k]), np.asarray(traj), atol=1e-5)
 
 
@@ -314,7 +314,7 @@ def test_preset_trajectory_matches_pysocialforce(psf):
     ref = sim.get_states()[0][:, :, :2]  # (21, P, 2)
     speed = 1.3 * np.linalg.norm(vel, axis=-1)
     _, traj = rollout(_state(pos, vel, goals, speed, slots=None), None, None,
-                      sf.SocialForceConfig.pysocialforce(), 20)
+                      config=sf.SocialForceConfig.pysocialforce(), n_steps=20)
     np.testing.assert_allclose(np.asarray(traj), ref, atol=1e-4)
     assert np.abs(ref[-1] - ref[0]).max() > 0.5
 

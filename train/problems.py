@@ -116,7 +116,7 @@ def count_problems(rec: Recording, frames: tuple[int | None, int | None] = (None
     return int(_windows_in(rec, frames).sum())
 
 
-def from_recording(rec: Recording, index: int = 0, max_neighbours: int = 80,
+def from_recording(rec: Recording, index: int = 0, *, max_neighbours: int = 80,
                    frames: tuple[int | None, int | None] = (None, None),
                    select: np.ndarray | None = None) -> Problems:
     """All full-window problems of one recording whose current frame lies in [frames).
