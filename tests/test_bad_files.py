@@ -149,3 +149,40 @@ def test_damaged_config_files_fail_with_one_line_or_parse(tmp_path):
         resolve_tree(files=[unknown])
     one_line_naming(e.value, unknown)
     assert "outer_iterations" in str(e.value)  # the nearest valid key
+
+
+def test_damaged_replay_and_drl_files_fail_with_one_line(tmp_path):
+    """`shine attack`'s failures files (replayed by `shine bench --scenarios`) and DRL
+    checkpoints, damaged: a one-line error naming the file; a failures file whose damage hit
+    only zip bookkeeping (member CRCs guard the arrays) loads exactly what was written."""
+    from shine_sim import attack, drl, env
+
+    scenarios = env.make_scenarios("corridor", 0, 2, 4)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    failures = attack.save_failures(tmp_path / "f.npz", scenarios, keys=keys,
+                                    info={"episode": np.arange(2)})
+
+    def content(path):
+        return [np.asarray(x) for x in (*jax.tree.leaves(attack.load_failures(path)),
+                                        attack.load_failure_keys(path),
+                                        *attack.load_failure_info(path)[0].values())]
+
+    original = content(failures)
+    for _, data in damaged_copies(failures.read_bytes()):
+        path = tmp_path / "bad.npz"
+        path.write_bytes(data)
+        try:
+            loaded = content(path)
+        except ValueError as e:
+            one_line_naming(e, path)
+            continue
+        assert all(np.array_equal(a, b) for a, b in zip(loaded, original, strict=True))
+    config = drl.DRLConfig()
+    weights = drl.save(tmp_path / "d.msgpack", drl.init_params(jax.random.PRNGKey(0), config),
+                       config)
+    for _, data in damaged_copies(weights.read_bytes()):
+        path = tmp_path / "bad.msgpack"
+        path.write_bytes(data)
+        with pytest.raises(ShineError) as e:
+            drl.load(path)
+        one_line_naming(e.value, path)
