@@ -1,6 +1,6 @@
 """Closed-loop throughput: corridor episodes per minute per planner, after compilation.
 
-    python -m benchmarks.closed_loop --out DIR [--planners social_force,lmpcc,gmpcc,shine]
+    python -m benchmarks.closed_loop --out DIR [--planners social_force,drl,lmpcc,gmpcc,shine]
                                      [--episodes 50 4096] [--repeats 1] [--seed 0]
                                      [--stream [--stream-steps 1200]]
                                      [--set KEY=VALUE ...] [--config FILE] [--print-config]
@@ -39,8 +39,8 @@ from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
-DEFAULT_PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")  # == shine_sim.bench's
-PLANNERS = (*DEFAULT_PLANNERS, "drl")  # drl: the shipped weights, or --set drl.weights=FILE
+DEFAULT_PLANNERS = ("social_force", "drl", "lmpcc", "gmpcc", "shine")  # == shine_sim.bench's
+PLANNERS = DEFAULT_PLANNERS  # drl: the shipped weights, or --set drl.weights=FILE
 
 
 def parse_args(argv=None) -> argparse.Namespace:

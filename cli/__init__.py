@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--episodes", type=_positive_int, help="episodes: per planner (default: 50)")
     be.add_argument("--seed", type=int, help="seed: episode e of seed s is fully determined "
                     "(default: 0)")
-    be.add_argument("--planners", type=_planner_list, default="social_force,lmpcc,gmpcc,shine",
+    be.add_argument("--planners", type=_planner_list, default="social_force,drl,lmpcc,gmpcc,shine",
                     metavar="LIST", help="comma-separated planners (default: %(default)s)")
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "
                     "(default: %(default)s)")

@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 
 #: The planners `shine bench` runs when none are named.
-DEFAULT_PLANNERS = ("social_force", "lmpcc", "gmpcc", "shine")
-#: Every planner name `--planners` accepts (drl: shine_sim.drl, weights from drl.weights).
-PLANNERS = (*DEFAULT_PLANNERS, "drl")
+DEFAULT_PLANNERS = ("social_force", "drl", "lmpcc", "gmpcc", "shine")  # Table II's columns
+#: Every planner name `--planners` accepts (drl: shine_sim.drl, the shipped weights unless
+#: drl.weights names a checkpoint).
+PLANNERS = DEFAULT_PLANNERS
 
 
 def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:

@@ -513,7 +513,8 @@ class DRLPlanner:
 
 
 def shipped_path() -> Path:
-    """Where the shipped weights live (package data; the file may not exist yet)."""
+    """Where the shipped weights live (package data: DRLConfig()'s network at the reference's
+    budget, docs/drl.md)."""
     return Path(str(resources.files("shine_jax") / "weights" / "drl.msgpack"))
 
 

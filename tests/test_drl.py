@@ -206,6 +206,22 @@ def test_checkpoint_and_planner(tiny_run, tmp_path):
         drl.load(bad)
 
 
+def test_shipped_weights_load_and_drive_toward_the_carrot():
+    """The shipped weights (package data, trained at the reference's budget) load with the
+    default config and, with nobody around, drive forward at a finite, bounded command."""
+    assert drl.shipped_path().is_file()
+    planner = drl.load_planner()
+    _, _, meta = drl.load(drl.shipped_path())
+    assert meta["gradient_steps"] == 495_000 and meta["episodes"] == 10_000
+    obs = Observation(robot_pose=jnp.zeros(3), robot_velocity=jnp.zeros(2),
+                      goal=jnp.array([30.0, 0.0]), pedestrian_positions=jnp.zeros((12, 2)),
+                      pedestrian_velocities=jnp.zeros((12, 2)),
+                      pedestrian_mask=jnp.zeros((12,), bool))
+    cmd, _, info = jax.jit(planner.step)(planner.init(obs), obs)
+    assert np.all(np.isfinite(cmd)) and 0.0 < float(cmd[0]) <= 1.25 + 1e-6
+    assert abs(float(cmd[1])) <= CFG.omega_max + 1e-6 and not bool(info.invalid_input)
+
+
 def _run(capsys, argv):
     try:
         code = main(argv)
