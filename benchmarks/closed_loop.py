@@ -37,10 +37,10 @@ import time
 from datetime import date
 from pathlib import Path
 
-from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
+# The planner names are shine_sim.bench's (drl: the shipped weights, or --set drl.weights=FILE).
+from shine_sim.bench import DEFAULT_PLANNERS, PLANNERS
 
-DEFAULT_PLANNERS = ("social_force", "drl", "lmpcc", "gmpcc", "shine")  # == shine_sim.bench's
-PLANNERS = DEFAULT_PLANNERS  # drl: the shipped weights, or --set drl.weights=FILE
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 
 def parse_args(argv=None) -> argparse.Namespace:
