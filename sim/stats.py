@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Mapping
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -88,8 +89,9 @@ def mcnemar_p(b: int, c: int) -> float:
     n = b + c
     if n == 0:
         return 1.0
-    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
+    # exact integer arithmetic: 2.0 ** n overflows a float beyond n = 1023 discordant pairs
+    tail = Fraction(sum(math.comb(n, i) for i in range(min(b, c) + 1)), 1 << n)
+    return min(1.0, float(2 * tail))
 
 
 def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],

@@ -65,11 +65,14 @@ def test_unknown_shipped_name():
         checkpoint.shipped_path("atlantis")
 
 
+@pytest.mark.parametrize("candidates", ["ours", "reference"])
 @pytest.mark.parametrize("name", checkpoint.SHIPPED)
-def test_shipped_weights_load_and_are_clean_folds(name):
-    """The package ships the five leave-one-out folds and the all-scene model."""
-    params, config, meta = checkpoint.load_shipped(name)
+def test_shipped_weights_load_and_are_clean_folds(name, candidates):
+    """The package ships the five leave-one-out folds and the all-scene model, for our
+    candidate generator and for the reference's (issue 23: that row end to end)."""
+    params, config, meta = checkpoint.load_shipped(name, candidates=candidates)
     assert config == network.NetworkConfig()
+    assert checkpoint.generator(meta) == candidates
     scene = None if name == "all" else name
     assert meta["test_scene"] == scene
     if scene is not None:

@@ -383,6 +383,9 @@ def test_mcnemar_exact_values():
     assert S.mcnemar_p(0, 6) == pytest.approx(2 / 64)  # 2 * 0.5**6
     assert S.mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)
     assert S.mcnemar_p(9, 1) == S.mcnemar_p(1, 9)
+    # beyond 1,023 discordant pairs 2.0 ** n overflows a float: large paired runs (GPU batches)
+    assert S.mcnemar_p(700, 700) == 1.0
+    assert 0.0 <= S.mcnemar_p(900, 1100) < 1e-5
 
 
 def test_paired_outcomes_and_episode_rows(tmp_path):
