@@ -10,7 +10,7 @@ from shine_jax import overrides
 from shine_jax.latency import positive_int
 
 #: `--quick`: a smoke run (--set applies on top).
-QUICK = {"episodes": 2, "diff.steps": 20, "diff.window": 10}
+QUICK = {"episodes": 2, "diff.steps": 20}
 
 
 def add_parser(sub) -> argparse.ArgumentParser:

@@ -6,12 +6,19 @@ in m, the success margin; jerk, m/s^3; time_to_goal, s), the elasticity
 
     e = (p / J) dJ/dp = (1 / J) dJ/dtheta
 
-by forward mode (one jvp per parameter: ``jax.jacfwd``), and the same by central differences
+by forward mode (``jax.jacfwd``, per episode, then averaged), and the same by central differences
 of step fd_step in theta on the same episodes. Where they disagree by more than `tolerance`
 (relative to the larger of the two, with an absolute floor) the derivative is flagged
 non-smooth: the outcome moves through discrete events (a class choice, an active-set switch,
 the solver's fallback) that the pathwise derivative does not see. The consistency factor is
 such a parameter by construction (its pathwise derivative is zero).
+
+The derivative is the full pathwise one: the episode runs with ``diff.window = 0`` whatever the
+config says. Truncated windows (``diff.window`` > 0) exist for reverse mode's memory and
+exploding long-horizon gradients in `shine tune`; they cut the derivative of every term on the
+carry's earlier part, so a truncated jvp is not dJ/dtheta and disagrees with the central
+difference by construction. Forward mode carries one tangent per parameter at the memory cost of
+the forward pass.
 
 Writes DIR/sensitivity.json and the bar plot DIR/sensitivity.png.
 """
@@ -48,15 +55,25 @@ def outcomes(terms) -> dict:
     return {k: jnp.mean(getattr(terms, k)) for k in OUTCOMES}
 
 
+def per_episode(terms) -> dict:
+    """The outcomes per episode, {outcome: (E,)} (traceable)."""
+    return {k: getattr(terms, k) for k in OUTCOMES}
+
+
 def elasticities(f, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
     """{param: {outcome: {"value", "forward", "central", "elasticity_forward",
-    "elasticity_central", "smooth"}}} for objective f of shine_sim.diff.make_objective."""
+    "elasticity_central", "smooth", "non_finite_episodes"}}} for objective f of
+    shine_sim.diff.make_objective.
+
+    The forward-mode derivative is taken per episode and averaged; episodes whose derivative is
+    not finite are listed in "non_finite_episodes" and left out of the mean (None when every
+    episode is), and the entry is flagged not smooth: the report never carries a NaN."""
     import jax
 
     g = jax.jit(lambda th: outcomes(f(th, scenarios, keys)[1]))
     base = jax.device_get(g(theta))
-    jac = jax.device_get(jax.jit(jax.jacfwd(lambda th: outcomes(f(th, scenarios, keys)[1])))(
-        theta))  # {outcome: {param: d/dtheta}}
+    jac = jax.device_get(jax.jit(jax.jacfwd(lambda th: per_episode(f(th, scenarios, keys)[1])))(
+        theta))  # {outcome: {param: (E,) d/dtheta per episode}}
     out = {}
     for name in theta:
         up = jax.device_get(g(dict(theta, **{name: theta[name] + cfg.fd_step})))
@@ -64,17 +81,24 @@ def elasticities(f, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
         rows = {}
         for k in OUTCOMES:
             value = float(base[k])
-            fwd = float(jac[k][name])
+            d = np.asarray(jac[k][name], np.float64)
+            finite = np.isfinite(d)
+            fwd = float(np.mean(d[finite])) if finite.any() else None
             fd = float((up[k] - down[k]) / (2 * cfg.fd_step))
             scale = abs(value) if abs(value) > 1e-9 else 1.0
-            e_f, e_c = fwd / scale, fd / scale
-            gap = abs(e_f - e_c)
-            smooth = gap <= max(cfg.tolerance * max(abs(e_f), abs(e_c)), cfg.floor)
+            e_f, e_c = (None if fwd is None else fwd / scale), fd / scale
+            smooth = bool(finite.all()) and abs(e_f - e_c) <= max(
+                cfg.tolerance * max(abs(e_f), abs(e_c)), cfg.floor)
             rows[k] = {"value": value, "forward": fwd, "central": fd,
                        "elasticity_forward": e_f, "elasticity_central": e_c,
-                       "smooth": bool(smooth)}
+                       "smooth": bool(smooth),
+                       "non_finite_episodes": np.flatnonzero(~finite).tolist()}
         out[name] = rows
     return out
+
+
+def _cell(e: float | None) -> str:
+    return "n/a" if e is None else f"{e:+.3f}"
 
 
 def figure(result: dict, path: Path) -> Path:
@@ -90,7 +114,7 @@ def figure(result: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(OUTCOMES), figsize=(4.2 * len(OUTCOMES), 3.8), sharey=False)
     x = np.arange(len(names))
     for ax, k in zip(axes, OUTCOMES, strict=True):
-        fwd = [table[n][k]["elasticity_forward"] for n in names]
+        fwd = [table[n][k]["elasticity_forward"] or 0.0 for n in names]  # None: not finite
         fd = [table[n][k]["elasticity_central"] for n in names]
         smooth = [table[n][k]["smooth"] for n in names]
         ax.bar(x - 0.2, fwd, 0.4, label="forward mode",
@@ -125,7 +149,7 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     params = (bench.make_planner("shine", tree.planner, weights=weights).params
               if tree.planner.kind == "shine" else None)
     f = diff.make_objective(planner_config=tree.planner, params=params, env_config=tree.env,
-                            diff=tree.diff)
+                            diff=dataclasses.replace(tree.diff, window=0))  # full derivative
     scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.n_peds,
                                    layout=tree.layout)
     keys = planner_keys(tree.seed, tree.episodes)
@@ -142,9 +166,13 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     figure(result, out / "sensitivity.png")
     log(f"{'parameter':<22}" + "".join(f"{k:>26}" for k in OUTCOMES))
     for n, rows in table.items():
-        cells = "".join(f"{r['elasticity_forward']:>+11.3f} / {r['elasticity_central']:>+8.3f}"
+        cells = "".join(f"{_cell(r['elasticity_forward']):>11} / {r['elasticity_central']:>+8.3f}"
                         f"{' *' if not r['smooth'] else '  '}" for r in rows.values())
         log(f"{n:<22}{cells}")
     log("(forward mode / central difference elasticities; * non-smooth: they disagree)")
+    bad = {e for rows in table.values() for r in rows.values() for e in r["non_finite_episodes"]}
+    if bad:
+        log(f"warning: the forward-mode derivative was not finite in {len(bad)} episode(s) "
+            f"({', '.join(map(str, sorted(bad)[:10]))}); left out of the mean and flagged")
     log(f"wrote {out}/sensitivity.json and sensitivity.png ({result['seconds']:.0f} s)")
     return result

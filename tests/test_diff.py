@@ -113,3 +113,53 @@ def test_bad_flags_are_one_line_errors(argv, code, needle):
     assert needle in r.stderr
     assert "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+class _Terms:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_sensitivity_flags_non_finite_forward_derivatives():
+    """An episode whose forward-mode derivative is NaN (sqrt at 0) is listed and left out of
+    the mean; the entry is flagged, and the report carries no NaN."""
+    from shine_sim import sensitivity
+
+    def f(theta, scenarios, keys):
+        p = jnp.exp(theta["x"])
+        terms = _Terms(margin=p * jnp.array([1.0, 3.0]),
+                       jerk=jnp.sqrt(p * jnp.array([0.0, 1.0])),  # d/dx is NaN in episode 0
+                       time_to_goal=jnp.array([2.0, 2.0]) + 0.0 * p)
+        return jnp.mean(terms.margin), terms
+
+    table = sensitivity.elasticities(f, {"x": jnp.zeros(())}, None, None,
+                                     sensitivity.SensitivityConfig())
+    m, j = table["x"]["margin"], table["x"]["jerk"]
+    assert m["non_finite_episodes"] == [] and m["smooth"]
+    assert m["forward"] == pytest.approx(2.0) and m["central"] == pytest.approx(2.0, rel=1e-3)
+    assert j["non_finite_episodes"] == [0] and not j["smooth"]
+    assert j["forward"] == pytest.approx(0.5) and np.isfinite(j["elasticity_forward"])
+
+
+def test_sensitivity_differentiates_the_whole_episode(monkeypatch, tmp_path):
+    """`shine sensitivity` runs with diff.window = 0 whatever the config says: a truncated
+    window would make the forward derivative a different quantity from the central one."""
+    from shine_cli import config
+    from shine_sim import sensitivity
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake(**kw):
+        seen.update(kw)
+        raise Stop
+
+    monkeypatch.setattr(diff, "make_objective", fake)
+    tree = config.resolve_tree(config.bench_base(), values={
+        "planner.kind": "lmpcc", "episodes": 1, "diff.window": 7})
+    assert tree.diff.window == 7
+    with pytest.raises(Stop):
+        sensitivity.sensitivity(tree, out=tmp_path)
+    assert seen["diff"].window == 0 and seen["diff"].steps == tree.diff.steps
