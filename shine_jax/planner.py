@@ -737,7 +737,10 @@ class Planner:
             changed = jnp.zeros((), bool)
         else:
             discrete = jax.lax.stop_gradient(predicted)  # guidance and choice: no gradient
-            guided = guide(cfg, state, discrete, key=k_plan)
+            # ... from the carried state either (its previous path, class and dwell): under
+            # forward mode a scan's carry holds dense tangents, which would otherwise be pushed
+            # through every guidance operation (wasted work, and 0 * inf where one is singular)
+            guided = guide(cfg, jax.lax.stop_gradient(state), discrete, key=k_plan)
             g = guided.result
             class_costs = score(cfg, g, discrete, params=jax.lax.stop_gradient(self.params))
             chosen = select(cfg, state, guided, class_costs=class_costs,
