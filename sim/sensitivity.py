@@ -48,16 +48,16 @@ class SensitivityConfig:
             raise ValueError("sensitivity.fd_step and tolerance must be > 0, floor >= 0")
 
 
+def per_episode(terms) -> dict:
+    """The outcomes per episode, {outcome: (E,)} (traceable)."""
+    return {k: getattr(terms, k) for k in OUTCOMES}
+
+
 def outcomes(terms) -> dict:
     """The batch means of the outcomes (traceable)."""
     import jax.numpy as jnp
 
-    return {k: jnp.mean(getattr(terms, k)) for k in OUTCOMES}
-
-
-def per_episode(terms) -> dict:
-    """The outcomes per episode, {outcome: (E,)} (traceable)."""
-    return {k: getattr(terms, k) for k in OUTCOMES}
+    return {k: jnp.mean(v) for k, v in per_episode(terms).items()}
 
 
 def elasticities(f, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
