@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from shine_jax.numerics import inverse
+
 
 def constant_velocity(position: jax.Array, velocity: jax.Array, *, steps: int, dt: float
                       ) -> jax.Array:
@@ -67,7 +69,7 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
     cov = f @ state.cov @ f.T + q
     innovation = z - mean[:, :2]
     s = cov[:, :2, :2] + r
-    gain = cov[:, :, :2] @ jnp.linalg.inv(s)
+    gain = cov[:, :, :2] @ inverse(s)
     updated_mean = mean + jnp.einsum("mij,mj->mi", gain, innovation)
     updated_cov = (jnp.eye(4) - gain @ h) @ cov
 

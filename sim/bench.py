@@ -83,10 +83,11 @@ def uses_guidance(planner) -> bool:
 
 
 def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list=None,
-                progress=None):
+                progress=None, run=None):
     """All episodes of one planner in chunks of `chunk` (the last one padded); numpy Trajectory
     leaves with the leading axis E, and the seconds of the first chunk (compile + run) and of the
-    rest."""
+    rest. run: a compiled f(scenarios, keys) -> Trajectory to call instead of
+    ``env.run_batch(planner, ...)`` (planner and device_list are then unused)."""
     import jax
     from shine_sim import env
 
@@ -95,8 +96,11 @@ def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list
     for lo in range(0, n, chunk):
         idx = np.resize(np.arange(lo, min(lo + chunk, n)), chunk)
         t0 = time.time()
-        traj = env.run_batch(planner, _take(scenarios, idx), env_config, keys=keys[idx],
-                             device_list=device_list)
+        if run is None:
+            traj = env.run_batch(planner, _take(scenarios, idx), env_config, keys=keys[idx],
+                                 device_list=device_list)
+        else:
+            traj = run(_take(scenarios, idx), keys[idx])
         traj = jax.tree.map(np.asarray, jax.block_until_ready(traj))
         dt = time.time() - t0
         if lo == 0:

@@ -233,18 +233,42 @@ def tuned_tree(tree, theta, derived=None):
     return overrides.resolve(tree, values=diff.config_overrides(theta), derived=derived)
 
 
-def held_out(tree, params_path, *, progress=None) -> dict[str, np.ndarray]:
-    """Per-episode metrics (EPISODE_KEYS) of the full closed loop of tree.planner on the
-    held-out episodes."""
-    from shine_sim import bench, metrics
+class HeldOut:
+    """The full closed loop (``tree.env``, whole episodes) of tree.planner on the held-out
+    episodes as a function of theta: one compilation serves every theta (before, Adam's, the
+    ES's), since theta enters as arrays (``shine_jax.planner.Tunable``) rather than as config
+    values. Runs in chunks of min(eval_episodes, 256)."""
 
-    cfg = tree.tune
-    planner = bench.make_planner(tree.planner.kind, tree.planner, weights=params_path)
-    scenarios, keys = _batch(tree, cfg.eval_seed, cfg.eval_episodes)
-    chunk = min(cfg.eval_episodes, 256)
-    traj, _, _ = bench.run_planner(planner, scenarios, tree.env, keys=keys, chunk=chunk,
-                                   progress=progress)
-    return metrics.batch_metrics(traj, tree.env.control_dt, tree.metrics)
+    def __init__(self, tree, params):
+        import jax
+        from shine_sim import diff, env
+
+        from shine_jax.planner import Planner
+
+        self.tree = tree
+        self.scenarios, self.keys = _batch(tree, tree.tune.eval_seed, tree.tune.eval_episodes)
+        self.chunk = min(tree.tune.eval_episodes, 256)
+
+        def episodes(theta, scenarios, keys):
+            tunable, env_config = diff.apply_theta(theta, tree.planner, tree.env)
+            planner = Planner(tree.planner, params, tunable=tunable)
+            return jax.vmap(lambda s, k: env.run_episode(planner, s, env_config, k))(
+                scenarios, keys)
+
+        self._run = jax.jit(episodes)
+
+    def __call__(self, theta, *, progress=None) -> dict[str, np.ndarray]:
+        """Per-episode metrics (EPISODE_KEYS) of the held-out episodes under theta."""
+        import jax.numpy as jnp
+        from shine_sim import bench, metrics
+
+        theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}  # one signature
+
+        tree = self.tree
+        traj, _, _ = bench.run_planner(None, self.scenarios, tree.env, keys=self.keys,
+                                       chunk=self.chunk, progress=progress,
+                                       run=lambda s, k: self._run(theta, s, k))
+        return metrics.batch_metrics(traj, tree.env.control_dt, tree.metrics)
 
 
 def _summary(per_episode) -> dict:
@@ -376,14 +400,16 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=cfg.eval_episodes * n_eval, unit="episode", desc="held-out")
-        per = {"before": held_out(tree, weights, progress=bar)}
+        t_eval = time.time()
+        evaluate_theta = HeldOut(tree, params)
+        per = {"before": evaluate_theta(theta0, progress=bar)}
         for name, run in runs.items():
-            per[name] = held_out(tuned_tree(tree, run["theta"], derived), weights,
-                                 progress=bar)
+            per[name] = evaluate_theta(run["theta"], progress=bar)
         if bar is not None:
             bar.close()
         result["held_out"] = {name: _summary(p) for name, p in per.items()}
         result["paired"] = {name: paired(per["before"], per[name]) for name in runs}
+        result["held_out_seconds"] = round(time.time() - t_eval, 1)
     result["seconds"] = round(time.time() - t_start, 1)
     result["device"] = jax.devices()[0].device_kind
     result["config"] = overrides.to_dict(tuned)

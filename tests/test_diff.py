@@ -163,3 +163,4 @@ def test_sensitivity_differentiates_the_whole_episode(monkeypatch, tmp_path):
     with pytest.raises(Stop):
         sensitivity.sensitivity(tree, out=tmp_path)
     assert seen["diff"].window == 0 and seen["diff"].steps == tree.diff.steps
+

@@ -39,6 +39,7 @@ from shine_jax.mpc.problem import (
     _state_cost,
     rollout,
 )
+from shine_jax.numerics import inverse
 
 _BOUND_TOL = 1e-6  # a control within this of its bound counts as at the bound
 _UZAWA_ITERATIONS = 4  # iterations on the linear KKT system (each one a matrix-vector pair)
@@ -105,7 +106,7 @@ def _solution_jvp(config, primals, tangents):
     hess = jax.hessian(flat)(u.reshape(-1)) * free[:, None] * free[None, :]
     jac = jax.jacfwd(lambda v: held(v.reshape(shape), problem))(u.reshape(-1)) * free[None, :]
     mu = config.mu_max
-    inv = jnp.linalg.inv(hess + mu * jac.T @ jac + jnp.diag(1.0 - free))
+    inv = inverse(hess + mu * jac.T @ jac + jnp.diag(1.0 - free))
     inv = jnp.where(ok & jnp.all(jnp.isfinite(inv)), inv, jnp.zeros_like(inv))
     r = r.reshape(-1) * free
 
