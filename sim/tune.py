@@ -53,13 +53,14 @@ class TuneConfig:
     train_seed: int = 1000  # step s trains on the episodes of seed train_seed + s
     eval_seed: int = 2000  # held-out episodes (disjoint from the training seeds)
     eval_episodes: int = 1000
+    eval_chunk: int = 1024  # held-out episodes per compiled batch (GPU: one batch is one pass)
     method: str = "adam"  # "adam" | "random" (the (1+1)-ES alone)
     compare_random: bool = True  # also the (1+1)-ES at equal cost
     random_scale: float = 0.2  # initial perturbation scale of the (1+1)-ES, log space
 
     def __post_init__(self):
         check_choice(self.method, METHODS, name="tune.method")
-        for name in ("steps", "episodes", "eval_episodes"):
+        for name in ("steps", "episodes", "eval_episodes", "eval_chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"tune.{name} must be >= 1, got {getattr(self, name)}")
         if self.fd_step <= 0 or self.learning_rate <= 0 or self.random_scale <= 0:
@@ -237,7 +238,7 @@ class HeldOut:
     """The full closed loop (``tree.env``, whole episodes) of tree.planner on the held-out
     episodes as a function of theta: one compilation serves every theta (before, Adam's, the
     ES's), since theta enters as arrays (``shine_jax.planner.Tunable``) rather than as config
-    values. Runs in chunks of min(eval_episodes, 256)."""
+    values. Runs in chunks of min(eval_episodes, tune.eval_chunk)."""
 
     def __init__(self, tree, params):
         import jax
@@ -247,7 +248,7 @@ class HeldOut:
 
         self.tree = tree
         self.scenarios, self.keys = _batch(tree, tree.tune.eval_seed, tree.tune.eval_episodes)
-        self.chunk = min(tree.tune.eval_episodes, 256)
+        self.chunk = min(tree.tune.eval_episodes, tree.tune.eval_chunk)
 
         def episodes(theta, scenarios, keys):
             tunable, env_config = diff.apply_theta(theta, tree.planner, tree.env)
@@ -370,9 +371,13 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=int(budget // 2), unit="iter", desc="tune (1+1)-ES")
+        t_es = time.time()
         runs["random"] = run_random(problem, theta0, cfg, budget, progress=bar)
         if bar is not None:
             bar.close()
+        log(f"(1+1)-ES: {len(runs['random']['history'])} iterations, "
+            f"{runs['random']['cost_forward_equivalents']:.1f} forward-equivalents "
+            f"({time.time() - t_es:.0f} s)")
     t_train = time.time() - t_start
     # The final thetas on one common batch of held-out-seed episodes (the training objective).
     scenarios, keys = _batch(tree, cfg.eval_seed, cfg.episodes)
@@ -402,9 +407,12 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
             bar = tqdm(total=cfg.eval_episodes * n_eval, unit="episode", desc="held-out")
         t_eval = time.time()
         evaluate_theta = HeldOut(tree, params)
-        per = {"before": evaluate_theta(theta0, progress=bar)}
-        for name, run in runs.items():
-            per[name] = evaluate_theta(run["theta"], progress=bar)
+        per = {}
+        for name, theta in [("before", theta0)] + [(n, r["theta"]) for n, r in runs.items()]:
+            per[name] = evaluate_theta(theta, progress=bar)
+            if bar is None:
+                log(f"held-out {name}: success {np.mean(per[name]['success']):.3f} over "
+                    f"{cfg.eval_episodes} episodes ({time.time() - t_eval:.0f} s)")
         if bar is not None:
             bar.close()
         result["held_out"] = {name: _summary(p) for name, p in per.items()}
