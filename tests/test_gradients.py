@@ -99,3 +99,38 @@ def test_gradients_finite_and_zero_on_fallback():
         assert bool(jnp.all(jnp.isfinite(g))), name
         assert float(jnp.max(jnp.abs(jnp.where(fallback.reshape((-1,) + (1,) * (g.ndim - 1)),
                                                 g, 0.0)))) == 0.0, name
+
+
+def _dot_precisions(jaxpr) -> list:
+    """The precision of every dot_general in a closed jaxpr, sub-jaxprs included."""
+    found = []
+
+    def walk(jp):
+        for eqn in jp.eqns:
+            if eqn.primitive.name == "dot_general":
+                found.append(eqn.params["precision"])
+            for sub in jax.core.jaxprs_in_params(eqn.params):
+                walk(sub)
+
+    walk(jaxpr.jaxpr)
+    return found
+
+
+def test_implicit_rule_multiplies_at_highest_precision_wherever_it_is_traced():
+    """JAX traces the implicit rule when it differentiates the scan around a step, outside the
+    planner's precision context; the rule sets its own, so a GPU's reduced-precision float32
+    products (which made the batched tangents of jax.jacfwd diverge) never reach it."""
+    config = mpc.MPCConfig()
+    problem = random_problem(jax.random.PRNGKey(3), config, n_pedestrians=4)
+    problem = _with_weights(problem, config, jnp.float32)
+
+    def episode(goal):
+        def step(carry, _):
+            s = mpc.solve(problem.replace(goal=goal + carry), config)
+            return carry + 1e-3 * s.command[0], s.command
+        return jax.lax.scan(step, jnp.zeros(()), None, length=2)[1]
+
+    jaxpr = jax.make_jaxpr(jax.jacfwd(episode))(problem.goal)
+    highest = [p for p in _dot_precisions(jaxpr) if p is not None and
+               jax.lax.Precision.HIGHEST in tuple(p)]
+    assert len(highest) >= 3  # the rule's Hessian, KKT inverse and Uzawa products

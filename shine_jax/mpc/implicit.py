@@ -87,6 +87,17 @@ def _solution(controls, problem, multipliers, ok, config):
 
 @_solution.defjvp
 def _solution_jvp(config, primals, tangents):
+    # JAX traces this rule when it differentiates the scan or loop around the step, outside the
+    # planner's matmul-precision context: without one of its own, a GPU multiplies float32
+    # matrices at reduced (TF32-class) precision. With several tangents at once (jax.jacfwd)
+    # the Uzawa products below are matrix-matrix ones, and mu = 1e4 times their rounding made
+    # the closed loop's derivative diverge (BENCHMARKS.md, "The NaN in forward mode").
+    with jax.default_matmul_precision("highest"):
+        return _tangent_solution(config, primals, tangents)
+
+
+def _tangent_solution(config, primals, tangents):
+    """(u*, du*) of the linearised KKT system (see the module docstring)."""
     u, problem, lam, ok = primals
     dproblem = tangents[1]
     shape = u.shape
