@@ -204,10 +204,9 @@ def main(argv=None) -> int:
         result["loop"] = loop_check(args.loops, args.loop_steps, args.loop_planner)
         result["loop"]["seconds"] = round(time.time() - t2, 1)
         print("closed loop:", json.dumps(result["loop"]["relative_error"]))
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "gradients.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out / "gradients.json")
+    from shine_sim import metrics
+
+    metrics.write_json(result, args.out / "gradients.json")
     print(f"wrote {args.out}/gradients.json")
     return 0
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -111,10 +110,9 @@ def main(argv=None) -> int:
         print(f"{name:<20} share over 1e3 {row['share_over_1e3']:.2f}, not finite "
               f"{row['share_not_finite']:.2f}, median log10 at the end "
               f"{list(row['median_log10'].values())[-1]}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "tangent_growth.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out / "tangent_growth.json")
+    from shine_sim import metrics
+
+    metrics.write_json(result, args.out / "tangent_growth.json")
     print(f"wrote {args.out}/tangent_growth.json ({result['seconds']:.0f} s)")
     return 0
 

@@ -264,7 +264,6 @@ class HeldOut:
         from shine_sim import bench, metrics
 
         theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}  # one signature
-
         tree = self.tree
         traj, _, _ = bench.run_planner(None, self.scenarios, tree.env, keys=self.keys,
                                        chunk=self.chunk, progress=progress,
