@@ -2,7 +2,7 @@
 
     python -m benchmarks.class_coverage --out DIR [--families crossing head_on ...] [--scenes 64]
         [--keys 4] [--oracle-keys 16] [--oracle-samples 2048] [--seed 0] [--quick]
-        [--guidance-set FIELD=VALUE ...] [--oracle-cache DIR]
+        [--set planner.guidance.FIELD=VALUE ...] [--oracle-cache DIR]
 
 Definitions (per scene; metres, steps of the family's GuidanceConfig):
 
@@ -33,10 +33,11 @@ Definitions (per scene; metres, steps of the family's GuidanceConfig):
   Each class keeps its cheapest member's cost over all those plans. Both unions are kept, one
   per labelling; under common labels the goal variants of a physical class merge into one class
   with the least cost of its members. The oracle does not depend on the evaluated config, so runs
-  with different `--guidance-set` share one (cached on disk: npz files keyed by family, scene
-  count, seed, oracle budget and a digest of ORACLE_FORMAT, the scenes and the oracle configs).
-- evaluated planner: the family's default GuidanceConfig with the `--guidance-set` overrides,
-  planned with `--keys` keys per scene. K = its n_paths (4 by default).
+  with different `--set planner.guidance.*` share one (cached on disk: npz files keyed by
+  family, scene count, seed, oracle budget and a digest of ORACLE_FORMAT, the scenes and the
+  oracle configs).
+- evaluated planner: the family's default GuidanceConfig with the tree's `planner.guidance.*`
+  settings, planned with `--keys` keys per scene. K = its n_paths (4 by default).
 - recall@K of one plan: |returned classes among the oracle's K' cheapest| / K', K' = min(K, number
   of oracle classes). Oracle classes tied with the K'-th cheapest (within 1e-6) all count as
   "cheapest", and the hits are capped at K'. Scenes whose oracle is empty (no valid path at the
@@ -101,8 +102,6 @@ ARGS = ("start", "start_velocity", "goals", "goal_costs", "obstacles", "obstacle
 #: Size overrides of the oracle planners (besides n_samples = --oracle-samples).
 ORACLE_SIZE = {"n_paths": 16, "beam_width": 32, "max_connectors": 64, "max_guards": 12,
                "max_hops": 4}
-#: Fields --guidance-set may not change: the scenes and the oracle are built for them.
-FIXED_FIELDS = ("horizon_steps", "dt")
 #: Default sizes, and those of --quick (explicit flags win over both).
 SIZES = {"scenes": 64, "keys": 4, "oracle_keys": 16, "oracle_samples": 2048,
          "corridor_episodes": 8}
@@ -232,42 +231,37 @@ def bootstrap_interval(per_scene: np.ndarray, seed: int = 0, n_boot: int = N_BOO
     return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
 
 
-# --- --guidance-set -------------------------------------------------------------------------------
+# --- the evaluated planner's guidance (the tree's planner.guidance.*) ---------------------------
 
 
-def _parse_value(name: str, kind, text: str):
-    kind = getattr(kind, "__name__", kind)
-    if kind == "bool":
-        low = text.strip().lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"--guidance-set {name}: {text!r} is not a bool (true/false)")
-    parse = {"int": int, "float": float, "str": str}.get(kind)
-    if parse is None:
-        raise ValueError(f"--guidance-set {name}: field of type {kind} cannot be set here")
-    try:
-        return parse(text)
-    except ValueError:
-        raise ValueError(f"--guidance-set {name}: {text!r} is not a valid {kind}") from None
+#: PlannerConfig fields the scenes and the oracle are built for (their horizon and step).
+FIXED_FIELDS = ("horizon_steps", "dt")
+#: PlannerConfig fields that reach the guidance (PlannerConfig.OWNED) and may be changed here.
+PLANNER_FIELDS = {"v_max": "max_velocity", "a_max": "max_acceleration",
+                  "robot_radius": "robot_radius"}
 
 
-def parse_overrides(items: Sequence[str], config_class) -> dict:
-    """{field: value} from FIELD=VALUE strings, each value parsed by the dataclass field's type
-    (int, float, bool, str). Raises ValueError with a one-line message."""
-    fields = {f.name: f.type for f in dataclasses.fields(config_class)}
-    out = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise ValueError(f"--guidance-set expects FIELD=VALUE, got {item!r}")
-        if name not in fields:
-            raise ValueError(f"--guidance-set: unknown GuidanceConfig field {name!r}")
-        if name in FIXED_FIELDS:
-            raise ValueError(f"--guidance-set: {name} is fixed by the scenes and the oracle")
-        out[name] = _parse_value(name, fields[name], text)
+def guidance_overrides(planner) -> dict:
+    """{GuidanceConfig field: value} the tree's planner asks for beyond the defaults
+    (`--set planner.guidance.X=...`, and planner.v_max / a_max / robot_radius, which the
+    planner fills into its guidance); the evaluated planner of every family is its default
+    GuidanceConfig with these. Raises ValueError (one line) for the horizon or step, which the
+    scenes and the oracle fix."""
+    from shine_jax import guidance
+    from shine_jax.planner import PlannerConfig
+
+    default = PlannerConfig()
+    for name in FIXED_FIELDS:
+        if getattr(planner, name) != getattr(default, name):
+            raise ValueError(f"planner.{name} is fixed by the scenes and the oracle")
+    filled = {t.split(".", 1)[1] for targets in PlannerConfig.OWNED.values() for t in targets
+              if t.startswith("guidance.")}
+    out = {f.name: getattr(planner.guidance, f.name)
+           for f in dataclasses.fields(guidance.GuidanceConfig)
+           if f.name not in filled
+           and getattr(planner.guidance, f.name) != getattr(default.guidance, f.name)}
+    out.update({field: getattr(planner, name) for name, field in PLANNER_FIELDS.items()
+                if getattr(planner, name) != getattr(default, name)})
     return out
 
 
@@ -276,7 +270,7 @@ def apply_overrides(config, overrides: dict):
     try:
         return dataclasses.replace(config, **overrides)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"--guidance-set: {e}") from None
+        raise ValueError(f"planner.guidance: {e}") from None
 
 
 def oracle_configs(base, samples: int) -> dict:
@@ -735,8 +729,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--oracle-samples", type=int, help="oracle n_samples (2048; quick 256)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: the quick sizes")
-    p.add_argument("--guidance-set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a GuidanceConfig field of the evaluated planner (repeatable)")
     p.add_argument("--oracle-cache", type=Path, default=None,
                    help="directory of the cached oracles and corridor snapshots (default "
                         "DIR/cache)")
@@ -746,7 +738,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="closed-loop episodes for the corridor snapshots (8; quick 2)")
     p.add_argument("--snapshot-every", type=float, default=2.0, help="s between snapshots")
     p.add_argument("--data-dir", default=None, help="ETH/UCY data (default $SHINE_DATA)")
-    add_config_arguments(p)  # the tree is recorded; --guidance-set edits every family's planner
+    # the tree is recorded; --set planner.guidance.X edits every family's evaluated planner
+    add_config_arguments(p)
     args = p.parse_args(argv)
     for name, value in (QUICK if args.quick else SIZES).items():
         if getattr(args, name) is None:
@@ -775,7 +768,7 @@ def main(argv=None) -> int:
     from shine_jax import guidance
 
     try:
-        overrides = parse_overrides(args.guidance_set, guidance.GuidanceConfig)
+        overrides = guidance_overrides(tree.planner)
         evaluated = {f: apply_overrides(family_config(f), overrides) for f in args.families}
     except ValueError as e:
         _fail(str(e))
@@ -790,7 +783,7 @@ def main(argv=None) -> int:
         "cpu_count": os.cpu_count(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-        "guidance_set": overrides, "config": config_dict(tree), "oracle_size": ORACLE_SIZE,
+        "guidance_overrides": overrides, "config": config_dict(tree), "oracle_size": ORACLE_SIZE,
         "definitions": {
             "class": "GuidanceResult.h rounded to integers, valid slots only (own labels: "
                      "relative to the straight line to the path's own goal)",
@@ -876,8 +869,8 @@ def main(argv=None) -> int:
     header = (f"Class coverage (`{PROG}`), {report['date']}, {report['device_kind']}, seed "
               f"{args.seed}, {args.keys} keys per scene, oracle {args.oracle_keys} keys x "
               f"{args.oracle_samples} samples per oracle planner "
-              f"({', '.join(oracle_configs(guidance.GuidanceConfig(), 1))}); --guidance-set "
-              f"{json.dumps(overrides)}.\n\n")
+              f"({', '.join(oracle_configs(guidance.GuidanceConfig(), 1))}); guidance "
+              f"settings {json.dumps(overrides)}.\n\n")
     write_report(args.out, "class_coverage.json", report)
     from shine_jax.atomic import write_text
 

@@ -40,7 +40,7 @@ from shine_sim.attack import AttackConfig
 from shine_sim.baselines import SocialForceRobotConfig
 from shine_sim.diff import DiffConfig
 from shine_sim.drl import DRLConfig
-from shine_sim.env import EnvConfig
+from shine_sim.env import COUPLED, EnvConfig
 from shine_sim.metrics import MetricsConfig
 from shine_sim.scenarios import LayoutConfig
 from shine_sim.sensitivity import SensitivityConfig
@@ -49,7 +49,7 @@ from shine_train.candidates import CandidateConfig
 from shine_train.drl import DRLTrainConfig
 from shine_train.fit import TrainConfig
 
-from shine_jax import overrides
+from shine_jax import overrides, owned
 from shine_jax.errors import check_choice
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
@@ -141,29 +141,12 @@ def _history_dt(stride: int, control_dt: float) -> float:
 
 
 #: Derived key -> its one source (or (sources, function)); not settable, filled by resolve.
+#: First the closed loop's shared facts (shine_sim.env.COUPLED), then what the types fill
+#: themselves (PlannerConfig.OWNED, EnvConfig.OWNED: shine_jax.owned), then the batch schedules.
 DERIVED: Mapping[str, Any] = {
-    # the robot's body radius
-    "planner.guidance.robot_radius": "env.robot_radius",
-    # the planning horizon and step, shared by guidance, MPC and the Social Force robot's plan
-    "planner.guidance.horizon_steps": "planner.mpc.horizon_steps",
-    "planner.guidance.dt": "planner.mpc.dt",
-    "social_force_robot.horizon_steps": "planner.mpc.horizon_steps",
-    "social_force_robot.plan_dt": "planner.mpc.dt",
-    "drl.horizon_steps": "planner.mpc.horizon_steps",
-    "drl.plan_dt": "planner.mpc.dt",
-    # the robot's speed and acceleration limits of the planner
-    "planner.guidance.max_velocity": "planner.mpc.v_max",
-    "planner.guidance.max_acceleration": "planner.mpc.a_max",
-    # the control period
-    "planner.mpc.control_period": "env.control_dt",
-    "env.plant_config.control_dt": "env.control_dt",
-    "env.social_force.dt": "env.control_dt",
-    "social_force_robot.social_force.dt": "env.control_dt",
-    # the planner's safe pedestrian radius
-    "planner.mpc.pedestrian_radius": "planner.pedestrian_radius",
-    # the network's history: steps and their spacing
-    "planner.network.history_steps": "planner.history_steps",
-    "planner.network.dt": (("planner.history_stride", "env.control_dt"), _history_dt),
+    **COUPLED,
+    **owned.derived_keys(Config()),
+    "planner.network.dt": (("planner.history_stride", "planner.control_period"), _history_dt),
     # batch schedules ("auto": per backend)
     "planner.mpc.schedule": ("run.mpc_schedule", _auto(0)),
     "planner.backup_schedule": ("run.backup_schedule", _auto(1)),

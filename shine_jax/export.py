@@ -53,12 +53,6 @@ def _config(kind: str, prediction: str, overrides: Mapping[str, Any]) -> Planner
             except TypeError as e:
                 raise UserError(f"bad {name} config override ({e})") from None
         values[name] = value
-    # One horizon for guidance and MPC: a horizon override on one applies to both.
-    for a, b in (("guidance", "mpc"), ("mpc", "guidance")):
-        if isinstance(overrides.get(a), Mapping) and b not in overrides:
-            shared = {k: overrides[a][k] for k in ("horizon_steps", "dt") if k in overrides[a]}
-            if shared:
-                values[b] = dataclasses.replace(getattr(base, b), **shared)
     try:
         return PlannerConfig(**values)
     except (TypeError, ValueError) as e:
@@ -74,8 +68,9 @@ def build_planner(kind: str = "shine", params: Any = None, prediction: str = "ka
     network.init_params(PRNGKey(0)) (tests and demos: the planner runs but the ranking of
     classes is meaningless), a checkpoint path (str or Path), or a parameter pytree.
     config_overrides: PlannerConfig fields; guidance, mpc, network and kalman accept a dict of
-    their fields, e.g. build_planner("gmpcc", guidance={"n_samples": 16}) (a horizon_steps or dt
-    given for guidance or mpc alone applies to both).
+    their fields, e.g. build_planner("gmpcc", guidance={"n_samples": 16}); the shared quantities
+    are PlannerConfig's own (build_planner("gmpcc", horizon_steps=20); a section value alone is
+    adopted by PlannerConfig and reaches every stage).
     """
     config = _config(kind, prediction, config_overrides)
     if kind != "shine":
@@ -125,7 +120,8 @@ def blank_observation(n_pedestrians: int = 12, dtype=jnp.float32) -> Observation
     z = lambda *shape: jnp.zeros(shape, dtype)
     return Observation(robot_pose=z(3), robot_velocity=z(2), goal=z(2),
                        pedestrian_positions=z(p, 2), pedestrian_velocities=z(p, 2),
-                       pedestrian_mask=jnp.zeros((p,), bool))
+                       pedestrian_mask=jnp.zeros((p,), bool),
+                       pedestrian_new_track=jnp.zeros((p,), bool))
 
 
 def default_platforms() -> tuple[str, ...]:
@@ -285,7 +281,8 @@ def example_observation(t: float, *, seed: int = 0, n_pedestrians: int = 12,
     return Observation(
         robot_pose=f32([robot_speed * t, 0.0, 0.0]), robot_velocity=f32([robot_speed, 0.0]),
         goal=f32([10.0, 0.0]), pedestrian_positions=f32(final + vel * t),
-        pedestrian_velocities=f32(vel), pedestrian_mask=jnp.ones((p,), bool))
+        pedestrian_velocities=f32(vel), pedestrian_mask=jnp.ones((p,), bool),
+        pedestrian_new_track=jnp.zeros((p,), bool))
 
 
 def example_inputs(*, seed: int = 0, planner: Planner | None = None, n_pedestrians: int = 12,

@@ -349,6 +349,9 @@ def resolve(base: Any, *, files: Sequence[str | Path | Mapping] = (),
     def source_of(key: str) -> str:
         d = derived[key]
         src = d if isinstance(d, str) else d[0]
+        while isinstance(src, str) and src in derived:  # follow a chain to its root
+            d = derived[src]
+            src = d if isinstance(d, str) else d[0]
         return src if isinstance(src, str) else " and ".join(src)
 
     def check_key(key: str) -> Any:

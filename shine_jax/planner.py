@@ -42,7 +42,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from shine_jax import costs as costs_lib
-from shine_jax import guidance, homology, mpc, network, prediction
+from shine_jax import guidance, homology, mpc, network, owned, prediction
 from shine_jax.errors import check_choice
 
 BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
@@ -61,7 +61,10 @@ class Observation:
     robot_pose (3,) [x, y, psi]; robot_velocity (2,) [v, omega] (body frame); goal (2,);
     pedestrian_positions (P, 2); pedestrian_velocities (P, 2) (used with prediction="observed");
     pedestrian_mask (P,) bool, True for tracked pedestrians; any P >= 0 (see the module
-    docstring for how many the MPC constrains).
+    docstring for how many the MPC constrains). pedestrian_new_track (P,) bool, optional: True
+    on the first step a slot holds a (new) person, as a tracker reports a new track id there;
+    the Kalman filter and the network's history start that slot afresh (None: slots never
+    change hands, the simulator's exact observations).
     """
 
     robot_pose: jax.Array
@@ -70,6 +73,7 @@ class Observation:
     pedestrian_positions: jax.Array
     pedestrian_velocities: jax.Array
     pedestrian_mask: jax.Array
+    pedestrian_new_track: jax.Array | None = None
 
 
 @struct.dataclass
@@ -128,6 +132,16 @@ class PlannerLike(Protocol):
 class PlannerConfig:
     """Static planner settings; SHINE's closed-loop defaults (docs/reference.md).
 
+    The planner owns the quantities its stages share and fills them into its sections
+    (shine_jax.owned; OWNED lists where each goes): the horizon (horizon_steps N, dt s), the
+    speed and acceleration limits (v_max m/s, a_max m/s^2), the robot's radius (m, the
+    guidance's inflation), the pedestrians' planning radius (m, the MPC's; the guidance plans
+    around it too, inflated by the robot radius), the network's history (history_steps, and its
+    spacing history_stride x control_period s) and the control period (s, the Kalman filter's
+    step and the MPC's command timing). Set them here; a section built with a different value
+    is adopted while the planner's field is at its default, and a contradiction is one
+    ValueError.
+
     kind: one of KINDS. heuristic: the gmpcc cost ("length" = J_len, "acceleration", "mix").
     consistency: the previous class's cost is divided by it. Guidance goals: a grid of
     goal_grid = (longitudinal, lateral) points spaced over +-goal_spread = (along, across) m
@@ -159,6 +173,12 @@ class PlannerConfig:
     """
 
     kind: str = "shine"
+    horizon_steps: int = 30
+    dt: float = 0.2
+    v_max: float = 1.5
+    a_max: float = 2.0
+    robot_radius: float = 0.325
+    control_period: float = 0.05
     guidance: guidance.GuidanceConfig = guidance.GuidanceConfig()
     mpc: mpc.MPCConfig = mpc.MPCConfig()
     network: network.NetworkConfig = network.NetworkConfig()
@@ -195,7 +215,21 @@ class PlannerConfig:
     #: None leaves the platform default. No effect on CPUs.
     matmul_precision: str | None = "highest"
 
+    #: Owned field -> the section fields it fills (one source per quantity).
+    OWNED = {
+        "horizon_steps": ("guidance.horizon_steps", "mpc.horizon_steps"),
+        "dt": ("guidance.dt", "mpc.dt"),
+        "v_max": ("guidance.max_velocity", "mpc.v_max"),
+        "a_max": ("guidance.max_acceleration", "mpc.a_max"),
+        "robot_radius": ("guidance.robot_radius",),
+        "pedestrian_radius": ("mpc.pedestrian_radius",),
+        "history_steps": ("network.history_steps",),
+        "control_period": ("mpc.control_period",),
+    }
+
     def __post_init__(self):
+        owned.fill(self, self.OWNED, extra={
+            "network.dt": round(self.history_stride * self.control_period, 12)})
         if isinstance(self.keep_previous_path, bool):
             object.__setattr__(self, "keep_previous_path",
                                "always" if self.keep_previous_path else "never")
@@ -208,9 +242,6 @@ class PlannerConfig:
                 (self.matmul_precision, MATMUL_PRECISIONS, "matmul_precision"),
                 (self.heuristic, costs_lib.HEURISTICS, "heuristic")):
             check_choice(value, valid, name=name)
-        if self.guidance.horizon_steps != self.mpc.horizon_steps or abs(
-                self.guidance.dt - self.mpc.dt) > 1e-9:
-            raise ValueError("guidance and MPC must share horizon_steps and dt")
 
     @property
     def buffer_length(self) -> int:
@@ -257,7 +288,10 @@ def check_observation(observation: Observation, state: PlannerState | None = Non
         raise ValueError(f"Observation.pedestrian_positions must have shape (P, 2), got {pos}")
     p = pos[0]
     for name, want in (("robot_pose", (3,)), ("robot_velocity", (2,)), ("goal", (2,)),
-                       ("pedestrian_velocities", (p, 2)), ("pedestrian_mask", (p,))):
+                       ("pedestrian_velocities", (p, 2)), ("pedestrian_mask", (p,)),
+                       ("pedestrian_new_track", (p,))):
+        if name == "pedestrian_new_track" and o.pedestrian_new_track is None:
+            continue
         if shape(getattr(o, name)) != want:
             raise ValueError(f"Observation.{name} must have shape {want} (P = {p}), got "
                              f"{shape(getattr(o, name))}")
@@ -414,8 +448,13 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
     ped_ok = obs.pedestrian_mask & jnp.all(jnp.isfinite(obs.pedestrian_positions), -1)
     ped_pos = jnp.where(ped_ok[:, None], obs.pedestrian_positions, 0.0)
 
+    new_track = obs.pedestrian_new_track
     kalman, _ = prediction.kalman_step(state.kalman, obs.pedestrian_positions, ped_ok,
-                                       dt=mcfg.control_period, config=config.kalman)
+                                       dt=mcfg.control_period, config=config.kalman,
+                                       new_track=new_track)
+    # A slot that now holds someone else forgets the previous person's history.
+    old_present = (state.pedestrian_present if new_track is None
+                   else state.pedestrian_present & ~jnp.asarray(new_track, bool)[:, None])
     if config.prediction == "kalman":
         pred, ped_mask = prediction.kalman_predict(kalman, n, mcfg.dt)
         ped_mask = ped_mask & obs.pedestrian_mask
@@ -435,7 +474,7 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
         robot_buffer=_roll_in(state.robot_buffer, pose[:2], 0),
         robot_present=_roll_in(state.robot_present, robot_ok, 0),
         pedestrian_buffer=_roll_in(state.pedestrian_buffer, ped_pos, 1),
-        pedestrian_present=_roll_in(state.pedestrian_present, ped_ok, 1), kalman=kalman)
+        pedestrian_present=_roll_in(old_present, ped_ok, 1), kalman=kalman)
 
 
 def guide(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,

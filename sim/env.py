@@ -34,12 +34,16 @@ import jax.numpy as jnp
 from flax import struct
 from shine_sim import scenarios as scenarios_lib
 from shine_sim import social_force as sf
+from shine_sim.perception import Perceived, PerceptionConfig
 from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
 from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
-from shine_jax.planner import Observation, PlannerLike
+from shine_jax import owned
+from shine_jax.errors import check_choice
+from shine_jax.planner import Observation, PlannerConfig, PlannerLike
 
 PLANTS = ("planar", "kinematic", "wheels")
+PERCEPTIONS = ("exact", "tracked")  # EnvConfig.perception
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,23 +58,52 @@ class EnvConfig:
     social_force: sf.SocialForceConfig = sf.SocialForceConfig()  # walls come from the scenario
     timeout_steps: int = 600  # T (30 s)
     pedestrians_react_to_robot: bool = True
+    #: What the planner sees of the crowd: "exact" (every pedestrian's true position and
+    #: velocity, slot i = pedestrian i) or "tracked" (shine_sim.perception: the tracker's noisy
+    #: slots with dropouts, range, field of view and new-track flags; `tracker` sets it).
+    perception: str = "exact"
+    tracker: PerceptionConfig = PerceptionConfig()
     #: Stop simulating once every episode of the batch has ended (a while_loop instead of the
     #: scan; same results, not reverse-differentiable). `shine bench` turns it on.
     early_exit: bool = False
 
+    #: The control period is the plant's and the crowd's step (shine_jax.owned).
+    OWNED = {"control_dt": ("plant_config.control_dt", "social_force.dt")}
+
     def __post_init__(self):
+        owned.fill(self, self.OWNED)
         if self.plant not in PLANTS:
             raise ValueError(f"unknown plant {self.plant!r}; use one of {PLANTS}")
-        for name, dt in (("plant_config", self.plant_config.control_dt),
-                         ("social_force", self.social_force.dt)):
-            if abs(dt - self.control_dt) > 1e-9:
-                raise ValueError(f"{name} dt {dt} differs from control_dt {self.control_dt}")
+        check_choice(self.perception, PERCEPTIONS, name="perception")
         if self.timeout_steps < 1:
             raise ValueError("timeout_steps must be positive")
 
     @property
     def collision_distance(self) -> float:
         return self.robot_radius + self.pedestrian_radius
+
+
+#: The closed loop's shared facts, key -> the key it follows, in the command-line tree's names
+#: (planner: PlannerConfig, env: EnvConfig, social_force_robot / drl: the baselines' configs):
+#: the planner plans for the simulated robot's body and runs at the loop's control period; the
+#: baselines report plans over the planner's horizon. `couple` applies them in Python;
+#: shine_cli.config fills the same keys in the tree (they cannot be set there).
+COUPLED = {
+    "planner.robot_radius": "env.robot_radius",
+    "planner.control_period": "env.control_dt",
+    "social_force_robot.horizon_steps": "planner.horizon_steps",
+    "social_force_robot.plan_dt": "planner.dt",
+    "social_force_robot.social_force.dt": "env.control_dt",
+    "drl.horizon_steps": "planner.horizon_steps",
+    "drl.plan_dt": "planner.dt",
+}
+
+
+def couple(env: EnvConfig, planner: PlannerConfig) -> PlannerConfig:
+    """The planner config for this closed loop: `planner` with the COUPLED facts of `env`
+    (robot_radius = the body's, control_period = the loop's)."""
+    return dataclasses.replace(planner, robot_radius=env.robot_radius,
+                               control_period=env.control_dt)
 
 
 @struct.dataclass
@@ -151,9 +184,18 @@ def _zeros_unless(flag, x):
     return jnp.where(flag, x, jnp.zeros_like(x))
 
 
+def seen_by(planner: PlannerLike, config: EnvConfig) -> PlannerLike:
+    """The planner as the loop runs it: behind the tracker when config.perception is
+    "tracked" (shine_sim.perception.Perceived), else itself."""
+    if config.perception == "tracked":
+        return Perceived(planner, config.tracker)
+    return planner
+
+
 def episode_start(planner: PlannerLike, scenario: Scenario, config: EnvConfig, key: jax.Array | None
                   = None):
     """Row 0 of an episode: (plant state, crowd, planner state, collision, success)."""
+    planner = seen_by(planner, config)
     plant = make_plant(config.plant, config.plant_config)
     start = scenario.robot_start
     plant0 = plant.reset(start[0], start[1], start[2])
@@ -169,6 +211,7 @@ def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, *, plan
     """One control period of one episode from row t: the planner's command, the plant and the
     crowd; nothing moves unless `running`. Returns (plant state, crowd, planner state, command,
     info, collision, success) of row t + 1."""
+    planner = seen_by(planner, config)
     plant = make_plant(config.plant, config.plant_config)
     sf_config = scenario.social_force_config(config.social_force)
     obs = observe(plant_s, crowd, scenario.goal)

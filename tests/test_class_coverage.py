@@ -1,4 +1,4 @@
-"""benchmarks.class_coverage: classes, oracle union, recall, --guidance-set and a quick run."""
+"""benchmarks.class_coverage: classes, oracle union, recall, guidance settings, a quick run."""
 
 from __future__ import annotations
 
@@ -212,52 +212,35 @@ def test_bootstrap_interval_brackets_the_mean():
     assert all(math.isnan(v) for v in cc.bootstrap_interval(np.array([np.nan])))
 
 
-# --- --guidance-set -------------------------------------------------------------------------------
+# --- the evaluated planner's guidance: --set planner.guidance.X ---------------------------------
 
 
-def test_parse_overrides_types():
-    from shine_jax.guidance import GuidanceConfig
+def test_guidance_overrides_from_the_tree():
+    from shine_cli import config
 
-    out = cc.parse_overrides(["n_samples=128", "max_velocity=1.2", "bridge_partners=0"],
-                             GuidanceConfig)
-    assert out == {"n_samples": 128, "max_velocity": 1.2, "bridge_partners": 0}
-    assert type(out["max_velocity"]) is float and type(out["n_samples"]) is int
-    config = cc.apply_overrides(GuidanceConfig(), out)
-    assert config.n_samples == 128 and config.max_velocity == 1.2
-    fields = {f.name: f for f in dataclasses.fields(GuidanceConfig)}
-    bools = [n for n, f in fields.items() if getattr(f.type, "__name__", f.type) == "bool"]
-    for name in bools[:1]:
-        assert cc.parse_overrides([f"{name}=false"], GuidanceConfig) == {name: False}
-        with pytest.raises(ValueError, match="not a bool"):
-            cc.parse_overrides([f"{name}=maybe"], GuidanceConfig)
+    tree = config.resolve_tree(config.offline_base(), assignments=[
+        "planner.guidance.n_samples=128", "planner.guidance.bridge_partners=0",
+        "planner.v_max=1.2"])
+    out = cc.guidance_overrides(tree.planner)
+    assert out == {"n_samples": 128, "bridge_partners": 0, "max_velocity": 1.2}
+    evaluated = cc.apply_overrides(cc.family_config("eth_ucy"), out)
+    assert (evaluated.n_samples, evaluated.max_velocity, evaluated.horizon_steps) == (128, 1.2, 12)
+    assert cc.guidance_overrides(config.offline_base().planner) == {}
 
 
 @pytest.mark.parametrize("item, message", [
-    ("no_such_field=1", "unknown GuidanceConfig field"),
-    ("n_samples=1.5", "not a valid int"),
-    ("max_velocity=fast", "not a valid float"),
-    ("n_samples", "FIELD=VALUE"),
-    ("horizon_steps=10", "fixed"),
+    ("planner.guidance.no_such_field=1", "unknown config key"),
+    ("planner.guidance.n_samples=1.5", "integer"),
+    ("planner.horizon_steps=10", "fixed"),
+    ("planner.guidance.n_samples=0", "n_samples"),
 ])
-def test_guidance_set_errors_exit_2(item, message, tmp_path, capsys):
-    with pytest.raises(ValueError, match=message):
-        from shine_jax.guidance import GuidanceConfig
-
-        cc.parse_overrides([item], GuidanceConfig)
+def test_guidance_settings_errors_exit_2(item, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        cc.main(["--out", str(tmp_path), "--families", "crossing", "--guidance-set", item])
+        cc.main(["--out", str(tmp_path), "--families", "crossing", "--set", item])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
     assert not (tmp_path / "class_coverage.json").exists()
-
-
-def test_guidance_set_config_check_exits_2(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        cc.main(["--out", str(tmp_path), "--families", "crossing", "--guidance-set",
-                 "n_samples=0"])
-    assert e.value.code == 2
-    assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 def test_oracle_configs_are_independent_of_the_evaluated_config():
@@ -405,8 +388,8 @@ def test_quick_run_writes_json_and_reuses_the_oracle(tmp_path):
     md = (out / "class_coverage.md").read_text()
     assert "| crossing | 2 |" in md and "recall@K" in md and "recall@K common" in md
     # The "before" planner on the same oracle: read from the cache, not recomputed.
-    assert cc.main(argv + ["--guidance-set", "bridge_partners=0"]) == 0
+    assert cc.main(argv + ["--set", "planner.guidance.bridge_partners=0"]) == 0
     again = json.loads((out / "class_coverage.json").read_text())
     assert again["rows"][0]["oracle_seconds"] == "cached"
     assert again["rows"][0]["oracle_classes_mean"] == row["oracle_classes_mean"]
-    assert again["guidance_set"] == {"bridge_partners": 0}
+    assert again["guidance_overrides"] == {"bridge_partners": 0}

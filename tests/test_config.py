@@ -68,8 +68,8 @@ def test_set_parses_by_type_and_derives_the_single_sources():
     tree = config.resolve_tree(config.offline_base(), assignments=[
         "planner.goal_grid=3,7", "train.candidate_buckets=", "train.candidate_sets=none",
         "env.social_force.walls=[[0,1,2,3]]", "planner.mpc.half_planes=yes",
-        "planner.mpc.horizon_steps=20", "planner.mpc.dt=0.25", "env.robot_radius=0.4",
-        "env.control_dt=0.1", "planner.pedestrian_radius=0.35", "planner.mpc.v_max=1.2"])
+        "planner.horizon_steps=20", "planner.dt=0.25", "env.robot_radius=0.4",
+        "env.control_dt=0.1", "planner.pedestrian_radius=0.35", "planner.v_max=1.2"])
     assert tree.planner.goal_grid == (3, 7) and tree.train.candidate_buckets == ()
     assert tree.train.candidate_sets is None and tree.planner.mpc.half_planes is True
     assert tree.env.social_force.walls == ((0.0, 1.0, 2.0, 3.0),)
@@ -85,9 +85,11 @@ def test_set_parses_by_type_and_derives_the_single_sources():
 
 
 @pytest.mark.parametrize("assignment, words", [
-    ("planner.mpc.horizn_steps=3", ["unknown config key", "planner.mpc.horizon_steps"]),
+    ("planner.mpc.horizn_steps=3", ["unknown config key", "planner.horizon_steps"]),
     ("planner.guidance.robot_radius=0.4", ["derived", "set env.robot_radius"]),
-    ("planner.guidance.horizon_steps=12", ["derived", "planner.mpc.horizon_steps"]),
+    ("planner.guidance.horizon_steps=12", ["derived", "planner.horizon_steps"]),
+    ("planner.mpc.v_max=1.0", ["derived", "planner.v_max"]),
+    ("planner.robot_radius=0.4", ["derived", "set env.robot_radius"]),
     ("planner.mpc.half_planes=maybe", ["planner.mpc.half_planes", "true or false"]),
     ("planner.mpc.outer_iterations=many", ["planner.mpc.outer_iterations", "integer"]),
     ("planner.mpc.on_failure=swerve", ["on_failure", "least_violation"]),

@@ -236,7 +236,7 @@ def _run(capsys, argv):
     ("drl.command=reverse", ["command", "fixed"]),
     ("drl_train.episode=3", ["unknown config key", "drl_train.episodes"]),
     ("drl_train.re3_beta=lots", ["drl_train.re3_beta", "number"]),
-    ("drl.plan_dt=0.1", ["derived", "planner.mpc.dt"]),
+    ("drl.plan_dt=0.1", ["derived", "planner.dt"]),
 ])
 def test_train_drl_bad_flags_are_one_line(capsys, assignment, words):
     code, out, err = _run(capsys, ["train-drl", "--set", assignment])
