@@ -64,7 +64,7 @@ Families (scenes are seeded by `--seed` and the family name):
 - corridor: 12-pedestrian snapshots of closed-loop Guidance-MPCC corridor episodes (shine_sim.env,
   `--corridor-episodes`, one snapshot every `--snapshot-every` s from a random offset), turned
   into guidance inputs as Planner._step does (goal grid, constant-velocity prediction, radius
-  PlannerConfig.pedestrian_radius); PlannerConfig().guidance. Snapshots are cached.
+  PlannerConfig.planning_radius); PlannerConfig().guidance. Snapshots are cached.
 - crowd24, crowd48: random crowds of 24 / 48 pedestrians (benchmarks.guidance's `scene`).
 - eth_ucy: ETH/UCY planning problems (shine_train.problems, the five test scenes in turn) with
   GuidanceConfig.training(); the data directory is `--data-dir`, else $SHINE_DATA, else the cache.
@@ -379,7 +379,7 @@ def guidance_inputs(snapshots: dict[str, np.ndarray], planner_config) -> dict[st
     """Guidance inputs of observation snapshots (leading axis Q), built as Planner._step does with
     prediction "observed": goals and goal costs from planner.goal_grid, constant-velocity
     predictions over the MPC horizon (masked and non-finite tracks zeroed and masked), radii
-    PlannerConfig.pedestrian_radius, start velocity v (cos psi, sin psi)."""
+    PlannerConfig.planning_radius, start velocity v (cos psi, sin psi)."""
     import jax
     import jax.numpy as jnp
 
@@ -397,7 +397,7 @@ def guidance_inputs(snapshots: dict[str, np.ndarray], planner_config) -> dict[st
         pred = jnp.where(ped_ok[:, None, None], pred, 0.0)
         goals, goal_costs = goal_grid(pose[:2], goal, planner_config)
         heading = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
-        radii = jnp.full(ped_ok.shape, planner_config.pedestrian_radius, pred.dtype)
+        radii = jnp.full(ped_ok.shape, planner_config.planning_radius, pred.dtype)
         return pose[:2], velocity[0] * heading, goals, goal_costs, pred, radii, ped_ok
 
     s = {k: jnp.asarray(v) for k, v in snapshots.items()}

@@ -117,11 +117,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import jax
     import numpy as np
-    from shine_cli.config import bench_base
+    from shine_cli.config import shipped_base
     from shine_sim import bench, env, metrics
     from shine_sim.scenarios import episode_keys
 
-    tree = resolve(args, bench_base(), values={"seed": args.seed})
+    tree = resolve(args, shipped_base(), values={"seed": args.seed})
     config, pcfg = tree.env, tree.planner
     out = {"date": date.today().isoformat(), "jax": jax.__version__,
            "python": platform.python_version(), "device": str(jax.devices()[0]),

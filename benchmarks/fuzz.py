@@ -85,6 +85,7 @@ from typing import NamedTuple
 import numpy as np
 
 from benchmarks.common import add_config_arguments, config_dict, resolve
+from shine_jax.kinds import KINDS
 
 PROG = "python -m benchmarks.fuzz"
 SLOT_SHAPES = (0, 12, 64)  #: pedestrian slot counts (each compiles once per planner)
@@ -667,8 +668,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="output directory (created)")
     p.add_argument("--scenes", type=int, default=10000)
-    p.add_argument("--planners", nargs="+", choices=("lmpcc", "gmpcc", "shine"),
-                   default=["lmpcc", "gmpcc", "shine"])
+    p.add_argument("--planners", nargs="+", choices=KINDS, default=list(KINDS))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--slot-shapes", type=_slot_shapes, default=SLOT_SHAPES, metavar="P,P,...",
                    help="pedestrian slot counts, assigned round robin after the scene kinds "

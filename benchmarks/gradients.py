@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shine_jax.kinds import KINDS
+
 FIELDS = ("state", "goal", "reference", "obstacles", "weights")
 
 
@@ -183,7 +185,7 @@ def main(argv=None) -> int:
     p.add_argument("--nan-scenes", type=int, default=1000)
     p.add_argument("--loops", type=int, default=8)
     p.add_argument("--loop-steps", type=int, default=40)
-    p.add_argument("--loop-planner", default="lmpcc", choices=("lmpcc", "gmpcc", "shine"))
+    p.add_argument("--loop-planner", default="lmpcc", choices=KINDS)
     p.add_argument("--eps", type=float, default=1e-3)
     args = p.parse_args(argv)
     import jax

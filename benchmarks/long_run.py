@@ -24,6 +24,8 @@ from pathlib import Path
 
 from shine_cli.config import add_config_arguments
 
+from shine_jax.kinds import KINDS
+
 
 def resident_mb() -> float:
     """This process's resident memory (VmRSS) in MiB; NaN where /proc is missing."""
@@ -172,13 +174,13 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if min(args.steps, args.slots, args.window) < 1:
         p.error("--steps, --slots and --window must be positive")
-    if args.planner not in ("social_force", "lmpcc", "gmpcc", "shine"):
+    if args.planner not in ("social_force", *KINDS):
         p.error(f"unknown planner {args.planner!r}; use social_force, lmpcc, gmpcc or shine")
-    from shine_cli.config import bench_base, resolve
+    from shine_cli.config import resolve, shipped_base
 
     from benchmarks.common import write_report
 
-    tree = resolve(args, bench_base(), values={"seed": args.seed})
+    tree = resolve(args, shipped_base(), values={"seed": args.seed})
     report = run(tree, planner_name=args.planner, steps=args.steps, slots=args.slots,
                  window=args.window, seed=args.seed, weights=args.weights)
     write_report(args.out, "long_run.json", report)

@@ -28,8 +28,9 @@ from datetime import date
 from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
+from shine_jax.kinds import KINDS
 
-PARTS = ("mpc", "lmpcc", "gmpcc", "shine")
+PARTS = ("mpc", *KINDS)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shine_jax.kinds import KINDS
+
 REPORT_STEPS = (20, 50, 75, 100, 150, 200)
 _BIG = 3.0  # log10 of the tangent size counted as divergent
 
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.tangent_growth",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--planner", default="shine", choices=("lmpcc", "gmpcc", "shine"))
+    p.add_argument("--planner", default="shine", choices=KINDS)
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--steps", type=int, default=200, help="diff.steps: control periods")
     p.add_argument("--mode", default="jacfwd", choices=("jacfwd", "jvp"))

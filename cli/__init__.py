@@ -26,9 +26,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from shine_cli.options import positive_int as _positive_int
+
 from shine_jax import overrides
 from shine_jax.errors import ShineError, UserError
-from shine_jax.latency import positive_int as _positive_int
 
 
 def _data_check(args: argparse.Namespace) -> int:
@@ -197,7 +198,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     if args.distributed:  # before anything starts a jax backend
         sharding.initialize_distributed()
-    tree = config.resolve(args, config.bench_base(), values={
+    base = config.bench_base() if args.exact else config.shipped_base()
+    tree = config.resolve(args, base, values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed})
     replay = None
     if args.scenarios:
@@ -213,11 +215,10 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _planner_command(handler_name: str):
     """`shine export` / `shine latency`: resolve the tree (--planner is planner.kind), then
-    the shine_jax.latency handler with its planner config."""
+    the shine_cli.export handler with its planner config."""
     def handler(args: argparse.Namespace) -> int:
         from shine_cli import config
-
-        from shine_jax import latency
+        from shine_cli import export as latency
 
         tree = config.resolve(args, config.planner_base(args.planner),
                               values={"planner.kind": args.planner})
@@ -349,13 +350,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "jax.distributed.initialize() first; --devices then counts all hosts' devices")
     be.add_argument("--weights", metavar="FILE", help="SHINE checkpoint (default: the shipped "
                     "all-scene model)")
+    be.add_argument("--exact", action="store_true", help="exact observations: every "
+                    "pedestrian's true position and velocity, constant-velocity prediction "
+                    "(default: what `shine export` ships, the Kalman filter on the tracker "
+                    "model's noisy slots; env.perception, env.tracker.*)")
     be.add_argument("--scenarios", metavar="FILE", help="replay the episodes of a failures "
                     "file (shine attack's failures.npz) with their planner keys, instead of "
                     "--scenario/--episodes/--seed")
     overrides.add_arguments(be)
     be.set_defaults(func=_bench)
 
-    from shine_jax import latency
+    from shine_cli import export as latency
 
     exp = sub.add_parser(
         "export", help="serialise the planner step (weights included) for the robot",

@@ -18,11 +18,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from shine_cli.options import positive_int
+
 from shine_jax import overrides
-from shine_jax.latency import positive_int
+from shine_jax.kinds import KINDS
 
 DEFAULT_EPISODES = 8
-PLANNERS = ("lmpcc", "gmpcc", "shine")  # == shine_sim.attack.ATTACK_PLANNERS
+PLANNERS = KINDS  # the planners `shine attack` can attack (shine_sim.attack.ATTACK_PLANNERS)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -61,7 +61,7 @@ MPC_SCHEDULES = ("auto", "adaptive", "fixed")  # "auto" + shine_jax.mpc.SCHEDULE
 RUN_BACKUP_SCHEDULES = ("auto", *BACKUP_SCHEDULES)
 
 __all__ = ["DERIVED", "Config", "ConfigError", "RunConfig", "add_config_arguments",
-           "bench_base", "config_dict", "planner_base", "resolve"]
+           "bench_base", "config_dict", "planner_base", "resolve", "shipped_base"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +147,8 @@ DERIVED: Mapping[str, Any] = {
     **COUPLED,
     **owned.derived_keys(Config()),
     "planner.network.dt": (("planner.history_stride", "planner.control_period"), _history_dt),
+    "planner.mpc.pedestrian_radius": (("planner.pedestrian_radius", "planner.pedestrian_margin"),
+                                      lambda body, margin: round(body + margin, 12)),
     # batch schedules ("auto": per backend)
     "planner.mpc.schedule": ("run.mpc_schedule", _auto(0)),
     "planner.backup_schedule": ("run.backup_schedule", _auto(1)),
@@ -155,8 +157,20 @@ DERIVED: Mapping[str, Any] = {
 
 
 def bench_base() -> Config:
-    """The base tree of `shine bench` and the closed-loop benchmarks (early exit on)."""
+    """The closed loop on exact observations (early exit on): every pedestrian's true position
+    and velocity, constant-velocity prediction. The base of the differentiable experiments
+    (tune, sensitivity, attack); `shine bench --exact` and `--set env.perception=exact --set
+    planner.prediction=observed` give it to the benchmark."""
     return Config(env=EnvConfig(early_exit=True))
+
+
+def shipped_base() -> Config:
+    """The base tree of `shine bench` and the closed-loop benchmarks: what `shine export`
+    ships (Kalman prediction of tracked positions) seen through the tracker model
+    (env.perception = "tracked": noise, dropouts, range, field of view, slots that change
+    hands; shine_sim.perception)."""
+    return Config(env=EnvConfig(early_exit=True, perception="tracked"),
+                  planner=PlannerConfig(prediction="kalman"))
 
 
 def planner_base(kind: str = "shine") -> Config:

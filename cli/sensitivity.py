@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 
 from shine_cli import options
+from shine_cli.options import positive_int
 
 from shine_jax import overrides
-from shine_jax.latency import positive_int
 
 #: `--quick`: a smoke run (--set applies on top).
 QUICK = {"episodes": 2, "diff.steps": 20}

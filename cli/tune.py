@@ -6,9 +6,9 @@ import argparse
 import sys
 
 from shine_cli import options
+from shine_cli.options import positive_int
 
 from shine_jax import overrides
-from shine_jax.latency import positive_int
 
 #: `--quick`: a smoke run (tune and diff fields; --set applies on top).
 QUICK = {"tune.steps": 2, "tune.episodes": 2, "tune.eval_episodes": 2, "diff.steps": 20,

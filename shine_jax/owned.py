@@ -13,8 +13,9 @@ the parent's values, so a contradiction cannot be built:
   parent field set too, is one ValueError naming both;
 - a section value equal to the section class's default counts as not set.
 
-Derived values that are functions of several owned ones (the network's history spacing) are
-filled by the parent itself after ``fill``. ``derived_keys(tree)`` lists, for the command-line
+Values that are functions of several owned ones (the network's history spacing, the MPC's
+planning radius) are passed as ``extra``: filled too, never adopted (a section asking for a
+different one is a ValueError). ``derived_keys(tree)`` lists, for the command-line
 tree, every filled key with its source (shine_jax.overrides refuses to set them).
 """
 
@@ -66,7 +67,17 @@ def fill(parent: Any, owned: Mapping[str, tuple[str, ...]], *, extra: Mapping[st
                 f"{parent_type.__name__}: {parts} contradicts {name} = {value!r} ({name} fills "
                 f"{', '.join(targets)}): set {parent_type.__name__}({name}=...) only")
         object.__setattr__(parent, name, values.pop())
-    # 2. fill every section from the (possibly adopted) owned values
+    # 2. a value derived from several owned fields cannot be asked for on a section
+    for target, value in dict(extra).items():
+        section_name, field = target.split(".", 1)
+        section = getattr(parent, section_name)
+        got = getattr(section, field)
+        if not (getattr(section, _MARK, False) or got == value
+                or got == _section_default(section, field)):
+            raise ValueError(f"{parent_type.__name__}: {target} = {got!r} is derived ({value!r} "
+                             f"from the {parent_type.__name__} fields it follows): set those "
+                             f"instead")
+    # 3. fill every section from the (possibly adopted) owned values
     changes: dict[str, dict[str, Any]] = {}
     for name, targets in owned.items():
         for target in targets:

@@ -44,10 +44,10 @@ from flax import struct
 from shine_jax import costs as costs_lib
 from shine_jax import guidance, homology, mpc, network, owned, prediction
 from shine_jax.errors import check_choice
+from shine_jax.kinds import KINDS
 
 BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
 MATMUL_PRECISIONS = (None, "default", "high", "highest")  # PlannerConfig.matmul_precision
-KINDS = ("lmpcc", "gmpcc", "shine")
 #: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
 CLASS_MATCHES = ("path", "h_ref")
 #: When the previous path is re-added as a candidate (see PlannerConfig.keep_previous_path).
@@ -134,9 +134,11 @@ class PlannerConfig:
 
     The planner owns the quantities its stages share and fills them into its sections
     (shine_jax.owned; OWNED lists where each goes): the horizon (horizon_steps N, dt s), the
-    speed and acceleration limits (v_max m/s, a_max m/s^2), the robot's radius (m, the
-    guidance's inflation), the pedestrians' planning radius (m, the MPC's; the guidance plans
-    around it too, inflated by the robot radius), the network's history (history_steps, and its
+    speed and acceleration limits (v_max m/s, a_max m/s^2), the bodies (robot_radius m: one
+    disc covering the robot; pedestrian_radius m: a pedestrian's body) and the allowance
+    pedestrian_margin (m) for perception and tracking error (the guidance and the MPC keep
+    robot_radius + planning_radius between centres; docs/config.md derives each number), the
+    network's history (history_steps, and its
     spacing history_stride x control_period s) and the control period (s, the Kalman filter's
     step and the MPC's command timing). Set them here; a section built with a different value
     is adopted while the planner's field is at its default, and a contradiction is one
@@ -146,8 +148,7 @@ class PlannerConfig:
     consistency: the previous class's cost is divided by it. Guidance goals: a grid of
     goal_grid = (longitudinal, lateral) points spaced over +-goal_spread = (along, across) m
     around a sub-goal on the line to the goal, at most subgoal_fraction x v_max x T ahead (the
-    goal itself when nearer); goal cost = distance to the sub-goal. pedestrian_radius: m, the
-    guidance obstacle radius (the robot radius is added by the guidance config). The network
+    goal itself when nearer); goal cost = distance to the sub-goal. The network
     reads history_steps positions every history_stride control periods (8 x 0.05 s = 0.4 s, its
     training dt) and neighbours within neighbour_range m.
 
@@ -190,7 +191,8 @@ class PlannerConfig:
     goal_grid: tuple[int, int] = (3, 5)
     goal_spread: tuple[float, float] = (1.0, 2.0)
     subgoal_fraction: float = 0.8
-    pedestrian_radius: float = 0.3
+    pedestrian_radius: float = 0.2
+    pedestrian_margin: float = 0.1
     history_steps: int = 8
     history_stride: int = 8
     neighbour_range: float = 10.0
@@ -221,15 +223,15 @@ class PlannerConfig:
         "dt": ("guidance.dt", "mpc.dt"),
         "v_max": ("guidance.max_velocity", "mpc.v_max"),
         "a_max": ("guidance.max_acceleration", "mpc.a_max"),
-        "robot_radius": ("guidance.robot_radius",),
-        "pedestrian_radius": ("mpc.pedestrian_radius",),
+        "robot_radius": ("guidance.robot_radius", "mpc.robot_radius"),
         "history_steps": ("network.history_steps",),
         "control_period": ("mpc.control_period",),
     }
 
     def __post_init__(self):
         owned.fill(self, self.OWNED, extra={
-            "network.dt": round(self.history_stride * self.control_period, 12)})
+            "network.dt": round(self.history_stride * self.control_period, 12),
+            "mpc.pedestrian_radius": self.planning_radius})
         if isinstance(self.keep_previous_path, bool):
             object.__setattr__(self, "keep_previous_path",
                                "always" if self.keep_previous_path else "never")
@@ -242,6 +244,12 @@ class PlannerConfig:
                 (self.matmul_precision, MATMUL_PRECISIONS, "matmul_precision"),
                 (self.heuristic, costs_lib.HEURISTICS, "heuristic")):
             check_choice(value, valid, name=name)
+
+    @property
+    def planning_radius(self) -> float:
+        """m, the radius the guidance and the MPC keep around every pedestrian (plus the robot
+        radius): the body and the allowance for perception and tracking error."""
+        return round(self.pedestrian_radius + self.pedestrian_margin, 12)
 
     @property
     def buffer_length(self) -> int:
@@ -358,7 +366,7 @@ class Prediction:
     pedestrians (P, 2) m observed positions (0 where not seen); seen (P,) bool
     tracked with a finite position. obstacles (P, N+1, 2) m predicted positions at t_k = k dt
     (0 where masked); mask (P,) bool the predicted pedestrians; radii (P,) m
-    (PlannerConfig.pedestrian_radius). robot_buffer (L, 2), robot_present (L,),
+    (PlannerConfig.planning_radius). robot_buffer (L, 2), robot_present (L,),
     pedestrian_buffer (P, L, 2), pedestrian_present (P, L): the histories with this step
     appended; kalman: the updated tracks.
     """
@@ -469,7 +477,7 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
         measured_speed=jnp.where(jnp.isfinite(obs.robot_velocity[0]), obs.robot_velocity[0], 0.0),
         goal=goal, pedestrians=ped_pos,
         seen=ped_ok, obstacles=pred, mask=ped_mask,
-        radii=jnp.full(ped_mask.shape, config.pedestrian_radius, pred.dtype),
+        radii=jnp.full(ped_mask.shape, config.planning_radius, pred.dtype),
         # Histories (for the network), one entry per control period.
         robot_buffer=_roll_in(state.robot_buffer, pose[:2], 0),
         robot_present=_roll_in(state.robot_present, robot_ok, 0),

@@ -92,13 +92,14 @@ from shine_sim.scenarios import CorridorConfig, Scenario
 from shine_sim.social_force import CrowdState
 
 from shine_jax import atomic
+from shine_jax.kinds import KINDS
 from shine_jax.numerics import smooth_norm
 
 VARIABLES = ("x", "y", "heading", "speed", "desired_speed", "lane")
 PATTERNS = ("head_on", "crossing_from_left", "crossing_from_right", "overtaking", "from_behind",
             "standing")
 SIDES = ("left", "right")
-ATTACK_PLANNERS = ("lmpcc", "gmpcc", "shine")
+ATTACK_PLANNERS = KINDS
 FORMAT = "shine-jax failures v1"
 _NV = len(VARIABLES)
 _SCENARIO_FIELDS = ("robot_start", "goal", "success_x", "goal_radius", "use_success_x",

@@ -21,8 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from shine_jax import kinds
+from shine_jax.kinds import KINDS
+
 #: The planners `shine bench` runs when none are named.
-DEFAULT_PLANNERS = ("social_force", "drl", "lmpcc", "gmpcc", "shine")  # Table II's columns
+DEFAULT_PLANNERS = ("social_force", "drl", *KINDS)  # Table II's columns
 #: Every planner name `--planners` accepts (drl: shine_sim.drl, the shipped weights unless
 #: drl.weights names a checkpoint).
 PLANNERS = DEFAULT_PLANNERS
@@ -79,7 +82,7 @@ def make_planner(name: str, config=None, *, weights: str | None = None, robot=No
 
 def uses_guidance(planner) -> bool:
     """Whether a benchmark planner chooses among guidance classes (gmpcc, shine)."""
-    return getattr(getattr(planner, "config", None), "kind", None) in ("gmpcc", "shine")
+    return kinds.guided(getattr(getattr(planner, "config", None), "kind", None))
 
 
 def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list=None,
@@ -147,7 +150,7 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     return Path(figures.guidance_classes(
         np.asarray(predicted.pose[:2]), traj.goal, np.asarray(predicted.obstacles)[seen],
         paths=g.paths, valid=g.valid, h=np.asarray(g.h)[:, seen],
-        path=out / "guidance_classes.png", radius=cfg.pedestrian_radius, dt=gcfg.dt))
+        path=out / "guidance_classes.png", radius=cfg.planning_radius, dt=gcfg.dt))
 
 
 def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",

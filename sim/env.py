@@ -90,6 +90,7 @@ class EnvConfig:
 #: shine_cli.config fills the same keys in the tree (they cannot be set there).
 COUPLED = {
     "planner.robot_radius": "env.robot_radius",
+    "planner.pedestrian_radius": "env.pedestrian_radius",
     "planner.control_period": "env.control_dt",
     "social_force_robot.horizon_steps": "planner.horizon_steps",
     "social_force_robot.plan_dt": "planner.dt",
@@ -101,8 +102,9 @@ COUPLED = {
 
 def couple(env: EnvConfig, planner: PlannerConfig) -> PlannerConfig:
     """The planner config for this closed loop: `planner` with the COUPLED facts of `env`
-    (robot_radius = the body's, control_period = the loop's)."""
+    (robot_radius and pedestrian_radius = the simulated bodies, control_period = the loop's)."""
     return dataclasses.replace(planner, robot_radius=env.robot_radius,
+                               pedestrian_radius=env.pedestrian_radius,
                                control_period=env.control_dt)
 
 

@@ -30,6 +30,11 @@ Per-episode metrics (`episode_metrics`, jit/vmap-able; `batch_metrics` for (E, .
   velocity (what the robot did, at 20 Hz); "command" the commanded (v, omega) of steps 0..n-1.
   An empty mean (too few samples, e.g. a collision at step 1) is 0, never NaN.
 
+- active_collision / passive_collision: a collision split by what the robot did: active
+  when, at the contact row, its velocity toward the nearest present pedestrian exceeds
+  `active_speed` (0.1 m/s: it drove into them), passive otherwise (stopped, or hit from behind
+  or the side while moving away).
+
 Passing behaviour (Table III), per present pedestrian the robot comes within `encounter_radius`
 (default 2.0 m, centre distance, "a few metres") at some episode row; the encounter window is
 those rows. The pedestrian frame: origin at the pedestrian, x' along its walking direction u =
@@ -68,7 +73,8 @@ import numpy as np
 PASSING_KEYS = ("left", "right", "before", "after")
 EPISODE_KEYS = ("success", "collision", "timeout", "path_length", "time_to_goal", "avg_speed",
                 "path_irregularity", "avg_angular_velocity", "avg_acceleration", "avg_jerk",
-                "n_encounters", "n_left", "n_right", "n_before", "n_after")
+                "n_encounters", "n_left", "n_right", "n_before", "n_after",
+                "active_collision", "passive_collision")
 GUIDANCE_EPISODE_KEYS = ("n_replans", "n_classes_total", "n_multi_class", "n_with_class",
                          "n_differs_from_len", "n_differs_from_straight", "n_class_changes")
 GUIDANCE_FIELDS = ("active", "end_step", "selected_h", "has_class", "class_changed", "n_classes",
@@ -86,6 +92,8 @@ class MetricsConfig:
     min_pedestrian_speed: float = 0.1  # m/s, slower pedestrians face the robot (passing frame)
     motion_source: str = "measured"  # "measured" (robot_velocity) | "command"
     min_path_length: float = 1e-6  # m, below it the path irregularity is 0
+    #: m/s: a contact is active when the robot moved toward the person faster than this
+    active_speed: float = 0.1
 
     def __post_init__(self):
         if self.motion_source not in ("measured", "command"):
@@ -227,6 +235,18 @@ def episode_metrics(traj: Any, dt: float = 0.05,
     timed_out = jnp.asarray(traj.timed_out, bool)
     pas = passing(traj, config)
     count = lambda x: jnp.sum(x).astype(jnp.int32)
+    # The contact: the nearest present pedestrian at the last row; active when the robot's
+    # velocity toward them exceeds active_speed (it drove into them), else passive.
+    end = jnp.clip(jnp.asarray(traj.end_step), 0, pose.shape[0] - 1)
+    peds = jnp.asarray(traj.pedestrian_positions, jnp.float32)[end]  # (P, 2)
+    offset = peds - pose[end, :2]
+    dist2 = jnp.where(jnp.asarray(traj.pedestrian_mask, bool), jnp.sum(offset * offset, -1),
+                      jnp.inf)
+    near = offset[jnp.argmin(dist2)] if offset.shape[0] else jnp.zeros(2, jnp.float32)
+    heading = jnp.stack([jnp.cos(pose[end, 2]), jnp.sin(pose[end, 2])])
+    toward = jnp.asarray(traj.robot_velocity, jnp.float32)[end, 0] * jnp.dot(heading, near) / (
+        jnp.sqrt(jnp.sum(near * near)) + 1e-9)
+    active = collided & (toward > config.active_speed)
     return {
         "success": reached & ~collided,
         "collision": collided,
@@ -243,6 +263,8 @@ def episode_metrics(traj: Any, dt: float = 0.05,
         "n_right": count(pas["right"]),
         "n_before": count(pas["before"]),
         "n_after": count(pas["after"]),
+        "active_collision": active,
+        "passive_collision": collided & ~active,
     }
 
 

@@ -123,8 +123,9 @@ def summarize(per_episode: Mapping[str, Any], motion_over: str = "success") -> d
     per_episode: dict of (E,) arrays (keys EPISODE_KEYS, e.g. from `episode_metrics.batch_metrics`);
     motion_over: "success" (the paper's choice) or "all", the episodes the motion metrics average.
     Returns {"n_episodes", "n_success", "motion_over", "mean": {metric}, "ci95": {metric: (lo,
-    hi)}, "n": {metric}, "passing": {left, right, before, after}, "passing_ci95", "n_encounters"}
-    with metric in TABLE_METRICS (NaN where there is no sample).
+    hi)}, "n": {metric}, "passing": {left, right, before, after}, "passing_ci95", "n_encounters",
+    "contacts": {active, passive (rates per episode), active_ci95, passive_ci95}} with metric in
+    TABLE_METRICS (NaN where there is no sample).
     """
     if motion_over not in ("success", "all"):
         raise ValueError(f"motion_over must be 'success' or 'all', got {motion_over!r}")
@@ -149,9 +150,16 @@ def summarize(per_episode: Mapping[str, Any], motion_over: str = "success") -> d
         k = int(np.sum(ep[f"n_{key}"]))
         fractions[key] = k / n_enc if n_enc else math.nan
         fraction_ci[key] = wilson_interval(k, n_enc)
+    contacts = {}
+    for kind in ("active", "passive"):
+        key = f"{kind}_collision"
+        k = int(np.sum(ep[key].astype(bool))) if key in ep else 0
+        contacts[kind] = k / n_episodes if n_episodes else math.nan
+        contacts[f"{kind}_ci95"] = wilson_interval(k, n_episodes)
     return {"n_episodes": n_episodes, "n_success": int(np.sum(success)),
             "motion_over": motion_over, "mean": mean, "ci95": ci, "n": count,
-            "passing": fractions, "passing_ci95": fraction_ci, "n_encounters": n_enc}
+            "passing": fractions, "passing_ci95": fraction_ci, "n_encounters": n_enc,
+            "contacts": contacts}
 
 
 def table2(results: Mapping[str, Mapping[str, Any]],
@@ -214,6 +222,11 @@ def results_json(results: Mapping[str, Mapping[str, Any]],
         entry["relative"] = dict(rel[name]["relative"])
         entry["n_episodes"] = int(summary["n_episodes"])
         entry["guidance"] = summary.get("guidance")
+        contacts = summary.get("contacts", {})
+        entry["contacts"] = {k: contacts.get(k) for k in ("active", "passive")}
+        for k in ("active", "passive"):
+            if f"{k}_ci95" in contacts:
+                ci[f"{k}_contacts"] = list(contacts[f"{k}_ci95"])
         planners[name] = entry
     return json_safe({"planners": planners})
 
@@ -346,6 +359,18 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
             entry = planners[ours_by_label[lab]]
             cells = [_fmt(entry["passing"][k], entry["ci95"].get(f"passing_{k}"))
                      for k in PASSING_KEYS]
+            lines.append(f"| {lab} (ours, n={entry['n_episodes']}) | " + " | ".join(cells) + " |")
+    with_contacts = [lab for lab in order if lab in ours_by_label
+                     and (planners[ours_by_label[lab]].get("contacts") or {}).get("active")
+                     is not None]
+    if with_contacts:
+        lines += ["", "Contacts (share of episodes; active: the robot moved toward the person "
+                  "faster than 0.1 m/s at the contact, passive: stopped or hit from behind).",
+                  "", "| method | active | passive |", "|---|---|---|"]
+        for lab in with_contacts:
+            entry = planners[ours_by_label[lab]]
+            cells = [_fmt(entry["contacts"][k], entry["ci95"].get(f"{k}_contacts"))
+                     for k in ("active", "passive")]
             lines.append(f"| {lab} (ours, n={entry['n_episodes']}) | " + " | ".join(cells) + " |")
     guided = [lab for lab in order if lab in ours_by_label
               and planners[ours_by_label[lab]].get("guidance")]

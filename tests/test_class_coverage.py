@@ -297,7 +297,7 @@ def test_guidance_inputs_match_the_planner_step():
     goals, goal_costs = goal_grid(snaps["robot_pose"][0, :2], snaps["goal"][0], cfg)
     np.testing.assert_allclose(s["goals"][0], goals, atol=1e-5)
     np.testing.assert_allclose(s["goal_costs"][0], goal_costs, atol=1e-5)
-    assert np.all(s["obstacle_radii"] == cfg.pedestrian_radius)
+    assert np.all(s["obstacle_radii"] == np.float32(cfg.planning_radius))
 
 
 # --- the planner on a scene with known classes ----------------------------------------------------

@@ -69,7 +69,7 @@ def test_set_parses_by_type_and_derives_the_single_sources():
         "planner.goal_grid=3,7", "train.candidate_buckets=", "train.candidate_sets=none",
         "env.social_force.walls=[[0,1,2,3]]", "planner.mpc.half_planes=yes",
         "planner.horizon_steps=20", "planner.dt=0.25", "env.robot_radius=0.4",
-        "env.control_dt=0.1", "planner.pedestrian_radius=0.35", "planner.v_max=1.2"])
+        "env.control_dt=0.1", "planner.pedestrian_margin=0.15", "planner.v_max=1.2"])
     assert tree.planner.goal_grid == (3, 7) and tree.train.candidate_buckets == ()
     assert tree.train.candidate_sets is None and tree.planner.mpc.half_planes is True
     assert tree.env.social_force.walls == ((0.0, 1.0, 2.0, 3.0),)
@@ -77,10 +77,11 @@ def test_set_parses_by_type_and_derives_the_single_sources():
     assert (g.horizon_steps, g.dt, m.horizon_steps, m.dt) == (20, 0.25, 20, 0.25)
     assert (tree.social_force_robot.horizon_steps, tree.social_force_robot.plan_dt) == (20, 0.25)
     assert g.robot_radius == tree.env.robot_radius == 0.4
-    assert m.robot_radius == 0.25  # the MPC's own disc stays distinct
+    assert m.robot_radius == 0.4  # one robot body for guidance, MPC and the contact test
     assert m.control_period == tree.env.plant_config.control_dt == tree.env.social_force.dt \
         == tree.social_force_robot.social_force.dt == 0.1
-    assert m.pedestrian_radius == 0.35 and tree.env.pedestrian_radius == 0.2
+    assert tree.planner.pedestrian_radius == tree.env.pedestrian_radius == 0.2
+    assert m.pedestrian_radius == tree.planner.planning_radius == 0.35
     assert g.max_velocity == 1.2 and tree.planner.network.dt == pytest.approx(0.8)
 
 

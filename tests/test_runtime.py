@@ -10,6 +10,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import shine_cli
+from shine_cli import export as cli_export
 
 from shine_jax import artifact as file_format
 from shine_jax import checkpoint, export, latency, runtime
@@ -301,16 +303,16 @@ def test_build_planner_errors(planner, monkeypatch, tmp_path):
 
 def test_export_cli(tmp_path, capsys):
     out = tmp_path / "x" / "lmpcc.step"
-    assert latency.export_main(["--planner", "lmpcc", "--out", str(out), "--platforms",
-                                "cpu", "--pedestrians", "5"]) == 0
+    assert shine_cli.main(["export", "--planner", "lmpcc", "--out", str(out), "--platforms",
+                           "cpu", "--pedestrians", "5"]) == 0
     head = runtime.read_header(out)
     assert head["planner"]["kind"] == "lmpcc" and head["planner"]["pedestrian_slots"] == 5
     assert "wrote" in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
-        latency.export_main(["--platforms", "metal"])
+        shine_cli.main(["export", "--platforms", "metal"])
     assert e.value.code == 2
-    assert latency.export_main(["--planner", "shine", "--checkpoint", str(tmp_path / "no"),
-                                "--out", str(out)]) == 1
+    assert shine_cli.main(["export", "--planner", "shine", "--checkpoint",
+                           str(tmp_path / "no"), "--out", str(out)]) == 1
     assert "checkpoint not found" in capsys.readouterr().err
 
 
@@ -319,23 +321,25 @@ def test_latency_cli_writes_json(tmp_path, capsys, monkeypatch):
               "max_ms": 3.5}
     seen = {}
 
-    def fake(kind, repeats, warmup, single_thread, device, params=None):
+    def fake(kind, repeats, warmup, single_thread, device, params=None, config_overrides=None):
         seen.update(kind=kind, repeats=repeats, single_thread=single_thread)
         return {"planner": kind, "device": "cpu", "device_kind": "cpu", "single_thread": False,
                 "repeats": repeats, "warmup": warmup, "pedestrians": 12, "weights": None,
                 "jax_version": jax.__version__, "in_process": timing,
                 "exported": {"export_s": 0.5, **timing}}
 
-    monkeypatch.setattr(latency, "measure", fake)
-    assert latency.main(["--planner", "gmpcc", "--repeats", "3", "--out", str(tmp_path)]) == 0
+    monkeypatch.setattr(cli_export, "measure", fake)
+    assert shine_cli.main(["latency", "--planner", "gmpcc", "--repeats", "3", "--out",
+                           str(tmp_path)]) == 0
     assert seen == {"kind": "gmpcc", "repeats": 3, "single_thread": False}
     result = json.loads((tmp_path / "latency.json").read_text())
     assert result["exported"]["p99_ms"] == 3.0
+    assert result["config"]["planner"]["kind"] == "gmpcc"
     text = capsys.readouterr().out
     assert "in-process" in text and "exported" in text and "latency.json" in text
     assert [p.name for p in tmp_path.iterdir()] == ["latency.json"]
     with pytest.raises(SystemExit):
-        latency.main(["--repeats", "0"])
+        shine_cli.main(["latency", "--repeats", "0"])
 
 
 def test_single_thread_flags_need_a_fresh_process():
