@@ -349,9 +349,9 @@ def corridor_snapshots(seed: int, episodes: int, every_s: float, progress: bool 
     (Q, 2) [v, omega], goal (Q, 2), pedestrian_positions, pedestrian_velocities (Q, P, 2) m, m/s,
     pedestrian_mask (Q, P), episode (Q,), step (Q,)."""
     import jax
-    from shine_sim.env import EnvConfig, make_scenarios, run_batch
 
     from shine_jax.planner import Planner, PlannerConfig
+    from shine_sim.env import EnvConfig, make_scenarios, run_batch
 
     env = EnvConfig(early_exit=True)
     if progress:
@@ -454,10 +454,9 @@ def eth_ucy_scenes(rng: np.random.Generator, n: int, data_dir: str | None = None
     futures, radius 0.45 m), n / 5 (rounded up) from each test scene, then n of them at random;
     neighbour slots cut to the most any picked problem has (nearest first: exact). None when
     the data is missing."""
+    from shine_jax.errors import DataError
     from shine_train import eth_ucy
     from shine_train import problems as tp
-
-    from shine_jax.errors import DataError
 
     root = eth_ucy.resolve_data_dir(data_dir)
     if not all((root / name).is_file() for name in eth_ucy.FILES):

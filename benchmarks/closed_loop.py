@@ -37,10 +37,10 @@ import time
 from datetime import date
 from pathlib import Path
 
+from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
+
 # The planner names are shine_sim.bench's (drl: the shipped weights, or --set drl.weights=FILE).
 from shine_sim.bench import DEFAULT_PLANNERS, PLANNERS
-
-from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -75,6 +75,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def _runner(args, config, planner, slots, scenarios, keys):
     """f(scenarios, keys) for one row, called once already (or compiled: --repeats 0)."""
     import jax
+
     from shine_sim import env, stream
 
     if args.stream:
@@ -117,6 +118,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import jax
     import numpy as np
+
     from shine_cli.config import shipped_base
     from shine_sim import bench, env, metrics
     from shine_sim.scenarios import episode_keys

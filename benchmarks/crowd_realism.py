@@ -149,6 +149,7 @@ def corridor_tracks(sf_config, *, episodes: int, seed: int, n_peds: int, steps: 
     """Corridor crowds without a robot: positions (E, T//STRIDE + 1, P, 2) at 2.5 Hz, present
     (same without the last axis) and goals (E, P, 2)."""
     import jax
+
     from shine_sim import scenarios
     from shine_sim import social_force as sf
 

@@ -274,9 +274,8 @@ def build(kind: str, prediction: str = "kalman", guidance_samples: int | None = 
     """The planner of one kind as exported (shine: shipped "all" weights), batch schedules of
     this backend; config: a resolved PlannerConfig instead (every field but kind and network,
     which come from kind and the checkpoint)."""
-    from shine_sim.bench import batch_schedules
-
     from shine_jax import export
+    from shine_sim.bench import batch_schedules
 
     if config is not None:
         return export.build_planner(kind, **{f.name: getattr(config, f.name)
@@ -736,7 +735,6 @@ def run_kind(planner, groups: dict[int, Group], args: argparse.Namespace,
 def main(argv=None) -> int:
     args = parse_args(argv)
     from shine_cli.config import Config
-
     from shine_jax.planner import PlannerConfig
 
     # the export's planner (Kalman prediction) with this backend's batch schedules

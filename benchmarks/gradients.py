@@ -135,7 +135,9 @@ def nan_check(n: int, seed: int = 1, chunk: int = 250) -> dict:
 def loop_check(n: int, steps: int, planner_kind: str, seed: int = 2) -> dict:
     import jax
     import jax.numpy as jnp
-    from shine_sim import bench, diff, env, scenarios
+
+    from shine_lab import diff
+    from shine_sim import bench, env, scenarios
 
     cfg = bench.planner_config(planner_kind)
     cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, outer_iterations=40,

@@ -99,8 +99,8 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from shine_cli.config import offline_base
 
+    from shine_cli.config import offline_base
     from shine_jax import guidance
 
     tree = resolve(args, offline_base())

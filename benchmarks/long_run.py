@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 from shine_cli.config import add_config_arguments
-
 from shine_jax.kinds import KINDS
 
 
@@ -61,9 +60,10 @@ def run(tree, *, planner_name: str, steps: int, slots: int, window: int, seed: i
     resolved config tree (shine_cli.config.Config); the report."""
     import jax
     import numpy as np
+    from tqdm import tqdm
+
     from shine_cli.config import config_dict
     from shine_sim import bench, env, stream
-    from tqdm import tqdm
 
     planner = bench.make_planner(planner_name, tree.planner, weights=weights,
                                  robot=tree.social_force_robot)
@@ -176,9 +176,8 @@ def main(argv=None) -> int:
         p.error("--steps, --slots and --window must be positive")
     if args.planner not in ("social_force", *KINDS):
         p.error(f"unknown planner {args.planner!r}; use social_force, lmpcc, gmpcc or shine")
-    from shine_cli.config import resolve, shipped_base
-
     from benchmarks.common import write_report
+    from shine_cli.config import resolve, shipped_base
 
     tree = resolve(args, shipped_base(), values={"seed": args.seed})
     report = run(tree, planner_name=args.planner, steps=args.steps, slots=args.slots,

@@ -72,9 +72,9 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from shine_cli.config import offline_base
 
     from benchmarks.mpc_problems import compare_with_slsqp, random_problem
+    from shine_cli.config import offline_base
     from shine_jax import mpc
 
     tree = resolve(args, offline_base())

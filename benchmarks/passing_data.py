@@ -54,6 +54,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
+
     from shine_sim.metrics import path_passing
 
     multi = candidates.valid.sum(-1) > 1
@@ -128,13 +129,13 @@ def main(argv=None) -> int:
 
     import jax
     import numpy as np
-    from shine_sim.figures import passing_bars
-    from shine_train import candidates as cand
-    from shine_train import eth_ucy, fit
     from tqdm import tqdm
 
     from shine_jax import checkpoint
     from shine_jax.errors import ShineError
+    from shine_sim.figures import passing_bars
+    from shine_train import candidates as cand
+    from shine_train import eth_ucy, fit
 
     config = tree.metrics
     guidance_config = tree.candidates.guidance()

@@ -54,10 +54,11 @@ def run(tree, *, mode: str, weights: str | None = None) -> dict:
     """{direction: summary} for a resolved config tree (shine_cli.config.Config)."""
     import jax
     import jax.numpy as jnp
-    from shine_sim import bench, diff, env
-    from shine_sim.tune import planner_keys
 
     from shine_jax.planner import Planner
+    from shine_lab import diff
+    from shine_lab.tune import planner_keys
+    from shine_sim import bench, env
 
     params = (bench.make_planner("shine", tree.planner, weights=weights).params
               if tree.planner.kind == "shine" else None)
@@ -85,7 +86,6 @@ def run(tree, *, mode: str, weights: str | None = None) -> dict:
 
 def main(argv=None) -> int:
     from shine_cli import config
-
     from shine_jax import overrides
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.tangent_growth",

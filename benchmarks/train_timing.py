@@ -32,10 +32,9 @@ def main(argv=None) -> int:
 
     tree = resolve(args, offline_base())
 
+    from shine_jax import network
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
-
-    from shine_jax import network
 
     t0 = time.time()
     split = eth_ucy.leave_one_out(args.test_scene)

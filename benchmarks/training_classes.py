@@ -36,6 +36,7 @@ def main(argv=None) -> int:
 
     import jax
     import numpy as np
+
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
 

@@ -27,7 +27,6 @@ import sys
 from collections.abc import Sequence
 
 from shine_cli.options import positive_int as _positive_int
-
 from shine_jax import overrides
 from shine_jax.errors import ShineError, UserError
 
@@ -106,9 +105,8 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
     from shine_cli import config
-    from shine_train import fit
-
     from shine_jax import checkpoint
+    from shine_train import fit
 
     def quick_cap(tree):  # --quick validates on at most min(128, max_problems) problems
         train = tree.train
@@ -192,9 +190,8 @@ def _planner_list(text: str) -> list[str]:
 
 def _bench(args: argparse.Namespace) -> int:
     from shine_cli import config
-    from shine_sim import bench
-
     from shine_jax import sharding
+    from shine_sim import bench
 
     if args.distributed:  # before anything starts a jax backend
         sharding.initialize_distributed()
@@ -203,7 +200,7 @@ def _bench(args: argparse.Namespace) -> int:
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed})
     replay = None
     if args.scenarios:
-        from shine_sim import attack
+        from shine_lab import attack
 
         replay = (args.scenarios, attack.load_failures(args.scenarios),
                   attack.load_failure_keys(args.scenarios))

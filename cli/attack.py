@@ -5,7 +5,7 @@
 
 The planner, the crowd, the scenario (corridor by default), the validation plant (planar MJX
 by default) and the attack's own settings (the tree's `attack` section,
-shine_sim.attack.AttackConfig: attack.FIELD, its box attack.box.FIELD, e.g. --set
+shine_lab.attack.AttackConfig: attack.FIELD, its box attack.box.FIELD, e.g. --set
 attack.step_size=0.2 --set attack.box.position_x=3) come from the one config tree (--set,
 --config, --print-config as in every command; `--config DIR/attack.json` repeats a run).
 --steps and --horizon are attack.steps and attack.horizon.
@@ -19,12 +19,11 @@ import argparse
 import sys
 
 from shine_cli.options import positive_int
-
 from shine_jax import overrides
 from shine_jax.kinds import KINDS
 
 DEFAULT_EPISODES = 8
-PLANNERS = KINDS  # the planners `shine attack` can attack (shine_sim.attack.ATTACK_PLANNERS)
+PLANNERS = KINDS  # the planners `shine attack` can attack (shine_lab.attack.ATTACK_PLANNERS)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -76,7 +75,7 @@ def base_tree():
 
 def run(args: argparse.Namespace) -> int:
     from shine_cli import config
-    from shine_sim import attack
+    from shine_lab import attack
 
     tree = config.resolve(args, base_tree(), values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,

@@ -16,10 +16,10 @@
       train, candidates                     shine_train.fit.TrainConfig, CandidateConfig
       drl, drl_train                        shine_sim.drl.DRLConfig (the DRL baseline and its
                                             deployment), shine_train.drl.DRLTrainConfig
-      diff, tune, sensitivity               shine_sim.diff.DiffConfig (the differentiable
-                                            episode and its objective), shine_sim.tune.TuneConfig,
-                                            shine_sim.sensitivity.SensitivityConfig
-      attack                                shine_sim.attack.AttackConfig (`shine attack`; its
+      diff, tune, sensitivity               shine_lab.diff.DiffConfig (the differentiable
+                                            episode and its objective), shine_lab.tune.TuneConfig,
+                                            shine_lab.sensitivity.SensitivityConfig
+      attack                                shine_lab.attack.AttackConfig (`shine attack`; its
                                             plausibility box: attack.box)
       run                                   RunConfig: batch schedules ("auto" per backend)
 
@@ -36,23 +36,22 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from shine_sim.attack import AttackConfig
-from shine_sim.baselines import SocialForceRobotConfig
-from shine_sim.diff import DiffConfig
-from shine_sim.drl import DRLConfig
-from shine_sim.env import COUPLED, EnvConfig
-from shine_sim.metrics import MetricsConfig
-from shine_sim.scenarios import LayoutConfig
-from shine_sim.sensitivity import SensitivityConfig
-from shine_sim.tune import TuneConfig
-from shine_train.candidates import CandidateConfig
-from shine_train.drl import DRLTrainConfig
-from shine_train.fit import TrainConfig
-
 from shine_jax import overrides, owned
 from shine_jax.errors import check_choice
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
+from shine_lab.attack import AttackConfig
+from shine_lab.diff import DiffConfig
+from shine_lab.sensitivity import SensitivityConfig
+from shine_lab.tune import TuneConfig
+from shine_sim.baselines import SocialForceRobotConfig
+from shine_sim.drl import DRLConfig
+from shine_sim.env import COUPLED, EnvConfig
+from shine_sim.metrics import MetricsConfig
+from shine_sim.scenarios import LayoutConfig
+from shine_train.candidates import CandidateConfig
+from shine_train.drl import DRLTrainConfig
+from shine_train.fit import TrainConfig
 
 SCENARIOS = ("corridor", "crossflow", "crossing", "head_on")  # == shine_sim.scenarios.SCENARIOS
 #: Scenarios whose pedestrian count is n_peds (the others have fixed pedestrians).

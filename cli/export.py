@@ -17,7 +17,6 @@ import sys
 from pathlib import Path
 
 from shine_cli.options import positive_int
-
 from shine_jax import atomic
 from shine_jax.latency import KINDS, limit_to_one_thread, measure, table
 

@@ -1,4 +1,4 @@
-"""`shine sensitivity`: elasticities of the closed loop's outcomes (shine_sim.sensitivity)."""
+"""`shine sensitivity`: elasticities of the closed loop's outcomes (shine_lab.sensitivity)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import argparse
 
 from shine_cli import options
 from shine_cli.options import positive_int
-
 from shine_jax import overrides
 
 #: `--quick`: a smoke run (--set applies on top).
@@ -18,7 +17,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "sensitivity", help="elasticities of margin, jerk and time to goal to parameters",
         description="For each parameter (MPC cost weights, the consistency factor, Social "
         "Force crowd parameters), the elasticity (p / J) dJ/dp of the soft collision margin, "
-        "the jerk and the time to goal of the differentiable closed loop (shine_sim.diff; "
+        "the jerk and the time to goal of the differentiable closed loop (shine_lab.diff; "
         "episodes of the scenario and seed), by forward mode, each checked against central "
         "differences on the same episodes and flagged non-smooth where they disagree. Writes "
         "DIR/sensitivity.json and DIR/sensitivity.png (docs/differentiable.md).")
@@ -36,7 +35,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from shine_cli import config
-    from shine_sim import diff, sensitivity
+    from shine_lab import diff, sensitivity
 
     values = options.flag_values({
         "planner.kind": args.planner, "sensitivity.params": args.params,

@@ -1,4 +1,4 @@
-"""`shine tune`: planner parameters tuned by gradient through the closed loop (shine_sim.tune)."""
+"""`shine tune`: planner parameters tuned by gradient through the closed loop (shine_lab.tune)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import sys
 
 from shine_cli import options
 from shine_cli.options import positive_int
-
 from shine_jax import overrides
 
 #: `--quick`: a smoke run (tune and diff fields; --set applies on top).
@@ -20,7 +19,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "tune", help="tune planner parameters by gradient through the closed loop",
         description="Optimise planner parameters (MPC cost weights, the consistency factor; "
         "log space) with optax Adam on the differentiable "
-        "closed loop (shine_sim.diff: soft collision margin, progress, jerk, |omega| over "
+        "closed loop (shine_lab.diff: soft collision margin, progress, jerk, |omega| over "
         "diff.steps control periods, kinematic plant, implicit MPC derivatives), on fresh "
         "training episodes each step; then a gradient-free (1+1)-ES at the same simulator cost; "
         "then the full closed loop (MJX plant) on held-out episodes before and after, paired "
@@ -44,7 +43,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from shine_cli import config
-    from shine_sim import tune
+    from shine_lab import tune
 
     values = options.flag_values({
         "planner.kind": args.planner, "tune.params": args.params, "tune.episodes": args.episodes,

@@ -35,10 +35,10 @@ import math
 import jax
 import jax.numpy as jnp
 from flax import struct
-from shine_sim import social_force as sf
 
 from shine_jax.numerics import wrap_angle
 from shine_jax.planner import Observation, StepInfo
+from shine_sim import social_force as sf
 
 SOCIAL_FORCE_ROBOT_VARIANTS = ("reference", "crowd")
 

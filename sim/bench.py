@@ -92,6 +92,7 @@ def run_planner(planner, scenarios, env_config, *, keys, chunk: int, device_list
     rest. run: a compiled f(scenarios, keys) -> Trajectory to call instead of
     ``env.run_batch(planner, ...)`` (planner and device_list are then unused)."""
     import jax
+
     from shine_sim import env
 
     n = keys.shape[0]
@@ -124,9 +125,9 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from shine_sim import figures
 
     from shine_jax import guidance, planner
+    from shine_sim import figures
 
     gcfg = gcfg or guidance.GuidanceConfig()
     step = int(min(step, int(traj.end_step)))
@@ -160,13 +161,13 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     episodes, seed, n_peds, env, planner, social_force_robot and metrics) and write its files;
     returns the metrics document, which records the tree under "config". replay: (path,
     batched Scenario, planner keys or None) of a failures file (`shine attack`'s failures.npz,
-    loaded by shine_sim.attack.load_failures / load_failure_keys): its episodes instead of the
+    loaded by shine_lab.attack.load_failures / load_failure_keys): its episodes instead of the
     scenario's seeded ones."""
     import jax
-    from shine_sim import env, figures, metrics
-    from shine_sim.scenarios import episode_keys
 
     from shine_jax import overrides, sharding
+    from shine_sim import env, figures, metrics
+    from shine_sim.scenarios import episode_keys
 
     scenario, episodes, seed = config.scenario, config.episodes, config.seed
     if replay is not None:

@@ -28,6 +28,7 @@ import math
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from shine_sim import drl
 from shine_sim import social_force as sf
 

@@ -1,4 +1,4 @@
-"""The closed loop: planner -> plant -> Social Force crowd, one `lax.scan` per episode.
+"""The closed loop: planner -> plant -> crowd, one `lax.scan` per episode.
 
     traj = run_episode(planner, scenario, EnvConfig())            # one episode (traceable)
     trajs = run_batch(planner, make_scenarios("corridor", seed=0, n_episodes=50, n_peds=12))
@@ -16,7 +16,12 @@ their last values, recorded velocities and commands are zero, planner diagnostic
 the scan has a fixed length T = timeout_steps. Exactly one of reached_goal, collided, timed_out
 holds.
 
-The crowd model is `EnvConfig.social_force` with the scenario's walls. The planner is any
+The crowd model (`crowd_model`, `step_crowd`) is the Social Force crowd (`EnvConfig.social_force`
+with the scenario's walls), ORCA humans (`EnvConfig.orca`) or, for a scenario that carries a
+recording (`Scenario.recorded`), the recording replayed as it is (non-reactive); a scenario's
+`max_steps` ends its episode early (a timeout), e.g. a replay at twice the human's time. What
+the planner sees is exact, or the tracker's slots (`EnvConfig.perception`, `seen_by`). The
+planner is any
 `shine_jax.planner.PlannerLike`: `init(observation)` and `step(state, observation) -> (command,
 state, StepInfo)`; `run_batch` treats it as static by identity (one compile per planner object,
 config and shape). Plants are
@@ -32,18 +37,22 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
-from shine_sim import scenarios as scenarios_lib
-from shine_sim import social_force as sf
-from shine_sim.perception import Perceived, PerceptionConfig
-from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
-from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
 from shine_jax import owned
 from shine_jax.errors import check_choice
 from shine_jax.planner import Observation, PlannerConfig, PlannerLike
+from shine_sim import orca
+from shine_sim import recorded as recorded_lib
+from shine_sim import scenarios as scenarios_lib
+from shine_sim import social_force as sf
+from shine_sim.orca import ORCAConfig
+from shine_sim.perception import Perceived, PerceptionConfig
+from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
+from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
 
 PLANTS = ("planar", "kinematic", "wheels")
 PERCEPTIONS = ("exact", "tracked")  # EnvConfig.perception
+CROWDS = ("auto", "social_force", "orca")  # EnvConfig.crowd
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +67,12 @@ class EnvConfig:
     social_force: sf.SocialForceConfig = sf.SocialForceConfig()  # walls come from the scenario
     timeout_steps: int = 600  # T (30 s)
     pedestrians_react_to_robot: bool = True
+    #: The crowd model: "auto" (the scenario's own: the Social Force pedestrians, ORCA humans
+    #: for CrowdNav's circle crossing, the recording for replays), "social_force" (`social_force`
+    #: with the scenario's walls) or "orca" (`orca`, CrowdNav's human policy; the robot is
+    #: invisible to them unless orca.robot_visible).
+    crowd: str = "auto"
+    orca: ORCAConfig = ORCAConfig()
     #: What the planner sees of the crowd: "exact" (every pedestrian's true position and
     #: velocity, slot i = pedestrian i) or "tracked" (shine_sim.perception: the tracker's noisy
     #: slots with dropouts, range, field of view and new-track flags; `tracker` sets it).
@@ -68,13 +83,15 @@ class EnvConfig:
     early_exit: bool = False
 
     #: The control period is the plant's and the crowd's step (shine_jax.owned).
-    OWNED = {"control_dt": ("plant_config.control_dt", "social_force.dt")}
+    OWNED = {"control_dt": ("plant_config.control_dt", "social_force.dt", "orca.dt"),
+             "robot_radius": ("orca.robot_radius",)}
 
     def __post_init__(self):
         owned.fill(self, self.OWNED)
         if self.plant not in PLANTS:
             raise ValueError(f"unknown plant {self.plant!r}; use one of {PLANTS}")
         check_choice(self.perception, PERCEPTIONS, name="perception")
+        check_choice(self.crowd, CROWDS, name="crowd")
         if self.timeout_steps < 1:
             raise ValueError("timeout_steps must be positive")
 
@@ -194,6 +211,31 @@ def seen_by(planner: PlannerLike, config: EnvConfig) -> PlannerLike:
     return planner
 
 
+def crowd_model(config: EnvConfig, scenario: Scenario) -> str:
+    """The crowd model of an episode: "replay" when the scenario carries a recording, else
+    config.crowd, where "auto" is the scenario's own (Scenario.crowd_model)."""
+    if getattr(scenario, "recorded", None) is not None:
+        return "replay"
+    if config.crowd == "auto":
+        return getattr(scenario, "crowd_model", "social_force")
+    return config.crowd
+
+
+def step_crowd(config: EnvConfig, scenario: Scenario, crowd: sf.CrowdState, *, robot_position,
+               robot_velocity, t) -> sf.CrowdState:
+    """The crowd one control period after row t (goals already switched for time t)."""
+    model = crowd_model(config, scenario)
+    if model == "replay":
+        positions, velocities, present = recorded_lib.step(scenario.recorded, t + 1)
+        return crowd.replace(positions=positions, velocities=velocities, mask=present)
+    if model == "orca":
+        return orca.step(crowd, robot_position, robot_velocity, config.orca,
+                         robot_mask=config.pedestrians_react_to_robot)
+    return sf.step(crowd, robot_position, robot_velocity,
+                   scenario.social_force_config(config.social_force),
+                   robot_mask=config.pedestrians_react_to_robot)
+
+
 def episode_start(planner: PlannerLike, scenario: Scenario, config: EnvConfig, key: jax.Array | None
                   = None):
     """Row 0 of an episode: (plant state, crowd, planner state, collision, success)."""
@@ -215,7 +257,6 @@ def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, *, plan
     info, collision, success) of row t + 1."""
     planner = seen_by(planner, config)
     plant = make_plant(config.plant, config.plant_config)
-    sf_config = scenario.social_force_config(config.social_force)
     obs = observe(plant_s, crowd, scenario.goal)
     command, pstate_next, info = planner.step(pstate, obs)
     command = _zeros_unless(running, jnp.asarray(command, plant_s.pose.dtype))
@@ -223,8 +264,8 @@ def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, *, plan
     robot_vel = plant_s.velocity[0] * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
     crowd_t = crowd.replace(goals=apply_goal_switches(scenario, crowd.goals,
                                                       t * config.control_dt))
-    crowd_next = sf.step(crowd_t, pose[:2], robot_vel, sf_config,
-                         robot_mask=config.pedestrians_react_to_robot)
+    crowd_next = step_crowd(config, scenario, crowd_t, robot_position=pose[:2],
+                            robot_velocity=robot_vel, t=t)
     plant_next = plant.step(plant_s, command)
     plant_next = _where(running, plant_next, plant_s)
     crowd_next = _where(running, crowd_next, crowd)
@@ -249,7 +290,9 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
             planner, scenario, config, plant_s=plant_s, crowd=crowd, pstate=pstate,
             running=running, t=t)
         pose = plant_s.pose
-        new_end = running & (coll | success)
+        deadline = getattr(scenario, "max_steps", None)
+        timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
+        new_end = running & (coll | success | timeup)
         carry = (plant_next, crowd_next, pstate_next, ended | new_end,
                  jnp.where(new_end, t + 1, end_step), collided | (new_end & coll),
                  reached | (new_end & success & ~coll))
@@ -285,7 +328,8 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
         pedestrian_velocities=first(crowd0.velocities, rows["pedestrian_velocities"]),
         pedestrian_mask=crowd0.mask, goal=scenario.goal,
         active=first(jnp.ones((), bool), rows["active"]),
-        reached_goal=reached, collided=collided, timed_out=~ended, end_step=end_step,
+        reached_goal=reached, collided=collided, timed_out=~(collided | reached),
+        end_step=end_step,
         selected_h=rows["selected_h"], has_class=rows["has_class"],
         class_changed=rows["class_changed"], fallback=rows["fallback"],
         n_classes=rows["n_classes"], differs_from_len=rows["differs_from_len"])

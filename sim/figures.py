@@ -27,6 +27,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
+
+from shine_jax import atomic
 from shine_sim.metrics import (
     METRIC_LABELS,
     MOTION_METRICS,
@@ -35,8 +37,6 @@ from shine_sim.metrics import (
     valid_rows,
 )
 from shine_sim.social_force import CORRIDOR_WALLS
-
-from shine_jax import atomic
 
 
 def _new_figure(width: float, height: float, dpi: int = 100) -> Figure:

@@ -39,10 +39,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from shine_sim.episode_metrics import EPISODE_KEYS, GUIDANCE_EPISODE_KEYS, PASSING_KEYS
-from shine_sim.stats import mean_interval, ratio_interval, wilson_interval
 
 from shine_jax import atomic
+from shine_sim.episode_metrics import EPISODE_KEYS, GUIDANCE_EPISODE_KEYS, PASSING_KEYS
+from shine_sim.stats import mean_interval, ratio_interval, wilson_interval
 
 RATE_METRICS = ("success_rate", "collision_rate", "timeout_rate")
 MOTION_METRICS = ("path_length", "time_to_goal", "avg_speed", "path_irregularity",

@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from shine_sim.env import EnvConfig, _ByIdentity, _prepare, advance, episode_start
 from shine_sim.scenarios import Scenario
 

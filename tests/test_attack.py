@@ -1,4 +1,4 @@
-"""`shine attack` (sim/attack.py, cli/attack.py): the box and its prior, rejection of non-finite
+"""`shine attack` (lab/attack.py, cli/attack.py): the box and its prior, rejection of non-finite
 proposals, determinism, the failures file, the pattern classifier and a tiny end-to-end run."""
 
 from __future__ import annotations
@@ -10,7 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shine_sim import attack, env
+
+from shine_lab import attack
+from shine_sim import env
 from shine_sim.scenarios import pad
 
 CFG = attack.AttackConfig(horizon=4, steps=2, restart_steps=1, through_planner=False)
@@ -190,7 +192,6 @@ def test_settings_come_from_the_config_tree(tmp_path):
     import shine_cli
     from shine_cli import attack as cli
     from shine_cli import config
-
     from shine_jax.overrides import ConfigError
 
     args = shine_cli.build_parser().parse_args(

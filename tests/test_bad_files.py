@@ -155,7 +155,8 @@ def test_damaged_replay_and_drl_files_fail_with_one_line(tmp_path):
     """`shine attack`'s failures files (replayed by `shine bench --scenarios`) and DRL
     checkpoints, damaged: a one-line error naming the file; a failures file whose damage hit
     only zip bookkeeping (member CRCs guard the arrays) loads exactly what was written."""
-    from shine_sim import attack, drl, env
+    from shine_lab import attack
+    from shine_sim import drl, env
 
     scenarios = env.make_scenarios("corridor", 0, 2, 4)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)

@@ -15,10 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shine_sim import social_force as sf
-from shine_sim.baselines import REFERENCE_POLICY, SocialForceRobot, SocialForceRobotConfig
 
 from shine_jax.planner import Observation
+from shine_sim import social_force as sf
+from shine_sim.baselines import REFERENCE_POLICY, SocialForceRobot, SocialForceRobotConfig
 
 V0, SIGMA, STEP, TAU, SPEED, CAP = 5.0, 1.5, 0.25, 0.5, 1.5, 1.95
 

@@ -8,6 +8,7 @@ import textwrap
 
 import numpy as np
 import pytest
+
 from shine_cli import main
 
 KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_to_goal",
@@ -73,9 +74,8 @@ def test_bench_choices_match_the_configs():
 
     import shine_cli as cli
     from shine_cli import config
-    from shine_sim.scenarios import SCENARIOS
-
     from shine_jax import mpc
+    from shine_sim.scenarios import SCENARIOS
 
     (subparsers,) = [a for a in cli.build_parser()._actions
                      if isinstance(a, argparse._SubParsersAction)]
@@ -164,9 +164,8 @@ def test_batch_schedules_per_backend():
 def test_closed_loop_benchmark_knows_the_bench_planners():
     """benchmarks.closed_loop keeps its planner names literal (instant --help); they are the
     bench's."""
-    from shine_sim import bench
-
     from benchmarks import closed_loop
+    from shine_sim import bench
 
     assert closed_loop.PLANNERS == bench.PLANNERS
     assert closed_loop.DEFAULT_PLANNERS == bench.DEFAULT_PLANNERS

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+
 from shine_cli import main
 
 

@@ -6,8 +6,8 @@ import dataclasses
 import json
 
 import pytest
-from shine_cli import config, main
 
+from shine_cli import config, main
 from shine_jax import overrides
 
 
@@ -24,11 +24,10 @@ def _run(capsys, fn, argv):
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
 def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
     """`shine bench` gives every planner exactly the PlannerConfig it got before the tree."""
+    from shine_jax import guidance, mpc, planner
     from shine_sim import bench
     from shine_sim.baselines import SocialForceRobotConfig
     from shine_sim.env import EnvConfig
-
-    from shine_jax import guidance, mpc, planner
 
     monkeypatch.setattr(bench, "batch_schedules", lambda b=None, o=bench.batch_schedules:
                         o(backend))
@@ -48,11 +47,10 @@ def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
 
 
 def test_other_bases_equal_the_old_defaults():
+    from shine_jax.planner import PlannerConfig
     from shine_sim.metrics import MetricsConfig
     from shine_train.candidates import CandidateConfig
     from shine_train.fit import TrainConfig
-
-    from shine_jax.planner import PlannerConfig
 
     for kind in ("lmpcc", "shine"):  # export / latency: build_planner(kind)'s config
         tree = config.resolve_tree(config.planner_base(kind))

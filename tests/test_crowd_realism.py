@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shine_sim import social_force as sf
 
 from benchmarks import crowd_realism as cr
+from shine_sim import social_force as sf
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,6 +4,7 @@ import shutil
 
 import numpy as np
 import pytest
+
 from shine_train import eth_ucy
 from shine_train.eth_ucy import DataError
 

@@ -1,4 +1,4 @@
-"""The differentiable closed loop (shine_sim.diff) and the commands built on it (tune,
+"""The differentiable closed loop (shine_lab.diff) and the commands built on it (tune,
 sensitivity): gradients against central differences, determinism, one-line errors."""
 
 from __future__ import annotations
@@ -11,7 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shine_sim import bench, diff, env, scenarios
+
+from shine_lab import diff
+from shine_sim import bench, env, scenarios
 
 STEPS = 30
 
@@ -123,7 +125,7 @@ class _Terms:
 def test_sensitivity_flags_non_finite_forward_derivatives():
     """An episode whose forward-mode derivative is NaN (sqrt at 0) is listed and left out of
     the mean; the entry is flagged, and the report carries no NaN."""
-    from shine_sim import sensitivity
+    from shine_lab import sensitivity
 
     def f(theta, scenarios, keys):
         p = jnp.exp(theta["x"])
@@ -145,7 +147,7 @@ def test_sensitivity_differentiates_the_whole_episode(monkeypatch, tmp_path):
     """`shine sensitivity` runs with diff.window = 0 whatever the config says: a truncated
     window would make the forward derivative a different quantity from the central one."""
     from shine_cli import config
-    from shine_sim import sensitivity
+    from shine_lab import sensitivity
 
     seen = {}
 

@@ -11,14 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
+
 from shine_cli import main
+from shine_jax.errors import CheckpointError
+from shine_jax.planner import Observation
 from shine_sim import circle_crossing as cc
 from shine_sim import drl
 from shine_train import drl as drl_train
 from shine_train import replay
-
-from shine_jax.errors import CheckpointError
-from shine_jax.planner import Observation
 
 CFG = drl.DRLConfig()
 

@@ -21,12 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from shine_jax.planner import StepInfo
 from shine_sim import env
 from shine_sim import scenarios as sc
 from shine_sim.baselines import SocialForceRobot
 from shine_sim.plant import KinematicPlant, rollout
-
-from shine_jax.planner import StepInfo
 
 KIN = env.EnvConfig(plant="kinematic", timeout_steps=40)
 LOOP = env.EnvConfig(plant="kinematic", timeout_steps=80, pedestrians_react_to_robot=False)
@@ -232,6 +232,7 @@ def test_mjx_planar_plant_matches_the_kinematic_plant(corridor_batch):
 def test_early_exit_equals_scan():
     """EnvConfig.early_exit (while_loop until every episode ended) gives the scan's result."""
     import numpy as np
+
     from shine_sim import baselines, env
 
     planner = baselines.SocialForceRobot()

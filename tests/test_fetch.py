@@ -3,6 +3,7 @@
 import shutil
 
 import pytest
+
 from shine_train import eth_ucy, fetch
 from shine_train.eth_ucy import DataError
 

@@ -7,8 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from shine_sim import figures
 from test_metrics import crossing, result_doc, straight
+
+from shine_sim import figures
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

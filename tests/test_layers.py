@@ -1,9 +1,12 @@
-"""The layer rule: the library imports nothing above it, and no module imports itself back.
+"""The layer rule: strictly downward, shine_jax < shine_sim < shine_train < shine_lab <
+shine_cli, and no module imports itself back.
 
 Library (shine_jax): homology, guidance, costs, network, mpc, planner, prediction, dynamics,
-checkpoint, export, runtime and their helpers. Above it: shine_sim (sim/), shine_train (train/),
-shine_cli (cli/). Importing any library module must load no simulator, training or CLI module,
-and neither mujoco nor matplotlib.
+checkpoint, export, runtime and their helpers. Above it, in order: shine_sim (sim/: the closed
+loop, crowds, baselines, evaluation), shine_train (train/: data, training, Table I), shine_lab
+(lab/: the experiments on the simulator), shine_cli (cli/). A module may import only its own
+package and those below it. Importing any library module must load no simulator, training, lab
+or CLI module, and neither mujoco nor matplotlib.
 """
 
 import ast
@@ -15,10 +18,15 @@ from pathlib import Path
 
 import shine_jax
 
-FORBIDDEN = ("shine_sim", "shine_train", "shine_cli", "benchmarks", "mujoco", "matplotlib")
+FORBIDDEN = ("shine_sim", "shine_train", "shine_lab", "shine_cli", "benchmarks", "mujoco",
+             "matplotlib")
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"shine_jax": ROOT / "shine_jax", "shine_sim": ROOT / "sim",
-            "shine_train": ROOT / "train", "shine_cli": ROOT / "cli"}
+            "shine_train": ROOT / "train", "shine_lab": ROOT / "lab", "shine_cli": ROOT / "cli"}
+#: The layer order, bottom first; a module imports only from its own layer or below.
+ORDER = ("shine_jax", "shine_sim", "shine_train", "shine_lab", "shine_cli")
+#: No module above this many lines in the packages below the CLI.
+MAX_LINES = 600
 
 
 def library_modules() -> list[str]:
@@ -80,14 +88,10 @@ def import_graph() -> dict[str, set[str]]:
 
 def test_layers_point_downwards_and_there_are_no_cycles():
     graph = import_graph()
-    rank = {"shine_jax": 0, "shine_sim": 1, "shine_train": 1, "shine_cli": 2}
+    rank = {name: i for i, name in enumerate(ORDER)}
     for module, targets in graph.items():
         for t in targets:
             assert rank[t.split(".")[0]] <= rank[module.split(".")[0]], f"{module} imports {t}"
-            if module.split(".")[0] != t.split(".")[0]:
-                assert rank[t.split(".")[0]] < rank[module.split(".")[0]] or {
-                    module.split(".")[0], t.split(".")[0]} <= {"shine_sim", "shine_train"}, \
-                    f"{module} imports {t}"
     # No cycles between modules (a package __init__ re-exporting its own submodules is fine).
     state: dict[str, int] = {}
 

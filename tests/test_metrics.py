@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim import episode_metrics as EM
 from shine_sim import metrics
 from shine_sim import reports as R

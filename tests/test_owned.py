@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from shine_cli import config as tree_config
-from shine_sim import env as env_lib
 
+from shine_cli import config as tree_config
 from shine_jax import guidance, mpc, network
 from shine_jax import planner as pl
+from shine_sim import env as env_lib
 
 SMALL = guidance.GuidanceConfig(n_samples=24)
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim import perception as per
 
 EXACT = per.PerceptionConfig(position_std=0.0, velocity_std=0.0, dropout=0.0, n_slots=4)

@@ -109,7 +109,7 @@ def test_unguided_backup_replaces_a_failed_guided_solve():
 
     @jax.jit
     def run(sol):
-        return pl._with_backup(cfg, sol, problem, state, warm, jnp.zeros((), bool))
+        return pl.backup.with_backup(cfg, sol, problem, state, warm, jnp.zeros((), bool))
 
     shapes = jax.eval_shape(lambda: mpc.solve(problem, cfg))
     failed = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes).replace(
@@ -141,11 +141,11 @@ def test_parallel_backup_gives_the_cond_backups_solutions():
     def with_cond(p, ref):
         init = mpc.warm_start_from_path(p.state, ref, cfg)
         sol = mpc.solve(p.replace(reference=ref), cfg, init)
-        return sol.feasible, pl._with_backup(cond.config.mpc, sol, p, p.state, warm, no)
+        return sol.feasible, pl.backup.with_backup(cond.config.mpc, sol, p, p.state, warm, no)
 
     def with_parallel(p, ref):
         init = mpc.warm_start_from_path(p.state, ref, cfg)
-        return pl._solve_beside_backup(par.config.mpc, p, ref, init, p.state, warm, no)
+        return pl.backup.solve_beside_backup(par.config.mpc, p, ref, init, p.state, warm, no)
 
     first, a = jax.jit(jax.vmap(with_cond))(problems, guided)
     b = jax.jit(jax.vmap(with_parallel))(problems, guided)
@@ -162,9 +162,8 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
     side, tracked across replans) changes exactly once, the robot passes on the other side and
     reaches the goal without collision, and the commands stay smooth."""
-    from shine_sim import env, scenarios
-
     from shine_jax import checkpoint
+    from shine_sim import env, scenarios
 
     params = checkpoint.load_shipped("all")[0] if kind == "shine" else None
     planner = pl.Planner(pl.PlannerConfig(kind=kind), params)
@@ -246,9 +245,8 @@ def test_dwell_keeps_the_new_class_and_h_ref_matching_is_the_reference_option():
     head-on switch; with the default 0.5 s dwell it changes once. class_match="h_ref" (the
     reference's equal-H_ref rule) never reports a change there: its label stays 0 while the
     robot's passing side changes."""
-    from shine_sim import env, scenarios
-
     from shine_jax import checkpoint
+    from shine_sim import env, scenarios
 
     params = checkpoint.load_shipped("all")[0]
     config = env.EnvConfig(plant="kinematic", timeout_steps=200)

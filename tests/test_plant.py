@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim.plant import KinematicPlant, PlantConfig, PlantState, asset_path, rollout
 
 T_STEPS = 100

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim import recorded
 from shine_sim.recorded import FAR, RecordedCrowd
 

@@ -7,6 +7,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+
 from shine_train import candidates as cand
 from shine_train import evaluate, problems
 

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+
 from shine_sim.recorded import FAR
 from shine_train import eth_ucy
 from shine_train import replay_scenarios as rs

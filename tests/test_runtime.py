@@ -10,9 +10,9 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+
 import shine_cli
 from shine_cli import export as cli_export
-
 from shine_jax import artifact as file_format
 from shine_jax import checkpoint, export, latency, runtime
 from shine_jax.errors import ShineError
@@ -135,7 +135,7 @@ def test_wrong_shape_and_dtype(loaded, scene):
     with pytest.raises(UserError, match="missing leaf 'goal'"):
         loaded(state, {n: v for n, v in zip(loaded.observation_names, obs, strict=True)
                        if n != "goal"})
-    with pytest.raises(UserError, match="expected 6 leaves"):
+    with pytest.raises(UserError, match="expected 7 leaves"):
         loaded(state, obs[:-1])
 
 

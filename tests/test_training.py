@@ -6,11 +6,11 @@ import json
 import jax
 import numpy as np
 import pytest
+
 from shine_cli import main
+from shine_jax import checkpoint, network
 from shine_train import candidates as cand
 from shine_train import eth_ucy, evaluate, fit, problems
-
-from shine_jax import checkpoint, network
 
 TABLE1_KEYS = ("J_len", "J_acc", "J_mix", "J_theta", "H0_rule", "J_theta_hard", "n_hard", "n")
 

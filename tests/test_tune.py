@@ -1,4 +1,4 @@
-"""`shine tune` end to end at a tiny size (shine_sim.tune): tune.json, the held-out loop."""
+"""`shine tune` end to end at a tiny size (shine_lab.tune): tune.json, the held-out loop."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ import json
 import jax
 import numpy as np
 import pytest
-from shine_sim import bench, diff, env
+
+from shine_lab import diff
+from shine_sim import bench, env
 
 
 @pytest.mark.slow
@@ -17,7 +19,7 @@ def test_tune_end_to_end_compiles_the_held_out_loop_once(tmp_path, monkeypatch):
     loop runs every theta from one compilation. (About 80 s on one CPU core: slow.)"""
     from shine_cli import config
     from shine_cli.tune import QUICK
-    from shine_sim import tune
+    from shine_lab import tune
 
     tree = config.resolve_tree(config.bench_base(), values={
         **QUICK, "planner.kind": "lmpcc", "tune.params": "mpc.w_goal", "tune.eval_episodes": 3,
@@ -54,7 +56,8 @@ def test_held_out_loop_under_the_configured_theta_is_the_benchmark_loop():
     under the configured values it is the plain benchmark loop of the configured planner, so
     "before" is the planner as `shine bench` runs it."""
     from shine_cli import config
-    from shine_sim import metrics, tune
+    from shine_lab import tune
+    from shine_sim import metrics
 
     tree = config.resolve_tree(config.bench_base(), values={
         "planner.kind": "lmpcc", "tune.params": "mpc.w_goal", "tune.eval_episodes": 2,

@@ -21,10 +21,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from shine_train.problems import GOAL_OFFSETS, RADIUS, Problems, class_labels, human_h
 
 from shine_jax import guidance
 from shine_jax.checkpoint import CANDIDATE_GENERATORS
+from shine_train.problems import GOAL_OFFSETS, RADIUS, Problems, class_labels, human_h
 
 BUCKETS = (8, 16, 32, 80)
 #: Candidate generators by name ("ours", "reference"); `CandidateConfig.named`.

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+
 from shine_sim import circle_crossing as cc
 from shine_sim import drl
 from shine_train import replay

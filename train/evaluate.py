@@ -31,11 +31,11 @@ from pathlib import Path
 
 import jax
 import numpy as np
+
+from shine_jax import atomic, checkpoint
 from shine_sim import stats
 from shine_train import candidates as cand
 from shine_train import eth_ucy, fit
-
-from shine_jax import atomic, checkpoint
 
 PAPER = {
     "eth": {"J_len": 0.770, "J_acc": 0.623, "J_mix": 0.730, "J_theta": 0.984},

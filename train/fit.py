@@ -34,10 +34,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from shine_train import candidates as cand
-from shine_train import eth_ucy, problems
 
 from shine_jax import network
+from shine_train import candidates as cand
+from shine_train import eth_ucy, problems
 
 
 @dataclasses.dataclass(frozen=True)

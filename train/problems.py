@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+
 from shine_train.eth_ucy import DT, Recording
 
 HISTORY = 8

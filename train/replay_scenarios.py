@@ -50,6 +50,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from shine_sim import recorded as recorded_lib
 from shine_sim.recorded import FAR, RecordedCrowd
 from shine_train import eth_ucy

@@ -1,6 +1,6 @@
 """`shine sensitivity`: elasticities of the closed loop's outcomes to planner and crowd parameters.
 
-For each parameter p (``shine_sim.diff.PARAMETERS``, theta = log p) and each outcome J of the
+For each parameter p (``shine_lab.diff.PARAMETERS``, theta = log p) and each outcome J of the
 differentiable episode (the batch means of ``EpisodeTerms``: margin, the soft collision margin
 in m, the success margin; jerk, m/s^3; time_to_goal, s), the elasticity
 
@@ -63,7 +63,7 @@ def outcomes(terms) -> dict:
 def elasticities(f, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
     """{param: {outcome: {"value", "forward", "central", "elasticity_forward",
     "elasticity_central", "smooth", "non_finite_episodes"}}} for objective f of
-    shine_sim.diff.make_objective.
+    shine_lab.diff.make_objective.
 
     The forward-mode derivative is taken per episode and averaged; episodes whose derivative is
     not finite are listed in "non_finite_episodes" and left out of the mean (None when every
@@ -138,10 +138,11 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     """Run `shine sensitivity` for a resolved tree (its sensitivity, diff, planner, env,
     scenario, episodes and seed); writes DIR/sensitivity.json and .png."""
     import jax
-    from shine_sim import bench, diff, env, metrics
-    from shine_sim.tune import planner_keys
 
     from shine_jax import overrides
+    from shine_lab import diff
+    from shine_lab.tune import planner_keys
+    from shine_sim import bench, env, metrics
 
     cfg = tree.sensitivity
     t0 = time.time()

@@ -2,7 +2,7 @@
 
     result = tune(tree, out="out/tune")     # tree: a resolved shine_cli.config.Config
 
-Training: optax Adam on theta (log values of ``tree.tune.params``, ``shine_sim.diff``) against
+Training: optax Adam on theta (log values of ``tree.tune.params``, ``shine_lab.diff``) against
 the mean episode objective of ``tree.diff`` over ``tree.tune.episodes`` fresh training episodes
 per step (``tree.scenario``, seeds train_seed + step; the kinematic plant). A parameter without a
 pathwise derivative (the consistency factor: it only enters the class choice, an argmin) gets a
@@ -45,7 +45,7 @@ NON_SMOOTH = ("consistency",)
 class TuneConfig:
     """`shine tune` settings (theta is in log space: step sizes are relative changes)."""
 
-    params: str = "mpc.weights,consistency"  # comma-separated shine_sim.diff.PARAMETERS
+    params: str = "mpc.weights,consistency"  # comma-separated shine_lab.diff.PARAMETERS
     steps: int = 50  # optimiser steps
     episodes: int = 256  # training episodes per step (fresh seeds every step)
     learning_rate: float = 0.05  # Adam, per step in log space
@@ -71,10 +71,10 @@ class TuneConfig:
 
 
 def check_params(spec: str, planner_config) -> tuple[str, ...]:
-    """The parameter names of a tune (shine_sim.diff.resolve_names), planner parameters only:
+    """The parameter names of a tune (shine_lab.diff.resolve_names), planner parameters only:
     tuning the crowd would change the test, not the planner (crowd.* are for `shine
     sensitivity` and `shine attack`). Bad names: a one-line ValueError."""
-    from shine_sim import diff
+    from shine_lab import diff
 
     names = diff.resolve_names(spec, planner_config)
     crowd = [n for n in names if n.startswith("crowd.")]
@@ -87,6 +87,7 @@ def check_params(spec: str, planner_config) -> tuple[str, ...]:
 def planner_keys(seed: int, n: int):
     """The planners' PRNG keys (n, 2) of the episodes of `seed`, as `shine bench` draws them."""
     import jax
+
     from shine_sim.scenarios import episode_keys
 
     return jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), n)
@@ -117,7 +118,8 @@ class _Problem:
 
     def __init__(self, tree, params):
         import jax
-        from shine_sim import diff
+
+        from shine_lab import diff
 
         self.tree = tree
         self.names = check_params(tree.tune.params, tree.planner)
@@ -227,9 +229,8 @@ def run_random(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, see
 def tuned_tree(tree, theta, derived=None):
     """tree with theta's values in place of the configured ones (the same keys as --set;
     derived: the tree's derived keys, shine_cli.config.DERIVED)."""
-    from shine_sim import diff
-
     from shine_jax import overrides
+    from shine_lab import diff
 
     return overrides.resolve(tree, values=diff.config_overrides(theta), derived=derived)
 
@@ -242,9 +243,10 @@ class HeldOut:
 
     def __init__(self, tree, params):
         import jax
-        from shine_sim import diff, env
 
         from shine_jax.planner import Planner
+        from shine_lab import diff
+        from shine_sim import env
 
         self.tree = tree
         self.scenarios, self.keys = _batch(tree, tree.tune.eval_seed, tree.tune.eval_episodes)
@@ -261,6 +263,7 @@ class HeldOut:
     def __call__(self, theta, *, progress=None) -> dict[str, np.ndarray]:
         """Per-episode metrics (EPISODE_KEYS) of the held-out episodes under theta."""
         import jax.numpy as jnp
+
         from shine_sim import bench, metrics
 
         theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}  # one signature
@@ -341,9 +344,10 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     env, scenario sections; derived: its DERIVED keys); writes DIR/tune.json and DIR/tune.png
     and returns the result."""
     import jax
-    from shine_sim import bench, diff
 
     from shine_jax import overrides
+    from shine_lab import diff
+    from shine_sim import bench
 
     out = Path(out)
     cfg = tree.tune

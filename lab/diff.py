@@ -41,11 +41,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
-from shine_sim import env as env_lib
 
 from shine_jax import mpc
 from shine_jax.numerics import smooth_norm
 from shine_jax.planner import Planner, PlannerConfig, Tunable
+from shine_sim import env as env_lib
 
 #: MPC cost weights that can be tuned (CostWeights fields), by their parameter name.
 MPC_WEIGHTS = ("w_a", "w_omega", "w_goal", "goal_delta", "w_contour", "w_lag", "w_velocity",

@@ -1,0 +1,54 @@
+"""Failure rates with exact intervals, counts per pattern, attack against i.i.d."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from shine_lab.attack.config import PATTERNS, SIDES
+
+
+def rate(k: int, n: float) -> dict[str, Any]:
+    """k failures in n evaluations: per 1,000 with the Wilson 95% interval (n rounded)."""
+    from shine_sim.stats import wilson_interval
+
+    m = max(int(round(n)), 0)
+    lo, hi = wilson_interval(int(k), m) if m > 0 else (math.nan, math.nan)
+    per = 1000.0 * k / n if n > 0 else math.nan
+    return {"failures": int(k), "evaluations": float(n), "per_1000": per,
+            "per_1000_interval": [1000.0 * lo, 1000.0 * hi]}
+
+
+def pattern_counts(pattern: np.ndarray, side: np.ndarray) -> dict[str, Any]:
+    """{"approach": {PATTERN: n}, "side": {SIDE: n}, "combined": {"PATTERN/SIDE": n}}."""
+    pattern, side = np.asarray(pattern, int), np.asarray(side, int)
+    return {"approach": {p: int(np.sum(pattern == i)) for i, p in enumerate(PATTERNS)},
+            "side": {s: int(np.sum(side == i)) for i, s in enumerate(SIDES)},
+            "combined": {f"{p}/{s}": int(np.sum((pattern == i) & (side == j)))
+                         for i, p in enumerate(PATTERNS) for j, s in enumerate(SIDES)
+                         if np.any((pattern == i) & (side == j))}}
+
+
+def distinct(episode, pedestrian, pattern) -> int:
+    """Distinct failures: different (episode, colliding pedestrian, pattern) triples."""
+    return len(set(zip(np.asarray(episode).tolist(), np.asarray(pedestrian).tolist(),
+                       np.asarray(pattern).tolist(), strict=True)))
+
+
+def compare(attack_found: dict, attack_evals: float, iid_found: dict, iid_evals: float,
+            factor: float = 5.0) -> dict[str, Any]:
+    """Per pattern: both rates per 1,000, the ratio, and whether the attack's rate is >= factor
+    x the i.i.d. one (point estimates; "conservative": the attack's Wilson lower bound against
+    the i.i.d. point rate, or against 1 failure when it found none)."""
+    out = {}
+    for i, p in enumerate(PATTERNS):
+        ka, ki = int(np.sum(attack_found["pattern"] == i)), int(np.sum(iid_found["pattern"] == i))
+        ra, ri = rate(ka, attack_evals), rate(ki, iid_evals)
+        ratio = ra["per_1000"] / ri["per_1000"] if ki > 0 else (math.inf if ka > 0 else math.nan)
+        floor = 1000.0 * max(ki, 1) / iid_evals if iid_evals > 0 else math.nan
+        out[p] = {"attack": ra, "iid": ri, "ratio": ratio,
+                  "meets_point": bool(ka > 0 and ratio >= factor),
+                  "meets_conservative": bool(ra["per_1000_interval"][0] >= factor * floor)}
+    return out

@@ -1,0 +1,141 @@
+"""The Planner: init and step, the stages composed; Tunable (parameters as arrays)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from shine_jax import mpc
+from shine_jax.planner.config import PlannerConfig
+from shine_jax.planner.stages import (
+    guide,
+    initial_state,
+    predict,
+    score,
+    select,
+    solve,
+)
+from shine_jax.planner.types import Observation, PlannerState, StepInfo, check_observation
+
+
+@struct.dataclass
+class Tunable:
+    """Planner quantities as arrays, so that a step can be differentiated (or vmapped) with
+    respect to them; a None field keeps the config's value. mpc_weights: the MPC's cost weights
+    (mpc.CostWeights); consistency (): the consistency factor (it only enters the class
+    choice, an argmin: its pathwise derivative is zero)."""
+
+    mpc_weights: mpc.CostWeights | None = None
+    consistency: jax.Array | None = None
+
+
+class Planner:
+    """A planner of one kind with its network parameters (None for lmpcc and gmpcc).
+
+    `init` and `step` are pure functions of arrays (the config and parameters are closed over),
+    so `jax.jit(planner.step)`, vmap over scenes and lax.scan over an episode all work, and
+    `shine_jax.runtime` exports the step with the weights included. The step is the composition
+    of the module's stages predict, guide, score, select and solve (lmpcc: predict and solve).
+    tunable: arrays that replace config values (``Tunable``; they may be tracers, e.g. inside
+    jax.grad).
+
+    Derivatives: the command is differentiable with respect to the observation and the tunable
+    arrays through prediction and the MPC (``mpc.implicit``); guidance, scoring and the class
+    choice are discrete decisions and pass no gradient (their inputs are stop_gradient).
+    """
+
+    def __init__(self, config: PlannerConfig = PlannerConfig(), params: Any = None, *,
+                 tunable: Tunable | None = None):
+        if config.kind == "shine" and params is None:
+            raise ValueError("the shine planner needs network parameters "
+                             "(shine_jax.checkpoint.load_shipped('all'))")
+        self.config = config
+        self.params = params
+        self.tunable = Tunable() if tunable is None else tunable
+
+    # -- state ------------------------------------------------------------------------------------
+    def init(self, observation: Observation, key: jax.Array | None = None) -> PlannerState:
+        """Initial state for a robot that has just started observing (initial_state)."""
+        return initial_state(self.config, observation, key=key)
+
+    # -- one control step --------------------------------------------------------------------------
+    def step(self, state: PlannerState, observation: Observation
+             ) -> tuple[jax.Array, PlannerState, StepInfo]:
+        """One control period: returns (command (2,) [v, omega], next state, StepInfo).
+
+        Any P >= 0 pedestrians (state from ``init`` with the same P); wrong shapes raise a
+        one-line ValueError."""
+        check_observation(observation, state)
+        precision = self.config.matmul_precision
+        if precision is None:
+            return self._step(state, observation)
+        with jax.default_matmul_precision(precision):
+            return self._step(state, observation)
+
+    def _step(self, state: PlannerState, observation: Observation
+              ) -> tuple[jax.Array, PlannerState, StepInfo]:
+        cfg = self.config
+        n = cfg.mpc.horizon_steps
+        predicted = predict(cfg, state, observation)
+        key, k_plan = jax.random.split(state.key)
+        dtype = predicted.obstacles.dtype
+        tune = self.tunable
+        if cfg.kind == "lmpcc":
+            solution = solve(cfg, state, predicted, weights=tune.mpc_weights)
+            paths = jnp.zeros((1, n + 1, 2), dtype)
+            g_valid = jnp.zeros((1,), bool)
+            class_costs = class_lengths = jnp.full((1,), jnp.inf, dtype)
+            h = jnp.zeros_like(state.previous_h)
+            has_class = jnp.zeros((), bool)
+            index = jnp.full((), -1, jnp.int32)
+            n_classes = jnp.zeros((), jnp.int32)
+            status = jnp.full((), -1, jnp.int32)
+            followed_path = solution.reference
+            changed = jnp.zeros((), bool)
+        else:
+            discrete = jax.lax.stop_gradient(predicted)  # guidance and choice: no gradient
+            # ... from the carried state either (its previous path, class and dwell): under
+            # forward mode a scan's carry holds dense tangents, which would otherwise be pushed
+            # through every guidance operation (wasted work, and 0 * inf where one is singular)
+            guided = guide(cfg, jax.lax.stop_gradient(state), discrete, key=k_plan)
+            g = guided.result
+            class_costs = score(cfg, g, discrete, params=jax.lax.stop_gradient(self.params))
+            chosen = select(cfg, state, guided, class_costs=class_costs,
+                            consistency=tune.consistency)
+            solution = solve(cfg, state, predicted, guided=guided, selection=chosen,
+                             class_costs=class_costs, weights=tune.mpc_weights)
+            has_class, index = chosen.has_class, solution.index
+            followed_path = g.paths[index]
+            changed = has_class & guided.known & ~guided.continues[index]
+            h = jnp.where(has_class, g.h[index], 0.0)
+            paths, g_valid = g.paths, g.valid
+            class_costs = jnp.where(g.valid, class_costs, jnp.inf)
+            class_lengths = jnp.where(g.valid, g.length, jnp.inf).astype(dtype)
+            n_classes = g.n_valid.astype(jnp.int32)
+            status = g.status.astype(jnp.int32)
+            index = jnp.where(has_class, index, -1).astype(jnp.int32)
+
+        sol, robot_ok = solution.mpc, predicted.robot_ok
+        new_state = PlannerState(
+            key=key, steps=state.steps + 1, controls=jnp.where(sol.feasible, sol.controls, 0.0),
+            controls_valid=sol.feasible & robot_ok,
+            previous_h=jnp.where(has_class, h, state.previous_h),
+            previous_path=jnp.where(has_class, followed_path, state.previous_path),
+            previous_age=jnp.where(has_class, 0, jnp.minimum(state.previous_age + 1,
+                                                             cfg.previous_max_age + 1)),
+            previous_valid=(has_class | state.previous_valid) & robot_ok,
+            dwell=jnp.where(changed, 0, jnp.minimum(state.dwell + 1, cfg.min_dwell_steps)),
+            robot_buffer=predicted.robot_buffer, robot_present=predicted.robot_present,
+            pedestrian_buffer=predicted.pedestrian_buffer,
+            pedestrian_present=predicted.pedestrian_present, kalman=predicted.kalman)
+        info = StepInfo(
+            h=h, has_class=has_class, class_index=index, n_classes=n_classes,
+            guidance_status=status, mpc_feasible=sol.feasible, fallback=solution.fallback,
+            invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
+            reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
+            class_costs=class_costs, class_changed=changed & robot_ok,
+            class_lengths=class_lengths)
+        return solution.command, new_state, info
