@@ -139,7 +139,7 @@ def main(argv=None) -> int:
         planner = bench.make_planner(name, pcfg, robot=tree.social_force_robot, drl=tree.drl)
         for n in args.episodes:
             pool = 6 * n if args.stream else n
-            scenarios = env.make_scenarios(tree.scenario, tree.seed, pool, tree.n_peds,
+            scenarios = env.make_scenarios(tree.scenario, tree.seed, pool, tree.pedestrians,
                                                layout=tree.layout)
             keys = jax.random.split(jax.random.fold_in(episode_keys(tree.seed, 1)[0], 1), pool)
             t0 = time.perf_counter()

@@ -270,7 +270,7 @@ def main(argv=None) -> None:
 
     start = time.perf_counter()
     data = eth_ucy_samples(args.data_dir, radius=args.radius)
-    run = dict(seed=tree.seed, n_peds=tree.n_peds, steps=tree.env.timeout_steps,
+    run = dict(seed=tree.seed, n_peds=tree.pedestrians, steps=tree.env.timeout_steps,
                radius=args.radius)
     crowds = {"this tree's crowd": corridor_samples(tree.env.social_force,
                                                     episodes=args.episodes, **run)}

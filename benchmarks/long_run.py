@@ -76,7 +76,7 @@ def run(tree, *, planner_name: str, steps: int, slots: int, window: int, seed: i
     bar = tqdm(range(windows), desc=f"{planner_name}: windows of {slots} x {window}",
                disable=not progress)
     for w in bar:
-        pool = env.make_scenarios("corridor", seed + w, pool_size, n_peds=tree.n_peds,
+        pool = env.make_scenarios("corridor", seed + w, pool_size, n_peds=tree.pedestrians,
                                   layout=tree.layout)
         start = time.perf_counter()
         result = jax.block_until_ready(stream.run_stream(planner, pool, config, slots=slots,

@@ -37,13 +37,13 @@ Reported, over `--seeds` scenes of `--duration` s at the config's dt:
     gap measures chaos, not a bug;
 (c) the smallest human-human centre distance in both (CrowdNav's humans: 2 x 0.3 m means
     contact; ORCA keeps 2 x 0.31 m up to one step's overlap).
-Writes DIR/orca_agreement.json (with "config", the ORCAConfig) and prints a short table.
+Writes DIR/orca_agreement.json (with "config", the resolved tree; the humans: env.orca) and
+prints a short table.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import math
 import time
@@ -267,19 +267,20 @@ def run_seed(seed: int, n_humans: int, n_steps: int, config, jax_velocities) -> 
 
 
 def main(argv=None) -> dict:
-    from shine_jax import overrides
+    from shine_cli.config import add_config_arguments, config_dict, resolve
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks.orca_agreement",
                                      description=__doc__.split("\n\n")[0],
-                                     epilog="--set and --config address the ORCAConfig fields "
-                                     "(shine_sim.orca), e.g. --set time_horizon=3")
+                                     epilog="the ORCA humans are the config tree's env.orca "
+                                     "(e.g. --set env.orca.time_horizon=3)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--seeds", type=int, default=10, help="scenes (seeds 0..N-1)")
     parser.add_argument("--humans", type=int, default=10, help="humans per scene")
     parser.add_argument("--duration", type=float, default=25.0, help="s per scene")
     parser.add_argument("--x64", action="store_true", help="run the JAX side in float64")
-    overrides.add_arguments(parser)  # keys: the ORCAConfig fields, e.g. --set time_horizon=3
+    add_config_arguments(parser)
     args = parser.parse_args(argv)
+    tree = resolve(args)
 
     import jax
 
@@ -291,7 +292,7 @@ def main(argv=None) -> dict:
     from shine_sim.metrics import write_json
     from shine_sim.social_force import CrowdState
 
-    config = overrides.from_args(args, orca.ORCAConfig())
+    config = tree.env.orca
     dtype = jnp.float64 if args.x64 else jnp.float32
     velocities = jax.jit(orca.new_velocities, static_argnames="config")
 
@@ -334,7 +335,7 @@ def main(argv=None) -> dict:
                                "active constraints); the gap is not an error bound"},
         "min_distance_m": {"numpy": min(r["min_distance_numpy_m"] for r in runs),
                            "jax": min(r["min_distance_jax_m"] for r in runs)},
-        "per_seed": runs, "wall_s": wall, "config": dataclasses.asdict(config),
+        "per_seed": runs, "wall_s": wall, "config": config_dict(tree),
     }
     out = args.out / "orca_agreement.json"
     args.out.mkdir(parents=True, exist_ok=True)

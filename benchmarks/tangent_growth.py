@@ -64,7 +64,7 @@ def run(tree, *, mode: str, weights: str | None = None) -> dict:
               if tree.planner.kind == "shine" else None)
     episode = dataclasses.replace(tree.diff, window=0)
     env_config = dataclasses.replace(tree.env, plant="kinematic", early_exit=False)
-    scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.n_peds,
+    scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.pedestrians,
                                    layout=tree.layout)
     keys = planner_keys(tree.seed, tree.episodes)
     names = diff.resolve_names(tree.sensitivity.params, tree.planner)

@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from shine_cli.options import positive_int as _positive_int
 from shine_jax import overrides
 from shine_jax.errors import ShineError, UserError
+from shine_sim import registry
 
 
 def _data_check(args: argparse.Namespace) -> int:
@@ -176,8 +177,7 @@ def _add_candidate_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _planner_list(text: str) -> list[str]:
-    from shine_sim.bench import PLANNERS
-
+    PLANNERS = registry.PLANNERS
     names = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in PLANNERS]
     if bad or not names:
@@ -204,6 +204,25 @@ def _bench(args: argparse.Namespace) -> int:
 
         replay = (args.scenarios, attack.load_failures(args.scenarios),
                   attack.load_failure_keys(args.scenarios))
+    elif tree.scenario == "replay":
+        import dataclasses
+
+        from shine_train import replay_scenarios
+
+        episodes = replay_scenarios.sample(replay_scenarios.SCENES, tree.episodes, tree.seed,
+                                           config=tree.replay)
+        scenarios = replay_scenarios.to_scenarios(episodes)
+        steps = int(scenarios.recorded.present.shape[-1]) - 1
+        if tree.env.timeout_steps < steps:  # the episodes' own deadlines end them earlier
+            tree = dataclasses.replace(tree, env=dataclasses.replace(tree.env,
+                                                                     timeout_steps=steps))
+        counts = {s: int(sum(1 for x in episodes.scene if x == s))
+                  for s in replay_scenarios.SCENES}
+        per_scene = ", ".join(f"{s} {n}" for s, n in counts.items())
+        passed = sum(c["accepted"] for c in episodes.screen.values())
+        print(f"replay: {len(episodes)} episodes ({per_scene}) of {passed} that pass the screen",
+              file=sys.stderr)
+        replay = ("ETH/UCY replays", scenarios, None)
     bench.run(tree, planners=args.planners, out=args.out, chunk=args.chunk,
               devices=args.devices, weights=args.weights, progress=sys.stderr.isatty(),
               replay=replay)
@@ -327,15 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
         "lax.scan over time, vmap over episodes). Prints Tables II and III beside the paper's "
         "and writes DIR/metrics.json, metrics.csv, tables.md and figures (trajectories, metric "
         "bars, guidance classes).")
-    be.add_argument("--scenario", choices=("corridor", "crossflow", "crossing", "head_on"),
-                    help="scenario: corridor: Table II's two streams; crossflow: seeded "
-                    "pedestrians crossing the robot's path (Table III's passing behaviour); "
-                    "crossing, head_on: the fixed scenes of the paper's Figs. 4 and 3 "
-                    "(default: corridor)")
+    be.add_argument("--scenario", choices=list(registry.SCENARIOS), help="scenario family: "
+                    + "; ".join(f"{f.name}: {f.help}" for f in registry.SCENARIOS.values())
+                    + " (default: corridor)")
     be.add_argument("--episodes", type=_positive_int, help="episodes: per planner (default: 50)")
     be.add_argument("--seed", type=int, help="seed: episode e of seed s is fully determined "
                     "(default: 0)")
-    be.add_argument("--planners", type=_planner_list, default="social_force,drl,lmpcc,gmpcc,shine",
+    be.add_argument("--planners", type=_planner_list, default=",".join(registry.PLANNERS),
                     metavar="LIST", help="comma-separated planners (default: %(default)s)")
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "
                     "(default: %(default)s)")

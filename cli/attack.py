@@ -21,6 +21,7 @@ import sys
 from shine_cli.options import positive_int
 from shine_jax import overrides
 from shine_jax.kinds import KINDS
+from shine_sim import registry
 
 DEFAULT_EPISODES = 8
 PLANNERS = KINDS  # the planners `shine attack` can attack (shine_lab.attack.ATTACK_PLANNERS)
@@ -44,8 +45,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=positive_int, help="nominal episodes of the scenario, "
                    f"one attack slot each (default: {DEFAULT_EPISODES}; 1024 on a GPU)")
     p.add_argument("--seed", type=int, help="seed of the episodes and the attack (default 0)")
-    p.add_argument("--scenario", choices=("corridor", "crossflow", "crossing", "head_on"),
-                   help="scenario (default: corridor)")
+    p.add_argument("--scenario", choices=[n for n, f in registry.SCENARIOS.items()
+                                          if f.source != "recordings"],
+                   help="scenario family (shine_sim.registry; default: corridor)")
     p.add_argument("--steps", type=positive_int, help="attack iterations per slot, one "
                    "forward + backward pass each: attack.steps (default 30)")
     p.add_argument("--horizon", type=positive_int, help="control periods of the "

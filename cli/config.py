@@ -1,7 +1,8 @@
 """The one config tree of every command and benchmark script, and its command-line glue.
 
     Config
-      scenario, episodes, seed, n_peds       the closed-loop run (`shine bench`)
+      scenario, episodes, seed, n_peds       the closed-loop run (`shine bench`; n_peds: none = the
+                                            family's own count, shine_sim.registry)
       layout                                shine_sim.scenarios.LayoutConfig: the corridor's
                                             and the crossflow's layout (layout.corridor.*,
                                             layout.crossflow.*)
@@ -21,6 +22,8 @@
                                             shine_lab.sensitivity.SensitivityConfig
       attack                                shine_lab.attack.AttackConfig (`shine attack`; its
                                             plausibility box: attack.box)
+      replay                                shine_train.replay_scenarios.ReplayConfig: the
+                                            screen and episodes of `--scenario replay`
       run                                   RunConfig: batch schedules ("auto" per backend)
 
 Every command adds `--set KEY=VALUE`, `--config FILE` and `--print-config`
@@ -44,6 +47,7 @@ from shine_lab.attack import AttackConfig
 from shine_lab.diff import DiffConfig
 from shine_lab.sensitivity import SensitivityConfig
 from shine_lab.tune import TuneConfig
+from shine_sim import registry
 from shine_sim.baselines import SocialForceRobotConfig
 from shine_sim.drl import DRLConfig
 from shine_sim.env import COUPLED, EnvConfig
@@ -52,10 +56,8 @@ from shine_sim.scenarios import LayoutConfig
 from shine_train.candidates import CandidateConfig
 from shine_train.drl import DRLTrainConfig
 from shine_train.fit import TrainConfig
+from shine_train.replay_scenarios import ReplayConfig
 
-SCENARIOS = ("corridor", "crossflow", "crossing", "head_on")  # == shine_sim.scenarios.SCENARIOS
-#: Scenarios whose pedestrian count is n_peds (the others have fixed pedestrians).
-SEEDED_CROWDS = ("corridor", "crossflow")
 MPC_SCHEDULES = ("auto", "adaptive", "fixed")  # "auto" + shine_jax.mpc.SCHEDULES
 RUN_BACKUP_SCHEDULES = ("auto", *BACKUP_SCHEDULES)
 
@@ -88,15 +90,16 @@ class RunConfig:
 class Config:
     """Everything a run is made of; defaults: the reference values (docs/reference.md).
 
-    scenario, episodes, seed, n_peds: the closed-loop run (n_peds: corridor and crossflow
-    only); layout: the corridor's and the crossflow's geometry and crowd draw. The other
-    sections are the leaf configs of the library, simulator and training.
+    scenario, episodes, seed, n_peds: the closed-loop run (scenario: a family of
+    shine_sim.registry; n_peds: the generated crowds only, None: the family's default,
+    `pedestrians`); layout: the generated families' geometry and crowd draw. The other sections
+    are the leaf configs of the library, simulator, training and experiments.
     """
 
     scenario: str = "corridor"
     episodes: int = 50
     seed: int = 0
-    n_peds: int = 12
+    n_peds: int | None = None
     layout: LayoutConfig = LayoutConfig()
     env: EnvConfig = EnvConfig()
     planner: PlannerConfig = PlannerConfig()
@@ -111,16 +114,22 @@ class Config:
     tune: TuneConfig = TuneConfig()
     sensitivity: SensitivityConfig = SensitivityConfig()
     attack: AttackConfig = AttackConfig()
+    replay: ReplayConfig = ReplayConfig()
+
+    @property
+    def pedestrians(self) -> int | None:
+        """The pedestrian count of the run: n_peds, else the family's default (None: fixed)."""
+        return self.n_peds if self.n_peds is not None else registry.family(self.scenario).n_peds
 
     def __post_init__(self):
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {self.scenario!r}; expected one of {SCENARIOS}")
-        if self.episodes < 1 or self.n_peds < 1:
+        fam = registry.family(self.scenario)
+        if self.episodes < 1 or (self.n_peds is not None and self.n_peds < 1):
             raise ValueError(f"episodes and n_peds must be >= 1, got {self.episodes} and "
                              f"{self.n_peds}")
-        if self.scenario not in SEEDED_CROWDS and self.n_peds != 12:
-            raise ValueError(f"n_peds applies to the corridor and crossflow only (scenario "
-                             f"{self.scenario} has fixed pedestrians)")
+        if not fam.seeded and self.n_peds is not None:
+            raise ValueError(f"n_peds applies to the generated crowds only "
+                             f"({', '.join(registry.SEEDED)}); scenario {self.scenario} has "
+                             f"its own pedestrians")
         if self.planner.mpc.outer_iterations < 1 or self.planner.mpc.inner_iterations < 1:
             raise ValueError("planner.mpc.outer_iterations and inner_iterations must be >= 1")
 

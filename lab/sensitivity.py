@@ -151,7 +151,7 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
               if tree.planner.kind == "shine" else None)
     f = diff.make_objective(planner_config=tree.planner, params=params, env_config=tree.env,
                             diff=dataclasses.replace(tree.diff, window=0))  # full derivative
-    scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.n_peds,
+    scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.pedestrians,
                                    layout=tree.layout)
     keys = planner_keys(tree.seed, tree.episodes)
     theta = diff.initial_theta(names, tree.planner, tree.env)

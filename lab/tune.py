@@ -96,7 +96,7 @@ def planner_keys(seed: int, n: int):
 def _batch(tree, seed: int, n: int):
     from shine_sim import env
 
-    scenarios = env.make_scenarios(tree.scenario, seed, n, tree.n_peds, layout=tree.layout)
+    scenarios = env.make_scenarios(tree.scenario, seed, n, tree.pedestrians, layout=tree.layout)
     return scenarios, planner_keys(seed, n)
 
 

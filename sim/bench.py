@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from shine_jax import kinds
-from shine_jax.kinds import KINDS
+from shine_sim import registry
 
 #: The planners `shine bench` runs when none are named.
-DEFAULT_PLANNERS = ("social_force", "drl", *KINDS)  # Table II's columns
+DEFAULT_PLANNERS = registry.PLANNERS  # Table II's columns
 #: Every planner name `--planners` accepts (drl: shine_sim.drl, the shipped weights unless
 #: drl.weights names a checkpoint).
 PLANNERS = DEFAULT_PLANNERS
@@ -78,6 +78,20 @@ def make_planner(name: str, config=None, *, weights: str | None = None, robot=No
     if name == "shine":
         params = (checkpoint.load(weights) if weights else checkpoint.load_shipped("all"))[0]
     return planner.Planner(config, params)
+
+
+def relative_to_human(per_episode, scenarios) -> dict:
+    """Time to goal and path length over the replaced human's (replays), mean and 95% interval
+    over the successful episodes: {"time": ..., "path_length": ..., "ci95": {...}, "n"}."""
+    from shine_sim import stats
+
+    success = np.asarray(per_episode["success"], bool)
+    out = {"ci95": {}, "n": int(success.sum())}
+    for key, mine, human in (("time", "time_to_goal", scenarios.reference_time),
+                             ("path_length", "path_length", scenarios.reference_path_length)):
+        ratio = np.asarray(per_episode[mine], np.float64) / np.maximum(np.asarray(human), 1e-6)
+        out[key], out["ci95"][key] = stats.mean_interval(ratio[success])
+    return out
 
 
 def uses_guidance(planner) -> bool:
@@ -185,12 +199,13 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                                   robot=config.social_force_robot,
                                   drl=getattr(config, "drl", None))
                for name in planners}
-    scenarios = env.make_scenarios(scenario, seed, episodes, config.n_peds,
-                                   layout=config.layout)
     keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
     if replay is not None:
         scenarios = loaded
         keys = keys if stored is None else stored
+    else:
+        scenarios = env.make_scenarios(scenario, seed, episodes, config.pedestrians,
+                                       layout=config.layout)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -203,6 +218,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                                             device_list=device_list, progress=bar)
         per_episode = metrics.batch_metrics(traj, env_config.control_dt, config.metrics)
         summaries[name] = metrics.summarize(per_episode)
+        if scenarios.reference_time is not None:  # replays: the replaced human's own figures
+            summaries[name]["relative_to_human"] = relative_to_human(per_episode, scenarios)
         if uses_guidance(obj):  # else metrics.json's "guidance" is null
             summaries[name]["guidance"] = metrics.summarize_guidance(
                 metrics.batch_guidance(traj))
@@ -229,6 +246,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                      "device": jax.devices()[0].device_kind, "devices": n_dev, "chunk": chunk,
                      "weights": weights, "batch_schedules": list(batch_schedules()),
                      "scenarios_file": None if replay is None else str(replay[0])}
+    if scenarios.reference_time is not None:
+        result["run"]["n_pedestrian_slots"] = int(scenarios.n_slots)
     result["timing"] = timing
     target = next((n for n in ("shine", "gmpcc") if n in summaries), None)
     if target is not None and len(summaries) > 1:

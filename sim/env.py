@@ -41,14 +41,14 @@ from flax import struct
 from shine_jax import owned
 from shine_jax.errors import check_choice
 from shine_jax.planner import Observation, PlannerConfig, PlannerLike
-from shine_sim import orca
+from shine_sim import orca, registry
 from shine_sim import recorded as recorded_lib
 from shine_sim import scenarios as scenarios_lib
 from shine_sim import social_force as sf
 from shine_sim.orca import ORCAConfig
 from shine_sim.perception import Perceived, PerceptionConfig
 from shine_sim.plant import KinematicPlant, MJXPlant, PlantConfig
-from shine_sim.scenarios import SCENARIOS, Scenario, apply_goal_switches, episode_keys, pad
+from shine_sim.scenarios import Scenario, apply_goal_switches, episode_keys, pad
 
 PLANTS = ("planar", "kinematic", "wheels")
 PERCEPTIONS = ("exact", "tracked")  # EnvConfig.perception
@@ -422,14 +422,18 @@ def _batched_generator(name: str, n_peds: int, layout: scenarios_lib.LayoutConfi
     return jax.jit(jax.vmap(lambda k: make(k, n_peds)))
 
 
-def make_scenarios(name: str, seed: int, n_episodes: int, n_peds: int = 12, *,
+def make_scenarios(name: str, seed: int, n_episodes: int, n_peds: int | None = None, *,
                    n_slots: int | None = None, n_switches: int | None = None,
                    layout: scenarios_lib.LayoutConfig | None = None) -> Scenario:
     """Batched Scenario (leading axis n_episodes) of SCENARIOS[name] with layout's config
-    (default: the reference layouts); episode e uses episode_keys(seed, n)[e]. n_slots /
-    n_switches: pad the crowd / goal switches (see `pad`)."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; use one of {sorted(SCENARIOS)}")
+    (default: the reference layouts); episode e uses episode_keys(seed, n)[e]. n_peds: None for
+    the family's default (shine_sim.registry). n_slots / n_switches: pad the crowd / goal
+    switches (see `pad`). Replays are built from the data (shine_train.replay_scenarios)."""
+    fam = registry.family(name)
+    if fam.source == "recordings":
+        raise ValueError(f"scenario {name!r} is built from ETH/UCY recordings: "
+                         f"shine_train.replay_scenarios (`shine bench --scenario {name}`)")
+    n_peds = fam.n_peds if n_peds is None else n_peds
     layout = scenarios_lib.LayoutConfig() if layout is None else layout
     batch = _batched_generator(name, n_peds, layout)(episode_keys(seed, n_episodes))
     if n_slots is not None or n_switches is not None:

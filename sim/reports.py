@@ -222,6 +222,8 @@ def results_json(results: Mapping[str, Mapping[str, Any]],
         entry["relative"] = dict(rel[name]["relative"])
         entry["n_episodes"] = int(summary["n_episodes"])
         entry["guidance"] = summary.get("guidance")
+        if summary.get("relative_to_human") is not None:
+            entry["relative_to_human"] = summary["relative_to_human"]
         contacts = summary.get("contacts", {})
         entry["contacts"] = {k: contacts.get(k) for k in ("active", "passive")}
         for k in ("active", "passive"):

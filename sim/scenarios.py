@@ -2,8 +2,9 @@
 
 A `Scenario` is a pytree of fixed shapes (P pedestrian slots with a mask, S goal switches per
 pedestrian), so scenarios of one kind and size stack along a leading episode axis and run under
-`vmap`. Generators share the signature `(key, n_peds) -> Scenario` (`SCENARIOS`); `episode_keys`
-gives the key of episode e of a seed independently of how many episodes are drawn.
+`vmap`. Generators share the signature `(key, n_peds) -> Scenario` (`SCENARIOS`;
+`DEFAULT_N_PEDS` holds each family's default count); `episode_keys` gives the key of episode e
+of a seed independently of how many episodes are drawn.
 
 - `corridor` (Table II): walls y = +-3.5 (`social_force.CORRIDOR_WALLS`), robot at (0, 0) facing
   +x, success when x > 25 m (goal (30, 0)). Two groups: ceil(n/2) pedestrians start uniformly in
@@ -23,6 +24,29 @@ gives the key of episode e of a seed independently of how many episodes are draw
   [0.5, 2.0]. Starts keep >= 2 m from the robot and each other (first fit of 64 candidates, as in
   the corridor). A crowd that crosses rather than walks along: before/after is well defined for
   nearly every encounter.
+- `groups` (social groups, Moussaid et al. 2010): the corridor's walls, robot and success line
+  (x > 25 m); n_groups (3) groups of 2-4 members (uniform) walk side by side, neighbours
+  0.6-0.8 m apart across the walking direction, the inner members of groups of 3-4 up to
+  0.3 m behind the outer ones (abreast to V-shaped); one goal, one speed
+  (N(1.2, 0.26) clipped to [0.5, 2.0]) and one group id per group. Even groups come head-on:
+  centre x in [12, 30], every member inside y in [-3, 3], goal (-30, centre y). Odd groups
+  cross the corridor: from the robot's right or left (equally likely), up to 1.2 rad
+  (69 degrees) off the perpendicular toward -x, the outermost member within 0.5 m of the
+  band's edge; timed as the crossflow (the centre reaches y = 0 when a 1.4 m/s robot is at
+  that x, +- 1.5 s, never before x = 3 m); goal 0.5 m inside the far edge, and 1 m before it
+  the goal switches to (-30, that y), so the group walks on along the far wall. Then up to
+  n_singles (3) pedestrians alone (group -1), even ones head-on as the groups, odd ones from
+  x in [4, 12] with the robot to x = +30, speed N(1.4, 0.26) clipped. Slots: the groups first
+  (consecutive), then the singles, then masked padding up to n_peds (12); with fewer slots
+  than members the last groups are cut (a group cut to one member walks alone). Each group
+  (or single) takes the first of 64 candidate placements that keeps every member >= 1.5 m
+  from everyone placed before and >= 2 m from the robot (else the best of them).
+- `circle_crossing` (CrowdNav's default, 10 humans by default): open space; each human starts on
+  the 4 m circle at a uniform angle, jittered by U(-0.5, 0.5) m per coordinate, drawn again (64
+  candidates, fixed shapes) while closer than 0.3 + 0.3 m to a placed human's start or goal or
+  to the robot's start or goal (shine_sim.circle_crossing.reset with no extra margin), and
+  walks from rest to its antipode at 1 m/s. The robot starts at (0, -4) facing +y, goal
+  (0, 4), success within 0.3 m of it (CrowdNav: the robot's radius).
 - `head_on_switch` (paper Fig. 3): one pedestrian walks head-on toward the robot, 0.3 m to its
   left; at t = 2 s its goal switches from straight ahead to a point 12 m to the robot's right,
   so it sidesteps across the robot's line (at t = 2.9 s, x = 8.3) into the side the robot was
@@ -48,78 +72,18 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
-from shine_sim.social_force import CORRIDOR_WALLS, CrowdState, SocialForceConfig
 
-NEVER = 1.0e9  # s or m: switch time of unused slots, success_x without a line (finite)
-FAR = 1.0e3  # m, where padding pedestrians stand (masked; finite)
-
-
-@struct.dataclass
-class Scenario:
-    """One episode's setup; every array may carry leading batch axes.
-
-    robot_start (3,) [x, y, psi] m, rad; goal (2,) m; success_x () m; goal_radius () m;
-    use_success_x () bool (True: success when x > success_x, else |p - goal| < goal_radius);
-    crowd: CrowdState with P slots at t = 0; switch_times (P, S) s; switch_goals (P, S, 2) m;
-    walls (static): wall segments (x0, y0, x1, y1) m of the crowd model. Without a success line
-    success_x holds the unreachable NEVER (finite, like every field).
-    """
-
-    robot_start: jax.Array
-    goal: jax.Array
-    success_x: jax.Array
-    goal_radius: jax.Array
-    use_success_x: jax.Array
-    crowd: CrowdState
-    switch_times: jax.Array
-    switch_goals: jax.Array
-    walls: tuple = struct.field(pytree_node=False, default=())
-
-    @property
-    def n_slots(self) -> int:
-        return self.crowd.mask.shape[-1]
-
-    def social_force_config(self, base: SocialForceConfig = SocialForceConfig()
-                            ) -> SocialForceConfig:
-        """`base` with this scenario's walls."""
-        return dataclasses.replace(base, walls=tuple(self.walls))
-
-
-def build(robot_start, goal, ped_positions, ped_goals, ped_speeds, *, goal_radius: float = 0.5,
-          success_x: float | None = None, walls=(), switch_times=None, switch_goals=None,
-          ped_velocities=None) -> Scenario:
-    """A Scenario from plain arrays (float32); pedestrians start at their desired velocity.
-
-    ped_positions, ped_goals (P, 2); ped_speeds (P,) desired speeds m/s; success_x None: success
-    by distance to goal; switch_times (P, S) s and switch_goals (P, S, 2) (None: S = 1, unused);
-    ped_velocities (P, 2) to override the initial velocities.
-    """
-    f = jnp.float32
-    pos = jnp.asarray(ped_positions, f).reshape(-1, 2)
-    goals = jnp.asarray(ped_goals, f).reshape(-1, 2)
-    speed = jnp.asarray(ped_speeds, f).reshape(-1)
-    if ped_velocities is None:
-        d = goals - pos
-        n = jnp.sqrt(jnp.sum(d * d, -1, keepdims=True))
-        vel = speed[:, None] * d / jnp.maximum(n, 1e-9)
-    else:
-        vel = jnp.asarray(ped_velocities, f).reshape(-1, 2)
-    p = pos.shape[0]
-    if switch_times is None:
-        switch_times = jnp.full((p, 1), NEVER, f)
-        switch_goals = jnp.broadcast_to(goals[:, None, :], (p, 1, 2))
-    crowd = CrowdState(positions=pos, velocities=vel, goals=goals, desired_speed=speed,
-                       mask=jnp.ones((p,), bool))
-    return Scenario(
-        robot_start=jnp.asarray(robot_start, f).reshape(3), goal=jnp.asarray(goal, f).reshape(2),
-        success_x=jnp.asarray(NEVER if success_x is None else success_x, f),
-        goal_radius=jnp.asarray(goal_radius, f),
-        use_success_x=jnp.asarray(success_x is not None),
-        crowd=crowd, switch_times=jnp.asarray(switch_times, f).reshape(p, -1),
-        switch_goals=jnp.asarray(switch_goals, f).reshape(p, -1, 2),
-        walls=tuple(tuple(float(c) for c in w) for w in walls))
-
+from shine_sim import registry
+from shine_sim.scenario import (  # noqa: F401 (the scenario types, re-exported)
+    FAR,
+    NEVER,
+    Scenario,
+    apply_goal_switches,
+    build,
+    episode_keys,
+    pad,
+)
+from shine_sim.social_force import CORRIDOR_WALLS
 
 # -- corridor ----------------------------------------------------------------------------------
 
@@ -263,6 +227,229 @@ def crossflow(key: jax.Array, n_peds: int = 12, config: CrossflowConfig = Crossf
     return build(config.robot_start, config.goal, pos, goals, speed, success_x=config.success_x)
 
 
+# -- groups: social groups head-on and across the corridor -------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupsConfig:
+    """Social groups in the corridor (m, m/s, s, rad); module docstring, 'groups'."""
+
+    n_groups: int = 3
+    group_size: tuple[int, int] = (2, 4)  # members per group, uniform in [lo, hi]
+    n_singles: int = 3  # pedestrians alone, in the slots the groups leave
+    spacing: tuple[float, float] = (0.6, 0.8)  # between neighbours abreast
+    v_depth: tuple[float, float] = (0.0, 0.3)  # inner members this far behind the outer ones
+    head_on_x: tuple[float, float] = (12.0, 30.0)  # start x of those walking to -x (centre)
+    forward_x: tuple[float, float] = (4.0, 12.0)  # start x of the singles walking with the robot
+    start_y: tuple[float, float] = (-3.0, 3.0)  # every member starts inside this band
+    backward_goal_x: float = -30.0
+    forward_goal_x: float = 30.0
+    cross_angle: tuple[float, float] = (0.0, 1.2)  # heading off the perpendicular, toward -x
+    cross_margin: tuple[float, float] = (0.0, 0.5)  # outermost member inside the band's edge
+    cross_x_min: float = 3.0  # no crossing of y = 0 nearer the robot's start
+    robot_speed: float = 1.4  # nominal robot speed that times the crossings
+    time_jitter: float = 1.5  # s
+    far_margin: float = 0.5  # the crossing goal: this far inside the far edge of start_y
+    turn_before: float = 1.0  # this far before it, a crossing group turns to backward_goal_x
+    group_speed_mean: float = 1.2
+    speed_mean: float = 1.4  # singles
+    speed_std: float = 0.26
+    speed_range: tuple[float, float] = (0.5, 2.0)
+    min_separation: float = 1.5  # between pedestrians of different groups (singles included)
+    robot_separation: float = 2.0
+    n_candidates: int = 64  # placements tried per group or single (fixed-iteration rejection)
+    robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal: tuple[float, float] = (30.0, 0.0)
+    success_x: float = 25.0
+    walls: tuple[tuple[float, float, float, float], ...] = CORRIDOR_WALLS
+
+    def __post_init__(self):
+        _check_layout(self, ("group_size", "spacing", "v_depth", "head_on_x", "forward_x",
+                             "start_y", "cross_angle", "cross_margin", "speed_range"))
+        if self.n_groups < 0 or self.n_singles < 0 or self.n_groups + self.n_singles < 1:
+            raise ValueError(f"GroupsConfig: n_groups and n_singles must be >= 0 with at least "
+                             f"one of them >= 1, got {self.n_groups} and {self.n_singles}")
+        if self.group_size[0] < 2 or self.spacing[0] <= 0 or self.v_depth[0] < 0:
+            raise ValueError("GroupsConfig: group_size must start at >= 2, spacing > 0 and "
+                             "v_depth >= 0")
+        if not (0 <= self.cross_angle[0] and self.cross_angle[1] < 1.5):
+            raise ValueError(f"GroupsConfig.cross_angle must lie in [0, 1.5) rad, got "
+                             f"{self.cross_angle}")
+        if self.robot_speed <= 0 or self.time_jitter < 0 or self.robot_separation < 0:
+            raise ValueError("GroupsConfig: robot_speed must be > 0, time_jitter and "
+                             "robot_separation >= 0")
+
+
+def _uniform(u, bounds):
+    return bounds[0] + u * (bounds[1] - bounds[0])
+
+
+def _unit_plans(key, size, speed, config: GroupsConfig):
+    """Candidate placements (U, K, ...) of every group (first n_groups units) and single.
+
+    size (U,) members per unit (after truncation), speed (U,) m/s. Returns a dict of centre,
+    heading, left (U, K, 2), spacing, depth (U, K) m, goal, goal2 (U, K, 2), switch (U, K) s.
+    """
+    n_units, k = size.shape[0], config.n_candidates
+    u = jax.random.uniform(key, (n_units, k, 8), jnp.float32)
+    index = jnp.broadcast_to(jnp.arange(n_units)[:, None], (n_units, k))
+    is_group = index < config.n_groups
+    crossing = is_group & (index % 2 == 1)  # odd groups cross, even ones come head-on
+    forward = ~is_group & ((index - config.n_groups) % 2 == 1)  # odd singles walk with it
+    n = size.astype(jnp.float32)[:, None]
+    v = speed[:, None]
+    spacing = _uniform(u[..., 0], config.spacing)
+    depth = jnp.where(n >= 3, _uniform(u[..., 1], config.v_depth), 0.0)
+    half = 0.5 * (n - 1.0) * spacing  # lateral half-width of the formation
+    y_lo, y_hi = config.start_y
+    # along the corridor: head-on (groups and even singles) or with the robot (odd singles)
+    along_x = jnp.where(forward, _uniform(u[..., 2], config.forward_x),
+                        _uniform(u[..., 2], config.head_on_x))
+    along_y = y_lo + half + u[..., 3] * jnp.maximum(y_hi - y_lo - 2.0 * half, 0.0)
+    along_dir = jnp.where(forward, 1.0, -1.0)
+    along_goal_x = jnp.where(forward, config.forward_goal_x, config.backward_goal_x)
+    # across it: from the robot's right (sigma = +1, walking +y) or left, alpha toward -x
+    alpha = _uniform(u[..., 4], config.cross_angle)
+    sigma = jnp.where(u[..., 5] < 0.5, 1.0, -1.0)
+    sin_a, cos_a = jnp.sin(alpha), jnp.cos(alpha)
+    extent = half * sin_a + depth * cos_a  # how far the formation reaches toward the near edge
+    inset = extent + _uniform(u[..., 6], config.cross_margin)
+    cross_y = jnp.where(sigma > 0, y_lo + inset, y_hi - inset)
+    t_c = jnp.maximum(-sigma * cross_y, 0.0) / (v * cos_a)  # s to reach y = 0
+    lag = config.time_jitter * (2.0 * u[..., 7] - 1.0)
+    x_c = jnp.maximum(config.robot_speed * (t_c + lag), config.cross_x_min)
+    cross_x = x_c + sin_a * v * t_c
+    far_y = jnp.where(sigma > 0, y_hi - config.far_margin, y_lo + config.far_margin)
+    beyond = jnp.abs(far_y) / cos_a  # m from the crossing point to the crossing goal
+    cross_goal = jnp.stack([x_c - sin_a * beyond, far_y], -1)
+    turn = (v * t_c + beyond - config.turn_before) / v
+
+    c = crossing[..., None]
+    centre = jnp.where(c, jnp.stack([cross_x, cross_y], -1), jnp.stack([along_x, along_y], -1))
+    heading = jnp.where(c, jnp.stack([-sin_a, sigma * cos_a], -1),
+                        jnp.stack([along_dir, jnp.zeros_like(along_dir)], -1))
+    goal = jnp.where(c, cross_goal, jnp.stack([along_goal_x, along_y], -1))
+    goal2 = jnp.where(c, jnp.stack([jnp.full_like(far_y, config.backward_goal_x), far_y], -1),
+                      goal)
+    return {"centre": centre, "heading": heading,
+            "left": jnp.stack([-heading[..., 1], heading[..., 0]], -1),
+            "spacing": spacing, "depth": depth, "goal": goal, "goal2": goal2,
+            "switch": jnp.where(crossing, jnp.maximum(turn, 0.0), NEVER)}
+
+
+def groups(key: jax.Array, n_peds: int = 12, config: GroupsConfig = GroupsConfig()) -> Scenario:
+    """Social groups head-on and across the corridor, plus singles (static n_peds slots);
+    jit/vmap-able over key."""
+    n_groups, n_units = config.n_groups, config.n_groups + config.n_singles
+    k_size, k_plan, k_speed = jax.random.split(key, 3)
+    drawn = jax.random.randint(k_size, (n_groups,), config.group_size[0],
+                               config.group_size[1] + 1, jnp.int32)
+    drawn = jnp.concatenate([drawn, jnp.ones((config.n_singles,), jnp.int32)])
+    end = jnp.cumsum(drawn)
+    start = end - drawn
+    size = jnp.clip(jnp.minimum(drawn, n_peds - start), 1, None)  # the last ones may not fit
+    slot = jnp.arange(n_peds)
+    unit = jnp.sum(slot[:, None] >= end[None, :], axis=1)  # (P,); n_units: padding
+    present = unit < n_units
+    unit = jnp.minimum(unit, n_units - 1)
+    is_group = unit < n_groups
+    mean = jnp.where(jnp.arange(n_units) < n_groups, config.group_speed_mean, config.speed_mean)
+    speed = jnp.clip(mean + config.speed_std * jax.random.normal(k_speed, (n_units,),
+                                                                 jnp.float32),
+                     *config.speed_range).astype(jnp.float32)
+    plans = _unit_plans(k_plan, size, speed, config)
+
+    # every slot's start under every candidate of its unit: (K, P, 2)
+    member = (slot - start[unit]).astype(jnp.float32)
+    n = size[unit].astype(jnp.float32)
+    inner = (member > 0) & (member < n - 1)
+    lateral = (member - 0.5 * (n - 1.0))[:, None] * plans["spacing"][unit]  # (P, K)
+    back = jnp.where(inner[:, None], plans["depth"][unit], 0.0)
+    cand = (plans["centre"][unit] + lateral[..., None] * plans["left"][unit]
+            - back[..., None] * plans["heading"][unit])
+    cand = jnp.swapaxes(cand, 0, 1)  # (K, P, 2)
+    robot_xy = jnp.asarray(config.robot_start[:2], jnp.float32)
+
+    def body(u, state):
+        pos, placed, pick = state
+        mine = present & (unit == u)
+        d = jnp.sqrt(jnp.sum((cand[:, :, None] - pos[None, None]) ** 2, -1))  # (K, P, P)
+        d = jnp.where(mine[None, :, None] & placed[None, None, :], d, jnp.inf)
+        gap = jnp.min(d, axis=(1, 2)) - config.min_separation
+        d_robot = jnp.sqrt(jnp.sum((cand - robot_xy) ** 2, -1))
+        gap_robot = jnp.min(jnp.where(mine[None], d_robot, jnp.inf), 1) - config.robot_separation
+        margin = jnp.minimum(gap, gap_robot)
+        ok = margin >= 0.0
+        j = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(margin))
+        return (jnp.where(mine[:, None], cand[j], pos), placed | mine,
+                pick.at[u].set(j.astype(jnp.int32)))
+
+    init = (jnp.zeros((n_peds, 2), jnp.float32), jnp.zeros((n_peds,), bool),
+            jnp.zeros((n_units,), jnp.int32))
+    pos, _, pick = jax.lax.fori_loop(0, n_units, body, init)
+    j = pick[unit]
+    goals, goal2 = plans["goal"][unit, j], plans["goal2"][unit, j]
+    switch = plans["switch"][unit, j]
+    far = FAR + 10.0 * slot.astype(jnp.float32)
+    far_xy = jnp.stack([far, jnp.full_like(far, FAR)], -1)
+    keep = present[:, None]
+    pos, goals = jnp.where(keep, pos, far_xy), jnp.where(keep, goals, far_xy)
+    goal2 = jnp.where(keep, goal2, far_xy)
+    gid = jnp.where(present & is_group & (n >= 2), unit, -1)
+    return build(config.robot_start, config.goal, pos, goals,
+                 jnp.where(present, speed[unit], 1.0), success_x=config.success_x,
+                 walls=config.walls, switch_times=jnp.where(present, switch, NEVER)[:, None],
+                 switch_goals=goal2[:, None], ped_mask=present, ped_groups=gid)
+
+
+# -- circle crossing: CrowdNav's default scenario ----------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class CircleCrossingLayout:
+    """CrowdNav's circle crossing (m, m/s); module docstring, 'circle_crossing'."""
+
+    circle_radius: float = 4.0
+    placement_noise: float = 0.5  # per coordinate, uniform
+    human_radius: float = 0.3
+    robot_radius: float = 0.3
+    placement_margin: float = 0.0  # beyond the sum of radii (CrowdNav's discomfort_dist: 0.2)
+    human_speed: float = 1.0
+    start_at_rest: bool = True  # as CrowdNav's humans; False: at their desired velocity
+    n_candidates: int = 64  # start candidates per human (fixed-iteration rejection)
+    goal_radius: float = 0.3  # success: the robot within this of its goal (CrowdNav: its radius)
+
+    def __post_init__(self):
+        for name in ("circle_radius", "human_radius", "robot_radius", "human_speed",
+                     "goal_radius"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CircleCrossingLayout.{name} must be > 0, got "
+                                 f"{getattr(self, name)}")
+        if self.placement_noise < 0 or self.placement_margin < 0 or self.n_candidates < 1:
+            raise ValueError("CircleCrossingLayout: placement_noise and placement_margin must "
+                             "be >= 0 and n_candidates >= 1")
+
+
+def circle_crossing(key: jax.Array, n_peds: int = 10,
+                    config: CircleCrossingLayout = CircleCrossingLayout()) -> Scenario:
+    """CrowdNav's circle crossing with n_peds humans (static); jit/vmap-able over key. The
+    placement is the DRL training world's (shine_sim.circle_crossing.reset)."""
+    from shine_sim import circle_crossing as training_world
+
+    world = training_world.CircleCrossingConfig(
+        circle_radius=config.circle_radius, n_humans=n_peds, human_radius=config.human_radius,
+        human_speed=config.human_speed, robot_radius=config.robot_radius,
+        placement_noise=config.placement_noise, placement_margin=config.placement_margin,
+        n_candidates=config.n_candidates)
+    crowd = training_world.reset(key, world).crowd
+    r = config.circle_radius
+    scenario = build((0.0, -r, 0.5 * np.pi), (0.0, r), crowd.positions, crowd.goals,
+                     crowd.desired_speed, goal_radius=config.goal_radius,
+                     ped_velocities=jnp.zeros_like(crowd.positions) if config.start_at_rest
+                     else None)
+    return dataclasses.replace(scenario, crowd_model="orca")  # CrowdNav's humans
+
+
 # -- fixed scenarios (paper Figs. 3 and 4) -----------------------------------------------------
 
 
@@ -292,50 +479,6 @@ def crossing_fast_slow(fast_speed: float = 1.8, slow_speed: float = 0.8) -> Scen
                  [[6.0, 20.0], [9.0, -20.0]], [fast_speed, slow_speed], goal_radius=0.5)
 
 
-# -- padding, switches, keys and the registry ---------------------------------------------------
-
-
-def pad(scenario: Scenario, n_slots: int, n_switches: int | None = None) -> Scenario:
-    """Pad the crowd to n_slots pedestrians (masked, standing far away) and the goal switches to
-    n_switches slots (unused). Works with leading batch axes. Raises if it would shrink."""
-    p, s = scenario.n_slots, scenario.switch_times.shape[-1]
-    n_switches = s if n_switches is None else n_switches
-    if n_slots < p or n_switches < s:
-        raise ValueError(f"cannot pad {p} pedestrians / {s} switches to {n_slots} / {n_switches}")
-    c = scenario.crowd
-    lead = c.mask.shape[:-1]
-    extra = n_slots - p
-    far = FAR + 10.0 * np.arange(extra, dtype=np.float32)
-    far_xy = jnp.broadcast_to(jnp.asarray(np.stack([far, np.full_like(far, FAR)], -1)),
-                              lead + (extra, 2))
-    cat = lambda a, b, axis: jnp.concatenate([a, b.astype(a.dtype)], axis=axis)
-    crowd = CrowdState(
-        positions=cat(c.positions, far_xy, -2), velocities=cat(c.velocities, 0 * far_xy, -2),
-        goals=cat(c.goals, far_xy, -2),
-        desired_speed=cat(c.desired_speed, jnp.ones(lead + (extra,)), -1),
-        mask=cat(c.mask, jnp.zeros(lead + (extra,), bool), -1))
-    times = cat(scenario.switch_times, jnp.full(lead + (p, n_switches - s), NEVER), -1)
-    goals = cat(scenario.switch_goals, jnp.broadcast_to(c.goals[..., None, :],
-                                                        lead + (p, n_switches - s, 2)), -2)
-    times = cat(times, jnp.full(lead + (extra, n_switches), NEVER), -2)
-    goals = cat(goals, jnp.broadcast_to(far_xy[..., None, :], lead + (extra, n_switches, 2)), -3)
-    return scenario.replace(crowd=crowd, switch_times=times, switch_goals=goals)
-
-
-def apply_goal_switches(scenario: Scenario, goals: jax.Array, time) -> jax.Array:
-    """Pedestrian goals (P, 2) at `time` s: the latest due switch of each slot, else `goals`."""
-    due = scenario.switch_times <= time + 1e-4  # (P, S); tolerance for float step times
-    for s in range(due.shape[-1]):  # static S (small); later slots win
-        goals = jnp.where(due[:, s, None], scenario.switch_goals[:, s], goals)
-    return goals
-
-
-def episode_keys(seed: int, n: int) -> jax.Array:
-    """Keys (n, 2) of episodes 0..n-1 of `seed`; episode e's key does not depend on n."""
-    base = jax.random.PRNGKey(seed)
-    return jax.vmap(lambda e: jax.random.fold_in(base, e))(jnp.arange(n, dtype=jnp.uint32))
-
-
 def _fixed(make):
     def generator(key: jax.Array, n_peds: int | None = None) -> Scenario:
         """Fixed scenario: key and n_peds are ignored (pad with `pad` for more slots)."""
@@ -346,26 +489,33 @@ def _fixed(make):
     return generator
 
 
+#: name -> (key, n_peds) -> Scenario for every family that is not built from recordings (the
+#: names and their functions: shine_sim.registry.SCENARIOS).
 SCENARIOS = {
-    "corridor": corridor,
-    "head_on": _fixed(head_on_switch),
-    "crossing": _fixed(crossing_fast_slow),
-    "crossflow": crossflow,
-}
+    name: (_fixed if fam.source == "fixed" else (lambda f: f))(globals()[fam.make or name])
+    for name, fam in registry.SCENARIOS.items() if fam.source != "recordings"}
+
+#: Each family's default pedestrian count (its generator's n_peds default); None: fixed
+#: pedestrians (n_peds is ignored).
+DEFAULT_N_PEDS = {name: fam.n_peds for name, fam in registry.SCENARIOS.items()
+                  if name in SCENARIOS}
 
 
 @dataclasses.dataclass(frozen=True)
 class LayoutConfig:
     """The generated scenarios' layouts: the config tree's `layout` section (layout.corridor.*,
-    layout.crossflow.*); the fixed scenarios have none."""
+    layout.crossflow.*, layout.groups.*, layout.circle_crossing.*); the fixed scenarios have
+    none."""
 
     corridor: CorridorConfig = CorridorConfig()
     crossflow: CrossflowConfig = CrossflowConfig()
+    groups: GroupsConfig = GroupsConfig()
+    circle_crossing: CircleCrossingLayout = CircleCrossingLayout()
 
 
 def generator(name: str, layout: LayoutConfig = LayoutConfig()):
-    """SCENARIOS[name] as (key, n_peds) -> Scenario with the layout's config (for corridor and
-    crossflow)."""
+    """SCENARIOS[name] as (key, n_peds) -> Scenario with the layout's config (for the
+    generated families: corridor, crossflow, groups, circle_crossing)."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; use one of {sorted(SCENARIOS)}")
     own = getattr(layout, name, None)

@@ -34,6 +34,35 @@ outside), `ped_model="moussaid"` (Moussaid et al. 2009 as pysocialforce's Social
 `integrator="semi_implicit"` (r += dt v_new). `SocialForceConfig.pysocialforce()` is that
 simulator's default set (the caller sets desired_speed = 1.3 x initial speed, as it does).
 
+Groups (Moussaid et al. 2010, "The walking behaviour of pedestrian social groups"), with
+`group_model` "auto" (the default) or "moussaid" and a `CrowdState.group` id per pedestrian
+(-1: alone): members of a group of n >= 2 add the three group forces of pysocialforce 1.1.2's simulator (its
+GroupCoherenceForceAlt, GroupRepulsiveForce and GroupGazeForceAlt, the pedsim_ros forms), with
+c_a = the group's centre of mass (a included), o_a = the centre of the others, e_a and g_a the
+desired direction and the distance to the goal:
+
+    coherence  k_c (tanh(|c_a - r_a| - (n - 1) / 2) + 1) / 2 (c_a - r_a)
+    repulsion  k_r sum over members b with |r_a - r_b| <= d_r of (r_a - r_b)
+    gaze       k_g (e_a . (o_a - r_a)) / g_a e_a
+
+k_c = `group_coherence` 1.0 s^-2, k_r = `group_repulsion` 1.0 s^-2, d_r =
+`group_repulsion_threshold` 0.55 m and k_g = `group_gaze` 1.0 m/s^2 are the values that
+pysocialforce's default simulator runs with: d_r and k_r from its [group_repulsive_force]
+section; it looks the two Alt forces' factors up in sections (`group_coherence_force_alt`,
+`group_gaze_force_alt`) that its default config lacks, so they stay 1.0 (the 3.0 and 4.0 of its
+[group_coherence_force] and [group_gaze_force] sections belong to the paper forms, which its
+simulator does not run). The coherence pulls a member toward the centre once it is more than
+about (n - 1) / 2 m from it; the repulsion pushes members closer than d_r apart, linearly in the
+distance; the gaze term projects the others' centre on the walking direction, so a member ahead
+of its group (centre behind it) is slowed and one behind is pushed on, by
+k_g |o_a - r_a| cos(phi) / g_a. (The paper's gaze, a turn of the head toward a centre outside a
+90 degree field of view, is not modelled.) pysocialforce 1.1.2 measures |c_a - r_a| with
+`stateutils.speeds`, which reads columns 2:4 of the (n, 2) array and so returns 0: its coherence
+is the linear k_c (tanh(-(n - 1) / 2) + 1) / 2 (c_a - r_a), gain 0.269 for a pair, 0.119 for
+three, 0.047 for four; `group_coherence_distance=False` (set by `pysocialforce()`) reproduces that.
+Singletons, masked pedestrians and pedestrians on their goal (g_a = 0: no gaze) get zero group
+force; coincident members give zero, not NaN.
+
 Shapes: P pedestrians (fixed, padded; `mask` marks the present ones). Masked pedestrians exert no
 force, feel none and do not move. All norms are safe: coincident positions give finite forces.
 """
@@ -87,9 +116,18 @@ class SocialForceConfig:
     stop_radius: float = 0.5  # m: inside, the pedestrian stops
     max_speed_factor: float = 1.3  # |v| <= factor x desired speed
     integrator: str = "euler"  # "euler" (explicit) | "semi_implicit"
+    #: "auto": the group forces wherever the crowd has group ids (CrowdState.group, e.g. the
+    #: groups scenario), "moussaid": the same, "none": never.
+    group_model: str = "auto"
+    group_coherence: float = 1.0  # k_c, 1/s^2 ("moussaid": pysocialforce's effective default)
+    group_repulsion: float = 1.0  # k_r, 1/s^2
+    group_repulsion_threshold: float = 0.55  # d_r, m
+    group_gaze: float = 1.0  # k_g, m/s^2
+    group_coherence_distance: bool = True  # False: pysocialforce 1.1.2's tanh at distance 0
 
     def __post_init__(self):
         for name, options in (("ped_model", ("elliptic2", "elliptic1", "moussaid")),
+                              ("group_model", ("auto", "none", "moussaid")),
                               ("anisotropy", ("cosine", "fov", "none")),
                               ("wall_model", ("exponential", "points")),
                               ("integrator", ("euler", "semi_implicit"))):
@@ -102,7 +140,7 @@ class SocialForceConfig:
         """pysocialforce 1.1.2's default simulator (Moussaid social force, point walls)."""
         params = dict(dt=dt, ellipse_dt=dt, ped_model="moussaid", moussaid_wrap_angle=False,
                       anisotropy="none", wall_model="points", max_speed_factor=1.0,
-                      integrator="semi_implicit")
+                      integrator="semi_implicit", group_coherence_distance=False)
         params.update(overrides)
         return cls(**params)
 
@@ -115,13 +153,15 @@ class SocialForceConfig:
 
 @struct.dataclass
 class CrowdState:
-    """positions, velocities, goals (P, 2) m, m/s, m; desired_speed (P,) m/s; mask (P,) bool."""
+    """positions, velocities, goals (P, 2) m, m/s, m; desired_speed (P,) m/s; mask (P,) bool;
+    group (P,) int32 group id, -1 walking alone (None: nobody is in a group)."""
 
     positions: jax.Array
     velocities: jax.Array
     goals: jax.Array
     desired_speed: jax.Array
     mask: jax.Array
+    group: jax.Array | None = None
 
 
 @struct.dataclass
@@ -131,10 +171,11 @@ class ForceTerms:
     goal: jax.Array
     social: jax.Array
     walls: jax.Array
+    group: jax.Array  # zeros unless group_model is not "none" and the crowd has groups
 
     @property
     def total(self) -> jax.Array:
-        return self.goal + self.social + self.walls
+        return self.goal + self.social + self.walls + self.group
 
 
 def _unit(v: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -270,22 +311,71 @@ def wall_force(state: CrowdState, config: SocialForceConfig) -> jax.Array:
     raise ValueError(f"unknown wall_model {config.wall_model!r}")
 
 
+def has_groups(state: CrowdState, config: SocialForceConfig) -> bool:
+    """Whether the group forces apply (static): group_model not "none" and state.group set."""
+    return config.group_model != "none" and state.group is not None
+
+
+def group_force(state: CrowdState, config: SocialForceConfig) -> jax.Array:
+    """Coherence + repulsion + gaze among group members (module docstring); (P, 2) m/s^2.
+
+    Zero for every pedestrian when config.group_model is "none" or state.group is None, and for
+    singletons (group -1 or no other present member with its id) and masked pedestrians.
+    Fixed shapes: a (P, P) same-group mask; no gathers by id.
+    """
+    pos = state.positions
+    if not has_groups(state, config):
+        return jnp.zeros_like(pos)
+    if config.group_model not in ("auto", "moussaid"):
+        raise ValueError(f"unknown group_model {config.group_model!r}")
+    gid = jnp.asarray(state.group)
+    member = state.mask & (gid >= 0)
+    same = member[:, None] & member[None, :] & (gid[:, None] == gid[None, :])  # (P, P), a in a
+    others = same & ~jnp.eye(pos.shape[0], dtype=bool)
+    n_others = jnp.sum(others, axis=1).astype(pos.dtype)
+    rel = pos[None, :, :] - pos[:, None, :]  # (P, P, 2), r_b - r_a
+    rel_others = jnp.sum(jnp.where(others[..., None], rel, 0.0), axis=1)  # sum_b (r_b - r_a)
+    # coherence: toward the centre of mass c_a (a included): c_a - r_a = rel_others / n
+    to_centre = rel_others / (n_others + 1.0)[:, None]
+    threshold = 0.5 * n_others  # (n - 1) / 2 m
+    dist = _norm(to_centre) if config.group_coherence_distance else jnp.zeros_like(threshold)
+    soft = 0.5 * (jnp.tanh(dist - threshold) + 1.0)
+    coherence = config.group_coherence * soft[:, None] * to_centre
+    # repulsion: members within d_r, linear in r_a - r_b
+    close = others & (_norm(rel) <= config.group_repulsion_threshold)
+    repulsion = -config.group_repulsion * jnp.sum(jnp.where(close[..., None], rel, 0.0), axis=1)
+    # gaze: the others' centre o_a projected on the walking direction, over the goal distance
+    to_others = rel_others / jnp.maximum(n_others, 1.0)[:, None]  # o_a - r_a
+    e, goal_dist = _unit(state.goals - pos)
+    away = goal_dist > 0.0
+    along = jnp.sum(e * to_others, axis=-1) / jnp.where(away, goal_dist, 1.0)
+    gaze = config.group_gaze * jnp.where(away, along, 0.0)[:, None] * e
+    in_group = (n_others > 0.0)[:, None]
+    return jnp.where(in_group, coherence + repulsion + gaze, 0.0)
+
+
 def force_terms(state: CrowdState, robot_position=None, robot_velocity=None,
                 config: SocialForceConfig = SocialForceConfig(), robot_mask=True) -> ForceTerms:
-    """Goal, social (pedestrians + robot) and wall accelerations; masked rows are zero."""
+    """Goal, social (pedestrians + robot), wall and group accelerations; masked rows are zero."""
     m = state.mask[:, None]
     zero = lambda f: jnp.where(m, f, 0.0)
     return ForceTerms(
         goal=zero(goal_force(state, config)),
         social=zero(social_force(state, robot_position, robot_velocity, config, robot_mask)),
         walls=zero(wall_force(state, config)),
+        group=zero(group_force(state, config)),
     )
 
 
 def forces(state: CrowdState, robot_position=None, robot_velocity=None,
            config: SocialForceConfig = SocialForceConfig(), robot_mask=True) -> jax.Array:
     """Total acceleration (P, 2) m/s^2 on every pedestrian (0 for masked ones)."""
-    return force_terms(state, robot_position, robot_velocity, config, robot_mask).total
+    terms = force_terms(state, robot_position, robot_velocity, config, robot_mask)
+    if has_groups(state, config):
+        return terms.total
+    # without groups, the sum the simulator always computed (the compiled program, and so its
+    # rounding, stays the one it was before groups existed)
+    return terms.goal + terms.social + terms.walls
 
 
 def step(state: CrowdState, robot_position=None, robot_velocity=None,

@@ -10,6 +10,13 @@
 - Goal switches: the head-on pedestrian keeps its lane until the switch, then crosses the robot's
   line ahead of the robot's start; the crossing pedestrians keep their speeds and cross y = 0
   between the robot's start and goal.
+- Groups: ids in consecutive slots (3 groups of 2-4, then up to 3 singles, then masked
+  padding), one goal, speed and switch per group, neighbours 0.6-0.8 m apart (exactly abreast
+  with v_depth 0), head-on and crossing groups as laid out, no overlapping starts (members
+  >= 0.6 m, others >= 1.5 m, robot >= 2 m), cut groups walk alone, pad keeps the ids.
+- Circle crossing: on the 4 m circle within the noise, goals the antipodes, 1 m/s from rest, no
+  start within 0.6 m of another start, goal or the robot's start and goal; the DRL training
+  world's placement; default counts and the layout.groups / layout.circle_crossing sections.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim import scenarios as sc
 from shine_sim import social_force as sf
 from shine_sim.env import make_scenarios
@@ -175,11 +183,11 @@ def test_layouts_are_in_the_config_tree():
 
     import jax
     import numpy as np
+
     from shine_cli import config
+    from shine_jax.overrides import ConfigError
     from shine_sim import env
     from shine_sim.scenarios import SCENARIOS, episode_keys
-
-    from shine_jax.overrides import ConfigError
 
     plain = env.make_scenarios("corridor", 3, 4, 6)
     direct = jax.jit(jax.vmap(lambda k: SCENARIOS["corridor"](k, 6)))(episode_keys(3, 4))
@@ -199,3 +207,171 @@ def test_layouts_are_in_the_config_tree():
     with pytest.raises(ConfigError) as e:
         config.resolve_tree(config.bench_base(), assignments=["layout.corridor.start_y=3,-3"])
     assert "start_y" in str(e.value) and "\n" not in str(e.value)
+
+
+# -- groups and circle crossing ----------------------------------------------------------------
+
+groups = jax.jit(sc.groups, static_argnums=(1, 2))
+
+
+def _units(crowd):
+    """Per episode and slot a unit id: the group id, or a distinct id per single (E, P)."""
+    p = crowd.group.shape[-1]
+    return np.where(crowd.group >= 0, crowd.group, 100 + np.arange(p))
+
+
+def test_groups_layout():
+    cfg = sc.GroupsConfig()
+    batch = _np(make_scenarios("groups", seed=0, n_episodes=64, n_peds=12))
+    c = batch.crowd
+    assert c.positions.shape == (64, 12, 2) and c.group.dtype == np.int32
+    assert batch.walls == sf.CORRIDOR_WALLS and batch.use_success_x.all()
+    assert (batch.success_x == 25.0).all()
+    for e in range(64):
+        gid, mask = c.group[e], c.mask[e]
+        n_present = int(mask.sum())
+        assert mask[:n_present].all() and not mask[n_present:].any()  # padding at the end
+        sizes = [int((gid == g).sum()) for g in range(cfg.n_groups)]
+        assert all(2 <= n <= 4 for n in sizes)  # 3 groups of 2-4 always fit 12 slots
+        # members in consecutive slots, groups first, then the singles (up to 3), then padding
+        np.testing.assert_array_equal(gid[: sum(sizes)], np.repeat(np.arange(3), sizes))
+        assert n_present == min(12, sum(sizes) + cfg.n_singles)
+        assert (gid[sum(sizes):] == -1).all()
+        for g in range(cfg.n_groups):
+            m = gid == g
+            # one goal, one speed, one switch per group
+            assert (c.goals[e, m] == c.goals[e, m][0]).all()
+            assert (c.desired_speed[e, m] == c.desired_speed[e, m][0]).all()
+            assert (batch.switch_times[e, m] == batch.switch_times[e, m][0]).all()
+            # neighbours 0.6-0.8 m apart abreast, inner members at most 0.3 m back (V)
+            p = c.positions[e, m]
+            step = np.linalg.norm(np.diff(p, axis=0), axis=-1)
+            assert (step >= 0.6 - 1e-4).all() and (step <= np.hypot(0.8, 0.3) + 1e-4).all()
+            if g % 2 == 0:  # head-on: walking -x to x = -30
+                assert (c.velocities[e, m, 0] < 0).all() and (c.goals[e, m, 0] == -30.0).all()
+                assert (batch.switch_times[e, m] >= sc.NEVER).all()
+            else:  # across: to the far side, then along it to x = -30
+                vy = c.velocities[e, m, 1]
+                assert (np.abs(vy) > 0.05).all() and len(np.unique(np.sign(vy))) == 1
+                assert np.sign(c.positions[e, m, 1]).tolist() == (-np.sign(vy)).tolist()
+                assert (batch.switch_times[e, m] < 30.0).all()
+                assert (batch.switch_goals[e, m, 0, 0] == -30.0).all()
+                assert np.sign(batch.switch_goals[e, m, 0, 1][0]) == np.sign(vy[0])
+        np.testing.assert_allclose(np.linalg.norm(c.velocities[e, mask], axis=-1),
+                                   c.desired_speed[e, mask], rtol=1e-5)
+    present = c.mask
+    assert (np.abs(c.positions[..., 1])[present] <= 3.0 + 1e-5).all()
+    assert (np.linalg.norm(c.positions, axis=-1)[present] >= cfg.robot_separation).all()
+    # no overlapping starts: members >= 0.6 m apart, other groups and singles >= 1.5 m
+    units = _units(c)
+    d = np.linalg.norm(c.positions[:, :, None] - c.positions[:, None], axis=-1)
+    both = present[:, :, None] & present[:, None] & ~np.eye(12, dtype=bool)
+    same = units[:, :, None] == units[:, None]
+    assert d[both & same].min() >= 0.6 - 1e-4 and d[both & ~same].min() >= 1.5
+    assert (np.linalg.norm(c.positions[~present], axis=-1) > 500).all()
+    assert (c.velocities[~present] == 0).all() and (c.group[~present] == -1).all()
+    # crossings: the straight line of an odd group's centre meets y = 0 at x >= 3, ahead
+    odd = (c.group == 1)
+    centre = np.stack([(c.positions[e, odd[e]]).mean(0) for e in range(64)])
+    goal = np.stack([c.goals[e, odd[e]][0] for e in range(64)])
+    d = goal - centre
+    x_cross = centre[:, 0] - centre[:, 1] * d[:, 0] / d[:, 1]
+    assert (x_cross >= 3.0 - 0.05).all()
+    angle = np.arctan2(-d[:, 0], np.abs(d[:, 1]))  # off the perpendicular, toward -x
+    assert angle.min() > -0.05 and angle.max() < 1.25 and angle.max() > 0.8
+
+
+def test_groups_abreast_spacing_and_slots():
+    """v_depth (0, 0): head-on members stand exactly abreast (same x), equally spaced in
+    [0.6, 0.8] m. Fewer slots cut the last groups (a group cut to one member walks alone: id
+    -1); pad keeps the ids and pads with -1."""
+    key = jax.random.PRNGKey(3)
+    abreast = groups(key, 12, sc.GroupsConfig(v_depth=(0.0, 0.0)))
+    c = _np(abreast.crowd)
+    for g in (0, 2):
+        p = c.positions[c.group == g]
+        np.testing.assert_array_equal(p[:, 0], p[0, 0])
+        gaps = np.diff(p[:, 1])
+        np.testing.assert_allclose(gaps, gaps[0], atol=1e-5)
+        assert 0.6 - 1e-6 <= abs(gaps[0]) <= 0.8 + 1e-6
+    # the group sizes do not depend on v_depth: the same draw in 5 slots
+    sizes = [int((c.group == g).sum()) for g in range(3)]
+    small = _np(groups(key, 5).crowd)
+    expected = np.concatenate([np.full(n, g) for g, n in enumerate(sizes)] + [[-1] * 3])[:5]
+    expected[[(expected == g).sum() == 1 for g in expected]] = -1
+    assert small.mask.all()
+    np.testing.assert_array_equal(small.group, expected)
+    padded = sc.pad(abreast, 15)
+    np.testing.assert_array_equal(padded.crowd.group[:12], abreast.crowd.group)
+    assert (np.asarray(padded.crowd.group[12:]) == -1).all()
+    assert sc.pad(sc.crossing_fast_slow(), 4).crowd.group is None
+
+
+def test_circle_crossing_layout():
+    from shine_sim import circle_crossing as world
+
+    batch = _np(make_scenarios("circle_crossing", seed=0, n_episodes=64, n_peds=10))
+    c = batch.crowd
+    assert c.positions.shape == (64, 10, 2) and c.mask.all() and c.group is None
+    np.testing.assert_array_equal(batch.robot_start, [[0.0, -4.0, np.float32(np.pi / 2)]] * 64)
+    np.testing.assert_array_equal(batch.goal, [[0.0, 4.0]] * 64)
+    assert not batch.use_success_x.any() and (batch.goal_radius == np.float32(0.3)).all()
+    assert batch.walls == ()
+    # on the 4 m circle with +-0.5 m per coordinate, walking to the antipode at 1 m/s from rest
+    r = np.linalg.norm(c.positions, axis=-1)
+    assert r.min() >= 4.0 - 0.5 * np.sqrt(2) and r.max() <= 4.0 + 0.5 * np.sqrt(2)
+    assert r.min() < 3.6 and r.max() > 4.4  # the noise is there
+    np.testing.assert_array_equal(c.goals, -c.positions)
+    assert (c.desired_speed == 1.0).all() and (c.velocities == 0.0).all()
+    # no start within 0.3 + 0.3 m of another's start or goal, or of the robot's start and goal
+    p = c.positions
+    eye = 1e3 * np.eye(10)
+    assert (np.linalg.norm(p[:, :, None] - p[:, None], axis=-1) + eye).min() >= 0.6
+    assert (np.linalg.norm(p[:, :, None] + p[:, None], axis=-1) + eye).min() >= 0.6
+    robot = np.array([[0.0, -4.0], [0.0, 4.0]])
+    assert np.linalg.norm(p[:, :, None] - robot, axis=-1).min() >= 0.6
+    # the DRL training world's placement, without its 0.2 m margin
+    key = sc.episode_keys(0, 1)[0]
+    ref = world.reset(key, world.CircleCrossingConfig(placement_margin=0.0)).crowd
+    np.testing.assert_array_equal(c.positions[0], np.asarray(ref.positions))
+
+
+def test_new_families_are_functions_of_their_key():
+    """Bit for bit per execution mode; make_scenarios' episode e is the generator on episode e's
+    key (jit vs vmap: equal up to rounding)."""
+    for name, n in (("groups", 12), ("circle_crossing", 10)):
+        make = groups if name == "groups" else jax.jit(sc.circle_crossing, static_argnums=1)
+        keys = sc.episode_keys(0, 3)
+        _assert_tree_equal(make(keys[1], n), make(keys[1], n))
+        batch = _np(make_scenarios(name, seed=0, n_episodes=64, n_peds=n))  # as the tests above
+        for e in range(3):
+            jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6),
+                         _np(jax.tree.map(lambda x, e=e: x[e], batch)), _np(make(keys[e], n)))
+        assert not np.array_equal(batch.crowd.positions[0], batch.crowd.positions[1])
+
+
+def test_default_counts_and_layout_sections():
+    import inspect
+
+    from shine_cli import config
+    from shine_jax.overrides import ConfigError
+
+    assert set(sc.DEFAULT_N_PEDS) == set(sc.SCENARIOS)
+    for name, n in sc.DEFAULT_N_PEDS.items():
+        default = inspect.signature(sc.SCENARIOS[name]).parameters["n_peds"].default
+        assert default == n, name
+    assert sc.DEFAULT_N_PEDS["circle_crossing"] == 10 and sc.DEFAULT_N_PEDS["groups"] == 12
+    tree = config.resolve_tree(config.bench_base(), assignments=[
+        "layout.groups.n_singles=0", "layout.groups.group_size=2,2",
+        "layout.circle_crossing.goal_radius=0.5", "layout.circle_crossing.start_at_rest=false"])
+    g = make_scenarios("groups", 0, 2, 12, layout=tree.layout)
+    assert np.asarray(g.crowd.mask).sum(axis=1).tolist() == [6, 6]
+    cc = make_scenarios("circle_crossing", 0, 2, 10, layout=tree.layout)
+    assert np.all(np.asarray(cc.goal_radius) == 0.5)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(cc.crowd.velocities), axis=-1), 1.0,
+                               rtol=1e-5)
+    for bad in ("layout.groups.group_size=1,3", "layout.groups.spacing=0.8,0.6",
+                "layout.circle_crossing.circle_radius=0"):
+        with pytest.raises(ConfigError) as e:
+            config.resolve_tree(config.bench_base(), assignments=[bad])
+        assert "\n" not in str(e.value)

@@ -11,6 +11,13 @@ references.
   the `SocialForceConfig.pysocialforce()` preset vs its default simulator's forces (desired +
   Moussaid social + point walls), rtol 1e-4 (walls atol 1e-4 on forces up to ~90 m/s^2), and vs
   its 20-step trajectories, 1e-4 m (measured 5e-7 m).
+- Groups (group_model="moussaid"): hand-computed pairs side by side (coherence and repulsion
+  along the line between them, pysocialforce's zero-distance coherence too), the gaze force of a
+  member ahead of its group's centre and of one behind it, zero for singletons and masked
+  members, finite for coincident members (forces and gradients), vmap; against pysocialforce's
+  GroupCoherenceForceAlt, GroupRepulsiveForce and GroupGazeForceAlt one by one (max abs
+  difference < 1e-5, float32 vs float64) and its full simulator with groups over 20 steps
+  (1e-4 m).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from shine_sim import social_force as sf
 
 force_terms = jax.jit(sf.force_terms, static_argnames="config")
@@ -380,3 +388,199 @@ def test_reference_robot_policy_matches_pysocialforce_potential(psf):
                   REFERENCE_POLICY).social
     assert np.abs(ref).max() > 0.3
     np.testing.assert_allclose(np.asarray(ours), ref, rtol=1e-4, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# groups (Moussaid et al. 2010 as pysocialforce's simulator has them)
+
+GROUPS = sf.SocialForceConfig(group_model="moussaid")
+
+
+def _grouped(pos, vel, goals, group, mask=None, slots: int | None = P) -> sf.CrowdState:
+    """_state with group ids (padding: -1)."""
+    s = _state(pos, vel, goals, np.ones(len(pos)), mask, slots)
+    gid = np.full(s.mask.shape[0], -1, np.int32)
+    gid[: len(group)] = group
+    return s.replace(group=jnp.asarray(gid))
+
+
+def test_group_pair_side_by_side_coherence_and_repulsion():
+    """Two pairs walking +x abreast, 0.4 m and 0.8 m apart (n = 2: threshold (n - 1) / 2 = 0.5 m).
+
+    0.4 m: the centre is 0.2 m away, coherence (tanh(0.2 - 0.5) + 1) / 2 x 0.2 = 0.0708687 toward
+    the partner, repulsion 0.4 away from it (0.4 <= 0.55): net 0.3291313 apart. 0.8 m: coherence
+    (tanh(0.4 - 0.5) + 1) / 2 x 0.4 = 0.1800664 toward the partner, no repulsion (0.8 > 0.55).
+    The gaze term is zero: the partner is abeam (e . (o - r) = 0).
+    """
+    pos = [[0.0, 0.0], [0.0, 0.4], [20.0, 0.0], [20.0, 0.8]]
+    goals = [[10.0, 0.0], [10.0, 0.4], [30.0, 0.0], [30.0, 0.8]]
+    s = _grouped(pos, [[1.0, 0.0]] * 4, goals, [0, 0, 1, 1])
+    g = np.asarray(_terms(s, NO_ROBOT, GROUPS).group)
+    near = 0.5 * (np.tanh(0.2 - 0.5) + 1.0) * 0.2 - 0.4
+    far = 0.5 * (np.tanh(0.4 - 0.5) + 1.0) * 0.4
+    assert abs(near + 0.3291313) < 1e-6 and abs(far - 0.1800664) < 1e-6  # the numbers above
+    expected = np.zeros((P, 2))
+    expected[:4, 1] = [near, -near, far, -far]
+    np.testing.assert_allclose(g, expected, atol=2e-6)
+    # pysocialforce 1.1.2's coherence: tanh at distance 0, gain (tanh(-0.5) + 1) / 2 = 0.2689414
+    quirk = sf.SocialForceConfig(group_model="moussaid", group_coherence_distance=False)
+    g = np.asarray(_terms(s, NO_ROBOT, quirk).group)
+    np.testing.assert_allclose(g[:4, 1], [0.0537883 - 0.4, 0.4 - 0.0537883, 0.1075766,
+                                          -0.1075766], atol=2e-6)
+    # The default ("auto") applies them to a crowd with group ids; "none" never does.
+    assert np.any(np.asarray(_terms(s, NO_ROBOT, DEFAULT).group) != 0.0)
+    for config in (sf.SocialForceConfig(group_model="none"),
+                   sf.SocialForceConfig.pysocialforce(group_model="none")):
+        assert np.all(np.asarray(_terms(s, NO_ROBOT, config).group) == 0.0)
+
+
+def test_group_gaze_slows_the_member_ahead():
+    """Gaze alone (k_c = k_r = 0): a walks +x toward (5, 0), 5 m away; the others' centre is at
+    ((-1, 2) + (-3, 0)) / 2 = (-2, 1), behind it: e . (o - r) = -2, force -2 / 5 = -0.4 m/s^2
+    along +x. With k_g = 2.5 it is -1.0. The member at (-3, 0) (goal (5, 0), 8 m) sees the others'
+    centre at (-0.5, 1) - (-3, 0) = (2.5, 1) ahead: +2.5 / 8 = +0.3125."""
+    pos = [[0.0, 0.0], [-1.0, 2.0], [-3.0, 0.0]]
+    goals = [[5.0, 0.0], [5.0, 2.0], [5.0, 0.0]]
+    s = _grouped(pos, [[1.0, 0.0]] * 3, goals, [4, 4, 4])
+    gaze_only = sf.SocialForceConfig(group_model="moussaid", group_coherence=0.0,
+                                     group_repulsion=0.0)
+    g = np.asarray(_terms(s, NO_ROBOT, gaze_only).group)
+    np.testing.assert_allclose(g[0], [-0.4, 0.0], atol=1e-6)
+    np.testing.assert_allclose(g[2], [0.3125, 0.0], atol=1e-6)
+    import dataclasses
+
+    doubled = dataclasses.replace(gaze_only, group_gaze=2.5)
+    np.testing.assert_allclose(np.asarray(_terms(s, NO_ROBOT, doubled).group)[0], [-1.0, 0.0],
+                               atol=1e-6)
+
+
+def test_singletons_and_masked_members_feel_no_group_force():
+    """A pedestrian alone (-1) beside a pair, a group whose other member is masked, and the
+    masked one itself: zero group force; the masked member exerts none on the pair either."""
+    pos = [[0.0, 0.0], [0.0, 0.4], [0.0, -0.3], [5.0, 0.0], [5.0, 0.3]]
+    goals = [[10.0, 0.0], [10.0, 0.4], [10.0, -0.3], [15.0, 0.0], [15.0, 0.3]]
+    mask = [True, True, True, True, False]
+    s = _grouped(pos, [[1.0, 0.0]] * 5, goals, [0, 0, -1, 1, 1], mask)
+    g = np.asarray(_terms(s, NO_ROBOT, GROUPS).group)
+    assert np.all(g[2:] == 0.0)  # the single, the lone member of group 1, the masked member
+    assert np.abs(g[:2]).max() > 0.3
+    # the same pair without the others: the same force
+    pair = _grouped(pos[:2], [[1.0, 0.0]] * 2, goals[:2], [0, 0])
+    np.testing.assert_allclose(g[:2], np.asarray(_terms(pair, NO_ROBOT, GROUPS).group)[:2],
+                               atol=1e-7)
+
+
+def test_group_term_is_in_the_total_and_the_step():
+    pos, vel, goals, speed, mask = _crowd(8, n_masked=1)
+    s = _state(pos, vel, goals, speed, mask).replace(
+        group=jnp.asarray([0, 0, 0, 1, 1, 1], jnp.int32))
+    s = s.replace(positions=s.positions.at[1].set(s.positions[0] + 0.5))  # a close pair
+    plain, grouped = _terms(s, NO_ROBOT, DEFAULT), _terms(s, NO_ROBOT, GROUPS)
+    np.testing.assert_array_equal(np.asarray(grouped.social), np.asarray(plain.social))
+    np.testing.assert_allclose(np.asarray(grouped.total),
+                               np.asarray(plain.total) + np.asarray(grouped.group), atol=1e-6)
+    assert np.abs(np.asarray(grouped.group)).max() > 0.1
+    dv = np.asarray(_step(s, NO_ROBOT, GROUPS).velocities - _step(s, NO_ROBOT, DEFAULT).velocities)
+    np.testing.assert_allclose(dv[mask], 0.05 * np.asarray(grouped.group)[mask], atol=1e-5)
+
+
+def test_coincident_members_are_finite():
+    """Two members on the same spot (no direction between them) and one on its goal."""
+    pos = [[1.0, 0.0], [1.0, 0.0], [1.0, 0.2]]
+    goals = [[5.0, 0.0], [5.0, 0.0], [1.0, 0.2]]
+    s = _grouped(pos, [[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]], goals, [2, 2, 2])
+    g = np.asarray(_terms(s, NO_ROBOT, GROUPS).group)
+    # n = 3 (threshold 1 m). Members 0 and 1: centre (0, 0.2 / 3) away, repulsion 0.2 from the
+    # third (none from each other: no direction), gaze 0 (the others' centre is abeam). The
+    # third, on its goal: centre (0, -0.4 / 3), repulsion 0.2 + 0.2, no gaze.
+    soft = lambda d: 0.5 * (np.tanh(d - 1.0) + 1.0)
+    low = soft(0.2 / 3) * 0.2 / 3 - 0.2
+    np.testing.assert_allclose(g[:3], [[0.0, low], [0.0, low],
+                                       [0.0, 0.4 - soft(0.4 / 3) * 0.4 / 3]], atol=2e-6)
+    speed_sum = lambda p: jnp.sum(sf.step(s.replace(positions=p), None, None, GROUPS).velocities)
+    grad = jax.jit(jax.grad(speed_sum))(s.positions)
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_groups_vmap_over_episodes_equals_single_runs():
+    states = [_state(*_crowd(20 + k)).replace(group=jnp.asarray(ids, jnp.int32))
+              for k, ids in enumerate(([0, 0, 1, 1, 1, -1], [-1, 3, 3, -1, 5, 5]))]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    run = lambda st: sf.rollout(st, None, None, config=GROUPS, n_steps=20)
+    _, traj_b = jax.jit(jax.vmap(run))(batch)
+    for k, st in enumerate(states):
+        _, traj = rollout(st, None, None, config=GROUPS, n_steps=20)
+        np.testing.assert_allclose(np.asarray(traj_b[k]), np.asarray(traj), atol=1e-5)
+
+
+PSF_GROUP_IDS = [0, 0, 0, 1, 1, 2, 2, 2, 2, -1]
+
+
+def _group_crowd(seed: int):
+    """Ten pedestrians: groups of 3, 2 and 4 (members within about 1 m) and a single."""
+    rng = np.random.default_rng(seed)
+    gid = np.asarray(PSF_GROUP_IDS)
+    centre = np.stack([rng.uniform(0, 8, 4), rng.uniform(-2.5, 2.5, 4)], -1)
+    pos = centre[np.where(gid < 0, 3, gid)] + rng.uniform(-0.5, 0.5, (10, 2))
+    direction = np.where(rng.random(4) < 0.5, 1.0, -1.0)[np.where(gid < 0, 3, gid)]
+    vel = np.stack([direction * rng.uniform(0.6, 1.4, 10), rng.uniform(-0.3, 0.3, 10)], -1)
+    goals = np.stack([direction * 12.0 + rng.uniform(-1, 1, 10), rng.uniform(-3, 3, 10)], -1)
+    return pos, vel, goals
+
+
+@pytest.fixture(scope="module")
+def psf_groups(psf, tmp_path_factory):
+    """pysocialforce with its group forces on (enable_group = true; the rest as PSF_TOML)."""
+    module, _ = psf
+    config_file = tmp_path_factory.mktemp("pysocialforce_groups") / "config.toml"
+    config_file.write_text(PSF_TOML.replace("enable_group = false", "enable_group = true"))
+    return module, str(config_file)
+
+
+def _psf_groups(ids):
+    return [list(np.flatnonzero(np.asarray(ids) == g)) for g in sorted(set(ids) - {-1})]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_group_forces_match_pysocialforce(psf_groups, seed):
+    """Each of the three group forces alone (the others' factors 0) against pysocialforce's
+    GroupCoherenceForceAlt, GroupRepulsiveForce and GroupGazeForceAlt, float32 vs float64."""
+    module, config_file = psf_groups
+    pos, vel, goals = _group_crowd(seed)
+    sim = module.Simulator(np.hstack([pos, vel, goals]), groups=_psf_groups(PSF_GROUP_IDS),
+                           obstacles=WALLS_PSF, config_file=config_file)
+    names = [type(f).__name__ for f in sim.forces[3:]]
+    assert names == ["GroupCoherenceForceAlt", "GroupRepulsiveForce", "GroupGazeForceAlt"]
+    refs = [f.get_force() for f in sim.forces[3:]]
+    state = _grouped(pos, vel, goals, PSF_GROUP_IDS, slots=None)
+    import dataclasses
+
+    base = sf.SocialForceConfig.pysocialforce(group_model="moussaid")
+    for k, ref in enumerate(refs):
+        factors = dict(group_coherence=0.0, group_repulsion=0.0, group_gaze=0.0)
+        factors[("group_coherence", "group_repulsion", "group_gaze")[k]] = 1.0
+        ours = np.asarray(_terms(state, NO_ROBOT, dataclasses.replace(base, **factors)).group)
+        assert np.abs(ref).max() > 0.02, names[k]  # every term acts on this crowd
+        assert np.abs(ours - ref).max() < 1e-5, names[k]
+    full = np.asarray(_terms(state, NO_ROBOT, base).group)
+    assert np.abs(full - sum(refs)).max() < 1e-5
+    assert np.all(full[-1] == 0.0)  # the single
+
+
+def test_group_trajectory_matches_pysocialforce(psf_groups):
+    """pysocialforce's full simulator with groups vs the preset with group_model = "moussaid":
+    20 steps of 0.05 s, 1e-4 m."""
+    module, config_file = psf_groups
+    pos, vel, goals = _group_crowd(3)
+    sim = module.Simulator(np.hstack([pos, vel, goals]), groups=_psf_groups(PSF_GROUP_IDS),
+                           obstacles=WALLS_PSF, config_file=config_file).step(20)
+    ref = sim.get_states()[0][:, :, :2]
+    speed = 1.3 * np.linalg.norm(vel, axis=-1)
+    state = _grouped(pos, vel, goals, PSF_GROUP_IDS, slots=None).replace(
+        desired_speed=jnp.asarray(speed, jnp.float32))
+    config = sf.SocialForceConfig.pysocialforce(group_model="moussaid")
+    _, traj = rollout(state, None, None, config=config, n_steps=20)
+    np.testing.assert_allclose(np.asarray(traj), ref, atol=1e-4)
+    _, ungrouped = rollout(state, None, None, config=sf.SocialForceConfig.pysocialforce(),
+                           n_steps=20)
+    assert np.abs(np.asarray(ungrouped) - ref).max() > 1e-2  # the groups made a difference

@@ -53,6 +53,8 @@ import numpy as np
 
 from shine_sim import recorded as recorded_lib
 from shine_sim.recorded import FAR, RecordedCrowd
+from shine_sim.scenario import NEVER, Scenario
+from shine_sim.social_force import CrowdState
 from shine_train import eth_ucy
 from shine_train.eth_ucy import DT
 
@@ -471,3 +473,33 @@ def sample(scenes, n_episodes: int, seed: int, *, data_dir: str | os.PathLike | 
         perm = np.asarray(jax.random.permutation(jax.random.fold_in(key, i), available[i]))
         parts.append(sets[s].take(np.sort(perm[:q])))
     return ReplaySet.concatenate(parts)
+
+
+#: The replay family's scenes (ETH/UCY's five test scenes).
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+
+
+def to_scenarios(replays: ReplaySet) -> Scenario:
+    """The closed loop's batched Scenario (leading axis E) of replay episodes: the robot starts
+    where the human did, heading along its first motion, and succeeds within goal_radius of the
+    human's last position; the crowd is the recording (Scenario.recorded, replayed as it is),
+    each episode ends at its own deadline (Scenario.max_steps = timeout_steps) and keeps the
+    human's time and path length (reference_time, reference_path_length)."""
+    f = np.float32
+    crowd = replays.crowd
+    pos0 = np.asarray(crowd.positions, f)[:, :, 0]
+    e, p = pos0.shape[:2]
+    state = CrowdState(positions=jnp.asarray(pos0),
+                       velocities=jnp.asarray(np.asarray(crowd.velocities, f)[:, :, 0]),
+                       goals=jnp.asarray(pos0), desired_speed=jnp.ones((e, p), f),
+                       mask=jnp.asarray(np.asarray(crowd.present)[:, :, 0]))
+    return Scenario(
+        robot_start=jnp.asarray(replays.robot_start, f), goal=jnp.asarray(replays.goal, f),
+        success_x=jnp.full((e,), NEVER, f), goal_radius=jnp.asarray(replays.goal_radius, f),
+        use_success_x=jnp.zeros((e,), bool), crowd=state,
+        switch_times=jnp.full((e, p, 1), NEVER, f),
+        switch_goals=jnp.asarray(pos0)[:, :, None, :], walls=(), crowd_model="replay",
+        recorded=jax.tree.map(jnp.asarray, crowd),
+        max_steps=jnp.asarray(replays.timeout_steps, jnp.int32),
+        reference_time=jnp.asarray(replays.human_time, f),
+        reference_path_length=jnp.asarray(replays.human_path_length, f))

@@ -59,7 +59,7 @@ def setup(tree, planner: str = "shine", config: AttackConfig = AttackConfig(),
         raise ValueError(f"unknown planner {planner!r} for the attack; choose from "
                          f"{','.join(ATTACK_PLANNERS)}")
     robot = bench.make_planner(planner, tree.planner, weights=weights)
-    scenarios = env_lib.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.n_peds,
+    scenarios = env_lib.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.pedestrians,
                                        layout=tree.layout)
     box = make_box(scenarios, tree.scenario, config.box)
     return Setup(planner, robot, scenarios, planner_keys(tree.seed, tree.episodes), box,
