@@ -491,6 +491,7 @@ def evaluate_exported(loaded, planner, obs: dict[str, np.ndarray], kinds: np.nda
     first = 0.0
     for j in tqdm(range(len(key_ids)), desc=progress, unit="scene", disable=progress is None):
         o = {f: both[f][j] for f in FIELDS}
+        o["pedestrian_new_track"] = np.zeros(len(o["pedestrian_mask"]), bool)  # slots kept
         command, _, info = loaded(loaded.init(o, seed=int(key_ids[j])), o)
         out["command"].append(np.asarray(command))
         for name in ("fallback", "invalid_input", "plan"):

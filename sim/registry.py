@@ -4,7 +4,7 @@ No heavy imports (command-line parsers read it for their choices and help):
 
     registry.PLANNERS                 # ("social_force", "drl", "lmpcc", "gmpcc", "shine")
     registry.SCENARIOS["groups"]      # Family(name, help, n_peds, source, crowd, ...)
-    registry.generator("corridor", layout)   # (key, n_peds) -> Scenario (imports jax)
+    shine_sim.scenarios.generator("corridor", layout)   # (key, n_peds) -> Scenario
 
 A family's `source` says who builds its episodes: "generator" (shine_sim.scenarios, from a key),
 "fixed" (one fixed scene) or "recordings" (ETH/UCY replays: shine_train.replay_scenarios builds
@@ -69,15 +69,3 @@ def family(name: str) -> Family:
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; use one of {', '.join(SCENARIOS)}")
     return SCENARIOS[name]
-
-
-def generator(name: str, layout=None):
-    """The family's (key, n_peds) -> Scenario with its layout section of `layout`
-    (shine_sim.scenarios.LayoutConfig; None: the defaults). Not for "recordings" families."""
-    fam = family(name)
-    if fam.source == "recordings":
-        raise ValueError(f"scenario {name!r} is built from recordings "
-                         f"(shine_train.replay_scenarios), not generated")
-    from shine_sim import scenarios
-
-    return scenarios.generator(name, scenarios.LayoutConfig() if layout is None else layout)

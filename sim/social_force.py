@@ -36,10 +36,10 @@ simulator's default set (the caller sets desired_speed = 1.3 x initial speed, as
 
 Groups (Moussaid et al. 2010, "The walking behaviour of pedestrian social groups"), with
 `group_model` "auto" (the default) or "moussaid" and a `CrowdState.group` id per pedestrian
-(-1: alone): members of a group of n >= 2 add the three group forces of pysocialforce 1.1.2's simulator (its
-GroupCoherenceForceAlt, GroupRepulsiveForce and GroupGazeForceAlt, the pedsim_ros forms), with
-c_a = the group's centre of mass (a included), o_a = the centre of the others, e_a and g_a the
-desired direction and the distance to the goal:
+(-1: alone): members of a group of n >= 2 add the three group forces of pysocialforce 1.1.2's
+simulator (its GroupCoherenceForceAlt, GroupRepulsiveForce and GroupGazeForceAlt, the
+pedsim_ros forms), with c_a = the group's centre of mass (a included), o_a = the centre of
+the others, e_a and g_a the desired direction and the distance to the goal:
 
     coherence  k_c (tanh(|c_a - r_a| - (n - 1) / 2) + 1) / 2 (c_a - r_a)
     repulsion  k_r sum over members b with |r_a - r_b| <= d_r of (r_a - r_b)

@@ -81,7 +81,10 @@ def test_bench_choices_match_the_configs():
                      if isinstance(a, argparse._SubParsersAction)]
     sub = subparsers.choices["bench"]
     choices = {a.dest: tuple(a.choices) for a in sub._actions if a.choices}
-    assert set(choices["scenario"]) == set(config.SCENARIOS) == set(SCENARIOS)
+    from shine_sim import registry
+
+    assert set(choices["scenario"]) == set(registry.SCENARIOS)
+    assert set(SCENARIOS) == {n for n, f in registry.SCENARIOS.items() if f.source != "recordings"}
     assert set(config.MPC_SCHEDULES) == {"auto", *mpc.SCHEDULES}
 
 

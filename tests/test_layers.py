@@ -109,3 +109,33 @@ def test_layers_point_downwards_and_there_are_no_cycles():
     for m in graph:
         if m not in state:
             visit(m, [])
+
+
+def test_no_module_below_the_cli_is_longer_than_the_limit():
+    long = {}
+    for package in ORDER[:-1]:
+        for path in PACKAGES[package].rglob("*.py"):
+            n = len(path.read_text().splitlines())
+            if n > MAX_LINES:
+                long[str(path.relative_to(ROOT))] = n
+    assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+def test_planner_kinds_and_scenario_names_are_written_once():
+    """Each planner kind and scenario family name appears as a string literal in exactly one
+    module of the packages (its registry); everything else reads the registry."""
+    from shine_jax import kinds
+    from shine_sim import registry
+
+    names = set(kinds.KINDS) | set(registry.SCENARIOS) | set(registry.BASELINES)
+    where: dict[str, set[str]] = {n: set() for n in names}
+    for package in ORDER:
+        for path in PACKAGES[package].rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (isinstance(node, ast.Tuple | ast.List | ast.Set)
+                        and len(node.elts) >= 2
+                        and all(isinstance(e, ast.Constant) and e.value in names
+                                for e in node.elts)):
+                    where[node.elts[0].value].add(str(path.relative_to(ROOT)))
+    repeated = {n: sorted(p) for n, p in where.items() if len(p) > 1}
+    assert not repeated, f"name lists written in more than one module: {repeated}"

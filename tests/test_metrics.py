@@ -306,7 +306,7 @@ def test_summarize_motion_over_success_or_all():
 
 REQUIRED_KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_to_goal",
                  "avg_speed", "path_irregularity", "avg_angular_velocity", "avg_acceleration",
-                 "avg_jerk", "passing", "ci95", "relative", "n_episodes", "guidance"}
+                 "avg_jerk", "passing", "ci95", "relative", "n_episodes", "guidance", "contacts"}
 
 
 def result_doc():

@@ -257,7 +257,7 @@ def test_agreement_script_writes_its_report(tmp_path):
     saved = json.loads((tmp_path / "orca_agreement.json").read_text())
     assert saved["one_step"]["agent_steps"] == 10 * 20 == report["one_step"]["agent_steps"]
     assert saved["one_step"]["max_m_per_s"] < 1e-4
-    assert saved["config"]["time_horizon"] == 5.0
+    assert saved["config"]["env"]["orca"]["time_horizon"] == 5.0
     # CrowdNav's placement: no start within 0.8 m of another human's start or goal
     starts = ref.circle_crossing(0, 10)
     both = np.concatenate([starts, -starts])

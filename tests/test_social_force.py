@@ -475,12 +475,13 @@ def test_group_term_is_in_the_total_and_the_step():
     s = _state(pos, vel, goals, speed, mask).replace(
         group=jnp.asarray([0, 0, 0, 1, 1, 1], jnp.int32))
     s = s.replace(positions=s.positions.at[1].set(s.positions[0] + 0.5))  # a close pair
-    plain, grouped = _terms(s, NO_ROBOT, DEFAULT), _terms(s, NO_ROBOT, GROUPS)
+    off = sf.SocialForceConfig(group_model="none")
+    plain, grouped = _terms(s, NO_ROBOT, off), _terms(s, NO_ROBOT, GROUPS)
     np.testing.assert_array_equal(np.asarray(grouped.social), np.asarray(plain.social))
     np.testing.assert_allclose(np.asarray(grouped.total),
                                np.asarray(plain.total) + np.asarray(grouped.group), atol=1e-6)
     assert np.abs(np.asarray(grouped.group)).max() > 0.1
-    dv = np.asarray(_step(s, NO_ROBOT, GROUPS).velocities - _step(s, NO_ROBOT, DEFAULT).velocities)
+    dv = np.asarray(_step(s, NO_ROBOT, GROUPS).velocities - _step(s, NO_ROBOT, off).velocities)
     np.testing.assert_allclose(dv[mask], 0.05 * np.asarray(grouped.group)[mask], atol=1e-5)
 
 
@@ -581,6 +582,7 @@ def test_group_trajectory_matches_pysocialforce(psf_groups):
     config = sf.SocialForceConfig.pysocialforce(group_model="moussaid")
     _, traj = rollout(state, None, None, config=config, n_steps=20)
     np.testing.assert_allclose(np.asarray(traj), ref, atol=1e-4)
-    _, ungrouped = rollout(state, None, None, config=sf.SocialForceConfig.pysocialforce(),
+    _, ungrouped = rollout(state, None, None,
+                           config=sf.SocialForceConfig.pysocialforce(group_model="none"),
                            n_steps=20)
     assert np.abs(np.asarray(ungrouped) - ref).max() > 1e-2  # the groups made a difference
