@@ -102,13 +102,14 @@ class EnvConfig:
 
 #: The closed loop's shared facts, key -> the key it follows, in the command-line tree's names
 #: (planner: PlannerConfig, env: EnvConfig, social_force_robot / drl: the baselines' configs):
-#: the planner plans for the simulated robot's body and runs at the loop's control period; the
-#: baselines report plans over the planner's horizon. `couple` applies them in Python;
+#: the planner plans for the simulated bodies, runs at the loop's control period and filters
+#: with the tracker's position noise; the baselines report plans over the planner's horizon. `couple` applies them in Python;
 #: shine_cli.config fills the same keys in the tree (they cannot be set there).
 COUPLED = {
     "planner.robot_radius": "env.robot_radius",
     "planner.pedestrian_radius": "env.pedestrian_radius",
     "planner.control_period": "env.control_dt",
+    "planner.kalman.measurement_std": "env.tracker.position_std",
     "social_force_robot.horizon_steps": "planner.horizon_steps",
     "social_force_robot.plan_dt": "planner.dt",
     "social_force_robot.social_force.dt": "env.control_dt",
@@ -119,10 +120,13 @@ COUPLED = {
 
 def couple(env: EnvConfig, planner: PlannerConfig) -> PlannerConfig:
     """The planner config for this closed loop: `planner` with the COUPLED facts of `env`
-    (robot_radius and pedestrian_radius = the simulated bodies, control_period = the loop's)."""
+    (robot_radius and pedestrian_radius = the simulated bodies, control_period = the loop's,
+    the Kalman filter's measurement noise = the tracker's)."""
     return dataclasses.replace(planner, robot_radius=env.robot_radius,
                                pedestrian_radius=env.pedestrian_radius,
-                               control_period=env.control_dt)
+                               control_period=env.control_dt,
+                               kalman=dataclasses.replace(
+                                   planner.kalman, measurement_std=env.tracker.position_std))
 
 
 @struct.dataclass
