@@ -33,7 +33,7 @@ class KalmanConfig:
     (m/s^2); measurement_std: position noise (m); initial_velocity_std: prior on a new track."""
 
     acceleration_std: float = 1.0
-    measurement_std: float = 0.1
+    measurement_std: float = 0.05  # the tracker model's (shine_sim.perception)
     initial_velocity_std: float = 1.5
 
 

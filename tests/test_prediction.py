@@ -141,7 +141,7 @@ def test_new_track_without_measurement_untracks_the_slot():
 
 
 def test_position_uncertainty_hand_value_growth_and_fresh_versus_converged():
-    cfg = pred.KalmanConfig()  # acceleration 1 m/s^2, measurement 0.1 m, velocity prior 1.5 m/s
+    cfg = pred.KalmanConfig(measurement_std=0.1)  # acceleration 1 m/s^2, velocity prior 1.5 m/s
     fresh, _ = pred.kalman_step(pred.KalmanState.empty(2), jnp.array([[1.0, 2.0], [0.0, 0.0]]),
                                 jnp.array([True, False]), dt=DT, config=cfg)
     radius = np.asarray(pred.position_uncertainty(fresh, 3, 0.2, cfg))
