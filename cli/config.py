@@ -41,6 +41,7 @@ from typing import Any
 
 from shine_jax import overrides, owned
 from shine_jax.errors import check_choice
+from shine_jax.mpc import MPCConfig
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
 from shine_lab.attack import AttackConfig
@@ -172,19 +173,27 @@ def bench_base() -> Config:
     return Config(env=EnvConfig(early_exit=True))
 
 
+def robot_planner(kind: str = "shine") -> PlannerConfig:
+    """The planner `shine export` ships and `shine bench` runs: Kalman prediction of tracked
+    positions, and the failure rules we recommend on a robot (they differ from the reference's,
+    which PlannerConfig's defaults keep): on an infeasible solve follow the least-violating plan
+    instead of braking (mpc.on_failure = "least_violation"), and keep a fresh class's path as a
+    candidate during the dwell (keep_previous_path = "dwell"); BENCHMARKS.md has what each buys."""
+    return PlannerConfig(kind=kind, prediction="kalman", keep_previous_path="dwell",
+                         mpc=MPCConfig(on_failure="least_violation"))
+
+
 def shipped_base() -> Config:
     """The base tree of `shine bench` and the closed-loop benchmarks: what `shine export`
-    ships (Kalman prediction of tracked positions) seen through the tracker model
-    (env.perception = "tracked": noise, dropouts, range, field of view, slots that change
-    hands; shine_sim.perception)."""
-    return Config(env=EnvConfig(early_exit=True, perception="tracked"),
-                  planner=PlannerConfig(prediction="kalman"))
+    ships (`robot_planner`) seen through the tracker model (env.perception = "tracked": noise,
+    dropouts, range, field of view, slots that change hands; shine_sim.perception)."""
+    return Config(env=EnvConfig(early_exit=True, perception="tracked"), planner=robot_planner())
 
 
 def planner_base(kind: str = "shine") -> Config:
-    """The base tree of `shine export` / `shine latency`: the robot's planner (Kalman
-    prediction, the one-robot schedules adaptive / cond / 1)."""
-    return Config(planner=PlannerConfig(kind=kind, prediction="kalman"),
+    """The base tree of `shine export` / `shine latency`: the robot's planner
+    (`robot_planner`, the one-robot schedules adaptive / cond / 1)."""
+    return Config(planner=robot_planner(kind),
                   run=RunConfig(mpc_schedule="adaptive", backup_schedule="cond",
                                 stage_unroll=1))
 

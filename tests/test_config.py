@@ -47,14 +47,18 @@ def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
 
 
 def test_other_bases_equal_the_old_defaults():
+    from shine_jax.mpc import MPCConfig
     from shine_jax.planner import PlannerConfig
     from shine_sim.metrics import MetricsConfig
     from shine_train.candidates import CandidateConfig
     from shine_train.fit import TrainConfig
 
-    for kind in ("lmpcc", "shine"):  # export / latency: build_planner(kind)'s config
+    for kind in ("lmpcc", "shine"):  # export / latency: the robot's planner
         tree = config.resolve_tree(config.planner_base(kind))
-        assert tree.planner == PlannerConfig(kind=kind, prediction="kalman")
+        assert tree.planner == PlannerConfig(kind=kind, prediction="kalman",
+                                             keep_previous_path="dwell",
+                                             mpc=MPCConfig(on_failure="least_violation"))
+        assert tree.planner == config.robot_planner(kind)
     tree = config.resolve_tree(config.offline_base())
     assert tree == config.offline_base()
     assert (tree.train, tree.candidates, tree.metrics) == (TrainConfig(), CandidateConfig(),
