@@ -192,7 +192,7 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
 
     doc = json.loads((out / "closed_loop.json").read_text(), parse_constant=no_nan)
     assert doc["mode"] == ("stream" if stream else "batch")
-    assert doc["keep_previous_path"] == "dwell" and doc["on_failure"] == "brake"
+    assert doc["keep_previous_path"] == "dwell" and doc["on_failure"] == "least_violation"
     (row,) = doc["rows"]
     assert {"episodes_per_minute", "ms_per_step", "success_rate", "collision_rate",
             "steps_run"} <= set(row)
