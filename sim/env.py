@@ -103,8 +103,9 @@ class EnvConfig:
 #: The closed loop's shared facts, key -> the key it follows, in the command-line tree's names
 #: (planner: PlannerConfig, env: EnvConfig, social_force_robot / drl: the baselines' configs):
 #: the planner plans for the simulated bodies, runs at the loop's control period and filters
-#: with the tracker's position noise; the baselines report plans over the planner's horizon. `couple` applies them in Python;
-#: shine_cli.config fills the same keys in the tree (they cannot be set there).
+#: with the tracker's position noise; the baselines report plans over the planner's horizon.
+#: `couple` applies them in Python; shine_cli.config fills the same keys in the tree (they
+#: cannot be set there).
 COUPLED = {
     "planner.robot_radius": "env.robot_radius",
     "planner.pedestrian_radius": "env.pedestrian_radius",
