@@ -153,9 +153,9 @@ def main(argv=None) -> int:
             cmd = bench_command(world, episodes=args.episodes, planners=args.planners,
                                 out=args.out, chunk=args.chunk, settings=args.set,
                                 seed=args.seed)
-            log = open(args.out / f"{world}.log", "w")  # noqa: SIM115 (closed with the process)
-            running[world] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                               env=env), time.time())
+            with open(args.out / f"{world}.log", "w") as log:  # the child keeps its own copy
+                running[world] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                   env=env), time.time())
             print(f"{PROG}: started {world}: {' '.join(cmd[1:])}", flush=True)
         time.sleep(2)
         for world, (proc, t0) in list(running.items()):

@@ -41,7 +41,12 @@ from typing import Any
 import numpy as np
 
 from shine_jax import atomic
-from shine_sim.episode_metrics import EPISODE_KEYS, GUIDANCE_EPISODE_KEYS, PASSING_KEYS
+from shine_sim.episode_metrics import (
+    EPISODE_KEYS,
+    GUIDANCE_EPISODE_KEYS,
+    PASSING_KEYS,
+    MetricsConfig,
+)
 from shine_sim.stats import mean_interval, ratio_interval, wilson_interval
 
 RATE_METRICS = ("success_rate", "collision_rate", "timeout_rate")
@@ -366,8 +371,11 @@ def markdown_tables(result: Mapping[str, Any], path: str | os.PathLike | None = 
                      and (planners[ours_by_label[lab]].get("contacts") or {}).get("active")
                      is not None]
     if with_contacts:
+        metrics_config = (result.get("config") or {}).get("metrics", {})
+        speed = metrics_config.get("active_speed", MetricsConfig().active_speed)
         lines += ["", "Contacts (share of episodes; active: the robot moved toward the person "
-                  "faster than 0.1 m/s at the contact, passive: stopped or hit from behind).",
+                  f"faster than {speed:g} m/s at the contact, passive: stopped or hit from "
+                  "behind).",
                   "", "| method | active | passive |", "|---|---|---|"]
         for lab in with_contacts:
             entry = planners[ours_by_label[lab]]

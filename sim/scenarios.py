@@ -491,9 +491,11 @@ def _fixed(make):
 
 #: name -> (key, n_peds) -> Scenario for every family that is not built from recordings (the
 #: names and their functions: shine_sim.registry.SCENARIOS).
-SCENARIOS = {
-    name: (_fixed if fam.source == "fixed" else (lambda f: f))(globals()[fam.make or name])
-    for name, fam in registry.SCENARIOS.items() if fam.source != "recordings"}
+SCENARIOS = {}
+for _name, _fam in registry.SCENARIOS.items():
+    if _fam.source != "recordings":
+        _make = globals()[_fam.make or _name]
+        SCENARIOS[_name] = _fixed(_make) if _fam.source == "fixed" else _make
 
 #: Each family's default pedestrian count (its generator's n_peds default); None: fixed
 #: pedestrians (n_peds is ignored).

@@ -22,10 +22,6 @@ references.
 
 from __future__ import annotations
 
-import logging
-import os
-import sys
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -268,24 +264,9 @@ fov_factor = 0.5
 def psf(tmp_path_factory):
     """pysocialforce with numba's JIT off (pure Python) and its import side effects undone."""
     tmp = tmp_path_factory.mktemp("pysocialforce")
-    root = logging.getLogger()
-    handlers, level = list(root.handlers), root.level
-    env = os.environ.get("NUMBA_DISABLE_JIT")
-    if "numba" not in sys.modules:
-        os.environ["NUMBA_DISABLE_JIT"] = "1"
-    cwd = os.getcwd()
-    os.chdir(tmp)  # it opens ./file.log at import
-    try:
-        module = pytest.importorskip("pysocialforce")
-    finally:
-        os.chdir(cwd)
-        if env is None:
-            os.environ.pop("NUMBA_DISABLE_JIT", None)
-        for h in root.handlers:
-            if h not in handlers:
-                root.removeHandler(h)
-                h.close()
-        root.setLevel(level)
+    from benchmarks.group_agreement import import_pysocialforce
+
+    module = import_pysocialforce()
     config_file = tmp / "config.toml"
     config_file.write_text(PSF_TOML)
     return module, str(config_file)
