@@ -82,6 +82,14 @@ class PlannerConfig:
     subgoal_fraction: float = 0.8
     pedestrian_radius: float = 0.2
     pedestrian_margin: float = 0.1
+    #: Inflation by the prediction's uncertainty (prediction="kalman" only; 0: off, the
+    #: reference's fixed radius). A pedestrian's allowance becomes the larger of
+    #: pedestrian_margin and the radius of its filtered position's confidence circle at this
+    #: confidence (prediction.position_uncertainty, column 0), at most inflation_max m: a
+    #: steadily tracked person keeps the margin, a new, coasting or barely seen track is kept
+    #: further away. docs/config.md gives the numbers.
+    inflation_confidence: float = 0.0
+    inflation_max: float = 0.3
     history_steps: int = 8
     history_stride: int = 8
     neighbour_range: float = 10.0
@@ -133,12 +141,23 @@ class PlannerConfig:
                 (self.matmul_precision, MATMUL_PRECISIONS, "matmul_precision"),
                 (self.heuristic, costs_lib.HEURISTICS, "heuristic")):
             check_choice(value, valid, name=name)
+        if not 0.0 <= self.inflation_confidence < 1.0:
+            raise ValueError(f"inflation_confidence must be in [0, 1), got "
+                             f"{self.inflation_confidence}")
+        if self.inflation_max < self.pedestrian_margin:
+            raise ValueError(f"inflation_max ({self.inflation_max} m) must be at least "
+                             f"pedestrian_margin ({self.pedestrian_margin} m)")
 
     @property
     def planning_radius(self) -> float:
         """m, the radius the guidance and the MPC keep around every pedestrian (plus the robot
         radius): the body and the allowance for perception and tracking error."""
         return round(self.pedestrian_radius + self.pedestrian_margin, 12)
+
+    @property
+    def inflates(self) -> bool:
+        """Whether the pedestrians' radii grow with the filter's position uncertainty."""
+        return self.prediction == "kalman" and self.inflation_confidence > 0.0
 
     @property
     def buffer_length(self) -> int:

@@ -87,25 +87,45 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
     old_present = (state.pedestrian_present if new_track is None
                    else state.pedestrian_present & ~jnp.asarray(new_track, bool)[:, None])
     if config.prediction == "kalman":
-        pred, ped_mask = prediction.kalman_predict(kalman, n, mcfg.dt)
-        ped_mask = ped_mask & obs.pedestrian_mask
+        pred, tracked = prediction.kalman_predict(kalman, n, mcfg.dt)
+        ped_mask = tracked & obs.pedestrian_mask
     else:
         vel_ok = ped_ok & jnp.all(jnp.isfinite(obs.pedestrian_velocities), -1)
         ped_vel = jnp.where(vel_ok[:, None], obs.pedestrian_velocities, 0.0)
         pred = prediction.constant_velocity(ped_pos, ped_vel, steps=n, dt=mcfg.dt)
-        ped_mask = ped_ok
+        ped_mask = tracked = ped_ok
+    radii, ped_mask = planning_radii(config, kalman, seen=ped_mask, tracked=tracked,
+                                     dtype=pred.dtype)
     pred = jnp.where(ped_mask[:, None, None], pred, 0.0)
     return Prediction(
         robot_ok=robot_ok, pose=pose, velocity=velocity,
         measured_speed=jnp.where(jnp.isfinite(obs.robot_velocity[0]), obs.robot_velocity[0], 0.0),
         goal=goal, pedestrians=ped_pos,
         seen=ped_ok, obstacles=pred, mask=ped_mask,
-        radii=jnp.full(ped_mask.shape, config.planning_radius, pred.dtype),
+        radii=radii,
         # Histories (for the network), one entry per control period.
         robot_buffer=_roll_in(state.robot_buffer, pose[:2], 0),
         robot_present=_roll_in(state.robot_present, robot_ok, 0),
         pedestrian_buffer=_roll_in(state.pedestrian_buffer, ped_pos, 1),
         pedestrian_present=_roll_in(old_present, ped_ok, 1), kalman=kalman)
+
+
+def planning_radii(config: PlannerConfig, kalman: prediction.KalmanState, *, seen: jax.Array,
+                   tracked: jax.Array, dtype) -> tuple[jax.Array, jax.Array]:
+    """Radii (P,) m kept around the pedestrians (plus the robot radius) and the planned ones
+    (P,) bool. Without inflation (PlannerConfig.inflates): the planning radius around the seen
+    ones. With it: the body plus the larger of pedestrian_margin and the filtered position's
+    confidence radius u, at most inflation_max, around the seen ones and around tracks missed
+    this step (a dropout: the filter predicts them on) while u <= inflation_max."""
+    base = jnp.full(seen.shape, config.planning_radius, dtype)
+    if not config.inflates:
+        return base, seen
+    spread = prediction.position_uncertainty(kalman, 0, config.mpc.dt, config.kalman,
+                                             confidence=config.inflation_confidence)[:, 0]
+    spread = spread.astype(dtype)
+    planned = tracked & (seen | (spread <= config.inflation_max))
+    allowance = jnp.clip(spread, config.pedestrian_margin, config.inflation_max)
+    return jnp.where(planned, config.pedestrian_radius + allowance, base), planned
 
 
 def guide(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
