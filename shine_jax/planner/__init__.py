@@ -44,6 +44,7 @@ from shine_jax.planner.config import (
 from shine_jax.planner.stages import (
                                       goal_grid,
                                       guide,
+                                      impose,
                                       initial_state,
                                       mpc_problem,
                                       predict,
@@ -54,6 +55,7 @@ from shine_jax.planner.stages import (
 )
 from shine_jax.planner.step import Planner, Tunable
 from shine_jax.planner.types import (
+                                      ClassOverride,
                                       Guidance,
                                       Observation,
                                       PlannerLike,
@@ -66,7 +68,7 @@ from shine_jax.planner.types import (
 )
 
 __all__ = ["BACKUP_SCHEDULES", "CLASS_MATCHES", "KEEP_PREVIOUS", "KINDS", "MATMUL_PRECISIONS",
-           "Guidance", "Observation", "Planner", "PlannerConfig", "PlannerLike", "PlannerState",
+           "ClassOverride", "Guidance", "Observation", "Planner", "PlannerConfig", "PlannerLike", "PlannerState",
            "Prediction", "Selection", "Solution", "StepInfo", "Tunable", "backup",
-           "check_observation", "goal_grid", "guide", "initial_state", "mpc_problem", "predict",
+           "check_observation", "goal_grid", "guide", "impose", "initial_state", "mpc_problem", "predict",
            "previous_class", "score", "select", "solve", "stages"]

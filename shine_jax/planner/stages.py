@@ -12,6 +12,7 @@ from shine_jax import guidance, homology, mpc, network, prediction
 from shine_jax.planner import backup
 from shine_jax.planner.config import PlannerConfig
 from shine_jax.planner.types import (
+    ClassOverride,
     Guidance,
     Observation,
     PlannerState,
@@ -213,6 +214,24 @@ def select(config: PlannerConfig, state: PlannerState, guided: Guidance, *,
     index, has_class = costs_lib.select_favouring(
         class_costs, jnp.where(hold, continues, guided.result.valid), continues,
         consistency=config.consistency if consistency is None else consistency)
+    return Selection(index=index, has_class=has_class,
+                     same=has_class & continues[index] & state.controls_valid)
+
+
+def impose(state: PlannerState, guided: Guidance, chosen: Selection, *,
+           class_costs: jax.Array, override: ClassOverride) -> Selection:
+    """Selection with override applied (ClassOverride): candidate override.index where that is
+    valid, else with override.hold the least-cost (class_costs (K,)) candidate continuing the
+    previous class where any does, else `chosen`."""
+    valid, continues = guided.result.valid, guided.continues
+    k = valid.shape[0]
+    forced = jnp.clip(override.index, 0, k - 1)
+    use_forced = (override.index >= 0) & valid[forced]
+    held = jnp.argmin(jnp.where(continues, class_costs, jnp.inf)).astype(chosen.index.dtype)
+    use_held = ~use_forced & override.hold & jnp.any(continues)
+    index = jnp.where(use_forced, forced.astype(chosen.index.dtype),
+                      jnp.where(use_held, held, chosen.index))
+    has_class = use_forced | use_held | chosen.has_class
     return Selection(index=index, has_class=has_class,
                      same=has_class & continues[index] & state.controls_valid)
 

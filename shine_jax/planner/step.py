@@ -12,13 +12,20 @@ from shine_jax import mpc
 from shine_jax.planner.config import PlannerConfig
 from shine_jax.planner.stages import (
     guide,
+    impose,
     initial_state,
     predict,
     score,
     select,
     solve,
 )
-from shine_jax.planner.types import Observation, PlannerState, StepInfo, check_observation
+from shine_jax.planner.types import (
+    ClassOverride,
+    Observation,
+    PlannerState,
+    StepInfo,
+    check_observation,
+)
 
 
 @struct.dataclass
@@ -62,20 +69,25 @@ class Planner:
         return initial_state(self.config, observation, key=key)
 
     # -- one control step --------------------------------------------------------------------------
-    def step(self, state: PlannerState, observation: Observation
-             ) -> tuple[jax.Array, PlannerState, StepInfo]:
+    def step(self, state: PlannerState, observation: Observation, *,
+             override: ClassOverride | None = None) -> tuple[jax.Array, PlannerState, StepInfo]:
         """One control period: returns (command (2,) [v, omega], next state, StepInfo).
 
         Any P >= 0 pedestrians (state from ``init`` with the same P); wrong shapes raise a
-        one-line ValueError."""
+        one-line ValueError. override: a class choice imposed on this step (ClassOverride;
+        guided kinds without mpc_all_classes; None: the planner's own)."""
         check_observation(observation, state)
+        if override is not None and (self.config.kind == "lmpcc" or self.config.mpc_all_classes):
+            raise ValueError("a class override needs a guided planner (gmpcc, shine) without "
+                             "mpc_all_classes")
         precision = self.config.matmul_precision
         if precision is None:
-            return self._step(state, observation)
+            return self._step(state, observation, override)
         with jax.default_matmul_precision(precision):
-            return self._step(state, observation)
+            return self._step(state, observation, override)
 
-    def _step(self, state: PlannerState, observation: Observation
+    def _step(self, state: PlannerState, observation: Observation,
+              override: ClassOverride | None = None
               ) -> tuple[jax.Array, PlannerState, StepInfo]:
         cfg = self.config
         n = cfg.mpc.horizon_steps
@@ -93,6 +105,7 @@ class Planner:
             index = jnp.full((), -1, jnp.int32)
             n_classes = jnp.zeros((), jnp.int32)
             status = jnp.full((), -1, jnp.int32)
+            class_h = class_acc = None
             followed_path = solution.reference
             changed = jnp.zeros((), bool)
         else:
@@ -105,6 +118,9 @@ class Planner:
             class_costs = score(cfg, g, discrete, params=jax.lax.stop_gradient(self.params))
             chosen = select(cfg, state, guided, class_costs=class_costs,
                             consistency=tune.consistency)
+            if override is not None:
+                chosen = impose(state, guided, chosen, class_costs=class_costs,
+                                override=override)
             solution = solve(cfg, state, predicted, guided=guided, selection=chosen,
                              class_costs=class_costs, weights=tune.mpc_weights)
             has_class, index = chosen.has_class, solution.index
@@ -114,6 +130,8 @@ class Planner:
             paths, g_valid = g.paths, g.valid
             class_costs = jnp.where(g.valid, class_costs, jnp.inf)
             class_lengths = jnp.where(g.valid, g.length, jnp.inf).astype(dtype)
+            class_h = jnp.where(g.valid[:, None], g.h, 0.0).astype(dtype)
+            class_acc = jnp.where(g.valid, g.acceleration, jnp.inf).astype(dtype)
             n_classes = g.n_valid.astype(jnp.int32)
             status = g.status.astype(jnp.int32)
             index = jnp.where(has_class, index, -1).astype(jnp.int32)
@@ -137,5 +155,5 @@ class Planner:
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
             reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
             class_costs=class_costs, class_changed=changed & robot_ok,
-            class_lengths=class_lengths)
+            class_lengths=class_lengths, class_h=class_h, class_accelerations=class_acc)
         return solution.command, new_state, info

@@ -48,7 +48,9 @@ class StepInfo:
     class_changed () bool: a class is followed, the previous one was known, and they differ;
     class_lengths (K,) J_len of each candidate (GuidanceResult.length, m; inf where invalid; (1,)
     inf without guidance): J_len's choice, without the consistency factor or the dwell, is its
-    argmin.
+    argmin. With guidance only (None otherwise): class_h (K, P) every candidate's H_ref (zeros
+    where invalid) and class_accelerations (K,) its J_acc (inf where invalid), so that any
+    selector's choice can be computed from the info (shine_jax.selectors).
     """
 
     h: jax.Array
@@ -67,6 +69,25 @@ class StepInfo:
     class_costs: jax.Array
     class_changed: jax.Array
     class_lengths: jax.Array
+    class_h: jax.Array | None = None
+    class_accelerations: jax.Array | None = None
+
+
+@struct.dataclass
+class ClassOverride:
+    """A class choice imposed on one step (counterfactual branches, shine_lab.branches).
+
+    index () int32: follow candidate `index` when it is >= 0 and valid; hold () bool: otherwise
+    follow the least-cost candidate that continues the previously followed class, when one does.
+    Where neither applies, the step's own choice stands."""
+
+    index: jax.Array
+    hold: jax.Array
+
+    @classmethod
+    def none(cls) -> "ClassOverride":
+        """The override that changes nothing."""
+        return cls(index=jnp.full((), -1, jnp.int32), hold=jnp.zeros((), bool))
 
 
 @runtime_checkable
