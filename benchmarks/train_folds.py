@@ -2,7 +2,7 @@
 
     python -m benchmarks.train_folds --out DIR [--generators ours reference] [--parallel 5]
         [--scenes eth,hotel,univ,zara1,zara2] [--with-all] [--chunk 1024]
-        [--hard-subset 1000] [--install reference] [--dry-run] [--set KEY=VALUE ...]
+        [--len-errors-subset 1000] [--install reference] [--dry-run] [--set KEY=VALUE ...]
         [--config FILE] [--print-config] [-- EXTRA shine train FLAGS]
 
 For each generator G and scene S: `shine train --test-scene S --candidates G --chunk C --set
@@ -11,11 +11,12 @@ train.candidate_buckets= --out DIR/G/S.msgpack` (plus every --set / --config giv
 device (BENCHMARKS.md, "Training recipe": six 256-sample folds shared one H200 in 170 s; the
 reference's 1000 samples cost about 4x in candidate planning). Then, per generator,
 `shine evaluate-prediction --candidates G --checkpoint-dir DIR/G --chunk C --buckets
---hard-subset 1000 --out DIR/table1_G`, and the cross check DIR/table1_reference_on_ours (the
-reference's candidate sets scored with the folds trained on ours). --install G copies G's folds
-to the shipped locations (shine_jax/weights/reference/ for "reference"; "ours" overwrites the
-shipped default folds, so it must be named explicitly). DIR/train_folds.json records every
-command, its exit status, seconds and each fold's best validation accuracy.
+--len-errors-subset 1000 --out DIR/table1_G`, and the cross check
+DIR/table1_reference_on_ours (the reference's candidate sets scored with the folds trained on
+ours). --install G copies G's folds to the shipped locations (shine_jax/weights/reference/ for
+"reference"; "ours" overwrites the shipped default folds, so it must be named explicitly).
+DIR/train_folds.json records every command, its exit status, seconds and each fold's best
+validation accuracy.
 
 --dry-run prints the command lines and runs nothing.
 """
@@ -52,7 +53,7 @@ def table_command(generator: str, checkpoint_dir: Path, out: Path, scenes, *, ch
     """shine evaluate-prediction of one generator's candidate sets with a folder of folds."""
     return [sys.executable, "-m", "shine_cli", "evaluate-prediction", "--scenes",
             ",".join(scenes), "--candidates", generator, "--checkpoint-dir", str(checkpoint_dir),
-            "--chunk", str(chunk), "--buckets", "--hard-subset", str(hard_subset),
+            "--chunk", str(chunk), "--buckets", "--len-errors-subset", str(hard_subset),
             "--out", str(out)]
 
 
@@ -90,8 +91,9 @@ def main(argv=None) -> int:
                         "(default %(default)s; 1 for sequential)")
     parser.add_argument("--chunk", type=int, default=1024, help="problems per jitted candidate "
                         "batch (default %(default)s)")
-    parser.add_argument("--hard-subset", type=int, default=1000, help="Table I hard subset "
-                        "size per scene (default %(default)s)")
+    parser.add_argument("--len-errors-subset", "--hard-subset", dest="hard_subset", type=int,
+                        default=1000, help="Table I subset of J_len's errors: its size per "
+                        "scene (default %(default)s; --hard-subset: the old name)")
     parser.add_argument("--install", nargs="*", choices=GENERATORS, default=[],
                         help="copy these generators' folds to the shipped weights")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")

@@ -154,7 +154,8 @@ def _evaluate_prediction(args: argparse.Namespace) -> int:
     generator = tree.candidates
     result = evaluate.table(args.scenes, ckpts, data_dir=args.data_dir,
                             max_samples=args.max_samples, seed=tree.seed, candidates=generator,
-                            guidance_config=generator.guidance(), hard_subset=args.hard_subset,
+                            guidance_config=generator.guidance(),
+                            len_errors_subset=args.len_errors_subset,
                             progress=sys.stderr.isatty(), chunk=args.chunk,
                             buckets=None if args.buckets is None else tuple(args.buckets))
     result["config"] = config.config_dict(tree)
@@ -312,8 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate-prediction", help="Table I: homology-class prediction accuracy per scene",
         description="Evaluate J_len, J_acc, J_mix and the network J_theta on the same candidate "
         "sets of each test scene (full 8/12 windows, more than one class), each network being "
-        "the fold that never saw that scene. Writes DIR/table1.json and DIR/table1.md and prints "
-        "the table beside the paper's.")
+        "the fold that never saw that scene, beside the rules it must beat (the H = 0 class, the "
+        "fewest flips) on every problem and on those where the human's class is not H = 0. "
+        "Writes DIR/table1.json and DIR/table1.md and prints the table beside the paper's.")
     ev.add_argument("--scenes", type=_scene_list, default=list(SCENES), metavar="LIST",
                     help="comma-separated scenes (default: %(default)s)")
     ev.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
@@ -326,9 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
                       "these candidates (default: those of --candidates where shipped, else "
                       "ours)")
     _add_candidate_arguments(ev)
-    ev.add_argument("--hard-subset", type=_positive_int, metavar="N", help="also every row on up "
-                    "to N random hard problems per scene (the shortest candidate is not the "
-                    "human's class)")
+    ev.add_argument("--len-errors-subset", "--hard-subset", type=_positive_int, metavar="N",
+                    help="also every row on up to N random problems per scene where J_len errs "
+                    "(the shortest candidate is not the human's class; --hard-subset: the old "
+                    "name)")
     ev.add_argument("--max-samples", type=_positive_int, metavar="N", help="evaluate a random "
                     "subset of N problems per scene")
     ev.add_argument("--seed", type=int, help="candidate planning seed: seed (default 0)")

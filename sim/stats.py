@@ -8,6 +8,8 @@
   error < 4e-3).
 - `mcnemar_p`, `paired_outcomes`: McNemar's exact test of paired successes (the same
   scenarios run by two planners).
+- `paired_difference_interval`: the difference of two rates on the same items with Newcombe's
+  square-and-add interval from the two Wilson intervals.
 """
 
 from __future__ import annotations
@@ -92,6 +94,34 @@ def mcnemar_p(b: int, c: int) -> float:
     # exact integer arithmetic: 2.0 ** n overflows a float beyond n = 1023 discordant pairs
     tail = Fraction(sum(math.comb(n, i) for i in range(min(b, c) + 1)), 1 << n)
     return min(1.0, float(2 * tail))
+
+
+def paired_difference_interval(both: int, only_a: int, only_b: int, neither: int,
+                               level: float = 0.95) -> tuple[float, tuple[float, float]]:
+    """(p_a - p_b, interval) of two success rates measured on the same n items, from the counts
+    of items both succeed on, only a, only b and neither.
+
+    Newcombe's (1998) method 10: the Wilson intervals [l, u] of p_a and p_b combined square and
+    add, with the continuity-corrected correlation phi of the paired table, e.g. the lower end
+    d - sqrt((p_a - l_a)^2 - 2 phi (p_a - l_a)(u_b - p_b) + (u_b - p_b)^2). It stays inside
+    [-1, 1] and behaves at rates near 0 or 1 where a t interval over the items does not. NaNs
+    when n = 0.
+    """
+    n = both + only_a + only_b + neither
+    if n <= 0:
+        return math.nan, (math.nan, math.nan)
+    ka, kb = both + only_a, both + only_b
+    pa, pb = ka / n, kb / n
+    la, ua = wilson_interval(ka, n, level)
+    lb, ub = wilson_interval(kb, n, level)
+    cross = both * neither - only_a * only_b
+    c = cross - n / 2 if cross > n / 2 else (cross if cross < 0 else 0)
+    margins = ka * (n - ka) * kb * (n - kb)  # exact integers: no overflow
+    phi = c / math.sqrt(margins) if margins > 0 else 0.0
+    d = pa - pb
+    lo = d - math.sqrt(max(0.0, (pa - la) ** 2 - 2 * phi * (pa - la) * (ub - pb) + (ub - pb) ** 2))
+    hi = d + math.sqrt(max(0.0, (ua - pa) ** 2 - 2 * phi * (ua - pa) * (pb - lb) + (pb - lb) ** 2))
+    return d, (max(-1.0, lo), min(1.0, hi))
 
 
 def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],

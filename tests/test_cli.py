@@ -70,12 +70,15 @@ def test_candidates_flag_parsing(capsys):
     assert args.candidates == "reference" and args.set == []
     args = parser.parse_args(["evaluate-prediction", "--candidates", "reference",
                               "--hard-subset", "1000", "--set", "candidates.n_samples=64"])
-    assert (args.candidates, args.hard_subset, args.set, args.weights) == (
+    assert (args.candidates, args.len_errors_subset, args.set, args.weights) == (
         "reference", 1000, ["candidates.n_samples=64"], None)
+    assert parser.parse_args(["evaluate-prediction", "--len-errors-subset", "7"]
+                             ).len_errors_subset == 7
     assert parser.parse_args(["evaluate-prediction"]).candidates == "ours"
     for bad in (["train", "--all", "--candidates", "paper"],
                 ["evaluate-prediction", "--candidates", "paper"],
                 ["evaluate-prediction", "--hard-subset", "0"],
+                ["evaluate-prediction", "--len-errors-subset", "0"],
                 ["evaluate-prediction", "--weights", "ours", "--checkpoint-dir", "d"]):
         with pytest.raises(SystemExit) as e:
             main(bad)

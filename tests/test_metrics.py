@@ -252,6 +252,24 @@ def fake_episodes(n, success_p, scale, rng, n_enc=3):
     return per
 
 
+def test_paired_difference_interval():
+    d, (lo, hi) = S.paired_difference_interval(36, 12, 2, 0)
+    assert d == pytest.approx(0.2) and lo < d < hi
+    assert (lo, hi) == pytest.approx((0.0569, 0.3404), abs=1e-4)  # a regression value
+    # swapping the two rates mirrors the interval
+    d2, (lo2, hi2) = S.paired_difference_interval(36, 2, 12, 0)
+    assert (d2, lo2, hi2) == pytest.approx((-d, -hi, -lo))
+    # all concordant: symmetric about 0, as wide as the Wilson interval's distance from 1
+    d, (lo, hi) = S.paired_difference_interval(100, 0, 0, 0)
+    w = S.wilson_interval(100, 100)[0]
+    assert d == 0.0 and (lo, hi) == pytest.approx((w - 1, 1 - w))
+    assert S.paired_difference_interval(479, 4, 0, 0)[1][0] < 0 < 0.008  # McNemar p 0.125
+    assert S.paired_difference_interval(60, 30, 2, 8)[1][0] > 0
+    lo, hi = S.paired_difference_interval(0, 20, 0, 0)[1]
+    assert -1 <= lo and hi == 1.0
+    assert all(math.isnan(x) for x in S.paired_difference_interval(0, 0, 0, 0)[1])
+
+
 def test_intervals():
     assert S.wilson_interval(0, 10)[0] == 0.0
     lo, hi = S.wilson_interval(5, 10)

@@ -143,23 +143,25 @@ def _synthetic() -> tuple[cand.Candidates, np.ndarray, np.ndarray]:
 def test_table_rows():
     c, mask, theta = _synthetic()
     row = evaluate.score(c, mask, theta)
-    assert row["n"] == 4 and row["n_hard"] == 2  # problems 0, 1, 2, 4; hard: 1 and 2
+    assert row["n"] == 4 and row["n_len_errors"] == 2  # problems 0, 1, 2, 4; J_len errs: 1, 2
     assert row["J_len"] == 0.5
     assert row["H0_rule"] == 0.75  # right on 0, 1 (the H = 0 class), 4 (shortest); wrong on 2
-    assert row["J_theta"] == 0.75 and row["J_theta_hard"] == 0.5
-    assert row["J_theta_hard_ci"] == pytest.approx(evaluate.wilson(1, 2))
-    lo, hi = row["J_theta_hard_ci"]
+    assert row["fewest_flips"] == 0.75  # as H0_rule; on 4 the fewest flips is the shortest
+    assert row["n_not_h0"] == 2  # problems 2 and 4
+    assert row["J_theta"] == 0.75 and row["J_theta_len_errors"] == 0.5
+    assert row["J_theta_len_errors_ci"] == pytest.approx(evaluate.wilson(1, 2))
+    lo, hi = row["J_theta_len_errors_ci"]
     assert 0.0 < lo < 0.5 < hi < 1.0
-    assert row["J_theta_hard_picked_shortest"] == 0.5
-    conf = row["confusion_hard"]
+    assert row["J_theta_len_errors_picked_shortest"] == 0.5
+    conf = row["confusion_len_errors"]
     assert conf["labels"] == ["H = 0", "one flip", "more"]
     assert conf["network"] == [[0, 1, 0], [0, 1, 0], [0, 0, 0]]
     assert conf["shortest"] == [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
-    sub = evaluate.score(c, mask, theta, hard_subset=1)["hard_subset"]
-    assert sub["n"] == sub["n_hard"] == 1 and sub["J_len"] == 0.0
-    assert evaluate.score(c, mask, theta, hard_subset=1000)["hard_subset"]["n"] == 2
+    sub = evaluate.score(c, mask, theta, len_errors_subset=1)["len_errors_subset"]
+    assert sub["n"] == sub["n_len_errors"] == 1 and sub["J_len"] == 0.0
+    assert evaluate.score(c, mask, theta, len_errors_subset=1000)["len_errors_subset"]["n"] == 2
     avg = evaluate._average([row, row])
-    assert avg["n"] == 8 and avg["n_hard"] == 4 and avg["J_theta_hard_pooled"] == 0.5
+    assert avg["n"] == 8 and avg["n_len_errors"] == 4 and avg["J_theta_len_errors_pooled"] == 0.5
 
 
 def test_h0_rule_ignores_absent_pedestrians():
@@ -178,11 +180,11 @@ def test_wilson_edges():
     assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)
 
 
-def test_markdown_shows_the_confusion_where_the_network_misses_hard_problems():
+def test_markdown_shows_the_confusion_where_the_network_misses_len_errors():
     c, mask, theta = _synthetic()
     row = evaluate.score(c, mask, c.length)  # the network as J_len: wrong on every hard one
     result = {"candidates": "reference", "weights": {"eth": "ours"}, "eth": row,
               "avg": evaluate._average([row])}
     text = evaluate.markdown(result)
     assert "Candidates: reference" in text and "folds trained on ours" in text
-    assert "| J_theta_hard | 0.000" in text and "eth: hard problems" in text
+    assert "| J_theta_len_errors | 0.000" in text and "eth: J_len's errors" in text

@@ -12,7 +12,8 @@ from shine_jax import checkpoint, network
 from shine_train import candidates as cand
 from shine_train import eth_ucy, evaluate, fit, problems
 
-TABLE1_KEYS = ("J_len", "J_acc", "J_mix", "J_theta", "H0_rule", "J_theta_hard", "n_hard", "n")
+TABLE1_KEYS = ("J_len", "J_acc", "J_mix", "J_theta", "H0_rule", "fewest_flips",
+               "J_theta_len_errors", "n_len_errors", "n_not_h0", "n", "selectors")
 
 
 @pytest.fixture(scope="module")
@@ -94,8 +95,9 @@ def test_cli_train_then_evaluate_reference_candidates(data_dir, tmp_path, capsys
                  "--out", str(out)]) == 0
     table = json.loads((out / "table1.json").read_text())
     assert table["candidates"] == "reference" and table["weights"] == {"eth": "reference"}
-    assert set(TABLE1_KEYS) <= set(table["eth"]) and table["eth"]["hard_subset"]["n"] <= 5
-    assert table["eth"]["n_hard"] <= table["eth"]["n"] <= 48
+    assert set(TABLE1_KEYS) <= set(table["eth"]) and table["eth"]["len_errors_subset"]["n"] <= 5
+    assert table["eth"]["n_len_errors"] <= table["eth"]["n"] <= 48
+    assert table["eth"]["selectors"]["not_h0"]["n"] == table["eth"]["n_not_h0"]
     assert "Candidates: reference" in capsys.readouterr().out
 
 
