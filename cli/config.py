@@ -22,6 +22,7 @@
                                             shine_lab.sensitivity.SensitivityConfig
       attack                                shine_lab.attack.AttackConfig (`shine attack`; its
                                             plausibility box: attack.box)
+      branches                              shine_lab.branches.BranchConfig (`shine branches`)
       replay                                shine_train.replay_scenarios.ReplayConfig: the
                                             screen and episodes of `--scenario replay`
       run                                   RunConfig: batch schedules ("auto" per backend)
@@ -45,6 +46,7 @@ from shine_jax.mpc import MPCConfig
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
 from shine_lab.attack import AttackConfig
+from shine_lab.branches import BranchConfig
 from shine_lab.diff import DiffConfig
 from shine_lab.sensitivity import SensitivityConfig
 from shine_lab.tune import TuneConfig
@@ -115,6 +117,7 @@ class Config:
     tune: TuneConfig = TuneConfig()
     sensitivity: SensitivityConfig = SensitivityConfig()
     attack: AttackConfig = AttackConfig()
+    branches: BranchConfig = BranchConfig()
     replay: ReplayConfig = ReplayConfig()
 
     @property

@@ -29,19 +29,25 @@ SELECTORS = ("J_len", "J_acc", "J_mix", "H0_rule", "fewest_flips", "random")
 _FLIP_COST = 1e4
 
 
-def flips(h: jax.Array) -> jax.Array:
-    """Pedestrians (K,) int32 each candidate passes on a non-zero side of h (K, P)."""
-    return jnp.sum(jnp.asarray(h) != 0, axis=-1).astype(jnp.int32)
+def flips(h: jax.Array, present: jax.Array | None = None) -> jax.Array:
+    """Pedestrians (...,) int32 passed on a non-zero side: h (..., P) H vectors, present
+    (..., P) bool broadcastable to h (None: all). numpy or jax arrays."""
+    nonzero = jnp.abs(jnp.asarray(h)) > 0.5
+    if present is not None:
+        nonzero = nonzero & jnp.asarray(present, bool)
+    return jnp.sum(nonzero, axis=-1).astype(jnp.int32)
 
 
-def rule_costs(name: str, *, lengths: jax.Array, accelerations: jax.Array,
-               h: jax.Array) -> jax.Array:
-    """Costs (K,) of a deterministic rule (lower is better; SELECTORS except "random")."""
+def rule_costs(name: str, *, lengths: jax.Array, accelerations: jax.Array | None,
+               h: jax.Array, present: jax.Array | None = None) -> jax.Array:
+    """Costs (K,) of a deterministic rule (lower is better; SELECTORS except "random");
+    present (P,) bool: the pedestrians the H rules count (None: all; h is 0 for absent ones in
+    the planner's own candidates); accelerations: J_acc and J_mix only."""
     lengths = jnp.asarray(lengths)
     if name in ("J_len", "J_acc", "J_mix"):
         heuristic = {"J_len": "length", "J_acc": "acceleration", "J_mix": "mix"}[name]
         return costs.heuristic(heuristic, lengths, jnp.asarray(accelerations))
-    n_flips = flips(h).astype(lengths.dtype)
+    n_flips = flips(h, present).astype(lengths.dtype)
     if name == "H0_rule":
         return lengths + _FLIP_COST * (n_flips > 0)
     if name == "fewest_flips":
@@ -58,14 +64,16 @@ def argmin_valid(cost: jax.Array, valid: jax.Array) -> jax.Array:
     return index.astype(jnp.int32)
 
 
-def choose(name: str, *, valid: jax.Array, lengths: jax.Array, accelerations: jax.Array,
-           h: jax.Array, key: jax.Array | None = None) -> jax.Array:
-    """The candidate () int32 a selector picks (module docstring); key: "random"'s PRNG key."""
+def choose(name: str, *, valid: jax.Array, lengths: jax.Array, accelerations: jax.Array | None,
+           h: jax.Array, present: jax.Array | None = None, key: jax.Array | None = None
+           ) -> jax.Array:
+    """The candidate () int32 a selector picks (module docstring); present as in rule_costs;
+    key: "random"'s PRNG key."""
     valid = jnp.asarray(valid, bool)
     if name == "random":
         if key is None:
             raise ValueError("the random selector needs a PRNG key")
         noise = jax.random.uniform(key, valid.shape)
         return argmin_valid(noise, valid)
-    return argmin_valid(rule_costs(name, lengths=lengths, accelerations=accelerations, h=h),
-                        valid)
+    return argmin_valid(rule_costs(name, lengths=lengths, accelerations=accelerations, h=h,
+                                   present=present), valid)

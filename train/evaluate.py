@@ -42,7 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from shine_jax import atomic, checkpoint
+from shine_jax import atomic, checkpoint, selectors
+from shine_jax.selectors import flips
 from shine_sim import stats
 from shine_train import candidates as cand
 from shine_train import eth_ucy, fit
@@ -78,41 +79,34 @@ def wilson(k: int, n: int) -> list[float] | None:
     return list(stats.wilson_interval(k, n)) if n > 0 else None
 
 
-def flips(h, neighbour_mask):
-    """How many present pedestrians a class passes on a non-zero side: h (..., M) H vectors,
-    neighbour_mask (..., M) bool, broadcastable to h -> (...) int. numpy or jax arrays."""
-    return ((abs(h) > 0.5) & neighbour_mask).sum(-1)
-
-
 def h_pattern(h: np.ndarray, neighbour_mask: np.ndarray) -> np.ndarray:
     """Pattern index (...) into PATTERNS of H vectors h (..., M) with present pedestrians
     neighbour_mask (broadcastable to h): 0 all H = 0, 1 one H != 0, 2 more."""
-    return np.minimum(flips(np.asarray(h), np.asarray(neighbour_mask)), 2)
+    return np.minimum(np.asarray(flips(h, neighbour_mask)), 2)
 
 
 def cost_pick(cost: jax.Array, valid: jax.Array) -> jax.Array:
     """The lowest-cost valid candidate () int of one problem: cost (K,), valid (K,) bool
-    (exact ties: the first index; no valid candidate: 0). vmap over problems."""
-    return jnp.argmin(jnp.where(valid, cost, jnp.inf))
+    (ties: the first index; no valid candidate: 0). vmap over problems."""
+    return selectors.argmin_valid(cost, valid)
 
 
 def h0_rule_pick(h: jax.Array, valid: jax.Array, length: jax.Array,
                  neighbour_mask: jax.Array) -> jax.Array:
-    """H0_rule's pick () int of one problem: the shortest valid candidate whose H is 0 for every
-    present pedestrian where there is one, else the shortest valid one. h (K, M), valid (K,)
-    bool, length (K,) m, neighbour_mask (M,) bool. vmap over problems."""
-    zero = valid & (flips(h, neighbour_mask) == 0)
-    return cost_pick(length, jnp.where(jnp.any(zero), zero, valid))
+    """H0_rule's pick () int of one problem (shine_jax.selectors "H0_rule"): the shortest valid
+    candidate whose H is 0 for every present pedestrian where there is one, else the shortest.
+    h (K, M), valid (K,) bool, length (K,) m, neighbour_mask (M,) bool. vmap over problems."""
+    return selectors.choose("H0_rule", valid=valid, lengths=length, accelerations=None, h=h,
+                            present=neighbour_mask)
 
 
 def fewest_flips_pick(h: jax.Array, valid: jax.Array, length: jax.Array,
                       neighbour_mask: jax.Array) -> jax.Array:
-    """fewest_flips's pick () int of one problem: among the valid candidates, those passing the
-    fewest present pedestrians on a non-zero side (`flips`), the shortest of them (then the
-    first index). Shapes as h0_rule_pick; vmap over problems."""
-    f = flips(h, neighbour_mask)
-    fewest = jnp.min(jnp.where(valid, f, jnp.iinfo(f.dtype).max))
-    return cost_pick(length, valid & (f == fewest))
+    """fewest_flips's pick () int of one problem (shine_jax.selectors "fewest_flips"): the
+    valid candidates passing the fewest present pedestrians on a non-zero side, the shortest of
+    them. Shapes as h0_rule_pick; vmap over problems."""
+    return selectors.choose("fewest_flips", valid=valid, lengths=length, accelerations=None,
+                            h=h, present=neighbour_mask)
 
 
 def pick_correct(pick, labels, valid):

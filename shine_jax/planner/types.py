@@ -85,7 +85,7 @@ class ClassOverride:
     hold: jax.Array
 
     @classmethod
-    def none(cls) -> "ClassOverride":
+    def none(cls) -> ClassOverride:
         """The override that changes nothing."""
         return cls(index=jnp.full((), -1, jnp.int32), hold=jnp.zeros((), bool))
 

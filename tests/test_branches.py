@@ -1,0 +1,130 @@
+"""Counterfactual branches (shine_lab.branches): the class override, the oracle's rule on
+hand-made outcomes, and branches in the closed loop (a branch that forces the class the planner
+chose continues exactly as the episode did; forcing another class changes the continuation)."""
+
+import dataclasses
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from shine_jax import planner as pl
+from shine_lab import branches as br
+
+
+def _guided(valid, continues):
+    return SimpleNamespace(result=SimpleNamespace(valid=jnp.asarray(valid)),
+                           continues=jnp.asarray(continues))
+
+
+def test_impose_forces_holds_or_leaves_the_choice():
+    state = SimpleNamespace(controls_valid=jnp.ones((), bool))
+    chosen = pl.Selection(index=jnp.int32(0), has_class=jnp.ones((), bool),
+                          same=jnp.ones((), bool))
+    g = _guided([True, True, True, False], [False, True, True, False])
+    costs = jnp.array([1.0, 3.0, 2.0, 0.0])
+    imp = lambda index, hold: pl.impose(state, g, chosen, class_costs=costs, override=(
+        pl.ClassOverride(index=jnp.int32(index), hold=jnp.asarray(hold))))
+    assert int(imp(-1, False).index) == 0  # nothing imposed
+    assert int(imp(1, False).index) == 1 and bool(imp(1, False).same)
+    assert int(imp(3, False).index) == 0  # an invalid class cannot be forced
+    assert int(imp(-1, True).index) == 2  # held: the cheaper candidate continuing the class
+    assert not bool(imp(0, False).same)  # forced onto a class that does not continue
+
+
+def _decisions(valid, chosen, h=None):
+    valid = np.asarray(valid, bool)[None]
+    e, s, k = valid.shape
+    h = np.zeros((e, s, k, 2)) if h is None else np.asarray(h, float)[None]
+    return br.Decisions(plant=None, crowd=None, pstate=None, t=np.zeros((e, s), int),
+                        running=np.ones((e, s), bool), valid=valid,
+                        lengths=np.tile(np.arange(k, dtype=float) + 10.0, (e, s, 1)),
+                        accelerations=np.ones((e, s, k)), h=h,
+                        class_costs=np.tile(np.arange(k, dtype=float)[::-1], (e, s, 1)),
+                        chosen=np.asarray(chosen)[None], goal_distance=np.zeros((e, s)))
+
+
+def _outcome(collided, min_distance, progress):
+    arrays = [np.asarray(x)[None] for x in (collided, min_distance, progress)]
+    z = np.zeros_like(arrays[1])
+    return br.Outcome(collided=arrays[0].astype(bool), reached=z.astype(bool),
+                      min_distance=arrays[1], progress=arrays[2], time_lost=z, jerk=z, elapsed=z,
+                      end_pose=np.zeros(arrays[1].shape + (3,)))
+
+
+def test_the_oracle_avoids_the_collision_then_the_close_pass_then_takes_progress():
+    cfg = br.BranchConfig(clearance_target=0.55, progress_tolerance=0.25)
+    # Decision 0: class 0 collides (most progress), 1 passes too close, 2 is clear and slow,
+    # 3 is clear, 0.1 m slower still (equivalent to 2). Decision 1: two equal classes.
+    out = _outcome([[True, False, False, False], [False, False, False, False]],
+                   [[0.4, 0.5, 0.8, 0.9], [1.0, 1.0, 1.0, 1.0]],
+                   [[6.0, 5.5, 4.0, 3.9], [5.0, 5.1, 0.0, 0.0]])
+    valid = np.array([[True, True, True, True], [True, True, False, False]])
+    best, equivalent = br.oracle(out, valid[None], config=cfg)
+    assert best.tolist() == [[2, 1]]
+    assert equivalent[0].tolist() == [[False, False, True, True], [True, True, False, False]]
+    table = br.summarize(_decisions(valid, [0, 0]), out, config=cfg, kind="gmpcc")
+    assert table["with_2_or_more_classes"]["k"] == 2
+    assert table["matter"]["k"] == 1 and table["matter"]["n"] == 2
+    sel = table["selectors"]
+    assert sel["gmpcc"]["all"]["k"] == 1  # chose 0 (collides) first, then an equivalent one
+    assert sel["gmpcc"]["matter"]["k"] == 0
+    assert sel["J_len"]["matter"]["k"] == 0  # the shortest is class 0
+    assert table["branch_collisions"]["any_class"]["k"] == 1
+    assert table["branch_collisions"]["oracle"]["k"] == 0
+    assert table["branch_collisions"]["as_run"]["k"] == 1
+
+
+def test_bad_branch_settings_are_one_error():
+    with pytest.raises(ValueError, match="hold"):
+        br.BranchConfig(hold="sometimes")
+    with pytest.raises(ValueError, match="decisions"):
+        br.BranchConfig(decisions=0)
+    with pytest.raises(ValueError, match="guided"):
+        br.Held(pl.Planner(pl.PlannerConfig(kind="lmpcc")))
+
+
+@pytest.fixture(scope="module")
+def closed_loop():
+    from shine_cli import config
+    from shine_sim import bench, env, scenarios
+
+    tree = config.bench_base()
+    ecfg = dataclasses.replace(tree.env, timeout_steps=120)
+    held = br.Held(bench.make_planner("gmpcc", tree.planner))
+    scen = jax.tree.map(lambda x: x[None], scenarios.head_on_switch(offset=0.0))
+    keys = jax.random.split(jax.random.PRNGKey(0), 1)
+    cfg = br.BranchConfig(horizon=1.0, every=0.5, decisions=4, hold="free")
+    decisions = br.collect(held, scen, ecfg, keys, config=cfg)
+    outcomes = br.run_branches(held, scen, ecfg, decisions, config=cfg)
+    traj = env.run_batch(held, scen, ecfg, keys=keys)
+    return cfg, ecfg, decisions, outcomes, traj
+
+
+def test_the_chosen_class_branch_continues_the_episode(closed_loop):
+    cfg, ecfg, decisions, outcomes, traj = closed_loop
+    steps, _ = cfg.steps(ecfg.control_dt)
+    checked = 0
+    for s in range(cfg.decisions):
+        t, c = int(decisions.t[0, s]), int(decisions.chosen[0, s])
+        if c < 0 or t + steps > int(traj.end_step[0]):
+            continue
+        np.testing.assert_allclose(outcomes.end_pose[0, s, c], traj.robot_pose[0, t + steps],
+                                   atol=2e-3)
+        checked += 1
+    assert checked >= 2
+
+
+def test_forcing_another_class_changes_the_continuation(closed_loop):
+    _, _, decisions, outcomes, _ = closed_loop
+    valid = np.asarray(decisions.valid[0])
+    moved = []
+    for s in range(valid.shape[0]):
+        c = int(decisions.chosen[0, s])
+        for k in np.flatnonzero(valid[s]):
+            if k != c and c >= 0:
+                moved.append(np.linalg.norm(outcomes.end_pose[0, s, k, :2]
+                                            - outcomes.end_pose[0, s, c, :2]))
+    assert moved and max(moved) > 0.05
