@@ -155,27 +155,27 @@ def guidance_prefixes(cfg) -> list[tuple[str, object]]:
     from shine_jax import guidance
     from shine_jax.guidance import classes as gc
     from shine_jax.guidance import roadmap as rmap
-    from shine_jax.guidance.sampling import _sample
-    from shine_jax.guidance.scene import _prepare_scene
+    from shine_jax.guidance.sampling import draw_samples
+    from shine_jax.guidance.scene import prepare_scene
 
     def upto(stage: int):
         def f(key, start, v0, goals, goal_costs, obstacles, radii):
-            sc = _prepare_scene(start, v0, goals, goal_costs, obstacles, radii, None, cfg)
-            s = _sample(key, sc, cfg)
+            sc = prepare_scene(start, v0, goals, goal_costs, obstacles, radii, None, cfg)
+            s = draw_samples(key, sc, cfg)
             if stage == 0:
                 return _leaves(s)
-            vis = rmap._visibility(sc, s, cfg)
-            con = rmap._node_rules(sc, s, vis, cfg)
-            br = rmap._bridges(sc, s, vis, con, cfg)
+            vis = rmap.visibility_rounds(sc, s, cfg)
+            con = rmap.node_rules(sc, s, vis, cfg)
+            br = rmap.draw_bridges(sc, s, vis, con, cfg)
             if stage == 1:
                 return _leaves((vis, con, br))
-            h_sub, h_poly, h_bridge = rmap._roadmap_classes(sc, s, con, br)
-            rm = rmap._admit_connectors(sc, s, con, h_sub, h_poly, cfg)
+            h_sub, h_poly, h_bridge = rmap.roadmap_classes(sc, s, con, br)
+            rm = rmap.admit_connectors(sc, s, con, h_sub, h_poly, cfg)
             if stage == 2:
                 return _leaves((vis, br, h_bridge, rm))
-            done = rmap._beam_search(rm, cfg)
-            cands = gc._candidates(sc, vis, rm, br, h_bridge, *done, cfg)
-            return _leaves(gc._pick_classes(sc, cands, cfg))
+            done = rmap.beam_search(rm, cfg)
+            cands = gc.waypoint_candidates(sc, vis, rm, br, h_bridge, *done, cfg)
+            return _leaves(gc.pick_classes(sc, cands, cfg))
         return f
 
     def full(key, start, v0, goals, goal_costs, obstacles, radii):

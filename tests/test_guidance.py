@@ -305,8 +305,8 @@ def test_fan_classes_equal_h_signature():
 
     @jax.jit
     def both(way_p, way_k):
-        paths = jax.vmap(guidance._resample, in_axes=(0, 0, None))(way_k, way_p, N)
-        return guidance._fan_classes(way_p, way_k, obs), h_signature(paths, obs)
+        paths = jax.vmap(guidance.resample, in_axes=(0, 0, None))(way_k, way_p, N)
+        return guidance.fan_classes(way_p, way_k, obs), h_signature(paths, obs)
 
     fan, h = both(jnp.asarray(way_p), jnp.asarray(way_k))
     np.testing.assert_array_equal(np.asarray(fan), np.asarray(h))
@@ -321,7 +321,7 @@ def test_segment_visibility_is_exact():
     ka = rng.integers(0, N, n_seg)
     kb = np.minimum(ka + rng.integers(1, 12, n_seg), N)
     pa, pb = rng.uniform(-4, 4, (n_seg, 2)), rng.uniform(-4, 4, (n_seg, 2))
-    clear = np.asarray(jax.jit(guidance._segment_clear)(
+    clear = np.asarray(jax.jit(guidance.segment_clear)(
         jnp.asarray(pa, jnp.float32), ka, jnp.asarray(pb, jnp.float32), kb,
         jnp.asarray(obs, jnp.float32), jnp.asarray(radius**2, jnp.float32)))
     fine = np.linspace(0, 1, 801)

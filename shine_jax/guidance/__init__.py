@@ -10,7 +10,7 @@ Algorithm (fixed shapes and capacities, no Python loops over samples or pedestri
    sample_margin, k uniform in 1..N-1. A draw is kept when it is collision-free at its step and
    inside the speed cones of the start and of some goal (|p - start| <= v_max k dt,
    |p - goal| <= v_max (N - k) dt); each sample takes the first of sample_retries draws that
-   passes, or is dropped. Uniforms come from a counter-based hash of the key (see _uniforms).
+   passes, or is dropped. Uniforms come from a counter-based hash of the key (see hashed_uniforms).
    Seeds (not in the reference PRM; seed_pedestrians=0 turns them off): the first
    seed_share x n_samples slots draw beside the seed_pedestrians wires that come closest to the
    straight start-goal line, half on the far side of each wire from the line (where the class
@@ -50,7 +50,7 @@ Algorithm (fixed shapes and capacities, no Python loops over samples or pedestri
 
 Classes inside the roadmap are computed without angles: the loop "chord, then the path backwards"
 is spanned by a fan of triangles, and its linking number with a wire is the signed number of wire
-segments piercing the fan (_pierce_counts; equal to h_signature, see the tests). A searched path's
+segments piercing the fan (pierce_counts; equal to h_signature, see the tests). A searched path's
 class is the sum of per-connector terms, so only 4 triangles per sample are ever tested.
 
 Bad input, inside jit (never NaN in the outputs, which stay finite): a non-finite start, start
@@ -89,12 +89,13 @@ from shine_jax.guidance.config import (
     GuidanceConfig,
     GuidanceResult,
 )
-from shine_jax.guidance.fan import _fan_classes  # noqa: F401  (tests call guidance._NAME)
-from shine_jax.guidance.geometry import _resample, _segment_clear  # noqa: F401
+from shine_jax.guidance.fan import fan_classes
+from shine_jax.guidance.geometry import resample, segment_clear
 from shine_jax.guidance.pipeline import plan
 
 __all__ = [
     "CANDIDATE_ORDERS", "STATUS_GOAL_IN_COLLISION", "STATUS_INVALID_INPUT", "STATUS_NAMES",
     "STATUS_NO_PATH", "STATUS_OK", "STATUS_START_IN_COLLISION", "TRAINING", "GuidanceConfig",
-    "GuidanceResult", "path_clear", "plan", "with_path",
+    "GuidanceResult", "fan_classes", "path_clear", "plan", "resample", "segment_clear",
+    "with_path",
 ]

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from shine_jax import costs
 from shine_jax.guidance.config import STATUS_OK, GuidanceConfig, GuidanceResult
-from shine_jax.guidance.geometry import _path_ok
+from shine_jax.guidance.geometry import path_ok
 
 
 def path_clear(path: jax.Array, obstacles: jax.Array, obstacle_radii: jax.Array, *,
@@ -21,7 +21,7 @@ def path_clear(path: jax.Array, obstacles: jax.Array, obstacle_radii: jax.Array,
     radius = jnp.where(mask, obstacle_radii, 0.0) + config.robot_radius
     check2 = jnp.where(mask, radius * radius, -1.0)
     obstacles = jnp.where(mask[:, None, None], obstacles, 0.0)
-    return _path_ok(path, obstacles, check2, config) & jnp.all(jnp.isfinite(path))
+    return path_ok(path, obstacles, check2, config) & jnp.all(jnp.isfinite(path))
 
 
 def with_path(result: GuidanceResult, path: jax.Array, h: jax.Array, *,

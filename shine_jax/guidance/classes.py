@@ -10,14 +10,14 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax.guidance.config import GuidanceConfig
-from shine_jax.guidance.geometry import _first_true, _resample, _sq
-from shine_jax.guidance.roadmap import _Bridges, _Roadmap, _Visibility
-from shine_jax.guidance.scene import _Scene
+from shine_jax.guidance.geometry import first_true, resample, squared_norm
+from shine_jax.guidance.roadmap import Bridges, Roadmap, Visibility
+from shine_jax.guidance.scene import Scene
 from shine_jax.homology import first_of_class
 
 
 @dataclasses.dataclass(frozen=True)
-class _Candidates:
+class Candidates:
     """All candidate paths (Q = 1 + beam_width + bridges: the straight segment, the searched
     paths, the bridges) as waypoints k (Q, W) steps, p (Q, W, 2) m (start, ..., goal; trailing
     repeats of the goal); ok (Q,) bool, cost (Q,), goal (Q,) int32, h (Q, M) H_ref."""
@@ -37,8 +37,8 @@ def _pad_waypoints(way_k, way_p, width: int):
             jnp.concatenate([way_p, jnp.repeat(way_p[:, -1:], extra, 1)], 1))
 
 
-def _candidates(sc: _Scene, vis: _Visibility, rm: _Roadmap, br: _Bridges, h_bridge, done_cost,
-                done_seq, cfg: GuidanceConfig) -> _Candidates:
+def waypoint_candidates(sc: Scene, vis: Visibility, rm: Roadmap, br: Bridges, h_bridge, done_cost,
+                done_seq, cfg: GuidanceConfig) -> Candidates:
     """Phase 4b: the candidates as waypoints: the searched paths (start, then (connector, end)
     per hop), the straight start-goal segment (to its cheapest visible goal) and the bridges
     (h_bridge (B, M) their classes)."""
@@ -61,7 +61,7 @@ def _candidates(sc: _Scene, vis: _Visibility, rm: _Roadmap, br: _Bridges, h_brid
     h_search = jnp.sum(jnp.where(used[..., None], rm.h[hop], 0.0), axis=1)  # (B, M)
     search_goal = rm.goal[last]
     # The straight start-goal segment.
-    direct_score = jnp.sqrt(_sq(goals - start)) + goal_costs
+    direct_score = jnp.sqrt(squared_norm(goals - start)) + goal_costs
     direct_goal = jnp.argmin(jnp.where(vis.direct, direct_score, jnp.inf))
 
     width = max(2 * n_h + 1, 4)
@@ -70,7 +70,7 @@ def _candidates(sc: _Scene, vis: _Visibility, rm: _Roadmap, br: _Bridges, h_brid
     parts = [_pad_waypoints(direct_k, direct_p, width), _pad_waypoints(search_k, search_p, width),
              _pad_waypoints(br.k, br.p, width)]
     direct_ok = jnp.any(vis.direct) & cfg.direct_candidate
-    return _Candidates(
+    return Candidates(
         k=jnp.concatenate([p[0] for p in parts]), p=jnp.concatenate([p[1] for p in parts]),
         ok=jnp.concatenate([direct_ok[None], search_ok, br.ok]) & sc.plannable,
         cost=jnp.concatenate([direct_score[direct_goal][None],
@@ -79,22 +79,22 @@ def _candidates(sc: _Scene, vis: _Visibility, rm: _Roadmap, br: _Bridges, h_brid
         h=jnp.concatenate([jnp.zeros((1, m), dtype), h_search, h_bridge]))  # straight: 0
 
 
-def _pick_classes(sc: _Scene, cands: _Candidates, cfg: GuidanceConfig
+def pick_classes(sc: Scene, cands: Candidates, cfg: GuidanceConfig
                   ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Phase 4c: sort the candidates (candidate_order), deduplicate by class and keep the
     n_paths first classes, each by its first member, resampled at every step. Returns pwl
     (K, N+1, 2), slot_ok (K,) bool, goal_index (K,) int32 and rep (Q,) bool, the class
     representatives among all candidates."""
     if cfg.candidate_order == "longest":  # the reference: 1000 x goal cost - length, ascending
-        cand_len = jnp.sum(jnp.sqrt(_sq(jnp.diff(cands.p, axis=1))), axis=1)
+        cand_len = jnp.sum(jnp.sqrt(squared_norm(jnp.diff(cands.p, axis=1))), axis=1)
         sort_key = 1000.0 * sc.goal_costs[cands.goal] - cand_len
     else:
         sort_key = cands.cost
     rank = jnp.argsort(jnp.where(cands.ok, sort_key, jnp.inf))
     rep = first_of_class(cands.h[rank], cands.ok[rank], sc.mask)
-    pick, slot_ok = _first_true(rep, cfg.n_paths)
+    pick, slot_ok = first_true(rep, cfg.n_paths)
     chosen = rank[pick]
     slot_ok = slot_ok & cands.ok[chosen]
-    pwl = jax.vmap(_resample, in_axes=(0, 0, None))(cands.k[chosen], cands.p[chosen],
+    pwl = jax.vmap(resample, in_axes=(0, 0, None))(cands.k[chosen], cands.p[chosen],
                                                     cfg.horizon_steps)
     return pwl, slot_ok, cands.goal[chosen], rep

@@ -9,11 +9,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from shine_jax.guidance.geometry import _sq
+from shine_jax.guidance.geometry import squared_norm
 from shine_jax.homology import WIRE_OFFSET
 
 
-def _fan(way_p: jax.Array, way_k: jax.Array):
+def triangle_fan(way_p: jax.Array, way_k: jax.Array):
     """The fan of triangles (w_0, w_{i+1}, w_i) spanning a path's H_ref loop, apex-relative.
 
     way_p (..., W, 2) m and way_k (..., W) steps: waypoints in time order, first = start, last =
@@ -24,7 +24,7 @@ def _fan(way_p: jax.Array, way_k: jax.Array):
     """
     dtype = way_p.dtype
     d = way_p[..., -1, :] - way_p[..., 0, :]
-    length = jnp.sqrt(_sq(d))[..., None]
+    length = jnp.sqrt(squared_norm(d))[..., None]
     right = jnp.where(length > 1e-9, jnp.stack([d[..., 1], -d[..., 0]], -1)
                       / jnp.where(length > 1e-9, length, 1.0), jnp.array([0.0, -1.0], dtype))
     a_p, a_k = way_p[..., 0, :], way_k[..., 0]
@@ -35,10 +35,10 @@ def _fan(way_p: jax.Array, way_k: jax.Array):
     return shift, apex_k, way[..., 2:, :], way[..., 1:-1, :]
 
 
-def _pierce_counts(shift, apex_k, b, c, obstacles):
+def pierce_counts(shift, apex_k, b, c, obstacles):
     """Signed number of times each wire pierces each triangle: (T,) triangles -> (T, M).
 
-    Triangles from _fan (flattened); obstacles (M, N+1, 2). Wire segment P -> Q (consecutive
+    Triangles from triangle_fan (flattened); obstacles (M, N+1, 2). Wire segment P -> Q (consecutive
     steps) pierces triangle (0, b, c) when its Plucker sides against the three edges agree and
     P and Q lie on opposite sides of the plane (half-open: a vertex on the plane counts as below);
     +1 in the direction of b x c. With the wire points O_j = (o_j, j) and the apex shift S,
@@ -73,16 +73,16 @@ def _pierce_counts(shift, apex_k, b, c, obstacles):
     return jnp.sum(jnp.where(through, pierce, 0), axis=-1).astype(dtype)
 
 
-def _fan_classes(way_p: jax.Array, way_k: jax.Array, obstacles: jax.Array) -> jax.Array:
+def fan_classes(way_p: jax.Array, way_k: jax.Array, obstacles: jax.Array) -> jax.Array:
     """H_ref of piecewise-linear space-time paths from their waypoints, without angles.
 
-    way_p (B, W, 2), way_k (B, W) as for _fan; obstacles (M, N+1, 2) -> (B, M). The loop
+    way_p (B, W, 2), way_k (B, W) as for triangle_fan; obstacles (M, N+1, 2) -> (B, M). The loop
     "straight first -> last, then the path backwards" bounds the fan; its linking number with a
     wire is the signed count of wire segments piercing the fan. This equals homology.h_signature
     of the resampled path (same wire shift), at a fraction of the cost (no arctan2).
     """
-    shift, apex_k, b, c = _fan(way_p, way_k)
+    shift, apex_k, b, c = triangle_fan(way_p, way_k)
     batch, tri = shift.shape[:2]
-    counts = _pierce_counts(shift.reshape(-1, 2), apex_k.reshape(-1), b.reshape(-1, 3),
+    counts = pierce_counts(shift.reshape(-1, 2), apex_k.reshape(-1), b.reshape(-1, 3),
                             c.reshape(-1, 3), obstacles)
     return counts.reshape(batch, tri, -1).sum(1)

@@ -12,15 +12,15 @@ import jax.numpy as jnp
 
 from shine_jax.guidance.config import GuidanceConfig
 
-_SPEED_TOL = 1e-4  # relative slack of the speed check on returned paths
+SPEED_TOL = 1e-4  # relative slack of the speed check on returned paths
 
 
-def _sq(x: jax.Array) -> jax.Array:
+def squared_norm(x: jax.Array) -> jax.Array:
     """Squared norm over a last axis of size 2 (written out: XLA then fuses it)."""
     return x[..., 0] * x[..., 0] + x[..., 1] * x[..., 1]
 
 
-def _segment_clear(pa, ka, pb, kb, obstacles, clear2):
+def segment_clear(pa, ka, pb, kb, obstacles, clear2):
     """True where the space-time segment (pa, ka) -> (pb, kb) avoids every inflated disk.
 
     pa, pb (..., 2) m; ka, kb (...) steps (any order); obstacles (M, N+1, 2); clear2 (M,) squared
@@ -55,15 +55,15 @@ def _segment_clear(pa, ka, pb, kb, obstacles, clear2):
     return ~jnp.any(inside & in_span[..., None, :], axis=(-2, -1))
 
 
-def _visible(pa, ka, pb, kb, obstacles, clear2, config: GuidanceConfig):
+def space_time_visible(pa, ka, pb, kb, obstacles, clear2, config: GuidanceConfig):
     """Space-time visibility: different steps, speed <= v_max and a clear segment. (...) bool."""
     dk = jnp.abs(jnp.asarray(kb - ka, obstacles.dtype))
     reach = config.max_velocity * config.dt * dk
-    fast_ok = _sq(pb - pa) <= reach * reach
-    return (dk > 0) & fast_ok & _segment_clear(pa, ka, pb, kb, obstacles, clear2)
+    fast_ok = squared_norm(pb - pa) <= reach * reach
+    return (dk > 0) & fast_ok & segment_clear(pa, ka, pb, kb, obstacles, clear2)
 
 
-def _first_true(flags: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+def first_true(flags: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
     """Indices of the first `size` True entries of flags (n,), in order, padded with 0; and
     which of them exist. (jnp.nonzero(size=...) compiles ~4x slower on CPU.)"""
     order = jnp.argsort(~flags, stable=True)
@@ -73,7 +73,7 @@ def _first_true(flags: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
     return jnp.where(on, order[:size], 0), on
 
 
-def _resample(knot_k: jax.Array, knot_p: jax.Array, n: int) -> jax.Array:
+def resample(knot_k: jax.Array, knot_p: jax.Array, n: int) -> jax.Array:
     """Piecewise-linear path through waypoints (W,) steps, (W, 2) m, at steps 0..n -> (n+1, 2).
 
     knot_k must be nondecreasing; the path is constant before the first and after the last knot.
@@ -88,15 +88,15 @@ def _resample(knot_k: jax.Array, knot_p: jax.Array, n: int) -> jax.Array:
     return knot_p[i] + lam[:, None] * (knot_p[i + 1] - knot_p[i])
 
 
-def _path_ok(path, obstacles, clear2, config: GuidanceConfig):
+def path_ok(path, obstacles, clear2, config: GuidanceConfig):
     """Collision-free at every step and within the speed limit: path (..., N+1, 2) -> (...)."""
-    d2 = _sq(path[..., None, :, :] - obstacles)  # (..., M, N+1)
+    d2 = squared_norm(path[..., None, :, :] - obstacles)  # (..., M, N+1)
     free = jnp.all(d2 >= clear2[:, None], axis=(-2, -1))
-    step = config.max_velocity * config.dt * (1.0 + _SPEED_TOL)
-    slow = jnp.all(_sq(jnp.diff(path, axis=-2)) <= step * step, axis=-1)
+    step = config.max_velocity * config.dt * (1.0 + SPEED_TOL)
+    slow = jnp.all(squared_norm(jnp.diff(path, axis=-2)) <= step * step, axis=-1)
     return free & slow
 
 
-def _velocity(p0, k0, p1, k1, dt: float) -> jax.Array:
+def step_velocity(p0, k0, p1, k1, dt: float) -> jax.Array:
     """Velocity (..., 2) m/s from (p0 (..., 2), step k0 (...)) to (p1, k1); at least a step."""
     return (p1 - p0) / (jnp.maximum(k1 - k0, 1.0) * dt)[..., None]

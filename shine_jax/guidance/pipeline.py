@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import costs
-from shine_jax.guidance.classes import _candidates, _pick_classes
+from shine_jax.guidance.classes import pick_classes, waypoint_candidates
 from shine_jax.guidance.config import (
     STATUS_GOAL_IN_COLLISION,
     STATUS_INVALID_INPUT,
@@ -19,19 +19,19 @@ from shine_jax.guidance.config import (
     GuidanceResult,
 )
 from shine_jax.guidance.roadmap import (
-    _admit_connectors,
-    _beam_search,
-    _bridges,
-    _node_rules,
-    _roadmap_classes,
-    _visibility,
+    admit_connectors,
+    beam_search,
+    draw_bridges,
+    node_rules,
+    roadmap_classes,
+    visibility_rounds,
 )
-from shine_jax.guidance.sampling import _sample
-from shine_jax.guidance.scene import _prepare_scene, _Scene
-from shine_jax.guidance.smoothing import _smooth
+from shine_jax.guidance.sampling import draw_samples
+from shine_jax.guidance.scene import Scene, prepare_scene
+from shine_jax.guidance.smoothing import smooth_candidates
 
 
-def _status(sc: _Scene, n_valid: jax.Array) -> jax.Array:
+def result_status(sc: Scene, n_valid: jax.Array) -> jax.Array:
     """GuidanceResult.status: the highest code that applies, () int32."""
     status = jnp.where(n_valid > 0, STATUS_OK, STATUS_NO_PATH)
     status = jnp.where(jnp.any(sc.goal_ok), status, STATUS_GOAL_IN_COLLISION)
@@ -52,18 +52,18 @@ def plan(key: jax.Array, *, start: jax.Array, start_velocity: jax.Array, goals: 
     bad input.
     """
     cfg = config
-    sc = _prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
+    sc = prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
                         obstacle_mask, cfg)
-    samples = _sample(key, sc, cfg)
-    vis = _visibility(sc, samples, cfg)
-    con = _node_rules(sc, samples, vis, cfg)
-    br = _bridges(sc, samples, vis, con, cfg)
-    h_sub, h_poly, h_bridge = _roadmap_classes(sc, samples, con, br)
-    rm = _admit_connectors(sc, samples, con, h_sub, h_poly, cfg)
-    done_cost, done_seq = _beam_search(rm, cfg)
-    cands = _candidates(sc, vis, rm, br, h_bridge, done_cost, done_seq, cfg)
-    pwl, slot_ok, goal_index, rep = _pick_classes(sc, cands, cfg)
-    final, valid, h_final, alpha = _smooth(sc, pwl, slot_ok, cfg)
+    samples = draw_samples(key, sc, cfg)
+    vis = visibility_rounds(sc, samples, cfg)
+    con = node_rules(sc, samples, vis, cfg)
+    br = draw_bridges(sc, samples, vis, con, cfg)
+    h_sub, h_poly, h_bridge = roadmap_classes(sc, samples, con, br)
+    rm = admit_connectors(sc, samples, con, h_sub, h_poly, cfg)
+    done_cost, done_seq = beam_search(rm, cfg)
+    cands = waypoint_candidates(sc, vis, rm, br, h_bridge, done_cost, done_seq, cfg)
+    pwl, slot_ok, goal_index, rep = pick_classes(sc, cands, cfg)
+    final, valid, h_final, alpha = smooth_candidates(sc, pwl, slot_ok, cfg)
 
     n_valid = jnp.sum(valid).astype(jnp.int32)
     zero = jnp.zeros((cfg.n_paths,), final.dtype)
@@ -79,7 +79,7 @@ def plan(key: jax.Array, *, start: jax.Array, start_velocity: jax.Array, goals: 
         smoothed=alpha > 0,
         smoothing=alpha,
         n_valid=n_valid,
-        status=_status(sc, n_valid),
+        status=result_status(sc, n_valid),
         n_classes=jnp.sum(rep).astype(jnp.int32),
         n_guards=((sc.start_ok & sc.plannable).astype(jnp.int32)
                   + jnp.sum(con.is_guard).astype(jnp.int32)),

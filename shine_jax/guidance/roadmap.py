@@ -12,15 +12,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from shine_jax.guidance.config import GuidanceConfig
-from shine_jax.guidance.fan import _fan, _pierce_counts
-from shine_jax.guidance.geometry import _first_true, _sq, _velocity, _visible
-from shine_jax.guidance.sampling import _Samples
-from shine_jax.guidance.scene import _Scene
+from shine_jax.guidance.fan import pierce_counts, triangle_fan
+from shine_jax.guidance.geometry import first_true, space_time_visible, squared_norm, step_velocity
+from shine_jax.guidance.sampling import Samples
+from shine_jax.guidance.scene import Scene
 from shine_jax.homology import same_class
 
 
 @dataclasses.dataclass(frozen=True)
-class _Visibility:
+class Visibility:
     """Who sees whom. start (S,), goal (S, G), direct (G,) (the start to each goal), sees_goal
     (S,) bool; goal_dist (S, G) m; guard candidates cand_idx (Gc,) (the first max_guards shadow
     samples), cand_on (Gc,), cand (S, Gc) sample sees candidate; can_pair (S, S) bridgeable
@@ -39,7 +39,7 @@ class _Visibility:
     bridge: jax.Array
 
 
-def _visibility(sc: _Scene, s: _Samples, cfg: GuidanceConfig) -> _Visibility:
+def visibility_rounds(sc: Scene, s: Samples, cfg: GuidanceConfig) -> Visibility:
     """Phase 2: visibility in two vectorised rounds: every sample (and the start) against the
     start and the goals; then every sample against the first max_guards shadow samples (those
     that see neither: possible guards) and its bridge partners (random later samples that see a
@@ -52,19 +52,19 @@ def _visibility(sc: _Scene, s: _Samples, cfg: GuidanceConfig) -> _Visibility:
     src_k = jnp.concatenate([k_s, jnp.zeros((1,), dtype)])
     dst_p = jnp.concatenate([start[None], goals])  # (1+G, 2); column 0 is the start
     dst_k = jnp.concatenate([jnp.zeros((1,), dtype), jnp.full(goals.shape[:1], float(n), dtype)])
-    vis = _visible(src_p[:, None], src_k[:, None], dst_p[None], dst_k[None], obstacles, clear2,
-                   cfg)
+    vis = space_time_visible(src_p[:, None], src_k[:, None], dst_p[None], dst_k[None],
+                             obstacles, clear2, cfg)
     vis_start = vis[:n_s, 0] & s.active & sc.start_ok  # (S,)
     vis_goal = vis[:n_s, 1:] & s.active[:, None] & sc.goal_ok[None]  # (S, G)
     vis_direct = vis[n_s, 1:] & sc.goal_ok & sc.plannable  # (G,)
     sees_goal = jnp.any(vis_goal, axis=1)
-    goal_dist = jnp.sqrt(_sq(goals[None] - sample_p[:, None]))  # (S, G)
+    goal_dist = jnp.sqrt(squared_norm(goals[None] - sample_p[:, None]))  # (S, G)
 
     shadow = s.active & ~vis_start & ~sees_goal
-    cand_idx, cand_on = _first_true(shadow, n_gc)
+    cand_idx, cand_on = first_true(shadow, n_gc)
     reach = cfg.max_velocity * cfg.dt * (k_s[None] - k_s[:, None])
     can_pair = (vis_start[:, None] & sees_goal[None] & (k_s[None] > k_s[:, None])
-                & (_sq(sample_p[None] - sample_p[:, None]) <= reach * reach))  # (S, S)
+                & (squared_norm(sample_p[None] - sample_p[:, None]) <= reach * reach))  # (S, S)
     # Partner p of sample i: the allowed sample with the largest frac(u_j + w_ip), a random
     # rotation of one random order per row (cheap randomness: 2 S uniforms per partner).
     u_bridge = s.u_bridge
@@ -72,9 +72,9 @@ def _visibility(sc: _Scene, s: _Samples, cfg: GuidanceConfig) -> _Visibility:
     partner = jnp.argmax(jnp.where(can_pair[:, None], score, -1.0), axis=-1)  # (S, Pb)
     partner_on = jnp.take_along_axis(can_pair, partner, axis=1)  # (S, Pb)
     dst2 = jnp.concatenate([jnp.broadcast_to(cand_idx, (n_s, n_gc)), partner], axis=1)
-    vis2 = _visible(sample_p[:, None], s.k[:, None], sample_p[dst2], s.k[dst2],
+    vis2 = space_time_visible(sample_p[:, None], s.k[:, None], sample_p[dst2], s.k[dst2],
                     obstacles, clear2, cfg) & s.active[:, None]  # (S, Gc + Pb)
-    return _Visibility(start=vis_start, goal=vis_goal, direct=vis_direct, sees_goal=sees_goal,
+    return Visibility(start=vis_start, goal=vis_goal, direct=vis_direct, sees_goal=sees_goal,
                        goal_dist=goal_dist, cand_idx=cand_idx, cand_on=cand_on,
                        cand=vis2[:, :n_gc] & cand_on[None], can_pair=can_pair, partner=partner,
                        bridge=vis2[:, n_gc:] & partner_on)
@@ -102,7 +102,7 @@ class _Connectors:
     is_guard: jax.Array
 
 
-def _node_rules(sc: _Scene, s: _Samples, vis: _Visibility, cfg: GuidanceConfig) -> _Connectors:
+def node_rules(sc: Scene, s: Samples, vis: Visibility, cfg: GuidanceConfig) -> _Connectors:
     """Phase 3: guards (shadow samples that see no earlier guard; a lax.scan in sample order)
     and connectors (samples that see two guards, or one earlier guard and a goal, within the
     acceleration limit); see the package docstring."""
@@ -132,16 +132,16 @@ def _node_rules(sc: _Scene, s: _Samples, vis: _Visibility, cfg: GuidanceConfig) 
     k_a = node_k[g_from]
     p_a = node_p[g_from]
     a_lim = cfg.max_acceleration * 0.5 * cfg.dt  # |dv| <= a_max * (mean of the two durations)
-    v_in = _velocity(p_a, k_a, sample_p, k_s, cfg.dt)
+    v_in = step_velocity(p_a, k_a, sample_p, k_s, cfg.dt)
     # Guard -> connector -> guard.
     k_b = node_k[g_to]
-    dv_gg = jnp.sqrt(_sq(_velocity(sample_p, k_s, node_p[g_to], k_b, cfg.dt) - v_in))
+    dv_gg = jnp.sqrt(squared_norm(step_velocity(sample_p, k_s, node_p[g_to], k_b, cfg.dt) - v_in))
     two = (s.active & (n_seen == 2) & ~vis.sees_goal & (k_a < k_s) & (k_s < k_b)
            & (dv_gg <= a_lim * (k_b - k_a)))
     # Guard -> connector -> goal.
-    v_goal = _velocity(sample_p[:, None], k_s[:, None], sc.goals[None], float(n),
+    v_goal = step_velocity(sample_p[:, None], k_s[:, None], sc.goals[None], float(n),
                        cfg.dt)  # (S, G, 2)
-    dv_goal = jnp.sqrt(_sq(v_goal - v_in[:, None]))
+    dv_goal = jnp.sqrt(squared_norm(v_goal - v_in[:, None]))
     goal_fits = vis.goal & (dv_goal <= (a_lim * (n - k_a))[:, None])
     goal_score = vis.goal_dist + sc.goal_costs[None]
     best_goal = jnp.argmin(jnp.where(goal_fits, goal_score, jnp.inf), axis=1)
@@ -152,13 +152,13 @@ def _node_rules(sc: _Scene, s: _Samples, vis: _Visibility, cfg: GuidanceConfig) 
         cand=two | one, g_from=g_from, c_to=jnp.where(two, g_to, goal_node), p_a=p_a, k_a=k_a,
         end_p=end_p, end_k=jnp.where(two, k_b, float(n)), best_goal=best_goal,
         smooth=jnp.where(two, dv_gg, dv_goal[order, best_goal]),
-        edge_cost=(jnp.sqrt(_sq(sample_p - p_a)) + jnp.sqrt(_sq(end_p - sample_p))
+        edge_cost=(jnp.sqrt(squared_norm(sample_p - p_a)) + jnp.sqrt(squared_norm(end_p - sample_p))
                    + jnp.where(two, 0.0, sc.goal_costs[best_goal])),
         goal_score=goal_score, is_guard=is_guard)
 
 
 @dataclasses.dataclass(frozen=True)
-class _Bridges:
+class Bridges:
     """Bridge candidates (B,): waypoints k (B, 4) steps, p (B, 4, 2) m (start, sample, partner,
     goal), ok (B,) bool, cost (B,) m (+ goal cost), goal (B,) goal index."""
 
@@ -169,8 +169,8 @@ class _Bridges:
     goal: jax.Array
 
 
-def _bridges(sc: _Scene, s: _Samples, vis: _Visibility, con: _Connectors,
-             cfg: GuidanceConfig) -> _Bridges:
+def draw_bridges(sc: Scene, s: Samples, vis: Visibility, con: _Connectors,
+             cfg: GuidanceConfig) -> Bridges:
     """Phase 3b: bridges start -> sample -> partner -> partner's best goal: the random partners,
     and each seed's seed_partners random later seeds beside other pedestrians (combining their
     two sides); within the acceleration limit at both waypoints."""
@@ -189,32 +189,32 @@ def _bridges(sc: _Scene, s: _Samples, vis: _Visibility, con: _Connectors,
         top_score, s_to = jax.lax.top_k(pair_score, n_spb)  # (Q, n_spb)
         s_from, s_to = jnp.repeat(seeds, n_spb), s_to.reshape(-1)
         s_on = ((top_score.reshape(-1) >= 0)
-                & _visible(sample_p[s_from], k_s[s_from], sample_p[s_to], k_s[s_to],
+                & space_time_visible(sample_p[s_from], k_s[s_from], sample_p[s_to], k_s[s_to],
                            sc.obstacles, sc.clear2, cfg))
         b_from = jnp.concatenate([b_from, s_from])
         b_to = jnp.concatenate([b_to, s_to])
         bridge_on = jnp.concatenate([bridge_on, s_on])
     b_goal = jnp.argmin(jnp.where(vis.goal[b_to], con.goal_score[b_to], jnp.inf), axis=1)
-    v1 = _velocity(start, 0.0, sample_p[b_from], k_s[b_from], cfg.dt)
-    v2 = _velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to], cfg.dt)
-    v3 = _velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n), cfg.dt)
+    v1 = step_velocity(start, 0.0, sample_p[b_from], k_s[b_from], cfg.dt)
+    v2 = step_velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to], cfg.dt)
+    v3 = step_velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n), cfg.dt)
     a_lim = cfg.max_acceleration * 0.5 * cfg.dt
     ok = (bridge_on
-          & (jnp.sqrt(_sq(v2 - v1)) <= a_lim * k_s[b_to])
-          & (jnp.sqrt(_sq(v3 - v2)) <= a_lim * (n - k_s[b_from])))
+          & (jnp.sqrt(squared_norm(v2 - v1)) <= a_lim * k_s[b_to])
+          & (jnp.sqrt(squared_norm(v3 - v2)) <= a_lim * (n - k_s[b_from])))
     way_k = jnp.stack([jnp.zeros_like(k_s[b_from]), k_s[b_from], k_s[b_to],
                        jnp.full_like(k_s[b_to], float(n))], 1)
     way_p = jnp.stack([jnp.broadcast_to(start, (b_to.size, 2)), sample_p[b_from],
                        sample_p[b_to], goals[b_goal]], 1)
-    cost = (jnp.sqrt(_sq(sample_p[b_from] - start))
-            + jnp.sqrt(_sq(sample_p[b_to] - sample_p[b_from]))
+    cost = (jnp.sqrt(squared_norm(sample_p[b_from] - start))
+            + jnp.sqrt(squared_norm(sample_p[b_to] - sample_p[b_from]))
             + vis.goal_dist[b_to, b_goal] + sc.goal_costs[b_goal])
-    return _Bridges(k=way_k, p=way_p, ok=ok, cost=cost, goal=b_goal)
+    return Bridges(k=way_k, p=way_p, ok=ok, cost=cost, goal=b_goal)
 
 
-def _roadmap_classes(sc: _Scene, s: _Samples, con: _Connectors, br: _Bridges
+def roadmap_classes(sc: Scene, s: Samples, con: _Connectors, br: Bridges
                      ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Phase 3c: H-signatures in one fan computation (_pierce_counts): each connector's sub-path
+    """Phase 3c: H-signatures in one fan computation (pierce_counts): each connector's sub-path
     guard-connector-end against its chord (for the replacement rule), the triangle (start, end,
     guard) that adds the chord to a path's guard polygon (so a searched path's class is the sum
     over its connectors, as linking numbers add over loops that share chords), and the bridges.
@@ -227,8 +227,8 @@ def _roadmap_classes(sc: _Scene, s: _Samples, con: _Connectors, br: _Bridges
     poly_k = jnp.where(cand[:, None], jnp.stack([jnp.zeros_like(k_a), k_a, con.end_k], 1),
                        jnp.array([0.0, 1.0, 2.0], dtype))
     poly_p = jnp.stack([jnp.broadcast_to(sc.start, p_a.shape), p_a, con.end_p], 1)
-    fans = [_fan(sub_p, sub_k), _fan(poly_p, poly_k), _fan(br.p, br.k)]
-    pierced = _pierce_counts(*(jnp.concatenate([f[i].reshape((-1,) + f[i].shape[2:])
+    fans = [triangle_fan(sub_p, sub_k), triangle_fan(poly_p, poly_k), triangle_fan(br.p, br.k)]
+    pierced = pierce_counts(*(jnp.concatenate([f[i].reshape((-1,) + f[i].shape[2:])
                                                 for f in fans]) for i in range(4)), sc.obstacles)
     splits = np.cumsum([f[1].size for f in fans])[:-1]
     h_sub, h_poly, h_bridge = (part.reshape(f[1].shape + (m,)).sum(1) * sc.maskf
@@ -237,7 +237,7 @@ def _roadmap_classes(sc: _Scene, s: _Samples, con: _Connectors, br: _Bridges
 
 
 @dataclasses.dataclass(frozen=True)
-class _Roadmap:
+class Roadmap:
     """The admitted connectors (C = max_connectors slots): on (C,) bool; from_node, to_node,
     goal (C,); cost (C,) m; h (C, M) class contribution to a searched path; p (C, 2), k (C,) the
     connector sample; end_p (C, 2), end_k (C,) its far end; goal_node the goals' node index."""
@@ -255,8 +255,8 @@ class _Roadmap:
     goal_node: int
 
 
-def _admit_connectors(sc: _Scene, s: _Samples, con: _Connectors, h_sub, h_poly,
-                      cfg: GuidanceConfig) -> _Roadmap:
+def admit_connectors(sc: Scene, s: Samples, con: _Connectors, h_sub, h_poly,
+                      cfg: GuidanceConfig) -> Roadmap:
     """Phase 3d: class-aware replacement, in parallel: per (from, to, class) keep the smoothest
     (earliest on ties); classes admitted in order of first appearance up to max_connectors."""
     cand, g_from, c_to, smooth = con.cand, con.g_from, con.c_to, con.smooth
@@ -270,15 +270,15 @@ def _admit_connectors(sc: _Scene, s: _Samples, con: _Connectors, h_sub, h_poly,
     is_leader = cand & (leader == order)
     admitted = is_leader & (jnp.cumsum(is_leader) <= cfg.max_connectors)
     keep = best & admitted[leader]
-    slot, c_on = _first_true(keep, cfg.max_connectors)
-    return _Roadmap(on=c_on, from_node=g_from[slot], to_node=c_to[slot],
+    slot, c_on = first_true(keep, cfg.max_connectors)
+    return Roadmap(on=c_on, from_node=g_from[slot], to_node=c_to[slot],
                     goal=con.best_goal[slot], cost=con.edge_cost[slot],
                     h=(h_sub + h_poly)[slot], p=s.p[slot], k=s.k_f[slot],
                     end_p=con.end_p[slot], end_k=con.end_k[slot],
                     goal_node=cfg.max_guards + 1)
 
 
-def _beam_search(rm: _Roadmap, cfg: GuidanceConfig) -> tuple[jax.Array, jax.Array]:
+def beam_search(rm: Roadmap, cfg: GuidanceConfig) -> tuple[jax.Array, jax.Array]:
     """Phase 4a: beam search from the start over connectors, forward in time, up to max_hops
     connectors, beam_width partial and complete paths by cost. Returns the complete paths' cost
     (B,) (inf: none) and connector sequences (B, H) int32 (-1 after the last hop)."""

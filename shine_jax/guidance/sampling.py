@@ -12,13 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from shine_jax.guidance.config import GuidanceConfig
-from shine_jax.guidance.geometry import _sq
-from shine_jax.guidance.scene import _Scene
+from shine_jax.guidance.geometry import squared_norm
+from shine_jax.guidance.scene import Scene
 
-_SEED_TURN = 0.5  # rad: a seed's direction from the wire is turned by up to this
+SEED_TURN = 0.5  # rad: a seed's direction from the wire is turned by up to this
 
 
-def _uniforms(key: jax.Array, size: int, dtype) -> jax.Array:
+def hashed_uniforms(key: jax.Array, size: int, dtype) -> jax.Array:
     """size uniforms in (0, 1) from key: a counter-based integer hash (lowbias32, applied twice)
     of the key's bits. jax.random's threefry is a loop on CPU (~0.3 ms for a few thousand
     numbers, a tenth of a plan); this is ~30 us and random enough for sampling."""
@@ -46,7 +46,7 @@ def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
     on the far side of the wire from the line (a class that passes that pedestrian the other
     way) and on the near side (the straight class, for where the line itself is blocked). A
     seed's draws, tried in order by the sampler, lie at steps k* + U(-1, 1) max(1, N // 3), at
-    (1.1 + 1.4 U) plan_r from the wire, in the seed's direction turned by up to +-_SEED_TURN;
+    (1.1 + 1.4 U) plan_r from the wire, in the seed's direction turned by up to +-SEED_TURN;
     the first draw of a pedestrian's first seed per side is exactly at k*, 1.25 plan_r. The
     layout depends only on the unmasked pedestrians (extra masked slots change nothing).
     Returns positions (Q, R, 2), steps (Q, R) int32, usable (Q,) bool (False where no
@@ -59,7 +59,7 @@ def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
     k_in = jnp.arange(1, n, dtype=dtype)
     line = start + (line_end - start) * (k_in / n)[:, None]  # (N-1, 2) at steps 1..N-1
     rel = line[None] - obstacles[:, 1:n]  # (M, N-1, 2): wire -> line
-    dist2 = _sq(rel)
+    dist2 = squared_norm(rel)
     k_star = jnp.argmin(dist2, axis=1)  # (M,) index into steps 1..N-1
     gap = jnp.sqrt(jnp.take_along_axis(dist2, k_star[:, None], 1)[:, 0]) - plan_r
     gap = jnp.where(mask, gap, jnp.inf)
@@ -67,9 +67,9 @@ def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
     top_gap, which = jax.lax.top_k(-gap, min(n_peds, m))  # closest first
     n_real = jnp.maximum(jnp.sum(jnp.isfinite(top_gap)), 1)
     away = rel[which, k_star[which]]  # (P, 2)
-    norm = jnp.sqrt(_sq(away))
+    norm = jnp.sqrt(squared_norm(away))
     d = line_end - start
-    left = jnp.stack([-d[1], d[0]]) / jnp.maximum(jnp.sqrt(_sq(d)), 1e-9)
+    left = jnp.stack([-d[1], d[0]]) / jnp.maximum(jnp.sqrt(squared_norm(d)), 1e-9)
     side = jnp.where((norm > 1e-6)[:, None], away / jnp.maximum(norm, 1e-9)[:, None], left)
     # Seed s: pedestrian rank s // (2 per_side); its first per_side seeds far (-side), then near.
     per_side = jnp.maximum(q // (2 * n_real), 1)
@@ -85,7 +85,7 @@ def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
     dk = jnp.where(exact, 0, jnp.round((2.0 * u[..., 0] - 1.0) * spread)).astype(jnp.int32)
     k = jnp.clip(k_star[ped][:, None] + 1 + dk, 1, n - 1)  # (Q, R) steps
     dist = plan_r[ped][:, None] * jnp.where(exact, 1.25, 1.1 + 1.4 * u[..., 1])
-    turn = jnp.where(exact, 0.0, (2.0 * u[..., 2] - 1.0) * _SEED_TURN)
+    turn = jnp.where(exact, 0.0, (2.0 * u[..., 2] - 1.0) * SEED_TURN)
     base = sign[:, None] * side[rank]  # (Q, 2)
     c, s_ = jnp.cos(turn), jnp.sin(turn)
     direction = jnp.stack([c * base[:, None, 0] - s_ * base[:, None, 1],
@@ -95,7 +95,7 @@ def _seed_draws(u, start, line_end, obstacles, plan_r, mask, n_peds: int):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Samples:
+class Samples:
     """The roadmap's samples (S = n_samples) and the uniforms left for later phases.
 
     p (S, 2) m; k (S,) int32 and k_f (S,) float steps; active (S,) bool (a draw passed and the
@@ -116,7 +116,7 @@ class _Samples:
     u_pair: jax.Array
 
 
-def _sample(key: jax.Array, sc: _Scene, cfg: GuidanceConfig) -> _Samples:
+def draw_samples(key: jax.Array, sc: Scene, cfg: GuidanceConfig) -> Samples:
     """Phase 1: one draw of uniforms for everything; the samples, each the first of its
     sample_retries draws that is collision-free and inside the speed cones of the start and a
     goal; the first n_seed slots draw beside the pedestrians nearest the straight line."""
@@ -128,7 +128,7 @@ def _sample(key: jax.Array, sc: _Scene, cfg: GuidanceConfig) -> _Samples:
     n_seed = 2 * (int(cfg.seed_share * n_s) // 2) if cfg.seed_pedestrians > 0 and m > 0 else 0
     n_spb = min(cfg.seed_partners, max(n_seed - 1, 0))
     sizes = (n_s * r * 2, n_s * r, n_s * (n_pb + 1), n_seed * r * 3, n_seed * n_seed)
-    u = _uniforms(key, sum(sizes), dtype)
+    u = hashed_uniforms(key, sum(sizes), dtype)
     u_xy, u_k, u_bridge, u_seed, u_pair = jnp.split(u, np.cumsum(sizes)[:-1])
     anchors = jnp.where(goal_ok[:, None], goals, start)
     lo = jnp.minimum(start, jnp.min(anchors, 0)) - cfg.sample_margin
@@ -137,7 +137,8 @@ def _sample(key: jax.Array, sc: _Scene, cfg: GuidanceConfig) -> _Samples:
     draw_k = jnp.clip(1 + jnp.floor(u_k.reshape(n_s, r) * (n - 1)).astype(jnp.int32), 1, n - 1)
     seed_on = seed_rank = None
     if n_seed > 0:  # the seeds' draws replace the uniform ones of the first n_seed slots
-        line_goal = jnp.argmin(jnp.where(goal_ok, jnp.sqrt(_sq(goals - start)) + sc.goal_costs,
+        line_goal = jnp.argmin(jnp.where(goal_ok,
+                                         jnp.sqrt(squared_norm(goals - start)) + sc.goal_costs,
                                          jnp.inf))
         seed_p, seed_k, seed_on, seed_rank = _seed_draws(
             u_seed.reshape(n_seed, r, 3), start, goals[line_goal], sc.obstacles, sc.plan_r,
@@ -146,16 +147,16 @@ def _sample(key: jax.Array, sc: _Scene, cfg: GuidanceConfig) -> _Samples:
                                                   draw_p[:n_seed]))
         draw_k = draw_k.at[:n_seed].set(jnp.where(seed_on[:, None], seed_k, draw_k[:n_seed]))
     at_k = sc.obstacles[:, draw_k]  # (M, S, R, 2)
-    draw_free = jnp.all(_sq(draw_p - at_k) >= sc.clear2[:, None, None], axis=0)
+    draw_free = jnp.all(squared_norm(draw_p - at_k) >= sc.clear2[:, None, None], axis=0)
     vdt = cfg.max_velocity * cfg.dt
-    from_start = _sq(draw_p - start) <= (vdt * draw_k) ** 2
-    to_goal = jnp.any(goal_ok & (_sq(draw_p[..., None, :] - goals)
+    from_start = squared_norm(draw_p - start) <= (vdt * draw_k) ** 2
+    to_goal = jnp.any(goal_ok & (squared_norm(draw_p[..., None, :] - goals)
                                  <= (vdt * (n - draw_k))[..., None] ** 2), axis=-1)
     draw_good = draw_free & from_start & to_goal
     pick = jnp.argmax(draw_good, axis=1)
     sample_p = jnp.take_along_axis(draw_p, pick[:, None, None], axis=1)[:, 0]  # (S, 2)
     sample_k = jnp.take_along_axis(draw_k, pick[:, None], axis=1)[:, 0]  # (S,)
-    return _Samples(p=sample_p, k=sample_k, k_f=sample_k.astype(dtype),
+    return Samples(p=sample_p, k=sample_k, k_f=sample_k.astype(dtype),
                     active=jnp.any(draw_good, axis=1) & sc.plannable, n_seed=n_seed,
                     n_seed_partners=n_spb, seed_on=seed_on, seed_rank=seed_rank,
                     u_bridge=u_bridge.reshape(n_pb + 1, n_s), u_pair=u_pair)

@@ -10,11 +10,11 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax.guidance.config import GuidanceConfig
-from shine_jax.guidance.geometry import _sq
+from shine_jax.guidance.geometry import squared_norm
 
 
 @dataclasses.dataclass(frozen=True)
-class _Scene:
+class Scene:
     """Sanitised inputs of one plan (nothing non-finite left) and their feasibility flags.
 
     start, start_velocity (2,); goals (G, 2), goal_costs (G,); obstacles (M, N+1, 2) (0 where
@@ -39,8 +39,8 @@ class _Scene:
     plannable: jax.Array
 
 
-def _prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
-                   obstacle_mask, cfg: GuidanceConfig) -> _Scene:
+def prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle_radii,
+                   obstacle_mask, cfg: GuidanceConfig) -> Scene:
     """Casts plan's inputs to one float dtype, checks their shapes (ValueError) and sanitises
     them so that nothing non-finite enters the computation (see the package docstring)."""
     n = cfg.horizon_steps
@@ -75,10 +75,11 @@ def _prepare_scene(start, start_velocity, goals, goal_costs, obstacles, obstacle
     plan_r = radius + cfg.clearance_margin
     clear2 = jnp.where(mask, plan_r * plan_r, -1.0)  # planning, slightly inflated
 
-    start_ok = jnp.all(_sq(start - obstacles[:, 0]) >= clear2)
-    goal_ok = jnp.all(_sq(goals[:, None] - obstacles[None, :, n]) >= clear2, axis=1)  # (G,)
+    start_ok = jnp.all(squared_norm(start - obstacles[:, 0]) >= clear2)
+    # (G,)
+    goal_ok = jnp.all(squared_norm(goals[:, None] - obstacles[None, :, n]) >= clear2, axis=1)
     goal_ok = goal_ok & input_ok
-    return _Scene(start=start, start_velocity=start_velocity, goals=goals, goal_costs=goal_costs,
+    return Scene(start=start, start_velocity=start_velocity, goals=goals, goal_costs=goal_costs,
                   obstacles=obstacles, mask=mask, maskf=mask.astype(dtype), check2=check2,
                   plan_r=plan_r, clear2=clear2, input_ok=input_ok, start_ok=start_ok,
                   goal_ok=goal_ok, plannable=input_ok & start_ok & jnp.any(goal_ok))

@@ -12,11 +12,11 @@ import numpy as np
 
 from shine_jax import costs
 from shine_jax.guidance.config import GuidanceConfig
-from shine_jax.guidance.geometry import _path_ok
-from shine_jax.guidance.scene import _Scene
+from shine_jax.guidance.geometry import path_ok
+from shine_jax.guidance.scene import Scene
 from shine_jax.homology import first_of_class, h_signature, same_class
 
-_BLENDS = (1.0, 0.7, 0.4)  # spline weights tried, strongest first
+BLENDS = (1.0, 0.7, 0.4)  # spline weights tried, strongest first
 
 
 @functools.lru_cache(maxsize=32)
@@ -32,7 +32,7 @@ def _smoothing_operator(n: int, dt: float, n_knots: int):
     return pos @ interp, pos_v
 
 
-def _smooth(sc: _Scene, pwl, slot_ok, cfg: GuidanceConfig
+def smooth_candidates(sc: Scene, pwl, slot_ok, cfg: GuidanceConfig
             ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Phase 5: the spline, or failing that the strongest blend pwl + a (spline - pwl) that is
     collision-free and within the speed limit at every step (splines overshoot the speed of
@@ -45,9 +45,9 @@ def _smooth(sc: _Scene, pwl, slot_ok, cfg: GuidanceConfig
     spline = (jnp.einsum("ij,kjd->kid", jnp.asarray(op, dtype), pwl)
               + jnp.asarray(op_v, dtype)[None, :, None] * sc.start_velocity)
     spline = spline.at[:, 0].set(pwl[:, 0]).at[:, -1].set(pwl[:, -1])
-    alphas = jnp.asarray(_BLENDS, dtype)
+    alphas = jnp.asarray(BLENDS, dtype)
     blends = pwl[None] + alphas[:, None, None, None] * (spline - pwl)[None]  # (A, K, N+1, 2)
-    blend_ok = _path_ok(blends, obstacles, check2, cfg) & jnp.all(jnp.isfinite(blends), (-2, -1))
+    blend_ok = path_ok(blends, obstacles, check2, cfg) & jnp.all(jnp.isfinite(blends), (-2, -1))
     first_ok = jnp.argmax(blend_ok, axis=0)  # strongest passing blend per path
     alpha = jnp.where(jnp.any(blend_ok, axis=0), alphas[first_ok], 0.0)
     smooth_path = pwl + alpha[:, None, None] * (spline - pwl)
@@ -55,7 +55,7 @@ def _smooth(sc: _Scene, pwl, slot_ok, cfg: GuidanceConfig
     h_pwl, h_smooth = h_both[:n_k], h_both[n_k:]
     alpha = jnp.where(same_class(h_smooth, h_pwl, mask), alpha, 0.0)
     final = pwl + alpha[:, None, None] * (spline - pwl)
-    valid = slot_ok & _path_ok(final, obstacles, check2, cfg)
+    valid = slot_ok & path_ok(final, obstacles, check2, cfg)
     valid = first_of_class(h_pwl, valid, mask)  # guard against roadmap/h_signature ties
     final = jnp.where(valid[:, None, None], final, sc.start)
     return (final, valid, jnp.where(valid[:, None], h_pwl, 0.0), jnp.where(valid, alpha, 0.0))

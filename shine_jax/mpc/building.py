@@ -12,7 +12,7 @@ from shine_jax.mpc.config import NORM_EPS, NORM_TINY, CostWeights, MPCConfig, Pr
 from shine_jax.numerics import norm, smooth_norm
 
 
-def _shape_error(name: str, expected: str, got) -> ValueError:
+def shape_error(name: str, expected: str, got) -> ValueError:
     return ValueError(f"{name} must have shape {expected}, got {tuple(got)}")
 
 
@@ -30,17 +30,17 @@ def check_problem(problem: Problem, config: MPCConfig) -> int:
                                   ("reference", shape(problem.reference), (n1, 2),
                                    f"(N+1, 2) = ({n1}, 2)")):
         if got != want:
-            raise _shape_error(f"Problem.{name}", text, got)
+            raise shape_error(f"Problem.{name}", text, got)
     obst = shape(problem.obstacles)
     if len(obst) != 3 or obst[1:] != (n1, 2):
-        raise _shape_error("Problem.obstacles", f"(M, N+1, 2) = (M, {n1}, 2)", obst)
+        raise shape_error("Problem.obstacles", f"(M, N+1, 2) = (M, {n1}, 2)", obst)
     m = obst[0]
     per_ped = [("obstacle_radii", problem.obstacle_radii), ("obstacle_mask", problem.obstacle_mask)]
     if problem.plane_mask is not None:
         per_ped.append(("plane_mask", problem.plane_mask))
     for name, a in per_ped:
         if shape(a) != (m,):
-            raise _shape_error(f"Problem.{name}", f"(M,) = ({m},) (one per obstacle)", shape(a))
+            raise shape_error(f"Problem.{name}", f"(M,) = ({m},) (one per obstacle)", shape(a))
     return m
 
 
@@ -114,7 +114,7 @@ def make_problem(state, goal, positions, *, config: MPCConfig, radii=None, mask=
     if positions.size == 0:
         positions = positions.reshape(0, n1, 2)
     if positions.ndim != 3 or positions.shape[1:] != (n1, 2):
-        raise _shape_error("make_problem positions", f"(P, N+1, 2) = (P, {n1}, 2)",
+        raise shape_error("make_problem positions", f"(P, N+1, 2) = (P, {n1}, 2)",
                            positions.shape)
     n = positions.shape[0]
     radii = (jnp.full((n,), config.pedestrian_radius, state.dtype) if radii is None
@@ -122,7 +122,7 @@ def make_problem(state, goal, positions, *, config: MPCConfig, radii=None, mask=
     mask = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
     for name, a in (("radii", radii), ("mask", mask)):
         if a.shape != (n,):
-            raise _shape_error(f"make_problem {name}", f"(P,) = ({n},)", a.shape)
+            raise shape_error(f"make_problem {name}", f"(P,) = ({n},)", a.shape)
     if n == 0:
         positions = jnp.zeros((1, config.horizon_steps + 1, 2), state.dtype)
         radii, mask = jnp.zeros((1,), state.dtype), jnp.zeros((1,), bool)

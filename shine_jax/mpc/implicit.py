@@ -33,11 +33,11 @@ import jax.numpy as jnp
 
 from shine_jax.mpc.config import MPCConfig, Problem
 from shine_jax.mpc.problem import (
-    _constraint_values,
-    _context,
-    _control_cost,
-    _state_cost,
+    constraint_values,
+    control_cost,
     rollout,
+    solver_context,
+    state_cost,
 )
 from shine_jax.numerics import inverse
 
@@ -47,10 +47,10 @@ _UZAWA_ITERATIONS = 4  # iterations on the linear KKT system (each one a matrix-
 
 def _lagrangian_parts(controls, problem: Problem, config: MPCConfig):
     """(cost J, constraints c (N, C)) of controls (N, 2) with the solver's safety margin."""
-    ctx = _context(problem, config, config.safety_margin)
+    ctx = solver_context(problem, config, config.safety_margin)
     x = rollout(problem.state, controls, config)[1:]
-    cost = jnp.sum(_state_cost(x, ctx.stages, ctx)) + _control_cost(controls, ctx.weights)
-    return cost, _constraint_values(x, ctx.stages, ctx, config)
+    cost = jnp.sum(state_cost(x, ctx.stages, ctx)) + control_cost(controls, ctx.weights)
+    return cost, constraint_values(x, ctx.stages, ctx, config)
 
 
 def lagrangian(controls, problem: Problem, multipliers, config: MPCConfig):

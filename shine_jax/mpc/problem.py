@@ -2,7 +2,7 @@
 and constraints, their hand-derived Gauss-Newton blocks for the solver, and the public
 ``objective`` and ``constraints``.
 
-Costs and constraints are evaluated per stage from a ``_Context`` (the problem's data arranged
+Costs and constraints are evaluated per stage from a ``SolverContext`` (the problem's data arranged
 by stage, with the solver's safety margin or none); the underscored names are shared with the
 solver within the package.
 """
@@ -18,7 +18,7 @@ from shine_jax.mpc.building import check_problem, fit_obstacles
 from shine_jax.mpc.config import NORM_EPS, NORM_TINY, CostWeights, MPCConfig, Problem
 from shine_jax.numerics import norm, smooth_norm
 
-_MASKED = -1.0  # value of constraints of padding pedestrians (and of degenerate half-planes)
+MASKED = -1.0  # value of constraints of padding pedestrians (and of degenerate half-planes)
 
 
 def rollout(state: jax.Array, controls: jax.Array, config: MPCConfig) -> jax.Array:
@@ -32,7 +32,7 @@ def _weights(problem: Problem, config: MPCConfig) -> CostWeights:
     return CostWeights.from_config(config, jnp.result_type(problem.state.dtype, jnp.float32))
 
 
-def _tangents(reference: jax.Array) -> jax.Array:
+def reference_tangents(reference: jax.Array) -> jax.Array:
     """Unit tangents (N+1, 2) of a reference path (forward differences, last one backward)."""
     d = jnp.concatenate([reference[1:] - reference[:-1], reference[-1:] - reference[-2:-1]], 0)
     n = norm(d, keepdims=True, tiny=NORM_TINY)
@@ -41,7 +41,7 @@ def _tangents(reference: jax.Array) -> jax.Array:
 
 
 @struct.dataclass
-class _Stages:
+class Stages:
     """Problem data of stages 1..N (leading axis N; a scan slices it per stage)."""
 
     ref: jax.Array  # (N, 2) reference point
@@ -52,10 +52,10 @@ class _Stages:
 
 
 @struct.dataclass
-class _Context:
+class SolverContext:
     """Everything the stage functions need besides the state."""
 
-    stages: _Stages
+    stages: Stages
     goal: jax.Array  # (2,)
     weights: CostWeights
     clear: jax.Array  # (M,) r_i + robot_radius (+ safety margin inside the solver)
@@ -63,7 +63,7 @@ class _Context:
     margin: jax.Array  # () safety margin (0 for the public constraints)
 
 
-def _context(problem: Problem, config: MPCConfig, margin: float) -> _Context:
+def solver_context(problem: Problem, config: MPCConfig, margin: float) -> SolverContext:
     obst = jnp.swapaxes(problem.obstacles[:, 1:], 0, 1)  # (N, M, 2)
     ref = problem.reference[1:]
     d = ref[:, None, :] - obst
@@ -72,15 +72,15 @@ def _context(problem: Problem, config: MPCConfig, margin: float) -> _Context:
     plane_on = (n[..., 0] > 1e-6) & problem.obstacle_mask[None, :]
     if problem.plane_mask is not None:
         plane_on = plane_on & problem.plane_mask[None, :]
-    stages = _Stages(ref=ref, tangent=_tangents(problem.reference)[1:], obst=obst,
+    stages = Stages(ref=ref, tangent=reference_tangents(problem.reference)[1:], obst=obst,
                      normal=normal, plane_on=plane_on)
     dtype = problem.obstacles.dtype
-    return _Context(stages=stages, goal=problem.goal, weights=_weights(problem, config),
+    return SolverContext(stages=stages, goal=problem.goal, weights=_weights(problem, config),
                     clear=problem.obstacle_radii + config.robot_radius + margin,
                     mask=problem.obstacle_mask, margin=jnp.asarray(margin, dtype))
 
 
-def _state_cost(x, st: _Stages, ctx: _Context):
+def state_cost(x, st: Stages, ctx: SolverContext):
     """Stage cost of states x (..., 4) with stage data st (same leading dims); convex in x."""
     w = ctx.weights
     e = x[..., :2] - ctx.goal
@@ -93,13 +93,13 @@ def _state_cost(x, st: _Stages, ctx: _Context):
             + w.w_velocity * (x[..., 3] - w.reference_velocity) ** 2)
 
 
-def _constraint_values(x, st: _Stages, ctx: _Context, config: MPCConfig):
+def constraint_values(x, st: Stages, ctx: SolverContext, config: MPCConfig):
     """Constraints (..., C) of states x (..., 4): collisions (M), [half-planes (M)], v_min,
     v_max."""
     d = x[..., None, :2] - st.obst  # (..., M, 2)
-    parts = [jnp.where(ctx.mask, ctx.clear - smooth_norm(d, NORM_EPS), _MASKED)]
+    parts = [jnp.where(ctx.mask, ctx.clear - smooth_norm(d, NORM_EPS), MASKED)]
     if config.half_planes:
-        parts.append(jnp.where(st.plane_on, ctx.clear - jnp.sum(st.normal * d, -1), _MASKED))
+        parts.append(jnp.where(st.plane_on, ctx.clear - jnp.sum(st.normal * d, -1), MASKED))
     v = x[..., 3:4]
     parts += [config.v_min - v, v - config.v_max + ctx.margin]  # stopping stays exact
     return jnp.concatenate(parts, -1)
@@ -109,7 +109,7 @@ def _outer2(a, b):
     return a[..., :, None] * b[..., None, :]
 
 
-def _stage_model(x, st: _Stages, ctx: _Context, lam, mu, config: MPCConfig):
+def stage_model(x, st: Stages, ctx: SolverContext, lam, mu, config: MPCConfig):
     """Gradient and Gauss-Newton Hessian of the stage merit (state cost + AL penalty) at x (N, 4).
 
     Costs and constraints couple position and speed only through their sum (nothing depends on
@@ -132,7 +132,7 @@ def _stage_model(x, st: _Stages, ctx: _Context, lam, mu, config: MPCConfig):
     g_v = 2.0 * w.w_velocity * (x[..., 3] - w.reference_velocity)
     h_v = jnp.broadcast_to(2.0 * w.w_velocity, g_v.shape)
     # Augmented-Lagrangian penalty.
-    c = _constraint_values(x, st, ctx, config)
+    c = constraint_values(x, st, ctx, config)
     y = jnp.maximum(0.0, lam + mu * c)
     act = jnp.where(y > 0.0, mu, 0.0)
     m = config.max_obstacles
@@ -149,9 +149,9 @@ def _stage_model(x, st: _Stages, ctx: _Context, lam, mu, config: MPCConfig):
     return g_p, g_v, h_pp, h_v
 
 
-def _stage_model_full(x, st: _Stages, ctx: _Context, lam, mu, config: MPCConfig):
-    """_stage_model as a full gradient (N, 4) and Hessian (N, 4, 4) (heading entries zero)."""
-    g_p, g_v, h_pp, h_v = _stage_model(x, st, ctx, lam, mu, config)
+def stage_model_full(x, st: Stages, ctx: SolverContext, lam, mu, config: MPCConfig):
+    """stage_model as a full gradient (N, 4) and Hessian (N, 4, 4) (heading entries zero)."""
+    g_p, g_v, h_pp, h_v = stage_model(x, st, ctx, lam, mu, config)
     z = jnp.zeros_like(g_v)
     grad = jnp.stack([g_p[..., 0], g_p[..., 1], z, g_v], -1)
     rows = [jnp.stack([h_pp[..., 0, 0], h_pp[..., 0, 1], z, z], -1),
@@ -160,16 +160,16 @@ def _stage_model_full(x, st: _Stages, ctx: _Context, lam, mu, config: MPCConfig)
     return grad, jnp.stack(rows, -2)
 
 
-def _control_cost(controls, w: CostWeights):
+def control_cost(controls, w: CostWeights):
     return w.w_a * jnp.sum(controls[..., 0] ** 2) + w.w_omega * jnp.sum(controls[..., 1] ** 2)
 
 
 def objective(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax.Array:
     """Scalar cost of controls (N, 2) (the pedestrians do not enter it; any M)."""
     check_problem(problem, config)
-    ctx = _context(problem, config, 0.0)
+    ctx = solver_context(problem, config, 0.0)
     states = rollout(problem.state, controls, config)
-    return jnp.sum(_state_cost(states[1:], ctx.stages, ctx)) + _control_cost(controls, ctx.weights)
+    return jnp.sum(state_cost(states[1:], ctx.stages, ctx)) + control_cost(controls, ctx.weights)
 
 
 def constraints(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax.Array:
@@ -178,6 +178,6 @@ def constraints(controls: jax.Array, problem: Problem, config: MPCConfig) -> jax
     Per stage k = 1..N: M collision constraints, [M half-planes], v_min - v_k, v_k - v_max, with
     M = config.max_obstacles slots of ``fit_obstacles(problem, config)``."""
     problem = fit_obstacles(problem, config)
-    ctx = _context(problem, config, 0.0)
+    ctx = solver_context(problem, config, 0.0)
     states = rollout(problem.state, controls, config)
-    return _constraint_values(states[1:], ctx.stages, ctx, config).reshape(-1)
+    return constraint_values(states[1:], ctx.stages, ctx, config).reshape(-1)

@@ -8,18 +8,18 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import dynamics
-from shine_jax.mpc.building import _shape_error, fit_obstacles
+from shine_jax.mpc.building import fit_obstacles, shape_error
 from shine_jax.mpc.config import MPCConfig, Problem, Solution
 from shine_jax.mpc.implicit import differentiable_controls
 from shine_jax.mpc.problem import (
-    _constraint_values,
-    _context,
-    _control_cost,
-    _stage_model_full,
-    _state_cost,
+    constraint_values,
     constraints,
+    control_cost,
     objective,
     rollout,
+    solver_context,
+    stage_model_full,
+    state_cost,
 )
 from shine_jax.mpc.warm_start import (
     brake_controls,
@@ -96,7 +96,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     Returns (controls, multipliers (N, C), Gauss-Newton iterations)."""
     dtype = u0.dtype
     dt = config.dt
-    ctx = _context(problem, config, config.safety_margin)
+    ctx = solver_context(problem, config, config.safety_margin)
     st = ctx.stages
     w = ctx.weights
     hi = jnp.array([config.a_max, config.w_max], dtype)
@@ -108,9 +108,9 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
 
     def merit(states, u, lam, mu):
         x = states[1:]
-        per_stage = _state_cost(x, st, ctx) + _al_penalty(
-            _constraint_values(x, st, ctx, config), lam, mu)
-        return jnp.sum(per_stage) + _control_cost(u, w)
+        per_stage = state_cost(x, st, ctx) + _al_penalty(
+            constraint_values(x, st, ctx, config), lam, mu)
+        return jnp.sum(per_stage) + control_cost(u, w)
 
     def forward(alpha, states, u, k, gain):
         def body(x, inp):
@@ -152,7 +152,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     def gn_step(carry, lam, mu):
         states, u, m0, lm = carry
         a, b = step_jac(states[:-1], u)
-        q, hq = _stage_model_full(states[1:], st, ctx, lam, mu, config)
+        q, hq = stage_model_full(states[1:], st, ctx, lam, mu, config)
         k, gain = _riccati(a, b, u, q, hq, lm, r_diag, hi, config.stage_unroll)
         i, ok, states_new, u_new, m_new = line_search(states, u, m0, k, gain, lam, mu)
         # Levenberg-Marquardt: relax after a full step, stiffen after a shortened or failed one.
@@ -170,7 +170,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
 
         (states, u, m, lm), _ = jax.lax.scan(inner, (states, u, m0, lm), None,
                                              length=config.inner_iterations)
-        c = _constraint_values(states[1:], st, ctx, config)
+        c = constraint_values(states[1:], st, ctx, config)
         lam = jnp.maximum(0.0, lam + mu * c)
         viol = jnp.max(c - margins)  # violation of the true constraints
         converged = (viol <= 0.5 * config.tolerance) & (
@@ -240,7 +240,7 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     problem = fit_obstacles(problem, config)
     n = config.horizon_steps
     if init_controls is not None and jnp.shape(init_controls) != (n, 2):
-        raise _shape_error("solve init_controls", f"(N, 2) = ({n}, 2)", jnp.shape(init_controls))
+        raise shape_error("solve init_controls", f"(N, 2) = ({n}, 2)", jnp.shape(init_controls))
     fixed = jax.lax.stop_gradient(problem)
     dtype = jnp.result_type(fixed.state.dtype, jnp.float32)
     if init_controls is None:

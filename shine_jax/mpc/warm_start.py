@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from shine_jax import dynamics
 from shine_jax.mpc.config import NORM_TINY, MPCConfig, Problem
-from shine_jax.mpc.problem import _tangents, constraints, objective
+from shine_jax.mpc.problem import constraints, objective, reference_tangents
 from shine_jax.numerics import norm, wrap_angle
 
 
@@ -89,7 +89,7 @@ def initial_guess(problem: Problem, config: MPCConfig, init_controls=None) -> ja
         init_controls = warm_start_from_path(state, ref, config)
     cands = [clip_controls(jnp.asarray(init_controls, state.dtype), config)]
     if config.warm_start_offsets:
-        tang = _tangents(ref)
+        tang = reference_tangents(ref)
         normal = jnp.stack([-tang[:, 1], tang[:, 0]], -1)
         ramp = jnp.minimum(1.0, jnp.arange(ref.shape[0], dtype=ref.dtype) / 10.0)[:, None]
         paths = jnp.stack([ref + d * ramp * normal for d in config.warm_start_offsets])
