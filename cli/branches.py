@@ -7,7 +7,7 @@ import sys
 
 from shine_cli import options
 from shine_cli.options import positive_int
-from shine_jax import overrides
+from shine_jax import kinds, overrides
 
 #: `--quick`: a smoke run (--set applies on top).
 QUICK = {"episodes": 2, "branches.decisions": 2, "branches.horizon": 0.5}
@@ -28,7 +28,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "config tree), branches.md and branches.png (docs/branches.md).")
     p.add_argument("--scenario", help="scenario family (the tree's `scenario`; generated "
                    "families)")
-    p.add_argument("--planner", choices=("shine", "gmpcc"), help="the guided planner whose "
+    p.add_argument("--planner", choices=kinds.GUIDED, help="the guided planner whose "
                    "decisions are branched (planner.kind)")
     p.add_argument("--episodes", type=positive_int, help="episodes (the tree's `episodes`)")
     p.add_argument("--seed", type=int, help="seed (the tree's `seed`)")
@@ -56,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
     if registry.family(tree.scenario).source == "recordings":
         raise overrides.ConfigError(f"shine branches runs the generated families; "
                                     f"{tree.scenario!r} is built from recordings")
-    if tree.planner.kind not in ("shine", "gmpcc"):
-        raise overrides.ConfigError(f"shine branches needs a guided planner (shine, gmpcc), "
-                                    f"got {tree.planner.kind!r}")
+    if not kinds.guided(tree.planner.kind):
+        raise overrides.ConfigError(f"shine branches needs a guided planner "
+                                    f"({', '.join(kinds.GUIDED)}), got {tree.planner.kind!r}")
     branches.run(tree, out=args.out, weights=args.weights, progress=sys.stderr.isatty())
     return 0

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from shine_jax import selectors
+from shine_jax import kinds, selectors
 from shine_jax.errors import check_choice
 from shine_jax.planner import ClassOverride
 from shine_sim import env as env_lib
@@ -89,8 +89,8 @@ class Held:
     the planner itself, step for step."""
 
     def __init__(self, planner):
-        if getattr(getattr(planner, "config", None), "kind", None) not in ("gmpcc", "shine"):
-            raise ValueError("branches need a guided planner (gmpcc or shine)")
+        if not kinds.guided(getattr(getattr(planner, "config", None), "kind", None)):
+            raise ValueError(f"branches need a guided planner ({', '.join(kinds.GUIDED)})")
         self.inner = planner
 
     def __getattr__(self, name):

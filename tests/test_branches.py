@@ -128,3 +128,23 @@ def test_forcing_another_class_changes_the_continuation(closed_loop):
                 moved.append(np.linalg.norm(outcomes.end_pose[0, s, k, :2]
                                             - outcomes.end_pose[0, s, c, :2]))
     assert moved and max(moved) > 0.05
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--planner", "lmpcc"], "invalid choice: 'lmpcc'"),
+    (["--episodes", "0"], "--episodes"),
+    (["--scenario", "replay"], "built from recordings"),
+    (["--set", "branches.hold=sometimes"], "branches.hold"),
+    (["--set", "branches.decisions=0"], "branches.decisions"),
+])
+def test_shine_branches_rejects_bad_flags_in_one_line(args, message, capsys, tmp_path):
+    from shine_cli import main
+
+    try:
+        code = main(["branches", *args, "--out", str(tmp_path / "b")])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err.strip()
+    assert code != 0 and message in err
+    assert "Traceback" not in err and len(err.splitlines()[-1]) > 0
+    assert not (tmp_path / "b").exists()
