@@ -35,6 +35,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--weights", help="a SHINE checkpoint instead of the shipped all-scene one")
     p.add_argument("--exact", action="store_true", help="exact observations instead of the "
                    "tracker model (as `shine bench --exact`)")
+    p.add_argument("--oracle", action="store_true", help="also run the oracle planner (at every "
+                   "replan the branches, then the oracle class; expensive) on the same episodes "
+                   "against the planner's own: the headroom")
     p.add_argument("--quick", action="store_true", help="a tiny smoke run (2 episodes, 2 "
                    "decisions, 0.5 s branches; --set on top)")
     p.add_argument("--out", default="out/branches", help="output directory")
@@ -59,5 +62,6 @@ def run(args: argparse.Namespace) -> int:
     if not kinds.guided(tree.planner.kind):
         raise overrides.ConfigError(f"shine branches needs a guided planner "
                                     f"({', '.join(kinds.GUIDED)}), got {tree.planner.kind!r}")
-    branches.run(tree, out=args.out, weights=args.weights, progress=sys.stderr.isatty())
+    branches.run(tree, out=args.out, weights=args.weights, progress=sys.stderr.isatty(),
+                 oracle=args.oracle)
     return 0

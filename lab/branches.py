@@ -199,7 +199,7 @@ class Outcome:
     end_pose: jax.Array
 
 
-def _branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps: int,
+def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps: int,
             hold: bool, v_max: float) -> Outcome:
     dt = env_config.control_dt
     deadline = getattr(scenario, "max_steps", None)
@@ -257,7 +257,7 @@ def run_branches(held: Held, scenarios, env_config, decisions: Decisions, *,
     v_max = held.config.v_max
 
     def one(scen, plant, crowd, pstate, t, idx):
-        return _branch(held, scen, env_config, plant, crowd, pstate, t, idx, steps=steps,
+        return branch(held, scen, env_config, plant, crowd, pstate, t, idx, steps=steps,
                        hold=config.hold == "held", v_max=v_max)
 
     batch = jax.jit(jax.vmap(one))
@@ -280,18 +280,18 @@ def run_branches(held: Held, scenarios, env_config, decisions: Decisions, *,
 # -- the oracle and the selectors ----------------------------------------------------------------
 
 
-def oracle(outcomes: Outcome, valid: np.ndarray, *, config: BranchConfig
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """(oracle index (...,) int, equivalent (..., K) bool) over the last axis (K classes):
+def oracle(outcomes: Outcome, valid, *, config: BranchConfig) -> tuple[jax.Array, jax.Array]:
+    """(oracle index (...,) int32, equivalent (..., K) bool) over the last axis (K classes):
     the lexicographic rule of the module docstring; equivalent marks the valid classes with the
-    oracle's first two keys and progress within progress_tolerance of it."""
-    valid = np.asarray(valid, bool)
-    safe = ~np.asarray(outcomes.collided, bool)
-    clear = np.asarray(outcomes.min_distance) >= config.clearance_target
-    prog = np.asarray(outcomes.progress, np.float64)
-    key = np.where(valid, safe * 1e6 + clear * 1e3 + np.clip(prog, -100.0, 100.0), -np.inf)
-    best = np.argmax(key, axis=-1)
-    pick = lambda a: np.take_along_axis(a, best[..., None], -1)
+    oracle's first two keys and progress within progress_tolerance of it. jnp (jit-able; numpy
+    inputs work too)."""
+    valid = jnp.asarray(valid, bool)
+    safe = ~jnp.asarray(outcomes.collided, bool)
+    clear = jnp.asarray(outcomes.min_distance) >= config.clearance_target
+    prog = jnp.asarray(outcomes.progress)
+    key = jnp.where(valid, safe * 1e6 + clear * 1e3 + jnp.clip(prog, -100.0, 100.0), -jnp.inf)
+    best = jnp.argmax(key, axis=-1).astype(jnp.int32)
+    pick = lambda a: jnp.take_along_axis(a, best[..., None], -1)
     equivalent = (valid & (safe == pick(safe)) & (clear == pick(clear))
                   & (prog >= pick(prog) - config.progress_tolerance))
     return best, equivalent
@@ -332,7 +332,7 @@ def summarize(decisions: Decisions, outcomes: Outcome, *, config: BranchConfig, 
     n_valid = valid.sum(-1)
     sampled = running & (n_valid >= 1)
     counted = running & (n_valid >= 2)
-    best, equivalent = oracle(outcomes, valid, config=config)
+    best, equivalent = (np.asarray(x) for x in oracle(outcomes, valid, config=config))
     matters = counted & np.any(valid & ~equivalent, -1)
 
     def rate(hits, where):
@@ -386,6 +386,16 @@ def markdown(result: dict) -> str:
         lines.append(f"| {name} | {_fmt(row['all'])} | {_fmt(row['matter'])} |")
     lines += ["", "Intervals: Wilson 95 %. Selectors whose intervals overlap are not told apart "
               "at this size (a tie)."]
+    room = result.get("headroom")
+    if room:
+        name = result["run"]["planner"]
+        verdict = ("a tie" if room["ci95"][0] <= 0.0 <= room["ci95"][1] else
+                   "the oracle better" if room["difference"] > 0 else "the planner better")
+        lines += ["", f"Headroom (the oracle planner against {name}, the same "
+                  f"{room['oracle']['n']} episodes): success {_fmt(room['oracle'])} against "
+                  f"{_fmt(room[name])}; difference {room['difference']:+.3f} "
+                  f"[{room['ci95'][0]:+.3f}, {room['ci95'][1]:+.3f}], McNemar p = "
+                  f"{room['mcnemar_p']:.3g}: {verdict}."]
     return "\n".join(lines) + "\n"
 
 
@@ -417,10 +427,13 @@ def figure(result: dict, path) -> None:
     plt.close(fig)
 
 
-def run(tree, *, out, weights: str | None = None, progress: bool = True, log=print) -> dict:
+def run(tree, *, out, weights: str | None = None, progress: bool = True, log=print,
+        oracle: bool = False) -> dict:
     """`shine branches` on a resolved config tree (its scenario, episodes, seed, env, planner
     and branches sections): decisions along the episodes, every class's branch, the closed-loop
-    Table I; writes DIR/branches.json (with the tree), branches.md and branches.png."""
+    Table I; oracle: also the oracle planner (shine_lab.oracle_planner) on the same episodes
+    against the planner's own, the headroom. Writes DIR/branches.json (with the tree),
+    branches.md and branches.png."""
     import time
     from pathlib import Path
 
@@ -457,6 +470,14 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
                       "timing": {"collect_s": round(t_collect, 2),
                                  "branches_s": round(t_branches, 2),
                                  "branches_per_minute": round(60 * n_branches / t_branches, 1)}}}
+    if oracle:
+        from shine_lab import oracle_planner
+
+        t0 = time.time()
+        best = oracle_planner.oracle_episodes(held, scenarios, tree.env, keys, config=cfg)
+        own = env_lib.run_batch(held, scenarios, tree.env, keys=keys)
+        result["headroom"] = oracle_planner.headroom(best, own.reached_goal, name=kind)
+        result["run"]["timing"]["oracle_s"] = round(time.time() - t0, 2)
     out.mkdir(parents=True, exist_ok=True)
     metrics.write_json(result, out / "branches.json")
     text = markdown(result)

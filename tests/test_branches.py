@@ -148,3 +148,36 @@ def test_shine_branches_rejects_bad_flags_in_one_line(args, message, capsys, tmp
     assert code != 0 and message in err
     assert "Traceback" not in err and len(err.splitlines()[-1]) > 0
     assert not (tmp_path / "b").exists()
+
+
+def test_headroom_pairs_the_oracle_with_the_planner():
+    from shine_lab import oracle_planner as op
+
+    n = 40
+    reached = np.r_[np.ones(30, bool), np.zeros(10, bool)]
+    own = np.r_[np.ones(24, bool), np.zeros(16, bool)]
+    outcome = op.OracleOutcome(reached=reached, collided=~reached, timed_out=np.zeros(n, bool),
+                               end_step=np.full(n, 100), replans=np.full(n, 5),
+                               switched=np.r_[np.ones(20, int), np.zeros(20, int)])
+    room = op.headroom(outcome, own, name="shine")
+    assert room["oracle"]["k"] == 30 and room["shine"]["k"] == 24
+    assert room["only_oracle"] == 6 and room["only_shine"] == 0
+    assert room["difference"] == pytest.approx(0.15)
+    assert room["ci95"][0] > 0 and room["mcnemar_p"] == pytest.approx(2 / 2**6)
+    assert room["oracle_switched"] == pytest.approx(20 / 200)
+
+
+@pytest.mark.slow
+def test_the_oracle_planner_runs_episodes_and_counts_its_replans():
+    from shine_cli import config
+    from shine_lab import oracle_planner as op
+    from shine_sim import bench, env, scenarios
+
+    tree = config.bench_base()
+    ecfg = dataclasses.replace(tree.env, timeout_steps=160)
+    held = br.Held(bench.make_planner("gmpcc", tree.planner))
+    scen = jax.tree.map(lambda x: x[None], scenarios.head_on_switch(offset=0.0))
+    out = op.oracle_episodes(held, scen, ecfg, jax.random.split(jax.random.PRNGKey(0), 1),
+                             config=br.BranchConfig(horizon=1.0, every=1.0))
+    assert int(out.replans[0]) >= 2 and int(out.switched[0]) <= int(out.replans[0])
+    assert bool(out.reached[0]) or bool(out.timed_out[0]) or bool(out.collided[0])
