@@ -1,0 +1,514 @@
+"""Render BENCHMARKS.md from the results store (results/index.toml and the files it names).
+
+    python -m benchmarks.report            # write BENCHMARKS.md
+    python -m benchmarks.report --check    # exit 1 (one line) when BENCHMARKS.md is stale
+    python -m benchmarks.report --stdout   # print the page instead of writing it
+
+The manifest, results/index.toml, has three kinds of table (TOML arrays of tables):
+
+- `[[topic]]`: `id`, `title`, optional `note` (one paragraph printed under the heading). Topics
+  are rendered in manifest order, one section and one table each.
+- `[[result]]`: one result file. `id` (row anchors are `<id>-<row>`), `topic`, `title`, `file`
+  (relative to results/), `kind` (the renderer: a key of RENDERERS), `command` (the exact command
+  line that wrote the file), `commit` (the code's commit, or "unrecorded"), optional
+  `committed_in` (the commit that added the file, when the run's own is unrecorded), `device`,
+  `date` (YYYY-MM-DD). All results of a topic have one kind; their rows share the table, in
+  manifest order, each row citing its source file by number.
+- `[[unkept]]`: a topic whose latest figures exist only as prose in the history page:
+  `heading` (a heading of docs/history/benchmarks-2026-12.md, verbatim) and `what` (one line).
+
+Reference values (the paper's Tables I-III) come from the code that prints them beside our runs:
+`shine_sim.reports.PAPER_TABLE2` / `PAPER_TABLE3` and `shine_train.evaluate.PAPER`. A value of
+ours is a tie with the reference when the reference lies inside our 95 % interval; two planners
+are a tie when their paired (McNemar) p is at least 0.05, or, for selectors whose rates are
+stored without pairs, when the Wilson intervals overlap.
+
+The output is a pure function of the manifest and the files (no clock, sorted where the input
+has no order), so `--check` can compare. Errors (missing file, unknown kind or key) are one line
+on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import re
+import sys
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "results"
+MANIFEST = RESULTS / "index.toml"
+PAGE = ROOT / "BENCHMARKS.md"
+HISTORY = "docs/history/benchmarks-2026-12.md"
+MAX_BYTES = 256_000  # result files are headline JSON, not episode dumps
+PROG = "python -m benchmarks.report"
+
+TOPIC_KEYS = {"id", "title", "note"}
+RESULT_KEYS = {"id", "topic", "title", "file", "kind", "command", "commit", "committed_in",
+               "device", "date"}
+RESULT_REQUIRED = RESULT_KEYS - {"committed_in"}
+UNKEPT_KEYS = {"heading", "what"}
+
+
+class ReportError(Exception):
+    """A one-line reason the page cannot be rendered."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Formatting
+
+
+def fmt(x, digits: int = 3) -> str:
+    """A number with `digits` decimals; None -> '-'."""
+    if x is None:
+        return "-"
+    return f"{x:.{digits}f}"
+
+
+def interval(ci, digits: int = 3) -> str:
+    """'[lo, hi]'; '' when there is none."""
+    if not ci or ci[0] is None or ci[1] is None:
+        return ""
+    return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+
+
+def with_ci(x, ci, digits: int = 3) -> str:
+    """'0.960 [0.865, 0.989]' (the value alone where no interval is stored)."""
+    text = fmt(x, digits)
+    iv = interval(ci, digits)
+    return f"{text} {iv}" if iv and x is not None else text
+
+
+def against(ref, ci, digits: int = 3) -> str:
+    """The reference's value beside ours: 'tie' when it lies inside our interval, else which
+    side ours is on; the bare value where we have no interval; '-' where there is no reference."""
+    if ref is None:
+        return "-"
+    text = f"{ref:.{digits}f}"
+    if not ci or ci[0] is None or ci[1] is None:
+        return text
+    lo, hi = ci
+    if lo <= ref <= hi:
+        return f"{text}: tie"
+    return f"{text}: ours {'higher' if lo > ref else 'lower'}"
+
+
+def paired(row: dict | None, target: str = "SHINE") -> str:
+    """McNemar's paired success of the target against one planner: a tie at p >= 0.05."""
+    if not row:
+        return "-"
+    mine, other, p = row["only_mine"], row["only_other"], row["mcnemar_p"]
+    if p >= 0.05:
+        verdict = "tie"
+    else:
+        verdict = f"{target} {'more' if mine > other else 'fewer'} successes"
+    return f"{verdict} ({mine} / {other}, p = {p:.2g})"
+
+
+def si(x) -> str:
+    """A count with three significant digits and a k / M / G suffix; None -> '-'."""
+    if x is None:
+        return "-"
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:.3g}{suffix}"
+    return f"{x:.3g}"
+
+
+def overlap(a, b) -> bool:
+    return bool(a and b) and a[0] <= b[1] and b[0] <= a[1]
+
+
+def anchor(*parts: str) -> str:
+    """An HTML id from parts: lower case, [a-z0-9-] only."""
+    text = "-".join(parts).lower()
+    return re.sub(r"[^a-z0-9]+", "-", text).strip("-")
+
+
+def gfm_slug(heading: str) -> str:
+    """GitHub's anchor of a markdown heading (first occurrence)."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
+    return lines
+
+
+# ---------------------------------------------------------------------------------------------
+# Reference values (lazy: the modules import jax)
+
+
+@functools.cache
+def reference() -> dict:
+    from shine_sim.reports import PAPER_TABLE2, PAPER_TABLE3, PLANNER_LABELS
+    from shine_train.evaluate import PAPER
+
+    return {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3, "labels": PLANNER_LABELS,
+            "table1": PAPER}
+
+
+# ---------------------------------------------------------------------------------------------
+# Renderers: (data, entry) -> (header, rows, recorded device or None). Rows are lists of cells;
+# the first cell of each row is the row's key (made into an anchor by the page).
+
+Rendered = tuple[list[str], list[list[str]], str | None]
+
+CLOSED_LOOP_HEADER = ["world", "observations", "planner", "n", "success [95% CI]",
+                      "reference success", "collisions [95% CI]", "reference collisions",
+                      "active contacts", "passes behind [95% CI]", "reference passes behind",
+                      "paired success against SHINE"]
+
+
+def _closed_loop_rows(key: str, scenario: str, perception: str, planners: dict,
+                      paired_block: dict | None) -> list[list[str]]:
+    """Rows of one world: planners {name: {n, success, success_ci, collision, collision_ci,
+    active, behind, behind_ci}}; reference values only in the corridor (the paper's world)."""
+    ref = reference()
+    outcomes = (paired_block or {}).get("outcomes") or {}
+    target = (paired_block or {}).get("target", "shine")
+    rows = []
+    for name in planners:
+        p = planners[name]
+        label = ref["labels"].get(name, name)
+        t2 = ref["table2"].get(label, {}) if scenario == "corridor" else {}
+        t3 = ref["table3"].get(label, {}) if scenario == "corridor" else {}
+        pair = outcomes.get(name)
+        pair = None if pair is None else {"only_mine": pair["only_" + target],
+                                          "only_other": pair["only_other"],
+                                          "mcnemar_p": pair["mcnemar_p"]}
+        obs = "exact" if perception == "exact" else f"{perception} (shipped)"
+        rows.append([
+            anchor(key, name), scenario, obs, name, str(p["n"]),
+            with_ci(p["success"], p["success_ci"], 2),
+            against(t2.get("success_rate"), p["success_ci"], 2),
+            with_ci(p["collision"], p["collision_ci"], 2),
+            against(t2.get("collision_rate"), p["collision_ci"], 2),
+            fmt(p["active"], 2), with_ci(p["behind"], p["behind_ci"], 3),
+            against(t3.get("after"), p["behind_ci"], 3),
+            "-" if name == target else paired(pair),
+        ])
+    return rows
+
+
+def render_metrics(data: dict, entry: dict) -> Rendered:
+    """`shine bench` metrics.json: one row per planner."""
+    config, ci = data["config"], None
+    planners = {}
+    for name, e in data["planners"].items():
+        ci = e["ci95"]
+        planners[name] = {
+            "n": e["n_episodes"], "success": e["success_rate"], "success_ci": ci["success_rate"],
+            "collision": e["collision_rate"], "collision_ci": ci["collision_rate"],
+            "active": (e.get("contacts") or {}).get("active"),
+            "behind": (e.get("passing") or {}).get("after"), "behind_ci": ci.get("passing_after"),
+        }
+    rows = _closed_loop_rows(entry["id"], config["scenario"], config["env"]["perception"],
+                             planners, data.get("paired"))
+    return CLOSED_LOOP_HEADER, rows, data["run"].get("device")
+
+
+def render_worlds(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.worlds` worlds.json: one row per world and planner (sorted by the
+    file's world order)."""
+    rows, devices = [], set()
+    for world, table_rows in data["worlds"].items():
+        if table_rows is None:
+            raise ReportError(f"{entry['file']}: world {world!r} has no result")
+        run = data["runs"][world]
+        devices.add(run["device"])
+        planners = {name: {"n": r["n"], "success": r["success"], "success_ci": r["success_ci95"],
+                           "collision": r["collision"], "collision_ci": r["collision_ci95"],
+                           "active": r["active_contacts"], "behind": None, "behind_ci": None}
+                    for name, r in table_rows.items()}
+        rows += _closed_loop_rows(f"{entry['id']}-{world}", run["config"]["scenario"],
+                                  run["config"]["env"]["perception"], planners,
+                                  data["paired"].get(world))
+    return CLOSED_LOOP_HEADER, rows, ", ".join(sorted(devices)) or None
+
+
+TABLE1_COSTS = ("J_len", "J_acc", "J_mix", "J_theta", "H0_rule", "fewest_flips")
+
+
+def render_table1(data: dict, entry: dict) -> Rendered:
+    """`shine evaluate-prediction` table1.json: per scene (then pooled) and cost, the accuracy
+    with its Wilson interval, the paper's value, and J_theta's paired difference to the cost."""
+    paper = reference()["table1"]
+    scenes = [s for s in data if isinstance(data[s], dict) and "selectors" in data[s]
+              and s != "avg"]
+    header = ["scene", "candidates", "cost", "n", "accuracy [95% Wilson]", "reference",
+              "J_theta minus this cost, paired [95% CI]"]
+    rows = []
+    for scene in [*scenes, "avg"]:
+        block = data[scene]["selectors"]["all"]
+        label = "pooled" if scene == "avg" else scene
+        for cost in TABLE1_COSTS:
+            acc = block["accuracy"][cost]
+            # the paper's mean is over its five scenes: beside a pooled row only when all are here
+            ref = (paper.get(scene, {}).get(cost)
+                   if scene != "avg" or len(scenes) == 5 else None)
+            pair = block["paired"].get(cost)
+            verdict = {"tie": "tie", "J_theta": "J_theta better"}.get(pair and pair["verdict"],
+                                                                     f"{cost} better")
+            diff = "-" if pair is None else (
+                f"{pair['difference']:+.3f} {interval(pair['interval'])} {verdict}")
+            rows.append([anchor(entry["id"], label, cost), label, data["candidates"], cost,
+                         str(acc["n"]), with_ci(acc["rate"], acc["ci"]),
+                         against(ref, acc["ci"]), diff])
+    return header, rows, None
+
+
+def render_branches(data: dict, entry: dict) -> Rendered:
+    """`shine branches` branches.json: the decisions, then each selector's oracle hits (all
+    decisions with two or more classes, and those that matter) against the planner as run."""
+    t, run = data["table"], data["run"]
+    planner = run["planner"]
+    header = ["quantity", "scenario", "k / n", "rate [95% Wilson]",
+              f"against {planner} as run"]
+    scenario = data["config"]["scenario"]
+
+    def row(key, label, cell, versus="-"):
+        return [anchor(entry["id"], key), label, scenario, f"{cell['k']} / {cell['n']}",
+                with_ci(cell["rate"], cell["ci95"]), versus]
+
+    rows = [row("two-classes", "decisions with 2 or more classes (of all decisions)",
+                t["with_2_or_more_classes"]),
+            row("matter", "decisions that matter (of those with 2 or more classes)",
+                t["matter"])]
+    for key in sorted(t["branch_collisions"]):
+        rows.append(row(f"collisions-{key}", f"branch collisions, {key.replace('_', ' ')}",
+                        t["branch_collisions"][key]))
+    mine = t["selectors"][planner]
+    for name in sorted(t["selectors"]):
+        for subset, what in (("all", "all decisions with 2 or more classes"),
+                             ("matter", "decisions that matter")):
+            cell = t["selectors"][name][subset]
+            versus = "-" if name == planner else (
+                "tie" if overlap(cell["ci95"], mine[subset]["ci95"]) else
+                ("higher" if cell["rate"] > mine[subset]["rate"] else "lower"))
+            rows.append(row(f"{name}-{subset}", f"{name} picks the oracle, {what}", cell, versus))
+    return header, rows, run.get("device")
+
+
+def render_profile(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.profile` profile.json: one row per part, phase and batch (phases are
+    cumulative prefixes); time is the median of the repeats, the interval their range."""
+    header = ["part", "phase", "batch", "ms per call [range of repeats]", "repeats",
+              "compile s", "XLA FLOPs per item", "XLA bytes per item",
+              "kernels per call (trip-weighted)"]
+    rows = []
+    for r in data["rows"]:
+        batch = r["batch"]
+        if r.get("seconds") is None:
+            ms = "not timed"
+        else:
+            every = r.get("seconds_all") or []
+            span = (min(every) * 1e3, max(every) * 1e3) if every else None
+            ms = with_ci(r["seconds"] * 1e3, span, 2)
+        cost = r.get("cost") or {}
+        hlo = r.get("hlo") or {}
+        rows.append([anchor(entry["id"], r["part"], r["phase"], str(batch)), r["part"],
+                     r["phase"], str(batch), ms,
+                     str(data["repeats"]) if r.get("seconds") is not None else "-",
+                     fmt(r.get("lower_s", 0.0) + r.get("compile_s", 0.0), 1),
+                     si(cost["flops"] / batch) if "flops" in cost else "-",
+                     si(cost["bytes_accessed"] / batch) + "B" if "bytes_accessed" in cost else "-",
+                     si(hlo.get("kernels_dynamic"))])
+    return header, rows, data.get("device")
+
+
+RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
+    "metrics": render_metrics,
+    "table1": render_table1,
+    "worlds": render_worlds,
+    "branches": render_branches,
+    "profile": render_profile,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# The manifest and the page
+
+
+def load_manifest(path: Path = MANIFEST) -> dict:
+    """The checked manifest: {"topic": [...], "result": [...], "unkept": [...]}."""
+    try:
+        manifest = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no such manifest") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ReportError(f"{path}: {e}") from None
+    extra = set(manifest) - {"topic", "result", "unkept"}
+    if extra:
+        raise ReportError(f"{path}: unknown table(s) {sorted(extra)}")
+    topics = manifest.get("topic", [])
+    ids = [t.get("id") for t in topics]
+    for t in topics:
+        _check_keys(path, "topic", t, TOPIC_KEYS, {"id", "title"})
+    seen = set()
+    for r in manifest.get("result", []):
+        _check_keys(path, "result", r, RESULT_KEYS, RESULT_REQUIRED)
+        if r["id"] in seen:
+            raise ReportError(f"{path}: result id {r['id']!r} appears twice")
+        seen.add(r["id"])
+        if r["topic"] not in ids:
+            raise ReportError(f"{path}: result {r['id']!r} names unknown topic {r['topic']!r}")
+        if r["kind"] not in RENDERERS:
+            raise ReportError(f"{path}: result {r['id']!r} has unknown kind {r['kind']!r} "
+                              f"(known: {', '.join(sorted(RENDERERS))})")
+        if not re.fullmatch(r"\d{4}-\d{2}-\d{2}", r["date"]):
+            raise ReportError(f"{path}: result {r['id']!r} date {r['date']!r} is not YYYY-MM-DD")
+    for u in manifest.get("unkept", []):
+        _check_keys(path, "unkept", u, UNKEPT_KEYS, UNKEPT_KEYS)
+    return {"topic": topics, "result": manifest.get("result", []),
+            "unkept": manifest.get("unkept", [])}
+
+
+def _check_keys(path, what, item, allowed, required):
+    name = item.get("id") or item.get("heading") or "?"
+    unknown = set(item) - allowed
+    if unknown:
+        raise ReportError(f"{path}: {what} {name!r} has unknown key(s) {sorted(unknown)}")
+    missing = required - set(item)
+    if missing:
+        raise ReportError(f"{path}: {what} {name!r} lacks {sorted(missing)}")
+
+
+def read_result(entry: dict, results: Path = RESULTS) -> dict:
+    path = results / entry["file"]
+    if not path.is_file():
+        raise ReportError(f"results/{entry['file']} (result {entry['id']!r}): no such file")
+    size = path.stat().st_size
+    if size > MAX_BYTES:
+        raise ReportError(f"results/{entry['file']}: {size} bytes, over the store's "
+                          f"{MAX_BYTES} (keep headline JSON only)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ReportError(f"results/{entry['file']}: not JSON ({e})") from None
+
+
+def render_entry(entry: dict, data: dict) -> Rendered:
+    """The entry's table through its kind's renderer; a malformed file is a one-line error."""
+    try:
+        renderer = RENDERERS[entry["kind"]]
+    except KeyError:
+        raise ReportError(f"result {entry['id']!r}: unknown kind {entry['kind']!r} "
+                          f"(known: {', '.join(sorted(RENDERERS))})") from None
+    try:
+        return renderer(data, entry)
+    except (KeyError, TypeError, IndexError) as e:
+        raise ReportError(f"results/{entry['file']}: not a {entry['kind']} file "
+                          f"({type(e).__name__}: {e})") from None
+
+
+def provenance(n: int, entry: dict, recorded: str | None) -> str:
+    commit = entry["commit"]
+    if commit == "unrecorded" and entry.get("committed_in"):
+        commit = f"unrecorded (file added in {entry['committed_in']})"
+    device = entry["device"] + (f" (the file records: {recorded})" if recorded else "")
+    return (f"{n}. {entry['title']}: [`results/{entry['file']}`](results/{entry['file']}), "
+            f"kind `{entry['kind']}`; `{entry['command']}`; commit {commit}; {device}; "
+            f"{entry['date']}.")
+
+
+HEADER = f"""# Benchmarks
+
+This page is generated from the result files in [results/](results/) and their manifest,
+[results/index.toml](results/index.toml), by `{PROG}`; do not edit it by hand. To change
+a figure, add its result file, register it in the manifest and rerun the command;
+`{PROG} --check` (and CI) fails when this page differs from the render. Every row
+traces to one file: its last column numbers the source, listed under the table with the command
+that wrote it, the commit, the device and the date. Intervals are 95 % (Wilson for rates, as
+stored otherwise). A reference value inside our interval is written as a tie, and so is a
+paired difference whose interval holds zero. The reference is the SHINE paper
+([docs/reference.md](docs/reference.md)).
+
+The dated lab notebook this page replaces, with every earlier figure, is
+[{HISTORY}]({HISTORY}); the topics measured only there are listed at the end."""
+
+
+def render(manifest: dict, results: Path = RESULTS, history: Path | None = None) -> str:
+    """The whole page (deterministic: manifest order, no clock)."""
+    out = [HEADER]
+    for topic in manifest["topic"]:
+        entries = [r for r in manifest["result"] if r["topic"] == topic["id"]]
+        if not entries:
+            continue
+        kinds = sorted({r["kind"] for r in entries})
+        if len(kinds) > 1:
+            raise ReportError(f"topic {topic['id']!r} mixes kinds {kinds}: one table per topic")
+        out += ["", f"## {topic['title']}"]
+        if topic.get("note"):
+            out += ["", " ".join(topic["note"].split())]
+        header, rows, sources = None, [], []
+        for n, entry in enumerate(entries, 1):
+            h, entry_rows, recorded = render_entry(entry, read_result(entry, results))
+            header = h
+            for row in entry_rows:
+                key, cells = row[0], row[1:]
+                cells[0] = f'<a id="{key}"></a>{cells[0]}'
+                rows.append([*cells, f"[{n}](#{anchor('source', entry['id'])})"])
+            sources.append(f'<a id="{anchor("source", entry["id"])}"></a>'
+                           + provenance(n, entry, recorded))
+        out += ["", *table([*header, "source"], rows), "", "Sources:", "", *sources]
+    out += ["", *render_unkept(manifest["unkept"], history)]
+    return "\n".join(out) + "\n"
+
+
+def render_unkept(unkept: list[dict], history: Path | None = None) -> list[str]:
+    """The section of topics whose latest figures are prose in the history page; each heading
+    must exist there (its link is GitHub's anchor of it)."""
+    history = history or ROOT / HISTORY
+    try:
+        text = history.read_text()
+    except FileNotFoundError:
+        raise ReportError(f"{history}: no such history page") from None
+    headings = {re.sub(r"^#+\s*", "", line).strip()
+                for line in text.splitlines() if line.startswith("#")}
+    lines = ["## Not yet kept as data", "",
+             "The latest figures of these topics exist only as prose in the history page; they "
+             "come back here when their result files are added to results/.", ""]
+    for u in unkept:
+        if u["heading"] not in headings:
+            raise ReportError(f"unkept topic: no heading {u['heading']!r} in {HISTORY}")
+        lines.append(f"- [{u['heading']}]({HISTORY}#{gfm_slug(u['heading'])}): {u['what']}")
+    return lines
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--check", action="store_true",
+                   help="compare BENCHMARKS.md with the render; exit 1 when they differ")
+    g.add_argument("--stdout", action="store_true", help="print the page, write nothing")
+    args = p.parse_args(argv)
+    try:
+        page = render(load_manifest(MANIFEST), RESULTS)
+    except ReportError as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        return 2
+    if args.check:
+        current = PAGE.read_text() if PAGE.is_file() else None
+        if current != page:
+            what = "missing" if current is None else "stale"
+            print(f"{PROG}: BENCHMARKS.md is {what}; run `{PROG}` and commit it",
+                  file=sys.stderr)
+            return 1
+        return 0
+    if args.stdout:
+        sys.stdout.write(page)
+        return 0
+    PAGE.write_text(page)
+    print(f"wrote {PAGE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""BENCHMARKS.md is the render of results/ (benchmarks.report), and the renderers' rules on
+tiny hand-made result files: ties, intervals, unknown kinds, missing files."""
+
+import json
+
+import pytest
+
+from benchmarks import report
+
+HISTORY_TEXT = "# Old page\n\n## Latency (`shine latency`)\n\nprose\n"
+
+
+def test_benchmarks_md_is_the_render_of_results():
+    page = report.render(report.load_manifest())
+    assert report.PAGE.read_text() == page, (
+        "BENCHMARKS.md is stale: run `python -m benchmarks.report` and commit it")
+
+
+def test_every_result_file_is_registered():
+    registered = {r["file"] for r in report.load_manifest()["result"]}
+    on_disk = {p.relative_to(report.RESULTS).as_posix() for p in report.RESULTS.rglob("*.json")}
+    assert on_disk == registered
+
+
+def _planner(success, ci, n=50, after=0.5, after_ci=(0.4, 0.6)):
+    return {"n_episodes": n, "success_rate": success, "collision_rate": 1 - success,
+            "contacts": {"active": 0.0, "passive": 0.0}, "passing": {"after": after},
+            "ci95": {"success_rate": list(ci), "collision_rate": [1 - ci[1], 1 - ci[0]],
+                     "passing_after": list(after_ci)}}
+
+
+def _metrics(scenario="corridor", perception="exact"):
+    return {
+        "config": {"scenario": scenario, "env": {"perception": perception}},
+        "run": {"device": "cpu"},
+        "planners": {"lmpcc": _planner(0.70, (0.56, 0.81)),
+                     "shine": _planner(0.96, (0.87, 0.99), after=0.9, after_ci=(0.8, 0.95))},
+        "paired": {"target": "shine",
+                   "outcomes": {"lmpcc": {"both": 34, "only_shine": 14, "only_other": 1,
+                                          "neither": 1, "mcnemar_p": 0.001}}},
+    }
+
+
+def _entry(tmp_path, kind, data, ident="x", topic="t"):
+    (tmp_path / f"{ident}.json").write_text(json.dumps(data))
+    return {"id": ident, "topic": topic, "title": f"title {ident}", "file": f"{ident}.json",
+            "kind": kind, "command": f"shine thing --out {ident}", "commit": "abc1234",
+            "device": "2-core CPU", "date": "2026-12-24"}
+
+
+def _manifest(tmp_path, entries, unkept=()):
+    lines = ['[[topic]]\nid = "t"\ntitle = "A topic"\n']
+    for e in entries:
+        lines.append("[[result]]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in e.items()))
+    for u in unkept:
+        lines.append("[[unkept]]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in u.items()))
+    path = tmp_path / "index.toml"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _history(tmp_path):
+    path = tmp_path / "history.md"
+    path.write_text(HISTORY_TEXT)
+    return path
+
+
+def test_interval_and_tie_formatting():
+    assert report.with_ci(0.5, [0.25, 0.75], 2) == "0.50 [0.25, 0.75]"
+    assert report.with_ci(0.5, None, 2) == "0.50"
+    assert report.with_ci(None, [0.1, 0.2]) == "-"
+    assert report.against(0.98, [0.87, 0.99], 2) == "0.98: tie"
+    assert report.against(0.74, [0.29, 0.56], 2) == "0.74: ours lower"
+    assert report.against(0.40, [0.45, 0.58], 2) == "0.40: ours higher"
+    assert report.against(None, [0.1, 0.2]) == "-"
+    tie = {"only_mine": 0, "only_other": 2, "mcnemar_p": 0.5}
+    assert report.paired(tie).startswith("tie (0 / 2")
+    assert report.paired({"only_mine": 27, "only_other": 0, "mcnemar_p": 1.5e-8}).startswith(
+        "SHINE more successes")
+
+
+def test_metrics_renderer_prints_a_tie_as_a_tie():
+    header, rows, device = report.render_metrics(_metrics(), {"id": "c"})
+    assert device == "cpu"
+    by_planner = {r[3]: dict(zip(header, r[1:], strict=True)) for r in rows}
+    shine, lmpcc = by_planner["shine"], by_planner["lmpcc"]
+    assert shine["success [95% CI]"] == "0.96 [0.87, 0.99]"
+    assert shine["reference success"] == "0.98: tie"       # the paper's 0.98 is inside
+    assert shine["observations"] == "exact"
+    assert lmpcc["reference success"] == "0.98: ours lower"
+    assert lmpcc["paired success against SHINE"].startswith("SHINE more successes (14 / 1")
+    assert shine["reference passes behind"] == "0.671: ours higher"
+    # no reference outside the paper's world; tracked observations say so
+    _, rows, _ = report.render_metrics(_metrics("groups", "tracked"), {"id": "g"})
+    assert all(r[6] == "-" for r in rows) and rows[0][2] == "tracked (shipped)"
+
+
+def test_table1_renderer_reference_and_paired_verdict():
+    acc = lambda k, n: {"k": k, "n": n, "rate": k / n, "ci": [k / n - 0.05, min(k / n + 0.02, 1)]}  # noqa: E731
+    block = {"selectors": {"all": {
+        "accuracy": {c: acc(95, 100) for c in report.TABLE1_COSTS},
+        "paired": {"J_len": {"difference": 0.0, "interval": [-0.02, 0.02], "verdict": "tie"},
+                   "J_acc": {"difference": 0.1, "interval": [0.05, 0.15], "verdict": "J_theta"}},
+    }}}
+    data = {"candidates": "ours", "eth": block, "avg": block}
+    header, rows, _ = report.render_table1(data, {"id": "t1"})
+    cells = {(r[1], r[3]): dict(zip(header, r[1:], strict=True)) for r in rows}
+    assert cells[("eth", "J_theta")]["reference"] == "0.984: ours lower"   # 0.984 > 0.97
+    assert cells[("eth", "J_len")]["J_theta minus this cost, paired [95% CI]"].endswith("tie")
+    assert cells[("eth", "J_acc")]["J_theta minus this cost, paired [95% CI]"].endswith(
+        "J_theta better")
+    assert cells[("pooled", "J_theta")]["reference"] == "-"  # the paper's mean is of 5 scenes
+
+
+def test_worlds_branches_and_profile_renderers(tmp_path):
+    worlds = {"worlds": {"groups": {"shine": {
+        "n": 50, "success": 0.9, "success_ci95": [0.8, 0.96], "collision": 0.1,
+        "collision_ci95": [0.04, 0.2], "active_contacts": 0.02}}},
+        "paired": {"groups": None},
+        "runs": {"groups": {"device": "gpu", "config": {"scenario": "groups",
+                                                        "env": {"perception": "tracked"}}}}}
+    _, rows, device = report.render_worlds(worlds, {"id": "w", "file": "w.json"})
+    assert device == "gpu" and rows[0][0] == "w-groups-shine" and rows[0][5] == "0.90 [0.80, 0.96]"
+    cell = lambda k, n, ci: {"k": k, "n": n, "rate": k / n, "ci95": ci}  # noqa: E731
+    branches = {"config": {"scenario": "corridor"}, "run": {"planner": "shine"},
+                "table": {"with_2_or_more_classes": cell(5, 10, [0.2, 0.8]),
+                          "matter": cell(2, 5, [0.1, 0.8]),
+                          "branch_collisions": {"as_run": cell(0, 5, [0.0, 0.4])},
+                          "selectors": {"shine": {"all": cell(5, 5, [0.6, 1.0]),
+                                                  "matter": cell(2, 2, [0.3, 1.0])},
+                                        "random": {"all": cell(1, 5, [0.04, 0.5]),
+                                                   "matter": cell(1, 2, [0.1, 0.9])}}}}
+    _, rows, _ = report.render_branches(branches, {"id": "b"})
+    verdicts = {r[0]: r[5] for r in rows}
+    assert verdicts["b-random-all"] == "lower" and verdicts["b-random-matter"] == "tie"
+    profile = {"repeats": 3, "device": "cpu:0", "rows": [
+        {"part": "guidance", "phase": "plan", "batch": 4, "seconds": 0.002,
+         "seconds_all": [0.001, 0.002, 0.003], "lower_s": 0.1, "compile_s": 0.2,
+         "cost": {"flops": 4e6, "bytes_accessed": 8e3}, "hlo": {"kernels_dynamic": 12.0}}]}
+    _, rows, _ = report.render_profile(profile, {"id": "p"})
+    assert rows[0][4:] == ["2.00 [1.00, 3.00]", "3", "0.3", "1M", "2kB", "12"]
+
+
+def test_unknown_kind_is_rejected(tmp_path):
+    entry = _entry(tmp_path, "nope", {"a": 1})
+    with pytest.raises(report.ReportError, match="unknown kind 'nope'"):
+        report.load_manifest(_manifest(tmp_path, [entry]))
+    with pytest.raises(report.ReportError, match="unknown kind"):
+        report.render_entry(entry, {"a": 1})
+
+
+def test_missing_file_is_a_one_line_error(tmp_path, monkeypatch, capsys):
+    entry = _entry(tmp_path, "metrics", _metrics())
+    (tmp_path / "x.json").unlink()
+    manifest = report.load_manifest(_manifest(tmp_path, [entry]))
+    with pytest.raises(report.ReportError) as err:
+        report.render(manifest, tmp_path, _history(tmp_path))
+    assert "results/x.json" in str(err.value) and "no such file" in str(err.value)
+    monkeypatch.setattr(report, "MANIFEST", _manifest(tmp_path, [entry]))
+    monkeypatch.setattr(report, "RESULTS", tmp_path)
+    assert report.main(["--stdout"]) == 2
+    message = capsys.readouterr().err
+    assert message.count("\n") == 1 and "no such file" in message
+
+
+def test_malformed_file_and_bad_manifest_are_one_line_errors(tmp_path):
+    entry = _entry(tmp_path, "metrics", {"planners": {}})
+    with pytest.raises(report.ReportError, match="not a metrics file"):
+        report.render(report.load_manifest(_manifest(tmp_path, [entry])), tmp_path,
+                      _history(tmp_path))
+    with pytest.raises(report.ReportError, match="unknown key"):
+        report.load_manifest(_manifest(tmp_path, [{**entry, "comitt": "x"}]))
+    with pytest.raises(report.ReportError, match="unknown topic"):
+        report.load_manifest(_manifest(tmp_path, [{**entry, "topic": "zz"}]))
+
+
+def test_render_is_stable_and_check_fails_on_a_stale_page(tmp_path, monkeypatch, capsys):
+    entries = [_entry(tmp_path, "metrics", _metrics(), "a"),
+               _entry(tmp_path, "metrics", _metrics("groups", "tracked"), "b")]
+    unkept = [{"heading": "Latency (`shine latency`)", "what": "one step"}]
+    manifest = report.load_manifest(_manifest(tmp_path, entries, unkept))
+    page = report.render(manifest, tmp_path, _history(tmp_path))
+    assert page == report.render(manifest, tmp_path, _history(tmp_path))
+    assert '<a id="a-shine"></a>corridor' in page and "[2](#source-b)" in page
+    assert "commit abc1234; 2-core CPU (the file records: cpu); 2026-12-24" in page
+    assert f"({report.HISTORY}#latency-shine-latency)" in page
+    with pytest.raises(report.ReportError, match="no heading"):
+        report.render_unkept([{"heading": "Nowhere", "what": "-"}], _history(tmp_path))
+
+    monkeypatch.setattr(report, "MANIFEST", _manifest(tmp_path, entries))
+    monkeypatch.setattr(report, "RESULTS", tmp_path)
+    monkeypatch.setattr(report, "PAGE", tmp_path / "BENCHMARKS.md")
+    assert report.main([]) == 0
+    assert report.main(["--check"]) == 0
+    (tmp_path / "BENCHMARKS.md").write_text(page + "edited by hand\n")
+    capsys.readouterr()
+    assert report.main(["--check"]) == 1
+    message = capsys.readouterr().err
+    assert message.count("\n") == 1 and "stale" in message
+
+
+def test_readme_figures_link_to_rows_that_hold_them():
+    import re
+
+    readme = (report.ROOT / "README.md").read_text()
+    page = report.PAGE.read_text()
+    rows = {m.group(1): line for line in page.splitlines()
+            for m in re.finditer(r'<a id="([^"]+)"></a>', line)}
+    links = re.findall(r"\[([0-9.]+)\]\(BENCHMARKS\.md#([^)]+)\)", readme)
+    assert links, "README's results table links no BENCHMARKS row"
+    for value, key in links:
+        assert key in rows, f"README links BENCHMARKS.md#{key}, which is no row"
+        assert re.search(rf"(?<![0-9.]){re.escape(value)}(?![0-9])", rows[key]), (
+            f"README's {value} is not in row {key}")
