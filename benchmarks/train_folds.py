@@ -8,7 +8,8 @@
 For each generator G and scene S: `shine train --test-scene S --candidates G --chunk C --set
 train.candidate_buckets= --out DIR/G/S.msgpack` (plus every --set / --config given here, e.g.
 --set train.epochs=10) (log in DIR/G/S.log), up to --parallel processes at once on the default
-device (BENCHMARKS.md, "Training recipe": six 256-sample folds shared one H200 in 170 s; the
+device (docs/history/benchmarks-2026-12.md, "Training recipe": six 256-sample folds shared
+one H200 in 170 s; the
 reference's 1000 samples cost about 4x in candidate planning). Then, per generator,
 `shine evaluate-prediction --candidates G --checkpoint-dir DIR/G --chunk C --buckets
 --len-errors-subset 1000 --out DIR/table1_G`, and the cross check

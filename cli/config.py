@@ -181,7 +181,8 @@ def robot_planner(kind: str = "shine") -> PlannerConfig:
     positions, and the failure rules we recommend on a robot (they differ from the reference's,
     which PlannerConfig's defaults keep): on an infeasible solve follow the least-violating plan
     instead of braking (mpc.on_failure = "least_violation"), and keep a fresh class's path as a
-    candidate during the dwell (keep_previous_path = "dwell"); BENCHMARKS.md has what each buys."""
+    candidate during the dwell (keep_previous_path = "dwell"); docs/history/benchmarks-2026-12.md
+    has what each buys."""
     return PlannerConfig(kind=kind, prediction="kalman", keep_previous_path="dwell",
                          mpc=MPCConfig(on_failure="least_violation"))
 

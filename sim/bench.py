@@ -35,7 +35,8 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
     """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll) for batches
     on this backend. On a GPU ("fixed", "parallel", 5): no data-dependent loops, half the
     sequential depth, fewer kernel launches, each choice a faster batched step. Else ("adaptive",
-    "cond", 1): on the CPU the fixed schedule is the slower one. See BENCHMARKS.md, section
+    "cond", 1): on the CPU the fixed schedule is the slower one. See
+    docs/history/benchmarks-2026-12.md, section
     "Closed-loop throughput" ("Where a batched step spends its time"), for the step times. The
     iterates are the same either way (up to rounding)."""
     import jax

@@ -7,7 +7,8 @@ L2 weight decay 1e-5 added to the gradients (PyTorch Adam's weight_decay), Adam 
 per step, batch 32, 10 epochs. Training adds Gaussian noise (std 0.57 m by default) to every past
 position but the current one, robot and neighbours.
 
-Defaults that differ from the paper's fold recipe, chosen by measurement (see BENCHMARKS.md,
+Defaults that differ from the paper's fold recipe, chosen by measurement (see
+docs/history/benchmarks-2026-12.md,
 section "Training recipe and time per fold", for the validation accuracies of each choice): the
 regression target is the public code's sqrt-L1 label (the paper's MSE label is still what accuracy
 is measured against) and the learning rate is 1e-3 (the reference's rate for its all-scene model)

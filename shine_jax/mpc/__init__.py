@@ -36,7 +36,8 @@ v_max are tightened by ``safety_margin`` so that the result is strictly feasible
 from the best of a few scored candidates (``initial_guess``: the given warm start, the reference
 shifted sideways, braking) unless ``multi_start=False``. Why this design: the feedback rollout
 keeps iterates near the dynamics' manifold, so it needs fewer iterations than a dense projected
-Gauss-Newton on the controls (see BENCHMARKS.md, section "MPC"), and per iteration it is
+Gauss-Newton on the controls (see docs/history/benchmarks-2026-12.md, section "MPC"), and per
+iteration it is
 O(N) with 4 x 4 algebra; on CPU the small matrix products are written as broadcast-multiply-reduce
 because dot kernels inside scans dominate otherwise.
 

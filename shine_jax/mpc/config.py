@@ -87,7 +87,8 @@ class MPCConfig:
     #: when its predicted constraint violation over the first failure_stages stages (1 s) is
     #: smaller than that of braking at a_max, else brake: with v_min = 0 a stopped robot
     #: cannot get out of a pedestrian's way, and in the corridor most collisions of the MPC
-    #: planners are pedestrians walking into a robot that braked (BENCHMARKS.md).
+    #: planners are pedestrians walking into a robot that braked
+    #: (docs/history/benchmarks-2026-12.md).
     on_failure: str = "brake"
     failure_stages: int = 5
 

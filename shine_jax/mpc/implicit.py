@@ -91,7 +91,8 @@ def _solution_jvp(config, primals, tangents):
     # planner's matmul-precision context: without one of its own, a GPU multiplies float32
     # matrices at reduced (TF32-class) precision. With several tangents at once (jax.jacfwd)
     # the Uzawa products below are matrix-matrix ones, and mu = 1e4 times their rounding made
-    # the closed loop's derivative diverge (BENCHMARKS.md, "The NaN in forward mode").
+    # the closed loop's derivative diverge (docs/history/benchmarks-2026-12.md, "The NaN in
+    # forward mode").
     with jax.default_matmul_precision("highest"):
         return _tangent_solution(config, primals, tangents)
 

@@ -51,7 +51,8 @@ class PlannerConfig:
     label stays 0 while the robot changes side). previous_max_age: control periods a previous path
     stays comparable while no class is found. keep_previous_path: when to re-add that path as a
     candidate if sampling missed its class (see previous_class). "never" (default); "always":
-    whenever it is missed, which can hold on to closing gaps (BENCHMARKS.md has the corridor
+    whenever it is missed, which can hold on to closing gaps (docs/history/benchmarks-2026-12.md
+    has the corridor
     collision rates); "dwell" only within min_dwell_steps of a class change, so that the dwell
     holds a fresh class even on replans whose samples miss it (True / False: "always" / "never").
     min_dwell_steps: for this many control periods after a class change, the new class is kept
@@ -101,7 +102,7 @@ class PlannerConfig:
     #: start) and follow it if it succeeds, instead of braking (T-MPC++'s non-guided planner).
     #: A lax.cond: one robot pays the second solve only at failures (under vmap: every step).
     #: It replaces brake steps by driving on where the guided problem is infeasible
-    #: (BENCHMARKS.md has the corridor's brake steps with and without it).
+    #: (docs/history/benchmarks-2026-12.md has the corridor's brake steps with and without it).
     unguided_backup: bool = True
     #: How the backup runs. "cond": only where the guided solve failed (a lax.cond; under vmap
     #: it becomes a select, so a batch pays both solves one after the other). "parallel": the
