@@ -171,7 +171,7 @@ def test_headroom_pairs_the_oracle_with_the_planner():
 def test_the_oracle_planner_runs_episodes_and_counts_its_replans():
     from shine_cli import config
     from shine_lab import oracle_planner as op
-    from shine_sim import bench, env, scenarios
+    from shine_sim import bench, scenarios
 
     tree = config.bench_base()
     ecfg = dataclasses.replace(tree.env, timeout_steps=160)
