@@ -298,12 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "--candidates reference)")
     _add_candidate_arguments(tr)
     tr.add_argument("--chunk", type=_positive_int, metavar="N", help="problems per jitted "
-                    "candidate batch: train.candidate_chunk (default 256; larger on a GPU)")
+                    "candidate batch: train.candidate_chunk (larger on a GPU)")
     tr.add_argument("--devices", type=_positive_int, metavar="N", help="split candidate "
                     "generation over the first N devices (default: one)")
     tr.add_argument("--distributed", action="store_true", help="multi-host: call "
                     "jax.distributed.initialize() first (cluster from the environment)")
-    tr.add_argument("--seed", type=int, help="random seed: train.seed (default 0)")
+    tr.add_argument("--seed", type=int, help="random seed: train.seed")
     tr.add_argument("--quick", action="store_true", help="a tiny smoke run (1 epoch, 256 "
                     "problems; --set on top)")
     overrides.add_arguments(tr)
@@ -334,9 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "name)")
     ev.add_argument("--max-samples", type=_positive_int, metavar="N", help="evaluate a random "
                     "subset of N problems per scene")
-    ev.add_argument("--seed", type=int, help="candidate planning seed: seed (default 0)")
+    ev.add_argument("--seed", type=int, help="candidate planning seed: seed")
     ev.add_argument("--chunk", type=_positive_int, metavar="N", help="problems per jitted "
-                    "candidate batch (default 256)")
+                    "candidate batch: train.candidate_chunk")
     ev.add_argument("--buckets", type=_positive_int, nargs="*", metavar="M", help="neighbour-slot "
                     "capacities, one compilation each (default 8 16 32 80; none: one shape)")
     overrides.add_arguments(ev)
@@ -351,10 +351,11 @@ def build_parser() -> argparse.ArgumentParser:
         "bars, guidance classes).")
     be.add_argument("--scenario", choices=list(registry.SCENARIOS), help="scenario family: "
                     + "; ".join(f"{f.name}: {f.help}" for f in registry.SCENARIOS.values())
-                    + " (default: corridor)")
-    be.add_argument("--episodes", type=_positive_int, help="episodes: per planner (default: 50)")
+                    + " (the tree's scenario)")
+    be.add_argument("--episodes", type=_positive_int,
+                    help="episodes per planner (the tree's episodes)")
     be.add_argument("--seed", type=int, help="seed: episode e of seed s is fully determined "
-                    "(default: 0)")
+                    "(the tree's seed)")
     be.add_argument("--planners", type=_planner_list, default=",".join(registry.PLANNERS),
                     metavar="LIST", help="comma-separated planners (default: %(default)s)")
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "

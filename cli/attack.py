@@ -44,14 +44,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="planner to attack (default: %(default)s)")
     p.add_argument("--episodes", type=positive_int, help="nominal episodes of the scenario, "
                    f"one attack slot each (default: {DEFAULT_EPISODES}; 1024 on a GPU)")
-    p.add_argument("--seed", type=int, help="seed of the episodes and the attack (default 0)")
+    p.add_argument("--seed", type=int, help="seed of the episodes and the attack (the tree's seed)")
     p.add_argument("--scenario", choices=[n for n, f in registry.SCENARIOS.items()
                                           if f.source != "recordings"],
-                   help="scenario family (shine_sim.registry; default: corridor)")
+                   help="scenario family (shine_sim.registry; the tree's scenario)")
     p.add_argument("--steps", type=positive_int, help="attack iterations per slot, one "
-                   "forward + backward pass each: attack.steps (default 30)")
+                   "forward + backward pass each: attack.steps")
     p.add_argument("--horizon", type=positive_int, help="control periods of the "
-                   "differentiable rollout: attack.horizon (default 400 = 20 s)")
+                   "differentiable rollout: attack.horizon")
     p.add_argument("--iid-budget", type=positive_int, metavar="N", help="cap the i.i.d. "
                    "baseline at N replays (default: the attack's budget in closed-loop "
                    "evaluations; a cap is reported)")

@@ -26,8 +26,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         params_default="mpc.weights,consistency,crowd.strength,crowd.range",
         quick_help="a tiny smoke run (2 episodes of 20 steps; --set on top)",
         out_default="out/sensitivity")
-    p.add_argument("--episodes", type=positive_int, help="episodes (default: 50)")
-    p.add_argument("--seed", type=int, help="seed (default: 0)")
+    p.add_argument("--episodes", type=positive_int, help="episodes (the tree's episodes)")
+    p.add_argument("--seed", type=int, help="seed (the tree's seed)")
     overrides.add_arguments(p)
     p.set_defaults(func=run)
     return p

@@ -31,10 +31,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
         quick_help="a tiny smoke run (2 steps of 2 episodes, 20-step episodes, the held-out "
         "loop on the kinematic plant and 5 s episodes; --set on top)", out_default="out/tune")
     p.add_argument("--episodes", type=positive_int, help="tune.episodes: training episodes per "
-                   "step (default 256)")
-    p.add_argument("--steps", type=positive_int, help="tune.steps: optimiser steps (default 50)")
+                   "step")
+    p.add_argument("--steps", type=positive_int, help="tune.steps: optimiser steps")
     p.add_argument("--eval-episodes", type=positive_int, help="tune.eval_episodes: held-out "
-                   "episodes (default 1000)")
+                   "episodes")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out closed loop")
     overrides.add_arguments(p)
     p.set_defaults(func=run)
