@@ -313,7 +313,7 @@ def selector_picks(decisions: Decisions, *, kind: str, seed: int = 0) -> dict[st
             name, valid=v, lengths=length, accelerations=a, h=h, key=key))
         picks[name] = np.asarray(fn(args["valid"], args["lengths"], args["accelerations"],
                                     args["h"], keys)).reshape(e, s)
-    if kind == "shine":
+    if kind in kinds.LEARNED:
         picks["J_theta"] = np.asarray(jax.vmap(selectors.argmin_valid)(
             flat(decisions.class_costs), args["valid"])).reshape(e, s)
     picks[kind] = np.asarray(decisions.chosen).reshape(e, s)

@@ -139,7 +139,7 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     scenario, episodes and seed); writes DIR/sensitivity.json and .png."""
     import jax
 
-    from shine_jax import overrides
+    from shine_jax import kinds, overrides
     from shine_lab import diff
     from shine_lab.tune import planner_keys
     from shine_sim import bench, env, metrics
@@ -148,7 +148,7 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     t0 = time.time()
     names = diff.resolve_names(cfg.params, tree.planner)
     params = (bench.make_planner("shine", tree.planner, weights=weights).params
-              if tree.planner.kind == "shine" else None)
+              if tree.planner.kind in kinds.LEARNED else None)
     f = diff.make_objective(planner_config=tree.planner, params=params, env_config=tree.env,
                             diff=dataclasses.replace(tree.diff, window=0))  # full derivative
     scenarios = env.make_scenarios(tree.scenario, tree.seed, tree.episodes, tree.pedestrians,

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from shine_jax import kinds
 from shine_jax.errors import check_choice
 
 METHODS = ("adam", "random")
@@ -353,7 +354,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     cfg = tree.tune
     t_start = time.time()
     params = bench.make_planner(tree.planner.kind, tree.planner, weights=weights).params \
-        if tree.planner.kind == "shine" else None
+        if tree.planner.kind in kinds.LEARNED else None
     problem = _Problem(tree, params)
     theta0 = diff.initial_theta(problem.names, tree.planner, tree.env)
     bar = None

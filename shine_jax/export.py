@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export as jax_export
 
-from shine_jax import artifact, atomic, checkpoint, network
+from shine_jax import artifact, atomic, checkpoint, kinds, network
 from shine_jax.errors import UserError
 from shine_jax.planner import KINDS, Observation, Planner, PlannerConfig, PlannerState
 
@@ -73,7 +73,7 @@ def build_planner(kind: str = "shine", params: Any = None, prediction: str = "ka
     adopted by PlannerConfig and reaches every stage).
     """
     config = _config(kind, prediction, config_overrides)
-    if kind != "shine":
+    if kind not in kinds.LEARNED:
         return Planner(config, None)
     if isinstance(params, str) and params == "random":
         params = network.init_params(jax.random.PRNGKey(0), config.network)

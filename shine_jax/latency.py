@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from shine_jax import kinds
 from shine_jax.errors import ShineError
 from shine_jax.kinds import KINDS
 
@@ -100,7 +101,7 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     from shine_jax import checkpoint, export, runtime
 
     weights = None
-    if kind == "shine":
+    if kind in kinds.LEARNED:
         weights = "given" if params is not None else "shipped all"
         if params is None and not checkpoint.shipped_path("all").is_file():
             params, weights = "random", "random (shipped weights missing)"

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import costs as costs_lib
-from shine_jax import guidance, homology, mpc, network, prediction
+from shine_jax import guidance, homology, kinds, mpc, network, prediction
 from shine_jax.planner import backup
 from shine_jax.planner.config import PlannerConfig
 from shine_jax.planner.types import (
@@ -188,7 +188,7 @@ def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Predicti
     histories for shine (network.INVALID_COST where invalid). The consistency factor is applied
     by ``select``."""
     cfg = config
-    if cfg.kind == "gmpcc":
+    if "heuristic" in kinds.STAGES[cfg.kind]:
         return costs_lib.heuristic(cfg.heuristic, g.length, g.acceleration)
     pose = predicted.pose
     idx = jnp.arange(cfg.history_steps) * cfg.history_stride

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from shine_jax import mpc
+from shine_jax import kinds, mpc
 from shine_jax.planner.config import PlannerConfig
 from shine_jax.planner.stages import (
     guide,
@@ -56,7 +56,7 @@ class Planner:
 
     def __init__(self, config: PlannerConfig = PlannerConfig(), params: Any = None, *,
                  tunable: Tunable | None = None):
-        if config.kind == "shine" and params is None:
+        if config.kind in kinds.LEARNED and params is None:
             raise ValueError("the shine planner needs network parameters "
                              "(shine_jax.checkpoint.load_shipped('all'))")
         self.config = config
@@ -77,7 +77,8 @@ class Planner:
         one-line ValueError. override: a class choice imposed on this step (ClassOverride;
         guided kinds without mpc_all_classes; None: the planner's own)."""
         check_observation(observation, state)
-        if override is not None and (self.config.kind == "lmpcc" or self.config.mpc_all_classes):
+        if override is not None and (not kinds.guided(self.config.kind)
+                                     or self.config.mpc_all_classes):
             raise ValueError("a class override needs a guided planner (gmpcc, shine) without "
                              "mpc_all_classes")
         precision = self.config.matmul_precision
@@ -95,7 +96,7 @@ class Planner:
         key, k_plan = jax.random.split(state.key)
         dtype = predicted.obstacles.dtype
         tune = self.tunable
-        if cfg.kind == "lmpcc":
+        if not kinds.guided(cfg.kind):  # predict + solve
             solution = solve(cfg, state, predicted, weights=tune.mpc_weights)
             paths = jnp.zeros((1, n + 1, 2), dtype)
             g_valid = jnp.zeros((1,), bool)
