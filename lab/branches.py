@@ -438,7 +438,7 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
     from pathlib import Path
 
     from shine_jax import atomic, overrides
-    from shine_sim import bench, metrics
+    from shine_sim import bench, metrics, provenance
     from shine_sim.scenarios import episode_keys
 
     out = Path(out)
@@ -465,6 +465,7 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
     table = summarize(decisions, outcomes, config=cfg, kind=kind, seed=tree.seed)
     result = {"table": table, "config": overrides.to_dict(tree),
               "run": {"planner": kind, "episodes": tree.episodes,
+                      "commit": provenance.commit(),
                       "device": jax.devices()[0].device_kind, "weights": weights,
                       "branches": n_branches,
                       "timing": {"collect_s": round(t_collect, 2),

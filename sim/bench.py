@@ -243,7 +243,10 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     reference = "social_force" if "social_force" in summaries else next(iter(summaries))
     result = metrics.results_json(summaries, reference)
     result["config"] = overrides.to_dict(config)
+    from shine_sim import provenance
+
     result["run"] = {"planners": list(planners), "reference": reference,
+                     "commit": provenance.commit(),
                      "device": jax.devices()[0].device_kind, "devices": n_dev, "chunk": chunk,
                      "weights": weights, "batch_schedules": list(batch_schedules()),
                      "scenarios_file": None if replay is None else str(replay[0])}
