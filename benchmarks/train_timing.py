@@ -56,14 +56,14 @@ def main(argv=None) -> int:
 
     usable = np.flatnonzero(c.valid.any(-1))
     n_batches = len(usable) // config.batch_size
-    pd, cd = fit._as_dicts(probs, c, usable[:config.batch_size])
+    pd, cd = fit.as_dicts(probs, c, usable[:config.batch_size])
     t0 = time.time()
     jax.block_until_ready(step(params, state, pd, cd, key))
     t_compile = time.time() - t0
     t0 = time.time()
     for b in range(n_batches):
         idx = usable[b * config.batch_size:(b + 1) * config.batch_size]
-        pd, cd = fit._as_dicts(probs, c, idx)
+        pd, cd = fit.as_dicts(probs, c, idx)
         params, state, loss = step(params, state, pd, cd, jax.random.fold_in(key, b))
     jax.block_until_ready(loss)
     t_epoch = time.time() - t0

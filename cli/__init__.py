@@ -400,11 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     from shine_cli import train_drl
     train_drl.add_parser(sub)
-    from shine_cli import attack, branches, sensitivity, tune
+    from shine_cli import attack, branches, finetune, sensitivity, tune
     tune.add_parser(sub)
     sensitivity.add_parser(sub)
     attack.add_parser(sub)
     branches.add_parser(sub)
+    finetune.add_parser(sub)
     return parser
 
 

@@ -22,7 +22,8 @@
                                             shine_lab.sensitivity.SensitivityConfig
       attack                                shine_lab.attack.AttackConfig (`shine attack`; its
                                             plausibility box: attack.box)
-      branches                              shine_lab.branches.BranchConfig (`shine branches`)
+      branches, finetune                    shine_lab.branches.BranchConfig (`shine branches`),
+                                            shine_lab.finetune.FinetuneConfig (`shine finetune`)
       replay                                shine_train.replay_scenarios.ReplayConfig: the
                                             screen and episodes of `--scenario replay`
       run                                   RunConfig: batch schedules ("auto" per backend)
@@ -48,6 +49,7 @@ from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
 from shine_lab.attack import AttackConfig
 from shine_lab.branches import BranchConfig
 from shine_lab.diff import DiffConfig
+from shine_lab.finetune import FinetuneConfig
 from shine_lab.sensitivity import SensitivityConfig
 from shine_lab.tune import TuneConfig
 from shine_sim import registry
@@ -118,6 +120,7 @@ class Config:
     sensitivity: SensitivityConfig = SensitivityConfig()
     attack: AttackConfig = AttackConfig()
     branches: BranchConfig = BranchConfig()
+    finetune: FinetuneConfig = FinetuneConfig()
     replay: ReplayConfig = ReplayConfig()
 
     @property

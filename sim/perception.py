@@ -204,7 +204,8 @@ class Perceived:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def _see(self, key, tracker, obs):
+    def see(self, key, tracker, obs):
+        """(the observation the planner gets, the tracker's next state) from the exact one."""
         tracked, tracker = observe(key, tracker, robot_pose=obs.robot_pose,
                                    positions=obs.pedestrian_positions,
                                    velocities=obs.pedestrian_velocities,
@@ -217,12 +218,12 @@ class Perceived:
     def init(self, observation, key=None):
         key = jax.random.PRNGKey(0) if key is None else key
         k_plan, k_see, k_next = jax.random.split(key, 3)
-        seen, tracker = self._see(k_see, init(self.perception.n_slots), observation)
+        seen, tracker = self.see(k_see, init(self.perception.n_slots), observation)
         inner = self.inner.init(seen, k_plan)
         return PerceivedState(planner=inner, tracker=tracker, key=k_next)
 
     def step(self, state: PerceivedState, observation):
         key, k_see = jax.random.split(state.key)
-        seen, tracker = self._see(k_see, state.tracker, observation)
+        seen, tracker = self.see(k_see, state.tracker, observation)
         command, inner, info = self.inner.step(state.planner, seen)
         return command, PerceivedState(planner=inner, tracker=tracker, key=key), info

@@ -50,7 +50,7 @@ def test_short_training_lowers_the_loss(zara_slice):
     step = fit.make_step(opt, config, net_config)
     before = fit.mean_loss(params, p, c, net_config)
     usable = np.flatnonzero(c.valid.any(-1))[:32]
-    pd, cd = fit._as_dicts(p, c, usable)
+    pd, cd = fit.as_dicts(p, c, usable)
     for i in range(40):
         params, state, _ = step(params, state, pd, cd, jax.random.PRNGKey(i))
     after = fit.mean_loss(params, p.take(usable), c.take(usable), net_config)

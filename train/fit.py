@@ -110,7 +110,9 @@ def _featurize(robot, robot_present, neighbours, neighbour_present, h, candidate
                              candidate_mask=candidate_mask, dt=dt)
 
 
-def _loss(params, feats, labels, valid, dropout_key, net_config):
+def regression_loss(params, feats, labels, valid, dropout_key, net_config):
+    """The imitation loss: squared error of the costs against the labels over valid
+    candidates (dropout on with dropout_key)."""
     keys = jax.random.split(dropout_key, labels.shape[0])
     costs = jax.vmap(lambda f, k: network.cost(params, f, net_config, dropout_key=k))(feats, keys)
     err = jnp.where(valid, costs - labels, 0.0)
@@ -128,7 +130,8 @@ def accuracy(costs, labels, valid) -> tuple[np.ndarray, np.ndarray]:
     return correct, valid.sum(-1) > 1
 
 
-def _as_dicts(p: problems.Problems, c: cand.Candidates, index):
+def as_dicts(p: problems.Problems, c: cand.Candidates, index):
+    """The batch dicts (problems, candidates) of the problems at index, as jnp arrays."""
     pd = {k: jnp.asarray(getattr(p, k)[index]) for k in
           ("robot_history", "neighbour_history", "neighbour_present")}
     cd = {k: jnp.asarray(getattr(c, k)[index]) for k in ("h", "valid", "labels")}
@@ -150,7 +153,7 @@ def predict(params, p: problems.Problems, c: cand.Candidates,
     for lo in range(0, len(p), batch):
         idx = np.arange(lo, min(lo + batch, len(p)))
         pad = np.resize(idx, batch)
-        pd, cd = _as_dicts(p, c, pad)
+        pd, cd = as_dicts(p, c, pad)
         out.append(np.asarray(fn(params, pd, cd))[:len(idx)])
     return np.concatenate(out) if out else np.zeros((0, c.valid.shape[1]), np.float32)
 
@@ -168,8 +171,8 @@ def make_step(optimiser, config: TrainConfig, net_config: network.NetworkConfig)
     def step(params, opt_state, pd, cd, k):
         k_noise, k_drop = jax.random.split(k)
         feats = batch_features(pd, cd, k_noise, config.history_noise)
-        loss, grads = jax.value_and_grad(_loss)(params, feats, cd["labels"], cd["valid"], k_drop,
-                                                net_config)
+        loss, grads = jax.value_and_grad(regression_loss)(params, feats, cd["labels"],
+                                                          cd["valid"], k_drop, net_config)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
@@ -236,7 +239,7 @@ def train(test_scene: str | None, config: TrainConfig = TrainConfig(), data_dir=
         for b in batches:
             idx = np.resize(order[b * config.batch_size:(b + 1) * config.batch_size],
                             config.batch_size)
-            pd, cd = _as_dicts(train_p, c, idx)
+            pd, cd = as_dicts(train_p, c, idx)
             params, opt_state, loss = step(params, opt_state, pd, cd,
                                            jax.random.fold_in(k_epoch, b))
             losses.append(float(loss))

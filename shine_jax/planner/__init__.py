@@ -42,6 +42,7 @@ from shine_jax.planner.config import (
                                       PlannerConfig,
 )
 from shine_jax.planner.stages import (
+                                      features,
                                       goal_grid,
                                       guide,
                                       impose,
@@ -70,6 +71,6 @@ from shine_jax.planner.types import (
 __all__ = ["BACKUP_SCHEDULES", "CLASS_MATCHES", "KEEP_PREVIOUS", "KINDS", "MATMUL_PRECISIONS",
            "ClassOverride", "Guidance", "Observation", "Planner", "PlannerConfig",
            "PlannerLike", "PlannerState", "Prediction", "Selection", "Solution", "StepInfo",
-           "Tunable", "backup", "check_observation", "goal_grid", "guide", "impose",
+           "Tunable", "backup", "check_observation", "features", "goal_grid", "guide", "impose",
            "initial_state", "mpc_problem", "predict", "previous_class", "score", "select",
            "solve", "stages"]

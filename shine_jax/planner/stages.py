@@ -190,17 +190,25 @@ def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Predicti
     cfg = config
     if "heuristic" in kinds.STAGES[cfg.kind]:
         return costs_lib.heuristic(cfg.heuristic, g.length, g.acceleration)
+    out = network.cost(params, features(cfg, g, predicted), cfg.network)
+    return jnp.where(g.valid, out, network.INVALID_COST)
+
+
+def features(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Prediction
+             ) -> network.Features:
+    """The SHINE network's input for the candidates g: the robot's and the neighbours'
+    histories (history_steps every history_stride control periods) in the robot's frame,
+    neighbours within neighbour_range m, the candidates' H_ref and validity."""
+    cfg = config
     pose = predicted.pose
     idx = jnp.arange(cfg.history_steps) * cfg.history_stride
     r_hist = _agent_frame(predicted.robot_buffer[idx], pose[:2], pose[2])
     p_hist = _agent_frame(predicted.pedestrian_buffer[:, idx], pose[:2], pose[2])
     near = jnp.sqrt(jnp.sum(p_hist[:, -1] ** 2, -1)) < cfg.neighbour_range
     p_present = predicted.pedestrian_present[:, idx] & (near & predicted.mask)[:, None]
-    feats = network.featurize(r_hist, predicted.robot_present[idx], neighbour_positions=p_hist,
-                              neighbour_present=p_present, h=g.h, candidate_mask=g.valid,
-                              dt=cfg.history_stride * cfg.mpc.control_period)
-    out = network.cost(params, feats, cfg.network)
-    return jnp.where(g.valid, out, network.INVALID_COST)
+    return network.featurize(r_hist, predicted.robot_present[idx], neighbour_positions=p_hist,
+                             neighbour_present=p_present, h=g.h, candidate_mask=g.valid,
+                             dt=cfg.history_stride * cfg.mpc.control_period)
 
 
 def select(config: PlannerConfig, state: PlannerState, guided: Guidance, *,

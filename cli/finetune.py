@@ -1,0 +1,81 @@
+"""`shine finetune`: the SHINE cost trained on closed-loop outcomes (shine_lab.finetune)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shine_cli import options
+from shine_cli.options import positive_int
+from shine_jax import overrides
+
+#: `--quick`: a smoke run (--set applies on top).
+QUICK = {"episodes": 2, "branches.decisions": 3, "branches.horizon": 1.0, "finetune.rounds": 1,
+         "finetune.steps": 5, "finetune.batch_size": 4, "finetune.imitation_problems": 0}
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "finetune", help="train the SHINE cost on closed-loop outcomes (counterfactual branches)",
+        description="Starts from the shipped imitation weights (or --weights). Each of "
+        "finetune.rounds rounds runs episodes of the scenario with the current network (the "
+        "planner `shine export` ships), branches every class of the sampled replans "
+        "(`shine branches`), labels each decision that matters with its oracle-equivalent "
+        "classes, adds it to the aggregate and takes finetune.steps Adam steps on the "
+        "closed-loop term (-log of the softmax probability of the oracle-equivalent classes) "
+        "plus finetune.imitation_weight x the imitation loss on finetune.imitation_problems "
+        "ETH/UCY training problems (needs the data; 0: none). Writes DIR/shine_finetuned.msgpack "
+        "(run it: shine bench --weights DIR/shine_finetuned.msgpack) and DIR/finetune.json.")
+    p.add_argument("--scenario", help="scenario family (the tree's `scenario`; generated "
+                   "families)")
+    p.add_argument("--episodes", type=positive_int, help="episodes per round (the tree's "
+                   "`episodes`)")
+    p.add_argument("--rounds", type=positive_int, help="finetune.rounds")
+    p.add_argument("--steps", type=positive_int, help="finetune.steps")
+    p.add_argument("--seed", type=int, help="seed (the tree's `seed`)")
+    p.add_argument("--weights", help="the imitation checkpoint to start from (default: the "
+                   "shipped all-scene one)")
+    p.add_argument("--data-dir", metavar="D", help="ETH/UCY directory for the imitation term "
+                   "(default: $SHINE_DATA)")
+    p.add_argument("--quick", action="store_true", help="a tiny smoke run (2 episodes, one "
+                   "round of 5 steps, no imitation term; --set on top)")
+    p.add_argument("--out", default="out/finetune", help="output directory")
+    overrides.add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from shine_cli import config
+    from shine_jax import checkpoint, overrides
+    from shine_lab import finetune
+    from shine_sim import metrics, registry
+
+    values = options.flag_values({
+        "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,
+        "finetune.rounds": args.rounds, "finetune.steps": args.steps,
+        "planner.kind": "shine"}, QUICK if args.quick else None)
+    tree = config.resolve(args, config.shipped_base(), values=values)
+    if registry.family(tree.scenario).source == "recordings":
+        raise overrides.ConfigError(f"shine finetune runs the generated families; "
+                                    f"{tree.scenario!r} is built from recordings")
+    params = (checkpoint.load(args.weights) if args.weights
+              else checkpoint.load_shipped("all"))[0]
+    imitation = None
+    if tree.finetune.imitation_problems > 0 and tree.finetune.imitation_weight > 0:
+        imitation = finetune.imitation_data(tree.finetune.imitation_problems,
+                                            seed=tree.finetune.seed, data_dir=args.data_dir,
+                                            progress=sys.stderr.isatty())
+    params, report = finetune.finetune(tree, params=params, imitation=imitation,
+                                       progress=sys.stderr.isatty())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"finetuned_from": args.weights or "shipped all", "scenario": tree.scenario,
+            "report": report}
+    checkpoint.save(out / "shine_finetuned.msgpack", params, tree.planner.network, meta=meta)
+    metrics.write_json({"report": report, "config": overrides.to_dict(tree)},
+                       out / "finetune.json")
+    print(f"wrote {out}/shine_finetuned.msgpack and finetune.json")
+    return 0
