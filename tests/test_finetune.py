@@ -1,0 +1,98 @@
+"""shine finetune (shine_lab.finetune): the closed-loop term's gradient steps lower it on fixed
+labelled decisions; the decision's recomputed network input gives the step's own class costs;
+bad settings are one line."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from shine_jax import checkpoint, network
+from shine_lab import finetune as ft
+
+
+def _features(key, n=24, k=4, m=3, h=8):
+    k1, k2, k3 = jax.random.split(key, 3)
+    robot = jnp.cumsum(0.5 * jnp.ones((n, h, 2)), 1) + 0.1 * jax.random.normal(k1, (n, h, 2))
+    neighbours = 3.0 * jax.random.normal(k2, (n, m, h, 2))
+    hs = jax.random.randint(k3, (n, k, m), -1, 2).astype(jnp.float32)
+    return jax.vmap(lambda r, nb, hh: network.featurize(
+        r, jnp.ones(h, bool), neighbour_positions=nb, neighbour_present=jnp.ones((m, h), bool),
+        h=hh, candidate_mask=jnp.ones(k, bool)))(robot, neighbours, hs)
+
+
+def test_the_closed_loop_term_falls_under_its_gradient_steps():
+    params = checkpoint.load_shipped("all")[0]
+    net = network.NetworkConfig()
+    feats = _features(jax.random.PRNGKey(0))
+    valid = np.ones((24, 4), bool)
+    valid[:, 3] = False
+    target = np.zeros((24, 4), bool)
+    target[np.arange(24), np.arange(24) % 3] = True  # one oracle class per decision
+    loss = lambda p: ft.closed_loop_loss(p, feats, valid, target, net)
+    opt = optax.adam(1e-3)
+    state, before = opt.init(params), float(loss(params))
+    step = jax.jit(lambda p, s: (lambda g: opt.update(g, s, p))(jax.grad(loss)(p)))
+    for _ in range(30):
+        updates, state = step(params, state)
+        params = optax.apply_updates(params, updates)
+    assert float(loss(params)) < 0.8 * before
+    # an invalid class never counts: the loss is finite although class 3 has no probability
+    assert np.isfinite(before)
+
+
+def test_the_loss_is_zero_when_every_valid_class_is_a_target():
+    params = checkpoint.load_shipped("all")[0]
+    feats = _features(jax.random.PRNGKey(1), n=4)
+    valid = np.ones((4, 4), bool)
+    assert float(ft.closed_loop_loss(params, feats, valid, valid, network.NetworkConfig())
+                 ) == pytest.approx(0.0, abs=1e-5)
+
+
+def test_bad_finetune_settings_are_one_error():
+    with pytest.raises(ValueError, match="finetune.rounds"):
+        ft.FinetuneConfig(rounds=0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        ft.FinetuneConfig(learning_rate=0.0)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--set", "finetune.rounds=0"], "finetune.rounds"),
+    (["--scenario", "replay"], "built from recordings"),
+    (["--episodes", "0"], "--episodes"),
+])
+def test_shine_finetune_rejects_bad_flags_in_one_line(args, message, capsys, tmp_path):
+    from shine_cli import main
+
+    try:
+        code = main(["finetune", *args, "--out", str(tmp_path / "f")])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err.strip()
+    assert code != 0 and message in err and "Traceback" not in err
+    assert not (tmp_path / "f").exists()
+
+
+@pytest.mark.slow
+def test_the_decision_input_gives_the_steps_class_costs():
+    from shine_cli import config
+    from shine_lab import branches as br
+    from shine_sim import bench, env
+
+    tree = config.shipped_base()
+    held = br.Held(bench.make_planner("shine", tree.planner))
+    scen = env.make_scenarios("crossflow", 0, 2, None)
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    d = jax.tree.map(np.asarray, br.collect(held, scen, tree.env, keys,
+                                            config=br.BranchConfig(decisions=4)))
+    e, s = d.valid.shape[:2]
+    flat = jax.tree.map(lambda x: x.reshape((e * s,) + x.shape[2:]), (d.plant, d.crowd, d.pstate))
+    episode = np.repeat(np.arange(e), s)
+    feats = jax.jit(jax.vmap(lambda sc, p, c, ps: ft.decision_features(
+        held, tree.env, sc, p, c, ps)))(jax.tree.map(lambda x: x[episode], scen), *flat)
+    costs = np.asarray(jax.vmap(lambda f: network.cost(held.params, f, tree.planner.network))(
+        feats))
+    valid = d.valid.reshape(e * s, -1) & d.running.reshape(-1, 1)
+    assert valid.sum() >= 4
+    np.testing.assert_allclose(costs[valid], d.class_costs.reshape(e * s, -1)[valid], atol=1e-4)
