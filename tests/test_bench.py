@@ -176,9 +176,13 @@ def test_closed_loop_benchmark_knows_the_bench_planners():
 
 @pytest.mark.parametrize("stream", [False, True])
 def test_closed_loop_report_is_strict_json(tmp_path, stream):
-    """benchmarks.closed_loop: one row per planner and size, its outcomes; no NaN in the file."""
+    """benchmarks.closed_loop on 2 corridor episodes with a 30-step (1.5 s) timeout: no episode
+    can reach the goal 25 m away or meet anyone, so the counts are known exactly: a batch runs
+    30 steps, both episodes time out after exactly 1.5 s with no encounter (motion means and
+    passing fractions null, not NaN); a 45-step stream finishes exactly the 2 first episodes
+    (the refills run 15 steps). Path lengths: pinned to the values measured (2026-12-24)."""
     out = tmp_path / "cl"
-    extra = ["--stream", "--stream-steps", "20"] if stream else []
+    extra = ["--stream", "--stream-steps", "45"] if stream else []
     r = subprocess.run([sys.executable, "-m", "benchmarks.closed_loop", "--out", str(out),
                         "--planners", "social_force", "--episodes", "2", "--repeats", "0",
                         "--set", "env.plant=kinematic", "--set", "env.timeout_steps=30",
@@ -193,24 +197,111 @@ def test_closed_loop_report_is_strict_json(tmp_path, stream):
     doc = json.loads((out / "closed_loop.json").read_text(), parse_constant=no_nan)
     assert doc["mode"] == ("stream" if stream else "batch")
     assert doc["keep_previous_path"] == "dwell" and doc["on_failure"] == "least_violation"
+    assert doc["timeout_steps"] == 30 and doc["plant"] == "kinematic"
     (row,) = doc["rows"]
-    assert {"episodes_per_minute", "ms_per_step", "success_rate", "collision_rate",
-            "steps_run"} <= set(row)
-    assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["collision_rate"] <= 1.0
-    if not stream:  # 30 steps: no episode succeeds, so the motion means are null, not NaN
-        assert row["steps_run"] == 30 and row["avg_jerk"] is None
-        assert row["guidance"] is None  # the Social Force robot has no guidance
-        assert set(row["passing"]) == {"left", "right", "before", "after"}
-        lines = (out / "episodes.csv").read_text().splitlines()  # one row per episode
-        assert lines[0].startswith("planner,episode,outcome") and len(lines) == 3
-        assert all(line.split(",")[2] in ("timeout", "collision") for line in lines[1:])
-    else:
+    assert (row["planner"], row["episodes"], row["finished"]) == ("social_force", 2, 2)
+    assert (row["success_rate"], row["collision_rate"]) == (0.0, 0.0)
+    assert row["episodes_per_minute"] > 0 and row["ms_per_step"] > 0
+    if stream:
+        assert row["steps_run"] == 45
+        assert not {"avg_jerk", "passing", "guidance"} & set(row)
         assert not (out / "episodes.csv").exists()
+        return
+    assert row["steps_run"] == 30 and row["n_encounters"] == 0
+    assert row["avg_speed"] is row["avg_acceleration"] is row["avg_jerk"] is None
+    assert row["passing"] == dict.fromkeys(("left", "right", "before", "after"))
+    assert row["guidance"] is None  # the Social Force robot has no guidance
+    lines = (out / "episodes.csv").read_text().splitlines()  # one row per episode
+    head, *rows = [line.split(",") for line in lines]
+    assert head[:3] == ["planner", "episode", "outcome"] and len(rows) == 2
+    col = {name: i for i, name in enumerate(head)}
+    for i, cells in enumerate(rows):
+        assert cells[:3] == ["social_force", str(i), "timeout"]
+        assert float(cells[col["time_to_goal"]]) == 1.5  # 30 periods of 0.05 s
+        length = float(cells[col["path_length"]])
+        assert float(cells[col["avg_speed"]]) == pytest.approx(length / 1.5, rel=1e-4)
+        assert [cells[col[k]] for k in ("n_encounters", "n_left", "n_right", "n_before",
+                                        "n_after")] == ["0"] * 5
+    lengths = [float(cells[col["path_length"]]) for cells in rows]
+    np.testing.assert_allclose(lengths, [1.89981, 1.96147], rtol=1e-3)
+
+
+def _encounters():
+    """Two hand-made training problems (12 steps of 0.4 s) and their candidate sets.
+
+    The human walks +x along y = 0 at 1.25 m/s. Neighbours: A crosses at x = 3 walking +y
+    (at y = -1.5 when the human reaches x = 3: the human passes in front), B stands at
+    (2.2, 1.5) (passed in front, 1.5 m away), C walks on the path but is masked, D (head-on) and
+    E (same direction) walk 5 m to the side (never within the 2 m encounter radius).
+    Candidates: 0 the human's path, 1 a slower path (0.75 m/s) that reaches x = 3 after A
+    passed (behind A, still in front of B), 2 unused. Problem 0 has both (J_len picks the
+    shorter 1, the network's costs pick 0); problem 1 has only candidate 1 (one class: not
+    counted), and the human walks it.
+    """
+    from types import SimpleNamespace
+
+    k = np.arange(13.0)
+    human = np.stack([0.5 * k, 0 * k], -1)
+    slow = np.stack([0.3 * k, 0 * k], -1)
+    a = np.stack([3 + 0 * k, -4.5 + 0.5 * k], -1)
+    b = np.stack([2.2 + 0 * k, 1.5 + 0 * k], -1)
+    c = human + [0.0, 0.3]
+    d = np.stack([10 - 0.5 * k, 5 + 0 * k], -1)
+    e = np.stack([0.5 * k, -5 + 0 * k], -1)
+    neighbours = np.stack([a, b, c, d, e])
+    h = np.zeros((2, 3, 5))
+    h[:, 0, 0], h[:, 1, 0] = 0.5, -0.5  # the two paths differ on A only (and on masked C)
+    h[:, 1, 2] = 1.0
+    problems = SimpleNamespace(robot_future=np.stack([human, slow]),
+                               neighbour_future=np.stack([neighbours, neighbours]),
+                               neighbour_mask=np.array([[1, 1, 0, 1, 1]] * 2, bool))
+    candidates = SimpleNamespace(
+        valid=np.array([[1, 1, 0], [0, 1, 0]], bool),
+        length=np.array([[6.0, 3.6, 0.0], [6.0, 3.6, 0.0]]),
+        paths=np.stack([np.stack([human, slow, 0 * human])] * 2),
+        h=h, human_h=h[[0, 1], [0, 1]])
+    costs = np.array([[0.1, 0.9, 0.0], [0.1, 0.9, 0.0]])  # the unused slot's 0 must not count
+    return problems, candidates, costs
+
+
+def test_passing_data_counts_on_hand_made_encounters():
+    """benchmarks.passing_data's counts, fractions and table on _encounters, worked out by hand:
+    the human's path and the network's pick pass A and B in front (0 of 2 behind), J_len's pick
+    passes behind A (1 of 2); only problem 0 counts; C is masked, D and E too far away."""
+    from benchmarks import passing_data as pd
+    from shine_sim.metrics import MetricsConfig
+
+    problems, candidates, costs = _encounters()
+    geometry = pd.encounter_geometry(problems.robot_future, problems.neighbour_future, 0.1, 0.4)
+    assert {g: m[0].tolist() for g, m in geometry.items()} == {
+        "all": [True] * 5, "crossing": [True, False, False, False, False],
+        "head-on": [False, False, False, True, False],
+        "same direction": [False, False, True, False, True],
+        "standing": [False, True, False, False, False]}
+    counts = pd.scene_counts(problems, candidates, costs, MetricsConfig(), 0.4)
+    front = {"all": [0, 2], "crossing": [0, 1], "head-on": [0, 0], "same direction": [0, 0],
+             "standing": [0, 1], "human != J_len": [0, 1], "network != J_len": [0, 1]}
+    behind_a = {**front, "all": [1, 2], "crossing": [1, 1], "human != J_len": [1, 1],
+                "network != J_len": [1, 1]}
+    assert counts == {"human": front, "J_len": behind_a, "network": front}
+    rows = pd.fractions(counts)
+    z2 = 1.959963984540054 ** 2  # Wilson bounds of 0/1 and 1/1: z^2 / (1 + z^2), 1 / (1 + z^2)
+    assert rows["J_len"]["crossing"]["after"] == 1.0 and rows["J_len"]["all"]["after"] == 0.5
+    np.testing.assert_allclose(rows["J_len"]["crossing"]["ci95"], [1 / (1 + z2), 1.0])
+    np.testing.assert_allclose(rows["human"]["crossing"]["ci95"], [0.0, z2 / (1 + z2)])
+    assert rows["human"]["head-on"] == {"after": None, "n": 0, "ci95": None}
+    table = pd.markdown({"scenes": {"s": rows}, "pooled": rows}).splitlines()
+    assert "| s | crossing | 0.000 [0.000, 0.793] (n=1) | 1.000 [0.207, 1.000] (n=1) | " \
+           "0.000 [0.000, 0.793] (n=1) |" in table
+    assert "| pooled | head-on | - | - | - |" in table
 
 
 @pytest.mark.slow  # 100 s: CI budget (the report is also run by benchmarks.passing_data)
 def test_passing_data_report(tmp_path, data_dir):
-    """benchmarks.passing_data: every source and row, fractions in [0, 1]; bad scene: one line."""
+    """benchmarks.passing_data end to end on 24 eth problems: every source and row; pooled equals
+    the one scene; the geometries partition the encounters (behind and total counts add up to
+    "all"); each interval is the Wilson interval of its counts; the table renders the JSON; a
+    bad scene: one line. (Values: test_passing_data_counts_on_hand_made_encounters.)"""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = tmp_path / "pd"
     r = subprocess.run([sys.executable, "-m", "benchmarks.passing_data", "--out", str(out),
@@ -219,10 +310,22 @@ def test_passing_data_report(tmp_path, data_dir):
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads((out / "passing_data.json").read_text())
     assert set(doc["scenes"]) == {"eth"} and set(doc["pooled"]) == {"human", "J_len", "network"}
-    for per in doc["pooled"].values():
-        assert set(per) >= {"all", "crossing", "head-on", "human != J_len"}
-        assert per["all"]["n"] > 0 and 0.0 <= per["all"]["after"] <= 1.0
-    assert "| pooled | all |" in (out / "passing_data.md").read_text()
+    assert doc["pooled"] == doc["scenes"]["eth"]  # one scene: pooled is that scene
+    assert 0 < doc["multi_class_problems"] <= 24
+    from benchmarks.passing_data import GEOMETRIES, markdown
+    from shine_sim.stats import wilson_interval
+
+    for source, per in doc["pooled"].items():
+        assert set(per) == {*GEOMETRIES, "human != J_len", "network != J_len"}
+        kn = {g: (round(e["after"] * e["n"]) if e["n"] else 0, e["n"]) for g, e in per.items()}
+        # The geometries split every encounter: counts (behind and all) add up to "all".
+        assert tuple(map(sum, zip(*(kn[g] for g in GEOMETRIES[1:]), strict=True))) == kn["all"]
+        assert kn["all"][1] > 0, source
+        for g, (k, n) in kn.items():
+            assert n <= kn["all"][1], (source, g)
+            if n:
+                np.testing.assert_allclose(per[g]["ci95"], wilson_interval(k, n))
+    assert (out / "passing_data.md").read_text() == markdown(doc)
     assert (out / "passing_data.png").read_bytes()[:4] == b"\x89PNG"
     bad = subprocess.run([sys.executable, "-m", "benchmarks.passing_data", "--out",
                           str(tmp_path / "bad"), "--scenes", "mars"],

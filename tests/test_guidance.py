@@ -166,20 +166,61 @@ def test_candidate_switches():
         GuidanceConfig(seed_share=1.5)
 
 
+def expected_status(batch):
+    """Each scene's status from its inputs alone (numpy): START_IN_COLLISION when the start is
+    inside an unmasked obstacle inflated by the robot radius (and the planning margin) at step
+    0, else GOAL_IN_COLLISION when every goal is at step N, else -1 (OK or NO_PATH); and
+    which goals are blocked (B, G)."""
+    reach = batch["obstacle_radii"] + CFG.robot_radius + CFG.clearance_margin  # (B, M)
+    mask = batch["obstacle_mask"]
+    d0 = np.linalg.norm(batch["start"][:, None] - batch["obstacles"][:, :, 0], axis=-1)
+    start_hit = np.any(mask & (d0 < reach), -1)
+    dn = np.linalg.norm(batch["goals"][:, :, None] - batch["obstacles"][:, None, :, -1], axis=-1)
+    goal_hit = np.any(mask[:, None] & (dn < reach[:, None]), -1)  # (B, G)
+    return np.where(start_hit, guidance.STATUS_START_IN_COLLISION,
+                    np.where(goal_hit.all(-1), guidance.STATUS_GOAL_IN_COLLISION, -1)), goal_hit
+
+
 def test_random_crowds_obey_the_contract():
+    """On random crowds (some with a pedestrian on the start or on every goal, all with junk in
+    their masked slots): every valid path starts at the start, ends at a goal that is clear,
+    is collision-free against every inflated unmasked obstacle at every step, keeps the speed
+    limit, and distinct paths have distinct H vectors (assert_valid_results); unused slots are
+    masked (start copies, h = 0, length 0); the status is the one the inputs imply, OK exactly
+    when a path was returned, and every class found up to K is returned."""
     rng = np.random.default_rng(7)
     scenes = []
-    for _ in range(48):
+    for i in range(48):
         m = rng.integers(0, M + 1)
         peds = [walker(rng.uniform([0, -3], [7, 3]), rng.normal(0, 1, 2)) for _ in range(m)]
-        scenes.append(make_scene(peds, goal=(rng.uniform(4, 8), rng.uniform(-1, 1)),
-                                 v0=rng.normal(0, 0.7, 2)))
+        goal = np.array([rng.uniform(4, 8), rng.uniform(-1, 1)])
+        if i % 8 == 1:  # a pedestrian standing on the start
+            peds = [walker((0.1, 0.0), (0.0, 0.0)), *peds][:M]
+        elif i % 8 == 2:  # one reaching every goal at step N (0.3 + 0.325 m > 0.5 m)
+            peds = [walker(goal - 0.8 * T[-1] * np.array([1.0, 0.0]), (0.8, 0.0)), *peds][:M]
+        scene = make_scene(peds, goal=goal, v0=rng.normal(0, 0.7, 2))
+        scene["obstacles"][len(peds):] = rng.normal(0.0, 1.0, (M - len(peds), N + 1, 2))
+        scenes.append(scene)
     keys = jax.random.split(jax.random.PRNGKey(3), len(scenes))
     res, batch = run_many(keys, scenes)
     assert_valid_results(res, batch)
+    status, goal_hit = expected_status(batch)
+    decided = status >= 0
+    np.testing.assert_array_equal(res.status[decided], status[decided])
     ok = res.status == guidance.STATUS_OK
-    assert np.all(ok == (res.n_valid > 0)) or np.all(res.status[~ok] != guidance.STATUS_OK)
-    assert np.mean(ok) > 0.5
+    np.testing.assert_array_equal(ok, res.n_valid > 0)
+    np.testing.assert_array_equal(res.status[~decided & ~ok], guidance.STATUS_NO_PATH)
+    assert not np.any(res.valid[decided])  # no path from a blocked start or to blocked goals
+    # Valid paths end at a goal that is clear at step N.
+    chosen_hit = np.take_along_axis(goal_hit, res.goal_index, axis=1)
+    assert not np.any(chosen_hit & res.valid)
+    # Unused slots (assert_valid_results: copies of the start, h = 0): no length either.
+    assert not res.length[~res.valid].any()
+    # The crowds exercise every branch: blocked starts, blocked goals, plans with 1 to K paths.
+    assert {guidance.STATUS_START_IN_COLLISION, guidance.STATUS_GOAL_IN_COLLISION} <= set(
+        res.status.tolist())
+    assert 0.5 < np.mean(ok) < 1.0
+    assert {1, CFG.n_paths} <= set(res.n_valid.tolist())
     # The roadmap's candidates are feasible by construction: every class found up to K is
     # returned as a valid path.
     assert np.all(res.n_valid == np.minimum(res.n_classes, CFG.n_paths))
