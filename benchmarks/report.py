@@ -289,9 +289,11 @@ def render_branches(data: dict, entry: dict) -> Rendered:
         for subset, what in (("all", "all decisions with 2 or more classes"),
                              ("matter", "decisions that matter")):
             cell = t["selectors"][name][subset]
-            versus = "-" if name == planner else (
-                "tie" if overlap(cell["ci95"], mine[subset]["ci95"]) else
-                ("higher" if cell["rate"] > mine[subset]["rate"] else "lower"))
+            if name == planner or cell["rate"] is None or mine[subset]["rate"] is None:
+                versus = "-"  # the planner itself, or no decision in this subset
+            else:
+                versus = ("tie" if overlap(cell["ci95"], mine[subset]["ci95"]) else
+                          ("higher" if cell["rate"] > mine[subset]["rate"] else "lower"))
             rows.append(row(f"{name}-{subset}", f"{name} picks the oracle, {what}", cell, versus))
     return header, rows, run.get("device")
 
