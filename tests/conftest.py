@@ -32,3 +32,23 @@ def data_dir() -> Path:
     if found is None:
         pytest.skip("ETH/UCY data not found: set SHINE_DATA or run `shine data fetch`")
     return found
+
+
+@pytest.fixture
+def shine_fails(capsys, tmp_path):
+    """run(command args...) -> stderr of a `shine` call that must fail at the boundary: a
+    non-zero exit, no traceback, and nothing written to its --out (a fresh folder)."""
+    from shine_cli import main
+
+    def run(*args):
+        out = tmp_path / "out"
+        try:
+            code = main([*args, "--out", str(out)])
+        except SystemExit as e:
+            code = e.code
+        err = capsys.readouterr().err.strip()
+        assert code != 0 and "Traceback" not in err and err
+        assert not out.exists()
+        return err
+
+    return run

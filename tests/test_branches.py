@@ -137,17 +137,8 @@ def test_forcing_another_class_changes_the_continuation(closed_loop):
     (["--set", "branches.hold=sometimes"], "branches.hold"),
     (["--set", "branches.decisions=0"], "branches.decisions"),
 ])
-def test_shine_branches_rejects_bad_flags_in_one_line(args, message, capsys, tmp_path):
-    from shine_cli import main
-
-    try:
-        code = main(["branches", *args, "--out", str(tmp_path / "b")])
-    except SystemExit as e:
-        code = e.code
-    err = capsys.readouterr().err.strip()
-    assert code != 0 and message in err
-    assert "Traceback" not in err and len(err.splitlines()[-1]) > 0
-    assert not (tmp_path / "b").exists()
+def test_shine_branches_rejects_bad_flags_in_one_line(args, message, shine_fails):
+    assert message in shine_fails("branches", *args)
 
 
 def test_headroom_pairs_the_oracle_with_the_planner():

@@ -62,16 +62,8 @@ def test_bad_finetune_settings_are_one_error():
     (["--scenario", "replay"], "built from recordings"),
     (["--episodes", "0"], "--episodes"),
 ])
-def test_shine_finetune_rejects_bad_flags_in_one_line(args, message, capsys, tmp_path):
-    from shine_cli import main
-
-    try:
-        code = main(["finetune", *args, "--out", str(tmp_path / "f")])
-    except SystemExit as e:
-        code = e.code
-    err = capsys.readouterr().err.strip()
-    assert code != 0 and message in err and "Traceback" not in err
-    assert not (tmp_path / "f").exists()
+def test_shine_finetune_rejects_bad_flags_in_one_line(args, message, shine_fails):
+    assert message in shine_fails("finetune", *args)
 
 
 @pytest.mark.slow
