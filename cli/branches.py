@@ -48,7 +48,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from shine_cli import config
-    from shine_lab import branches
+    from shine_lab import branch_report
     from shine_sim import registry
 
     values = options.flag_values({
@@ -62,6 +62,6 @@ def run(args: argparse.Namespace) -> int:
     if not kinds.guided(tree.planner.kind):
         raise overrides.ConfigError(f"shine branches needs a guided planner "
                                     f"({', '.join(kinds.GUIDED)}), got {tree.planner.kind!r}")
-    branches.run(tree, out=args.out, weights=args.weights, progress=sys.stderr.isatty(),
+    branch_report.run(tree, out=args.out, weights=args.weights, progress=sys.stderr.isatty(),
                  oracle=args.oracle)
     return 0
