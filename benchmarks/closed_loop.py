@@ -17,13 +17,13 @@ calls give the steady rate 60 E / seconds. The batch runs until its slowest epis
 timeout runs all 600 steps).
 Writes DIR/closed_loop.json (device, jax version, per-row compile and run seconds, episodes per
 minute, success and collision rates, the steps the batch ran and, for one batch, the motion and
-passing figures of `shine_sim.metrics.summarize` and the closed-loop guidance statistics of
-`shine_sim.metrics.summarize_guidance` ("guidance"; null without guidance), computed after the
-timing; --stream rows have neither), for one batch also
-DIR/episodes.csv (each episode's outcome and metrics, `shine_sim.metrics.episodes_csv`: runs on the
-same seed pair episode by episode), and prints one line per row. --stream: the E episodes are
-E slots refilled from a pool of 6 E (`shine_sim.stream`), run for --stream-steps control periods;
-the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
+passing figures of `shine_sim.evaluation.metrics.summarize` and the closed-loop guidance statistics
+of `shine_sim.evaluation.metrics.summarize_guidance` ("guidance"; null without guidance), computed
+after the timing; --stream rows have neither), for one batch also
+DIR/episodes.csv (each episode's outcome and metrics, `shine_sim.evaluation.metrics.episodes_csv`:
+runs on the same seed pair episode by episode), and prints one line per row. --stream: the E
+episodes are E slots refilled from a pool of 6 E (`shine_sim.stream`), run for --stream-steps
+control periods; the rate is 60 x finished episodes / seconds (no slot waits for the slowest).
 The reference ran one episode at real time in Gazebo: at most about 2 episodes per minute
 (25 m at ~1 m/s).
 """
@@ -39,8 +39,9 @@ from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
 
-# The planner names are shine_sim.bench's (drl: the shipped weights, or --set drl.weights=FILE).
-from shine_sim.bench import DEFAULT_PLANNERS, PLANNERS
+# The planner names are shine_sim.evaluation.bench's (drl: the shipped weights, or --set
+# drl.weights=FILE).
+from shine_sim.evaluation.bench import DEFAULT_PLANNERS, PLANNERS
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -101,7 +102,7 @@ def _outcomes(reached, collided) -> dict:
 def _batch_quality(traj, dt: float, guided: bool = False, config=None) -> tuple[dict, dict]:
     """(outcomes, motion means over successful episodes, passing fractions and, if guided, the
     guidance statistics; the per-episode metrics) of one batch."""
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     per_episode = metrics.batch_metrics(traj, dt, config or metrics.MetricsConfig())
     summary = metrics.summarize(per_episode)
@@ -120,7 +121,8 @@ def main(argv=None) -> int:
     import numpy as np
 
     from shine_cli.config import shipped_base
-    from shine_sim import bench, env, metrics
+    from shine_sim import env
+    from shine_sim.evaluation import bench, metrics
     from shine_sim.scenarios import episode_keys
 
     tree = resolve(args, shipped_base(), values={"seed": args.seed})

@@ -17,7 +17,7 @@ def limit_xla_to_one_thread() -> None:
 def write_report(out_dir: Path, name: str, report: dict) -> Path:
     """Write report as DIR/name (strict JSON: NaN -> null; atomically), creating DIR; say where."""
     from shine_jax.atomic import write_text
-    from shine_sim.metrics import json_safe
+    from shine_sim.evaluation.metrics import json_safe
 
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / name

@@ -9,9 +9,9 @@
 
 Every planner kind is built as the robot runs it (``shine_jax.export.build_planner``: Kalman
 prediction by default, shine with the shipped "all" weights; on a GPU the batch schedules of
-``shine_sim.bench.batch_schedules``). Each scene is ``Planner.init`` then ``--steps`` steps in
-one lax.scan with the state carried, vmapped over ``--chunk`` scenes per jitted call. Between
-steps the robot drives its command for one control period (unicycle; its measured velocity
+``shine_sim.evaluation.bench.batch_schedules``). Each scene is ``Planner.init`` then ``--steps``
+steps in one lax.scan with the state carried, vmapped over ``--chunk`` scenes per jitted call.
+Between steps the robot drives its command for one control period (unicycle; its measured velocity
 becomes the command) and the pedestrians move at their observed velocities; non-finite values
 stay non-finite.
 
@@ -275,7 +275,7 @@ def build(kind: str, prediction: str = "kalman", guidance_samples: int | None = 
     this backend; config: a resolved PlannerConfig instead (every field but kind and network,
     which come from kind and the checkpoint)."""
     from shine_jax import export
-    from shine_sim.bench import batch_schedules
+    from shine_sim.evaluation.bench import batch_schedules
 
     if config is not None:
         return export.build_planner(kind, **{f.name: getattr(config, f.name)

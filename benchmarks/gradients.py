@@ -137,7 +137,8 @@ def loop_check(n: int, steps: int, planner_kind: str, seed: int = 2) -> dict:
     import jax.numpy as jnp
 
     from shine_lab import diff
-    from shine_sim import bench, env, scenarios
+    from shine_sim import env, scenarios
+    from shine_sim.evaluation import bench
 
     cfg = bench.planner_config(planner_kind)
     cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, outer_iterations=40,
@@ -208,7 +209,7 @@ def main(argv=None) -> int:
         result["loop"] = loop_check(args.loops, args.loop_steps, args.loop_planner)
         result["loop"]["seconds"] = round(time.time() - t2, 1)
         print("closed loop:", json.dumps(result["loop"]["relative_error"]))
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     metrics.write_json(result, args.out / "gradients.json")
     print(f"wrote {args.out}/gradients.json")

@@ -13,7 +13,7 @@ desired speed to 1.3 x its initial speed, so both start at the scenario's veloci
 desired speed is the scenario's). The crossing groups' goal switch is applied to both at the
 same step (pysocialforce's goals are overwritten in its state).
 
-Reported (JSON via shine_sim.metrics.write_json, DIR/group_agreement.json):
+Reported (JSON via shine_sim.evaluation.metrics.write_json, DIR/group_agreement.json):
 - force agreement: ours evaluated on every state of pysocialforce's trajectory against its
   forces there: max, p99 and the share above 1e-3 of |difference| over every component, for the
   group term (its three group forces) and for the total acceleration;
@@ -277,7 +277,7 @@ def main(argv=None) -> int:
         for who, row in result[name]["group_width_m"].items():
             print(f"[{name}] group width {who:<20} "
                   + ", ".join(f"{t} {v:.3f}" for t, v in row.items()))
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     metrics.write_json(result, args.out / "group_agreement.json")
     print(f"wrote {args.out}/group_agreement.json ({result['wall_seconds']:.0f} s)")

@@ -63,7 +63,8 @@ def run(tree, *, planner_name: str, steps: int, slots: int, window: int, seed: i
     from tqdm import tqdm
 
     from shine_cli.config import config_dict
-    from shine_sim import bench, env, stream
+    from shine_sim import env, stream
+    from shine_sim.evaluation import bench
 
     planner = bench.make_planner(planner_name, tree.planner, weights=weights,
                                  robot=tree.social_force_robot)

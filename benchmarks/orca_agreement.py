@@ -289,7 +289,7 @@ def main(argv=None) -> dict:
     import jax.numpy as jnp
 
     from shine_sim import orca
-    from shine_sim.metrics import write_json
+    from shine_sim.evaluation.metrics import write_json
     from shine_sim.social_force import CrowdState
 
     config = tree.env.orca

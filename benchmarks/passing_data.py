@@ -7,8 +7,8 @@ shortest class does, and does the network's choice follow them?
 For each scene, a random subset of its full-window problems (each pedestrian in turn plays the
 robot, 4.8 s ahead at 0.4 s, as in training) is planned with the training preset. Among the
 problems with more than one class, three paths are classified against every neighbour's recorded
-future with Table III's rules (`shine_sim.metrics.path_passing`, encounter radius 2 m): the
-human's own
+future with Table III's rules (`shine_sim.evaluation.metrics.path_passing`, encounter radius 2 m):
+the human's own
 future, the class of lowest J_len (Guidance-MPCC's choice) and the class of lowest network cost
 (SHINE's choice; by default the leave-one-out checkpoint that never saw the scene). Rows give the
 fraction passed behind ("after") with its 95% Wilson interval, pooled and split by the encounter's
@@ -55,7 +55,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from shine_sim.metrics import path_passing
+    from shine_sim.evaluation.metrics import path_passing
 
     multi = candidates.valid.sum(-1) > 1
     rows = np.arange(len(multi))
@@ -82,7 +82,7 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
 
 def fractions(counts: dict) -> dict:
     """{source: {geometry: {"after", "ci95", "n"}}} from scene_counts' [behind, n] pairs."""
-    from shine_sim.stats import wilson_interval
+    from shine_sim.evaluation.stats import wilson_interval
 
     def one(k, n):
         return {"after": k / n if n else None, "n": n,
@@ -133,7 +133,7 @@ def main(argv=None) -> int:
 
     from shine_jax import checkpoint
     from shine_jax.errors import ShineError
-    from shine_sim.figures import passing_bars
+    from shine_sim.evaluation.figures import passing_bars
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
 

@@ -431,7 +431,8 @@ def run(args) -> dict:
                     record(f"mpc:{variant}", name, b, jax.vmap(f), (problems,), extra)
 
     if "step" in args.parts:
-        from shine_sim import bench, env
+        from shine_sim import env
+        from shine_sim.evaluation import bench
         from shine_sim.scenarios import episode_keys
 
         tree = resolve(args, shipped_base(), values={"seed": args.seed})

@@ -18,9 +18,9 @@ The manifest, results/index.toml, has three kinds of table (TOML arrays of table
   `heading` (a heading of docs/history/benchmarks-2026-12.md, verbatim) and `what` (one line).
 
 Reference values (the paper's Tables I-III) come from the code that prints them beside our runs:
-`shine_sim.reports.PAPER_TABLE2` / `PAPER_TABLE3` and `shine_train.evaluate.PAPER`. A value of
-ours is a tie with the reference when the reference lies inside our 95 % interval; two planners
-are a tie when their paired (McNemar) p is at least 0.05, or, for selectors whose rates are
+`shine_sim.evaluation.reports.PAPER_TABLE2` / `PAPER_TABLE3` and `shine_train.evaluate.PAPER`. A
+value of ours is a tie with the reference when the reference lies inside our 95 % interval; two
+planners are a tie when their paired (McNemar) p is at least 0.05, or, for selectors whose rates are
 stored without pairs, when the Wilson intervals overlap.
 
 The output is a pure function of the manifest and the files (no clock, sorted where the input
@@ -147,7 +147,7 @@ def table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 @functools.cache
 def reference() -> dict:
-    from shine_sim.reports import PAPER_TABLE2, PAPER_TABLE3, PLANNER_LABELS
+    from shine_sim.evaluation.reports import PAPER_TABLE2, PAPER_TABLE3, PLANNER_LABELS
     from shine_train.evaluate import PAPER
 
     return {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3, "labels": PLANNER_LABELS,

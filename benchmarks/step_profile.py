@@ -83,7 +83,8 @@ def mpc_config(variant: str, base=None):
 def corridor_observations(n: int, row: int = 40):
     """Observations (leading axis n) of the corridor at control step `row`."""
     from shine_jax import planner as pl
-    from shine_sim import bench, env
+    from shine_sim import env
+    from shine_sim.evaluation import bench
 
     scenarios = env.make_scenarios("corridor", 0, n, 12)
     traj = env.run_batch(bench.make_planner("social_force"), scenarios,

@@ -58,7 +58,8 @@ def run(tree, *, mode: str, weights: str | None = None) -> dict:
     from shine_jax.planner import Planner
     from shine_lab import diff
     from shine_lab.tune import planner_keys
-    from shine_sim import bench, env
+    from shine_sim import env
+    from shine_sim.evaluation import bench
 
     params = (bench.make_planner("shine", tree.planner, weights=weights).params
               if tree.planner.kind == "shine" else None)
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
         print(f"{name:<20} share over 1e3 {row['share_over_1e3']:.2f}, not finite "
               f"{row['share_not_finite']:.2f}, median log10 at the end "
               f"{list(row['median_log10'].values())[-1]}")
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     metrics.write_json(result, args.out / "tangent_growth.json")
     print(f"wrote {args.out}/tangent_growth.json ({result['seconds']:.0f} s)")

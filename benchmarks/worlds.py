@@ -166,7 +166,7 @@ def main(argv=None) -> int:
                 del running[world]
     table = summarize(args.out, worlds)
     table["status"] = status
-    from shine_sim.metrics import write_json
+    from shine_sim.evaluation.metrics import write_json
 
     write_json(table, args.out / "worlds.json")
     text = markdown(table)

@@ -192,7 +192,7 @@ def _planner_list(text: str) -> list[str]:
 def _bench(args: argparse.Namespace) -> int:
     from shine_cli import config
     from shine_jax import sharding
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     if args.distributed:  # before anything starts a jax backend
         sharding.initialize_distributed()

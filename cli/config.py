@@ -13,10 +13,10 @@
                                             (planner.kalman), guidance, network, selection,
                                             mpc (costs, limits, solver)
       social_force_robot                    shine_sim.baselines.SocialForceRobotConfig
-      metrics                               shine_sim.metrics.MetricsConfig
+      metrics                               shine_sim.evaluation.metrics.MetricsConfig
       train, candidates                     shine_train.fit.TrainConfig, CandidateConfig
-      drl, drl_train                        shine_sim.drl.DRLConfig (the DRL baseline and its
-                                            deployment), shine_train.drl.DRLTrainConfig
+      drl, drl_train                        shine_sim.baselines.drl.DRLConfig (the DRL baseline and
+                                            its deployment), shine_train.drl.DRLTrainConfig
       diff, tune, sensitivity               shine_lab.diff.DiffConfig (the differentiable
                                             episode and its objective), shine_lab.tune.TuneConfig,
                                             shine_lab.sensitivity.SensitivityConfig
@@ -54,9 +54,9 @@ from shine_lab.sensitivity import SensitivityConfig
 from shine_lab.tune import TuneConfig
 from shine_sim import registry
 from shine_sim.baselines import SocialForceRobotConfig
-from shine_sim.drl import DRLConfig
+from shine_sim.baselines.drl import DRLConfig
 from shine_sim.env import COUPLED, EnvConfig
-from shine_sim.metrics import MetricsConfig
+from shine_sim.evaluation.metrics import MetricsConfig
 from shine_sim.scenarios import LayoutConfig
 from shine_train.candidates import CandidateConfig
 from shine_train.drl import DRLTrainConfig
@@ -75,8 +75,9 @@ class RunConfig:
     """How batches run (not physics; the iterates are the same either way up to rounding).
 
     mpc_schedule: MPCConfig.schedule, backup_schedule: PlannerConfig.backup_schedule,
-    stage_unroll: MPCConfig.stage_unroll; "auto" / None: `shine_sim.bench.batch_schedules()`
-    (fixed, parallel, 5 on a GPU; adaptive, cond, 1 on the CPU).
+    stage_unroll: MPCConfig.stage_unroll; "auto" / None:
+    `shine_sim.evaluation.bench.batch_schedules()` (fixed, parallel, 5 on a GPU; adaptive, cond, 1
+    on the CPU).
     """
 
     mpc_schedule: str = "auto"
@@ -144,7 +145,7 @@ class Config:
 def _auto(index: int):
     def pick(value):
         if value in ("auto", None):
-            from shine_sim.bench import batch_schedules
+            from shine_sim.evaluation.bench import batch_schedules
 
             return batch_schedules()[index]
         return value

@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
     from shine_cli import config
     from shine_jax import checkpoint, overrides
     from shine_lab import finetune
-    from shine_sim import metrics, registry
+    from shine_sim import registry
+    from shine_sim.evaluation import metrics
 
     values = options.flag_values({
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,

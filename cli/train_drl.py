@@ -2,8 +2,8 @@
 
     shine train-drl [--out FILE] [--quick] [--set KEY=VALUE] [--config FILE] [--print-config]
 
-The policy's settings are the tree's `drl` section (shine_sim.drl.DRLConfig), the recipe its
-`drl_train` section (shine_train.drl.DRLTrainConfig, the reference's budget by default);
+The policy's settings are the tree's `drl` section (shine_sim.baselines.drl.DRLConfig), the recipe
+its `drl_train` section (shine_train.drl.DRLTrainConfig, the reference's budget by default);
 --quick starts from DRLTrainConfig.smoke() (seconds on a CPU). Prints the evaluation curve,
 then the checkpoint, the wall time, the gradient and environment steps.
 """

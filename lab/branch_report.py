@@ -89,7 +89,8 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
     from pathlib import Path
 
     from shine_jax import atomic, overrides
-    from shine_sim import bench, metrics, provenance
+    from shine_sim import provenance
+    from shine_sim.evaluation import bench, metrics
     from shine_sim.scenarios import episode_keys
 
     out = Path(out)

@@ -325,7 +325,7 @@ def summarize(decisions: Decisions, outcomes: Outcome, *, config: BranchConfig, 
     """The closed-loop Table I: counts, the share of decisions with >= 2 classes, the share
     that matter, and per selector how often it picks the oracle class (on every counted
     decision and on those that matter), with Wilson 95 % intervals."""
-    from shine_sim import stats
+    from shine_sim.evaluation import stats
 
     valid = np.asarray(decisions.valid, bool)
     running = np.asarray(decisions.running, bool)

@@ -105,7 +105,7 @@ def headroom(oracle: OracleOutcome, own_success, *, name: str) -> dict:
     own_success (E,) bool: the planner's episodes (env.run_batch, same scenarios and keys)."""
     import numpy as np
 
-    from shine_sim import stats
+    from shine_sim.evaluation import stats
 
     a = np.asarray(oracle.reached, bool)
     b = np.asarray(own_success, bool)

@@ -142,7 +142,8 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     from shine_jax import kinds, overrides
     from shine_lab import diff
     from shine_lab.tune import planner_keys
-    from shine_sim import bench, env, metrics
+    from shine_sim import env
+    from shine_sim.evaluation import bench, metrics
 
     cfg = tree.sensitivity
     t0 = time.time()

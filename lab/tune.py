@@ -265,7 +265,7 @@ class HeldOut:
         """Per-episode metrics (EPISODE_KEYS) of the held-out episodes under theta."""
         import jax.numpy as jnp
 
-        from shine_sim import bench, metrics
+        from shine_sim.evaluation import bench, metrics
 
         theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}  # one signature
         tree = self.tree
@@ -276,7 +276,7 @@ class HeldOut:
 
 
 def _summary(per_episode) -> dict:
-    from shine_sim import stats
+    from shine_sim.evaluation import stats
 
     n = int(np.asarray(per_episode["success"]).size)
     out = {"episodes": n}
@@ -290,7 +290,7 @@ def _summary(per_episode) -> dict:
 
 def paired(before, after) -> dict:
     """Success and jerk after vs before on the same episodes."""
-    from shine_sim import stats
+    from shine_sim.evaluation import stats
 
     a = np.asarray(before["success"], bool)
     b = np.asarray(after["success"], bool)
@@ -348,7 +348,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
 
     from shine_jax import overrides
     from shine_lab import diff
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     out = Path(out)
     cfg = tree.tune
@@ -427,7 +427,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     result["config"] = overrides.to_dict(tuned)
     result["config_before"] = overrides.to_dict(tree)
     out.mkdir(parents=True, exist_ok=True)
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     metrics.write_json(result, out / "tune.json")
     figure(result, out / "tune.png")

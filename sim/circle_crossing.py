@@ -14,9 +14,9 @@ implementation here: model_dt / social_force.dt Euler steps per model step (5 of
 robot is invisible to them (they never react to it), as in the reference. Humans never stop: one
 within goal_switch_distance of its goal turns back (its goal becomes the opposite point again).
 
-One step applies an action of shine_sim.drl's action table at the training v_pref: the robot
-turns, drives one model step, the humans move, and shine_sim.drl.step_reward gives the reward,
-the collision and the arrival. An episode ends on a collision, on arrival or after
+One step applies an action of shine_sim.baselines.drl's action table at the training v_pref: the
+robot turns, drives one model step, the humans move, and shine_sim.baselines.drl.step_reward gives
+the reward, the collision and the arrival. An episode ends on a collision, on arrival or after
 time_limit / model_dt steps (a timeout; `step` reports it, the caller freezes ended episodes).
 """
 
@@ -29,8 +29,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from shine_sim import drl
 from shine_sim import social_force as sf
+from shine_sim.baselines import drl
 
 
 @dataclasses.dataclass(frozen=True)

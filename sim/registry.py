@@ -18,7 +18,8 @@ import dataclasses
 
 from shine_jax.kinds import KINDS
 
-#: The planners of the simulator that are not library kinds (shine_sim.baselines, shine_sim.drl).
+#: The planners of the simulator that are not library kinds (shine_sim.baselines,
+#: shine_sim.baselines.drl).
 BASELINES = ("social_force", "drl")
 #: Every planner `shine bench --planners` runs (Table II's columns).
 PLANNERS = (*BASELINES, *KINDS)

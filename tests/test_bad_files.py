@@ -156,7 +156,8 @@ def test_damaged_replay_and_drl_files_fail_with_one_line(tmp_path):
     checkpoints, damaged: a one-line error naming the file; a failures file whose damage hit
     only zip bookkeeping (member CRCs guard the arrays) loads exactly what was written."""
     from shine_lab import attack
-    from shine_sim import drl, env
+    from shine_sim import env
+    from shine_sim.baselines import drl
 
     scenarios = env.make_scenarios("corridor", 0, 2, 4)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)

@@ -54,7 +54,8 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
 
 
 def test_same_seed_same_metrics():
-    from shine_sim import bench, env, metrics
+    from shine_sim import env
+    from shine_sim.evaluation import bench, metrics
 
     planner = bench.make_planner("social_force")
     config = env.EnvConfig(plant="kinematic", timeout_steps=40)
@@ -105,7 +106,8 @@ SHARDED = textwrap.dedent("""
     import os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import jax, numpy as np
-    from shine_sim import bench, env, metrics
+    from shine_sim import env
+    from shine_sim.evaluation import bench, metrics
     from shine_train import candidates as cand, eth_ucy, fit
     assert len(jax.devices()) == 2
     planner = bench.make_planner("social_force")
@@ -149,7 +151,7 @@ def test_sharded_equals_single_device(data_dir):
 
 
 def test_batch_schedules_per_backend():
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5)
     assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1)
@@ -168,7 +170,7 @@ def test_closed_loop_benchmark_knows_the_bench_planners():
     """benchmarks.closed_loop keeps its planner names literal (instant --help); they are the
     bench's."""
     from benchmarks import closed_loop
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     assert closed_loop.PLANNERS == bench.PLANNERS
     assert closed_loop.DEFAULT_PLANNERS == bench.DEFAULT_PLANNERS
@@ -269,7 +271,7 @@ def test_passing_data_counts_on_hand_made_encounters():
     the human's path and the network's pick pass A and B in front (0 of 2 behind), J_len's pick
     passes behind A (1 of 2); only problem 0 counts; C is masked, D and E too far away."""
     from benchmarks import passing_data as pd
-    from shine_sim.metrics import MetricsConfig
+    from shine_sim.evaluation.metrics import MetricsConfig
 
     problems, candidates, costs = _encounters()
     geometry = pd.encounter_geometry(problems.robot_future, problems.neighbour_future, 0.1, 0.4)
@@ -313,7 +315,7 @@ def test_passing_data_report(tmp_path, data_dir):
     assert doc["pooled"] == doc["scenes"]["eth"]  # one scene: pooled is that scene
     assert 0 < doc["multi_class_problems"] <= 24
     from benchmarks.passing_data import GEOMETRIES, markdown
-    from shine_sim.stats import wilson_interval
+    from shine_sim.evaluation.stats import wilson_interval
 
     for source, per in doc["pooled"].items():
         assert set(per) == {*GEOMETRIES, "human != J_len", "network != J_len"}

@@ -89,7 +89,8 @@ def test_bad_branch_settings_are_one_error():
 @pytest.fixture(scope="module")
 def closed_loop():
     from shine_cli import config
-    from shine_sim import bench, env, scenarios
+    from shine_sim import env, scenarios
+    from shine_sim.evaluation import bench
 
     tree = config.bench_base()
     ecfg = dataclasses.replace(tree.env, timeout_steps=120)
@@ -162,7 +163,8 @@ def test_headroom_pairs_the_oracle_with_the_planner():
 def test_the_oracle_planner_runs_episodes_and_counts_its_replans():
     from shine_cli import config
     from shine_lab import oracle_planner as op
-    from shine_sim import bench, scenarios
+    from shine_sim import scenarios
+    from shine_sim.evaluation import bench
 
     tree = config.bench_base()
     ecfg = dataclasses.replace(tree.env, timeout_steps=160)

@@ -25,9 +25,9 @@ def _run(capsys, fn, argv):
 def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
     """`shine bench` gives every planner exactly the PlannerConfig it got before the tree."""
     from shine_jax import guidance, mpc, planner
-    from shine_sim import bench
     from shine_sim.baselines import SocialForceRobotConfig
     from shine_sim.env import EnvConfig
+    from shine_sim.evaluation import bench
 
     monkeypatch.setattr(bench, "batch_schedules", lambda b=None, o=bench.batch_schedules:
                         o(backend))
@@ -49,7 +49,7 @@ def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
 def test_other_bases_equal_the_old_defaults():
     from shine_jax.mpc import MPCConfig
     from shine_jax.planner import PlannerConfig
-    from shine_sim.metrics import MetricsConfig
+    from shine_sim.evaluation.metrics import MetricsConfig
     from shine_train.candidates import CandidateConfig
     from shine_train.fit import TrainConfig
 

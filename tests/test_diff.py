@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from shine_lab import diff
-from shine_sim import bench, env, scenarios
+from shine_sim import env, scenarios
+from shine_sim.evaluation import bench
 
 STEPS = 30
 

@@ -16,7 +16,7 @@ from shine_cli import main
 from shine_jax.errors import CheckpointError
 from shine_jax.planner import Observation
 from shine_sim import circle_crossing as cc
-from shine_sim import drl
+from shine_sim.baselines import drl
 from shine_train import drl as drl_train
 from shine_train import replay
 

@@ -1,5 +1,6 @@
-"""shine_sim.figures: each figure draws its data (the expected lines, segments, bars, patches
-and labels on each axes of the figure it saves) and the PNG it writes is a picture, not a blank
+"""shine_sim.evaluation.figures: each figure draws its data (the expected lines, segments, bars,
+patches and labels on each axes of the figure it saves) and the PNG it writes is a picture, not a
+blank
 canvas. Tiny inputs, Agg canvas. (Render time is a benchmark's business, not a test's.)"""
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from matplotlib.image import imread
 from matplotlib.patches import Circle, Rectangle
 from test_metrics import crossing, result_doc, straight
 
-from shine_sim import figures
-from shine_sim.reports import METRIC_LABELS
+from shine_sim.evaluation import figures
+from shine_sim.evaluation.reports import METRIC_LABELS
 from shine_sim.social_force import CORRIDOR_WALLS
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -70,7 +70,8 @@ def test_shine_finetune_rejects_bad_flags_in_one_line(args, message, shine_fails
 def test_the_decision_input_gives_the_steps_class_costs():
     from shine_cli import config
     from shine_lab import branches as br
-    from shine_sim import bench, env
+    from shine_sim import env
+    from shine_sim.evaluation import bench
 
     tree = config.shipped_base()
     held = br.Held(bench.make_planner("shine", tree.planner))

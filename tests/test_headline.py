@@ -116,12 +116,13 @@ MAIN_JOB_OUTCOMES = {"lmpcc": ["success"] * 8, "gmpcc": ["success"] * 8,
 
 @pytest.mark.slow  # about 100 s on 2 CPU cores (three planners, 8 episodes of up to 600 steps)
 def test_main_job_success_on_eight_corridor_episodes(tmp_path):
-    """shine_sim.bench.run (the `shine bench` job) with episodes = 8: each planner's success
+    """shine_sim.evaluation.bench.run (the `shine bench` job) with episodes = 8: each planner's
+    success
     rate and each episode's outcome equal the values measured (MAIN_JOB_OUTCOMES)."""
     import csv
 
     from shine_cli import config
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     tree = config.resolve_tree(config.shipped_base(), values={"episodes": 8})
     assert (tree.scenario, tree.seed, tree.pedestrians, tree.env.timeout_steps) == (

@@ -1,5 +1,6 @@
-"""shine_sim.episode_metrics, stats and reports (and their re-export shine_sim.metrics):
-per-episode metrics on constructed trajectories, passing behaviour, intervals, aggregation.
+"""shine_sim.evaluation.episode_metrics, stats and reports (and their re-export
+shine_sim.evaluation.metrics): per-episode metrics on constructed trajectories, passing behaviour,
+intervals, aggregation.
 
 Trajectories are built here with a local flax dataclass of shine_sim.env.Trajectory's fields (duck
 typing: the metrics never import shine_sim.env).
@@ -17,11 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from shine_sim import episode_metrics as EM
-from shine_sim import metrics
-from shine_sim import reports as R
-from shine_sim import stats as S
 from shine_sim.env import Trajectory
+from shine_sim.evaluation import episode_metrics as EM
+from shine_sim.evaluation import metrics
+from shine_sim.evaluation import reports as R
+from shine_sim.evaluation import stats as S
 
 DT = 0.05
 T, P = 200, 3  # one shape for all tests: each jit compiles once (compiles dominate)
@@ -499,7 +500,8 @@ def test_ratio_interval_is_clustered_by_episode():
 
 
 def test_metrics_reexports_the_split_modules():
-    """`shine_sim.metrics.X` is the same object as X in its own module, for every public name."""
+    """`shine_sim.evaluation.metrics.X` is the same object as X in its own module, for every public
+    name."""
     for name in metrics.__all__:
         home = next(m for m in (EM, R, S) if hasattr(m, name))
         assert getattr(metrics, name) is getattr(home, name), name

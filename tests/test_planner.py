@@ -175,7 +175,7 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     assert len(changes) == 1, changes
     assert 1.5 <= changes[0] * 0.05 <= 3.5  # after the switch at 2 s, before the encounter
     # The guidance statistics of the episode: every step until the goal is a replan.
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     stats = metrics.summarize_guidance(
         {k: np.asarray(v)[None] for k, v in metrics.episode_guidance(traj).items()})

@@ -8,8 +8,9 @@ FIELDS = ("end_step", "collided", "reached_goal", "timed_out")
 
 @pytest.fixture(scope="module")
 def setup():
-    from shine_sim import bench, env
+    from shine_sim import env
     from shine_sim.baselines import SocialForceRobotConfig
+    from shine_sim.evaluation import bench
 
     # The crowd-parameter robot: its episodes end at many different steps (collisions early
     # and late), which is what the refill has to get right.

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from shine_lab import diff
-from shine_sim import bench, env
+from shine_sim import env
+from shine_sim.evaluation import bench
 
 
 @pytest.mark.slow
@@ -57,7 +58,7 @@ def test_held_out_loop_under_the_configured_theta_is_the_benchmark_loop():
     "before" is the planner as `shine bench` runs it."""
     from shine_cli import config
     from shine_lab import tune
-    from shine_sim import metrics
+    from shine_sim.evaluation import metrics
 
     tree = config.resolve_tree(config.bench_base(), values={
         "planner.kind": "lmpcc", "tune.params": "mpc.w_goal", "tune.eval_episodes": 2,

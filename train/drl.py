@@ -12,14 +12,14 @@ warmup_episodes only fill the buffer; the target network is the online one copie
 target_update_episodes; the policy is evaluated greedily on eval_episodes fixed episodes every
 eval_interval_episodes (and before training). One round is one jitted call.
 
-Behaviour: the lookahead policy itself (shine_sim.drl.act; epsilon-greedy on top of it only if
-epsilon_start > 0: the reference's epsilon is 0). Each gradient step samples batch_size
+Behaviour: the lookahead policy itself (shine_sim.baselines.drl.act; epsilon-greedy on top of it
+only if epsilon_start > 0: the reference's epsilon is 0). Each gradient step samples batch_size
 transitions uniformly and minimises, with one Adam (learning_rate) over both networks:
 
 - the Q loss: mean (Q(s, a) - y)^2, y = r + beta r_RE3 + gamma' (1 - terminal) Q_target(s',
   argmax_a' Q(s', a')) (double DQN; terminal: collision or arrival, a timeout bootstraps);
 - the motion loss: mean squared error of the motion predictor against each present human's
-  displacement and next velocity (shine_sim.drl.motion_targets).
+  displacement and next velocity (shine_sim.baselines.drl.motion_targets).
 
 RE3 (Seo et al. 2021): a graph encoder with random weights, never trained, embeds s' in
 re3_dim (128) dimensions; within the batch, r_RE3 = log(1 + distance to the re3_k-th nearest
@@ -44,7 +44,7 @@ import optax
 from flax import struct
 
 from shine_sim import circle_crossing as cc
-from shine_sim import drl
+from shine_sim.baselines import drl
 from shine_train import replay
 
 

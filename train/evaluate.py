@@ -44,7 +44,7 @@ import numpy as np
 
 from shine_jax import atomic, checkpoint, selectors
 from shine_jax.selectors import flips
-from shine_sim import stats
+from shine_sim.evaluation import stats
 from shine_train import candidates as cand
 from shine_train import eth_ucy, fit
 
@@ -74,7 +74,7 @@ _NOT_H0 = 1e6  # m added to the length of candidates that are not the H = 0 clas
 
 
 def wilson(k: int, n: int) -> list[float] | None:
-    """95 % Wilson score interval [lo, hi] of the rate k / n (shine_sim.stats); None when
+    """95 % Wilson score interval [lo, hi] of the rate k / n (shine_sim.evaluation.stats); None when
     n = 0 (JSON-able)."""
     return list(stats.wilson_interval(k, n)) if n > 0 else None
 

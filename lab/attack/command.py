@@ -53,7 +53,7 @@ def setup(tree, planner: str = "shine", config: AttackConfig = AttackConfig(),
     """The Setup of a resolved config tree (scenario, episodes, seed, n_peds, env, planner):
     the planner as `shine bench` builds it (shine: the shipped all-scene network, or
     `weights`), episode e of (scenario, seed) and its `shine bench` planner key."""
-    from shine_sim import bench
+    from shine_sim.evaluation import bench
 
     if planner not in ATTACK_PLANNERS:
         raise ValueError(f"unknown planner {planner!r} for the attack; choose from "
@@ -179,7 +179,7 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
     from concurrent.futures import ThreadPoolExecutor
 
     from shine_jax import overrides
-    from shine_sim.reports import write_json
+    from shine_sim.evaluation.reports import write_json
 
     t_start = time.time()
     out = Path(out)

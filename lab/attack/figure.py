@@ -12,7 +12,7 @@ def failures_figure(trajs: list, labels: list[str], who: list[int], path, walls=
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle
 
-    from shine_sim import figures
+    from shine_sim.evaluation import figures
 
     n = max(len(trajs), 1)
     fig = figures._new_figure(12.0, 0.8 + 2.6 * n)

@@ -12,7 +12,7 @@ from shine_lab.attack.config import PATTERNS, SIDES
 
 def rate(k: int, n: float) -> dict[str, Any]:
     """k failures in n evaluations: per 1,000 with the Wilson 95% interval (n rounded)."""
-    from shine_sim.stats import wilson_interval
+    from shine_sim.evaluation.stats import wilson_interval
 
     m = max(int(round(n)), 0)
     lo, hi = wilson_interval(int(k), m) if m > 0 else (math.nan, math.nan)

@@ -18,7 +18,7 @@ Per-episode metrics (`episode_metrics`, jit/vmap-able; `batch_metrics` for (E, .
   still running at the end of the log counts as a timeout).
 - path_length (m) = sum_k |p_{k+1} - p_k| over the transitions.
 - time_to_goal (s) = n dt, the episode duration; it is the time to goal of a successful episode
-  and `shine_sim.reports.summarize` averages it over successful episodes only.
+  and `shine_sim.evaluation.reports.summarize` averages it over successful episodes only.
 - avg_speed (m/s) = path_length / (n dt) (0 if n = 0).
 - path_irregularity (rad/m) = sum_k |wrap(psi_{k+1} - psi_k)| / path_length, wrap to (-pi, pi],
   psi the robot's pose heading (for a differential drive it is the direction of travel); 0 when
@@ -51,12 +51,13 @@ robot - pedestrian) > 0 on the pedestrian's left.
   line in the window (parallel passes: head-on or overtaking), the sign of x' at the closest
   approach decides (near-symmetric for exactly head-on passes).
 
-Guidance counts (`episode_guidance`, `batch_guidance`; their statistics: shine_sim.reports),
-for planners that choose among guidance classes (Guidance-MPCC, SHINE). A replan is a control
-step taken while the episode ran (transition k above, k = 0..n-1); per-step fields of the
-Trajectory: n_classes, has_class, class_changed, differs_from_len (the followed class is not
-J_len's choice: the valid candidate of least guidance length, no consistency factor or dwell)
-and selected_h (the followed class differs from the straight line when some H != 0).
+Guidance counts (`episode_guidance`, `batch_guidance`; their statistics:
+shine_sim.evaluation.reports), for planners that choose among guidance classes (Guidance-MPCC,
+SHINE). A replan is a control step taken while the episode ran (transition k above, k = 0..n-1);
+per-step fields of the Trajectory: n_classes, has_class, class_changed, differs_from_len (the
+followed class is not J_len's choice: the valid candidate of least guidance length, no consistency
+factor or dwell) and selected_h (the followed class differs from the straight line when some H !=
+0).
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """Benchmark figures (matplotlib, Agg canvas, no display); each writes one PNG atomically.
 
 - `trajectories`: one row per planner, the robot's path coloured by time, pedestrians faint,
-  start / goal / collision markers and the corridor walls (episode rows as in `shine_sim.metrics`).
+  start / goal / collision markers and the corridor walls (episode rows as in
+  `shine_sim.evaluation.metrics`).
 - `metric_bars`: Table II as bar charts (rates absolute, other metrics relative to the reference
-  planner) with the 95% intervals of `shine_sim.metrics.results_json` as error bars.
+  planner) with the 95% intervals of `shine_sim.evaluation.metrics.results_json` as error bars.
 - `passing_bars`: fractions passed behind, grouped bars per encounter group and one bar per
   source (e.g. human / J_len / network), 95% error bars, a dashed line at 0.5.
 - `guidance_classes`: a Fig. 1-style picture of one planning problem: the space-time (x, y, t)
@@ -29,7 +30,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from shine_jax import atomic
-from shine_sim.metrics import (
+from shine_sim.evaluation.metrics import (
     METRIC_LABELS,
     MOTION_METRICS,
     PLANNER_LABELS,
@@ -145,8 +146,8 @@ def _relative_error(entry: Mapping[str, Any], metric: str) -> tuple[float, float
 def metric_bars(result_json: Mapping[str, Any], path: str | os.PathLike) -> str:
     """Bar charts of Table II per planner with 95% error bars; returns path.
 
-    result_json: `shine_sim.metrics.results_json` output. Rates are absolute; the other metrics are
-    relative to the reference planner (dashed line at 1).
+    result_json: `shine_sim.evaluation.metrics.results_json` output. Rates are absolute; the other
+    metrics are relative to the reference planner (dashed line at 1).
     """
     planners = result_json["planners"]
     names = list(planners)

@@ -1,6 +1,7 @@
 """Benchmark summaries, the paper's tables and the result files (numpy; docs/metrics.md).
 
-Per-episode values come from shine_sim.episode_metrics, intervals from shine_sim.stats.
+Per-episode values come from shine_sim.evaluation.episode_metrics, intervals from
+shine_sim.evaluation.stats.
 
 Guidance statistics (`summarize_guidance`) of the per-episode guidance counts:
 - classes_per_replan = sum n_classes / replans; multi_class_share = replans with > 1 class /
@@ -41,13 +42,13 @@ from typing import Any
 import numpy as np
 
 from shine_jax import atomic
-from shine_sim.episode_metrics import (
+from shine_sim.evaluation.episode_metrics import (
     EPISODE_KEYS,
     GUIDANCE_EPISODE_KEYS,
     PASSING_KEYS,
     MetricsConfig,
 )
-from shine_sim.stats import mean_interval, ratio_interval, wilson_interval
+from shine_sim.evaluation.stats import mean_interval, ratio_interval, wilson_interval
 
 RATE_METRICS = ("success_rate", "collision_rate", "timeout_rate")
 MOTION_METRICS = ("path_length", "time_to_goal", "avg_speed", "path_irregularity",

@@ -2,21 +2,21 @@
 
 The code lives in three modules of one idea each:
 
-- shine_sim.episode_metrics: per-episode metrics, passing behaviour and guidance counts of
-  trajectories (jax; MetricsConfig, valid_rows, passing, path_passing, episode_metrics,
+- shine_sim.evaluation.episode_metrics: per-episode metrics, passing behaviour and guidance counts
+  of trajectories (jax; MetricsConfig, valid_rows, passing, path_passing, episode_metrics,
   batch_metrics, guidance_counts, episode_guidance, batch_guidance).
-- shine_sim.stats: interval estimates and McNemar's paired test (t_quantile, wilson_interval,
-  mean_interval, ratio_interval, mcnemar_p, paired_outcomes).
-- shine_sim.reports: summaries, the paper's Tables II and III, the result JSON, CSV and markdown
-  files (summarize, summarize_guidance, table2, results_json, json_safe, write_json, csv_rows,
-  to_csv, episodes_csv, markdown_tables).
+- shine_sim.evaluation.stats: interval estimates and McNemar's paired test (t_quantile,
+  wilson_interval, mean_interval, ratio_interval, mcnemar_p, paired_outcomes).
+- shine_sim.evaluation.reports: summaries, the paper's Tables II and III, the result JSON, CSV and
+  markdown files (summarize, summarize_guidance, table2, results_json, json_safe, write_json,
+  csv_rows, to_csv, episodes_csv, markdown_tables).
 
-`from shine_sim import metrics; metrics.X` keeps working for every X above.
+`from shine_sim.evaluation import metrics; metrics.X` works for every X above.
 """
 
 from __future__ import annotations
 
-from shine_sim.episode_metrics import (
+from shine_sim.evaluation.episode_metrics import (
     EPISODE_KEYS,
     GUIDANCE_EPISODE_KEYS,
     GUIDANCE_FIELDS,
@@ -32,7 +32,7 @@ from shine_sim.episode_metrics import (
     path_passing,
     valid_rows,
 )
-from shine_sim.reports import (
+from shine_sim.evaluation.reports import (
     COLUMN_ORDER,
     GUIDANCE_KEYS,
     GUIDANCE_LABELS,
@@ -54,7 +54,7 @@ from shine_sim.reports import (
     to_csv,
     write_json,
 )
-from shine_sim.stats import (
+from shine_sim.evaluation.stats import (
     mcnemar_p,
     mean_interval,
     paired_outcomes,

@@ -3,10 +3,10 @@
 For each planner, every episode of the scenario runs as `shine_sim.env.run_batch` (lax.scan over the
 episode, vmap over episodes, optionally sharded over devices), in chunks of `--chunk` episodes
 that share one compiled program (the progress bar advances per chunk). Metrics per episode come
-from `shine_sim.metrics`; Table II is normalised by the Social Force robot when it is among the
-planners. Planners with guidance (gmpcc, shine) also get the closed-loop guidance statistics
-(`shine_sim.metrics.summarize_guidance`: classes per replan, how often the followed class
-differs from
+from `shine_sim.evaluation.metrics`; Table II is normalised by the Social Force robot when it is
+among the planners. Planners with guidance (gmpcc, shine) also get the closed-loop guidance
+statistics (`shine_sim.evaluation.metrics.summarize_guidance`: classes per replan, how often the
+followed class differs from
 J_len's and from the straight line, class changes) under metrics.json's planners.NAME.guidance
 (null for the others) and in a table of tables.md. Writes DIR/metrics.json, DIR/metrics.csv,
 DIR/tables.md, DIR/timing.json and the figures DIR/trajectories.png, DIR/metrics.png and
@@ -26,7 +26,7 @@ from shine_sim import registry
 
 #: The planners `shine bench` runs when none are named.
 DEFAULT_PLANNERS = registry.PLANNERS  # Table II's columns
-#: Every planner name `--planners` accepts (drl: shine_sim.drl, the shipped weights unless
+#: Every planner name `--planners` accepts (drl: shine_sim.baselines.drl, the shipped weights unless
 #: drl.weights names a checkpoint).
 PLANNERS = DEFAULT_PLANNERS
 
@@ -65,7 +65,7 @@ def make_planner(name: str, config=None, *, weights: str | None = None, robot=No
     from shine_jax import checkpoint, planner
 
     if name == "drl":
-        from shine_sim import drl as drl_policy
+        from shine_sim.baselines import drl as drl_policy
 
         return drl_policy.load_planner(drl or drl_policy.DRLConfig())
     if name == "social_force":
@@ -84,7 +84,7 @@ def make_planner(name: str, config=None, *, weights: str | None = None, robot=No
 def relative_to_human(per_episode, scenarios) -> dict:
     """Time to goal and path length over the replaced human's (replays), mean and 95% interval
     over the successful episodes: {"time": ..., "path_length": ..., "ci95": {...}, "n"}."""
-    from shine_sim import stats
+    from shine_sim.evaluation import stats
 
     success = np.asarray(per_episode["success"], bool)
     out = {"ci95": {}, "n": int(success.sum())}
@@ -142,7 +142,7 @@ def guidance_figure(traj, step: int, out: Path, gcfg=None) -> Path:
     import numpy as np
 
     from shine_jax import guidance, planner
-    from shine_sim import figures
+    from shine_sim.evaluation import figures
 
     gcfg = gcfg or guidance.GuidanceConfig()
     step = int(min(step, int(traj.end_step)))
@@ -181,7 +181,8 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     import jax
 
     from shine_jax import overrides, sharding
-    from shine_sim import env, figures, metrics
+    from shine_sim import env
+    from shine_sim.evaluation import figures, metrics
     from shine_sim.scenarios import episode_keys
 
     scenario, episodes, seed = config.scenario, config.episodes, config.seed

@@ -71,7 +71,7 @@ from shine_jax import checkpoint
 from shine_jax.errors import CheckpointError, check_choice
 from shine_jax.numerics import norm, wrap_angle
 from shine_jax.planner import Observation, StepInfo
-from shine_sim.baselines import guard_robot, straight_command_info
+from shine_sim.baselines.common import guard_robot, straight_command_info
 
 COMMAND_MODES = ("reference", "fixed")
 ROBOT_FIELDS = ("px", "py", "vx", "vy", "radius", "gx", "gy", "v_pref", "theta")
