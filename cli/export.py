@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from shine_cli.options import positive_int
-from shine_jax import atomic
+from shine_jax import atomic, overrides
 from shine_jax.latency import KINDS, limit_to_one_thread, measure, table
 
 
@@ -125,3 +125,41 @@ def run_export(args: argparse.Namespace) -> int:
           f"{args.pedestrians} pedestrian slots, platforms {','.join(head['platforms'])}, "
           f"weights {weights or 'none'}")
     return 0
+
+
+def _planner_command(handler_name: str):
+    """`shine export` / `shine latency`: resolve the tree (--planner is planner.kind), then
+    the shine_cli.export handler with its planner config."""
+    def handler(args: argparse.Namespace) -> int:
+        import shine_cli.export as latency
+        from shine_cli import config
+
+        tree = config.resolve(args, config.planner_base(args.planner),
+                              values={"planner.kind": args.planner})
+        args.planner_config = tree.planner
+        args.config_tree = config.config_dict(tree)
+        return getattr(latency, handler_name)(args)
+    return handler
+
+
+def add_parser(sub) -> None:
+    """Add `shine export` and `shine latency` to the `shine` subparsers."""
+    latency = sys.modules[__name__]
+
+    exp = sub.add_parser(
+        "export", help="serialise the planner step (weights included) for the robot",
+        description="Export the jitted planner step (prediction, guidance, cost, selection, MPC) "
+        "with jax.export, weights included, as one artifact that shine_jax.runtime.load runs "
+        "with only jax imported (no flax, no mujoco). CPU, plus CUDA when a GPU is visible.")
+    latency.add_export_arguments(exp)
+    overrides.add_arguments(exp)
+    exp.set_defaults(func=_planner_command("run_export"))
+
+    lat = sub.add_parser(
+        "latency", help="p50/p99 ms of the full planner step for one scene",
+        description="Time the full planner step for one realistic scene (a dozen pedestrians) "
+        "after compilation, in process and through the exported artifact; writes "
+        "DIR/latency.json.")
+    latency.add_latency_arguments(lat)
+    overrides.add_arguments(lat)
+    lat.set_defaults(func=_planner_command("run_latency"))
