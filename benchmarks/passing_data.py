@@ -16,7 +16,10 @@ geometry: the angle between the two displacements over the window (same directio
 head-on > 150 degrees, crossing in between; standing: the neighbour moves less than
 min_pedestrian_speed). Two more rows keep only the encounters where two choices differ in
 class on that neighbour (human vs J_len, network vs J_len): there the behind fraction is the
-preference itself (0.5: none). Writes DIR/passing_data.json (after every scene),
+preference itself (0.5: none). The windows of one pedestrian overlap (one problem per frame), so
+its encounters repeat across problems: beside the Wilson interval over encounters, each fraction
+gets a cluster-robust interval over the ego pedestrians (recording, track id), which counts each
+person once. Writes DIR/passing_data.json (after every scene),
 DIR/passing_data.md and the bar chart DIR/passing_data.png (pooled rows).
 """
 
@@ -49,8 +52,9 @@ def encounter_geometry(human_future, neighbour_future, min_speed: float, dt: flo
             "standing": ~moving}
 
 
-def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
-    """{source: {geometry: [behind, encounters]}} over the multi-class problems of one scene."""
+def per_problem(problems, candidates, costs, config, dt: float) -> dict:
+    """{source: {geometry: (behind (B,), encounters (B,))}} int counts of each problem (only
+    the multi-class problems count)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -75,8 +79,48 @@ def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
                      jnp.asarray(problems.neighbour_mask))
         enc = np.asarray(r["encountered"]) & multi[:, None]
         after = np.asarray(r["after"])
-        out[source] = {g: [int((enc & m & after).sum()), int((enc & m).sum())]
+        out[source] = {g: ((enc & m & after).sum(-1), (enc & m).sum(-1))
                        for g, m in geometry.items()}
+    return out
+
+
+def scene_counts(problems, candidates, costs, config, dt: float) -> dict:
+    """{source: {geometry: [behind, encounters]}} over the multi-class problems of one scene."""
+    return {s: {g: [int(k.sum()), int(n.sum())] for g, (k, n) in per.items()}
+            for s, per in per_problem(problems, candidates, costs, config, dt).items()}
+
+
+def clustered(counts: dict, clusters) -> dict:
+    """{source: {geometry: [behind, encounters] per cluster (2, C)}}: the per-problem counts of
+    per_problem summed within each cluster (clusters (B,): e.g. the ego pedestrian's track, so
+    that the overlapping windows of one person and the encounters they share count as one
+    sample in the interval)."""
+    import numpy as np
+
+    _, index = np.unique(np.asarray(clusters), return_inverse=True, axis=0)
+    index = index.reshape(-1)
+    c = int(index.max()) + 1 if index.size else 0
+    return {s: {g: np.stack([np.bincount(index, k, c), np.bincount(index, n, c)])
+                for g, (k, n) in per.items()} for s, per in counts.items()}
+
+
+def clustered_intervals(per_cluster: dict) -> dict:
+    """{source: {geometry: {"after", "ci95", "clusters"}}}: the pooled fraction behind with the
+    cluster-robust interval (shine_sim.evaluation.stats.ratio_interval over the clusters)."""
+    import math
+
+    from shine_sim.evaluation.stats import ratio_interval
+
+    out = {}
+    for s, per in per_cluster.items():
+        out[s] = {}
+        for g, kn in per.items():
+            used = kn[1] > 0
+            value, (lo, hi) = ratio_interval(kn[0][used], kn[1][used])
+            ok = not math.isnan(value)
+            out[s][g] = {"after": value if ok else None, "clusters": int(used.sum()),
+                         "ci95": ([max(0.0, lo), min(1.0, hi)]
+                                  if ok and not math.isnan(lo) else None)}
     return out
 
 
@@ -103,6 +147,21 @@ def markdown(report: dict) -> str:
                              f"{e['after']:.3f} [{e['ci95'][0]:.3f}, {e['ci95'][1]:.3f}] "
                              f"(n={e['n']})")
             lines.append(f"| {scene} | {g} | " + " | ".join(cells) + " |")
+    pooled = report.get("pooled_clustered")
+    if pooled:
+        lines += ["", "Pooled, the interval clustered by the ego pedestrian (each person's "
+                  "overlapping windows, and the encounters they share, one sample; "
+                  "cluster-robust ratio interval):", "",
+                  "| geometry | " + " | ".join(f"{s} behind" for s in SOURCES) + " |",
+                  "|---|" + "---|" * len(SOURCES)]
+        for g in GEOMETRIES + DISAGREEMENTS:
+            cells = []
+            for s in SOURCES:
+                e = pooled[s][g]
+                cells.append("-" if e["after"] is None or e["ci95"] is None else
+                             f"{e['after']:.3f} [{e['ci95'][0]:.3f}, {e['ci95'][1]:.3f}] "
+                             f"({e['clusters']} people)")
+            lines.append(f"| {g} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -151,6 +210,7 @@ def main(argv=None) -> int:
               "per_scene": args.per_scene, "seed": args.seed, "config": config_dict(tree),
               "scenes": {}}
     pooled = {s: {g: [0, 0] for g in GEOMETRIES + DISAGREEMENTS} for s in SOURCES}
+    pooled_clusters = []
     for scene in tqdm(args.scenes, desc="scenes", unit="scene"):
         try:
             probs = fit.load_problems(splits[scene].test, args.data_dir,
@@ -161,13 +221,24 @@ def main(argv=None) -> int:
                           chunk=min(args.chunk, len(probs)), keep_paths=True)
         params, net_config, _ = weights[scene]
         costs = fit.predict(params, probs, c, net_config, batch=min(512, len(probs)))
-        counts = scene_counts(probs, c, np.asarray(costs), config, dt)
+        each = per_problem(probs, c, np.asarray(costs), config, dt)
+        counts = {s: {g: [int(k.sum()), int(n.sum())] for g, (k, n) in per.items()}
+                  for s, per in each.items()}
+        # The clusters: the ego pedestrian (recording, track id); its windows overlap.
+        ego = [f"{scene}/{r}/{t}" for r, t in np.asarray(probs.source)[:, [0, 2]]]
+        by_ego = clustered(each, ego)
+        pooled_clusters.append(by_ego)
         for s in SOURCES:
             for g in GEOMETRIES + DISAGREEMENTS:
                 pooled[s][g][0] += counts[s][g][0]
                 pooled[s][g][1] += counts[s][g][1]
         report["scenes"][scene] = fractions(counts)
+        report["scenes_clustered"] = report.get("scenes_clustered", {})
+        report["scenes_clustered"][scene] = clustered_intervals(by_ego)
         report["pooled"] = fractions(pooled)
+        report["pooled_clustered"] = clustered_intervals(
+            {s: {g: np.concatenate([pc[s][g] for pc in pooled_clusters], 1)
+                 for g in GEOMETRIES + DISAGREEMENTS} for s in SOURCES})
         report["multi_class_problems"] = report.get("multi_class_problems", 0) + int(
             (c.valid.sum(-1) > 1).sum())
         write_report(args.out, "passing_data.json", report)

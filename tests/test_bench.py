@@ -335,3 +335,25 @@ def test_passing_data_report(tmp_path, data_dir):
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     assert bad.stderr.strip().splitlines()[-1].startswith("error: unknown scene")
     assert not (tmp_path / "bad").exists()
+
+
+def test_passing_data_intervals_cluster_by_the_ego_pedestrian():
+    import numpy as np
+
+    from benchmarks import passing_data as pd
+    from shine_sim.evaluation import stats
+
+    # Four problems: two windows of person A (the same encounter twice), two of person B.
+    counts = {"human": {"all": (np.array([1, 1, 0, 1]), np.array([1, 1, 2, 2]))}}
+    per = pd.clustered(counts, ["A", "A", "B", "B"])
+    np.testing.assert_array_equal(per["human"]["all"], [[2, 1], [2, 4]])
+    out = pd.clustered_intervals(per)["human"]["all"]
+    value, (lo, hi) = stats.ratio_interval(np.array([2, 1]), np.array([2, 4]))
+    assert out["after"] == value == 0.5 and out["clusters"] == 2
+    assert out["ci95"] == [max(0.0, lo), min(1.0, hi)]
+    # one cluster: no interval; no encounters: no value
+    one = pd.clustered_intervals(pd.clustered(counts, ["A"] * 4))["human"]["all"]
+    assert one["after"] == 0.5 and one["ci95"] is None
+    none = pd.clustered_intervals(pd.clustered(
+        {"human": {"all": (np.zeros(2, int), np.zeros(2, int))}}, ["A", "B"]))["human"]["all"]
+    assert none["after"] is None and none["clusters"] == 0
