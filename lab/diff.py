@@ -183,9 +183,12 @@ def _cut(flag, tree):
     return jax.tree.map(lambda x: jnp.where(flag, jax.lax.stop_gradient(x), x), tree)
 
 
-def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: DiffConfig):
+def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: DiffConfig, *,
+                 events: bool = False):
     """Rows 0..steps of one episode: (pose (S+1, 3), velocity (S+1, 2), pedestrian positions
-    (S+1, P, 2), active (S+1,) bool, collided (), reached ())."""
+    (S+1, P, 2), active (S+1,) bool, collided (), reached ()); with events, a seventh element:
+    the discrete events of each step {"class_index" (S,) int32, "fallback" (S,) bool,
+    "active_set" (S, N * C) bool (StepInfo's), "running" (S,) bool}."""
     plant0, crowd0, pstate0, coll0, goal0 = env_lib.episode_start(planner, scenario, env_config,
                                                                   key)
 
@@ -194,22 +197,29 @@ def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: Di
             carry = _cut((t > 0) & (t % diff.window == 0), carry)
         plant_s, crowd, pstate, ended, collided, reached = carry
         running = ~ended
-        plant_n, crowd_n, pstate_n, _, _, coll, success = env_lib.advance(
+        plant_n, crowd_n, pstate_n, _, info, coll, success = env_lib.advance(
             planner, scenario, env_config, plant_s=plant_s, crowd=crowd, pstate=pstate,
             running=running, t=t)
         new_end = running & (coll | success)
         carry = (plant_n, crowd_n, pstate_n, ended | new_end, collided | (new_end & coll),
                  reached | (new_end & success & ~coll))
-        return carry, (plant_n.pose, plant_n.velocity, crowd_n.positions, running)
+        row = (plant_n.pose, plant_n.velocity, crowd_n.positions, running)
+        if events:
+            row += ({"class_index": jnp.asarray(info.class_index, jnp.int32),
+                     "fallback": jnp.asarray(info.fallback, bool),
+                     "active_set": jax.lax.stop_gradient(info.active_set),
+                     "running": running},)
+        return carry, row
 
     ended0 = coll0 | goal0
     init = (plant0, crowd0, pstate0, ended0, coll0, goal0 & ~coll0)
     (_, _, _, _, collided, reached), rows = jax.lax.scan(
         body, init, jnp.arange(diff.steps, dtype=jnp.int32))
     first = lambda x0, xs: jnp.concatenate([x0[None], xs], 0)
-    pose, vel, peds, active = rows
-    return (first(plant0.pose, pose), first(plant0.velocity, vel), first(crowd0.positions, peds),
-            first(~ended0, active), collided, reached)
+    pose, vel, peds, active = rows[:4]
+    out = (first(plant0.pose, pose), first(plant0.velocity, vel), first(crowd0.positions, peds),
+           first(~ended0, active), collided, reached)
+    return out + (rows[4],) if events else out
 
 
 def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfig
@@ -253,6 +263,26 @@ def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfi
 def _as(dtype, tree):
     return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating)
                         else x, tree)
+
+
+def make_events(*, planner_config: PlannerConfig, params: Any, env_config: env_lib.EnvConfig,
+                diff: DiffConfig = DiffConfig()) -> Callable[..., dict]:
+    """g(theta, scenarios, keys) -> the discrete events of each step of each episode of
+    make_objective's episodes (episode_rows' events, leading axis E): what a pathwise
+    derivative does not see. Pure and traceable (jit it)."""
+    env_config = dataclasses.replace(env_config, plant="kinematic", early_exit=False)
+    dtype = jnp.float64 if diff.float64 else jnp.float32
+
+    def one(theta, scenario, key):
+        tunable, cfg = apply_theta(theta, planner_config, env_config, dtype)
+        planner = Planner(planner_config, params, tunable=tunable)
+        return episode_rows(planner, scenario, cfg, key, diff, events=True)[6]
+
+    def g(theta, scenarios, keys):
+        theta, scenarios = _as(dtype, theta), _as(dtype, scenarios)
+        return jax.vmap(one, in_axes=(None, 0, 0))(theta, scenarios, keys)
+
+    return g
 
 
 def make_objective(*, planner_config: PlannerConfig, params: Any,

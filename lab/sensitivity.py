@@ -20,6 +20,10 @@ carry's earlier part, so a truncated jvp is not dJ/dtheta and disagrees with the
 difference by construction. Forward mode carries one tangent per parameter at the memory cost of
 the forward pass.
 
+Beside each derivative, the discrete events between the central difference's two runs are
+counted (`event_counts`): the steps where the followed class, the MPC's active set or a fallback
+differ, so that "the outcome moves through discrete events" is a measured statement.
+
 Writes DIR/sensitivity.json and the bar plot DIR/sensitivity.png.
 """
 
@@ -97,6 +101,35 @@ def elasticities(f, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
     return out
 
 
+def event_counts(g, theta, scenarios, keys, cfg: SensitivityConfig) -> dict:
+    """{param: counts} of the discrete events between theta - fd_step and theta + fd_step (the
+    central difference's two runs; g: shine_lab.diff.make_events), per episode over the steps
+    both runs simulated: class_changes (the followed class differs), active_set_changes (the
+    MPC's active constraints differ) and fallbacks (steps where either run had no feasible plan),
+    each as the mean per episode and the share of episodes with at least one, with n."""
+    import jax
+
+    run = jax.jit(g)
+    out = {}
+    for name in theta:
+        up = jax.device_get(run(dict(theta, **{name: theta[name] + cfg.fd_step}), scenarios,
+                                keys))
+        down = jax.device_get(run(dict(theta, **{name: theta[name] - cfg.fd_step}), scenarios,
+                                  keys))
+        both = np.asarray(up["running"]) & np.asarray(down["running"])
+        per = {
+            "class_changes": both & (np.asarray(up["class_index"])
+                                     != np.asarray(down["class_index"])),
+            "active_set_changes": both & np.any(np.asarray(up["active_set"])
+                                                != np.asarray(down["active_set"]), -1),
+            "fallbacks": both & (np.asarray(up["fallback"]) | np.asarray(down["fallback"])),
+        }
+        out[name] = {k: {"per_episode": float(v.sum(-1).mean()),
+                         "episodes_with_any": float(v.any(-1).mean()), "n": int(v.shape[0])}
+                     for k, v in per.items()}
+    return out
+
+
 def _cell(e: float | None) -> str:
     return "n/a" if e is None else f"{e:+.3f}"
 
@@ -157,7 +190,11 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
     keys = planner_keys(tree.seed, tree.episodes)
     theta = diff.initial_theta(names, tree.planner, tree.env)
     table = elasticities(f, theta, scenarios, keys, cfg)
+    g = diff.make_events(planner_config=tree.planner, params=params, env_config=tree.env,
+                         diff=dataclasses.replace(tree.diff, window=0))
+    events = event_counts(g, theta, scenarios, keys, cfg)
     result = {"params": list(names), "values": diff.natural(theta), "elasticities": table,
+              "events": events,
               "non_smooth": sorted({f"{n}/{k}" for n, rows in table.items()
                                     for k, r in rows.items() if not r["smooth"]}),
               "episodes": tree.episodes, "seconds": round(time.time() - t0, 1),
@@ -172,6 +209,11 @@ def sensitivity(tree, *, out: str | Path, weights: str | None = None, log=print)
                         f"{' *' if not r['smooth'] else '  '}" for r in rows.values())
         log(f"{n:<22}{cells}")
     log("(forward mode / central difference elasticities; * non-smooth: they disagree)")
+    log("events between theta -/+ fd_step, per episode (share of episodes with any): "
+        "class changes, active-set changes, fallbacks")
+    for n, ev in events.items():
+        log(f"{n:<22}" + "".join(f"{ev[k]['per_episode']:>9.2f} ({ev[k]['episodes_with_any']:.2f})"
+                                 for k in ("class_changes", "active_set_changes", "fallbacks")))
     bad = {e for rows in table.values() for r in rows.values() for e in r["non_finite_episodes"]}
     if bad:
         log(f"warning: the forward-mode derivative was not finite in {len(bad)} episode(s) "

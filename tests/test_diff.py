@@ -167,3 +167,28 @@ def test_sensitivity_differentiates_the_whole_episode(monkeypatch, tmp_path):
         sensitivity.sensitivity(tree, out=tmp_path)
     assert seen["diff"].window == 0 and seen["diff"].steps == tree.diff.steps
 
+
+
+def test_sensitivity_counts_the_discrete_events_between_its_two_runs():
+    """event_counts: class changes, active-set changes and fallbacks where the runs at
+    theta - eps and theta + eps differ, over the steps both simulated, per episode."""
+    from shine_lab import sensitivity
+
+    def g(theta, scenarios, keys):  # traced under jit: choose with jnp.where
+        up = theta["x"] > 0
+        # two episodes of four steps; episode 1 ends after step 2 in both runs
+        running = jnp.array([[1, 1, 1, 1], [1, 1, 0, 0]], bool)
+        cls = jnp.where(up, jnp.array([[0, 1, 1, 1], [2, 2, 2, 2]]),
+                        jnp.array([[0, 0, 1, 1], [2, 2, 0, 0]]))
+        marks = np.zeros((2, 4, 3), bool)
+        marks[0, 3, 1] = marks[1, 3, 0] = True  # episode 1's step 3 did not run
+        active = jnp.where(up, jnp.asarray(marks), False)
+        fallback = jnp.zeros((2, 4), bool).at[1, 0].set(~up)
+        return {"class_index": cls, "active_set": active, "fallback": fallback,
+                "running": running}
+
+    ev = sensitivity.event_counts(g, {"x": jnp.zeros(())}, None, None,
+                                  sensitivity.SensitivityConfig())["x"]
+    assert ev["class_changes"] == {"per_episode": 0.5, "episodes_with_any": 0.5, "n": 2}
+    assert ev["active_set_changes"]["per_episode"] == 0.5
+    assert ev["fallbacks"] == {"per_episode": 0.5, "episodes_with_any": 0.5, "n": 2}

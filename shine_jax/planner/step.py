@@ -156,5 +156,6 @@ class Planner:
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
             reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
             class_costs=class_costs, class_changed=changed & robot_ok,
-            class_lengths=class_lengths, class_h=class_h, class_accelerations=class_acc)
+            class_lengths=class_lengths, class_h=class_h, class_accelerations=class_acc,
+            active_set=sol.multipliers > 0)
         return solution.command, new_state, info

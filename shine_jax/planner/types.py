@@ -50,7 +50,9 @@ class StepInfo:
     inf without guidance): J_len's choice, without the consistency factor or the dwell, is its
     argmin. With guidance only (None otherwise): class_h (K, P) every candidate's H_ref (zeros
     where invalid) and class_accelerations (K,) its J_acc (inf where invalid), so that any
-    selector's choice can be computed from the info (shine_jax.selectors).
+    selector's choice can be computed from the info (shine_jax.selectors). active_set (N * C,)
+    bool: the MPC's constraints with a positive multiplier at its solution (MPC kinds; None for
+    the other baselines), in ``mpc.constraints``' order.
     """
 
     h: jax.Array
@@ -71,6 +73,7 @@ class StepInfo:
     class_lengths: jax.Array
     class_h: jax.Array | None = None
     class_accelerations: jax.Array | None = None
+    active_set: jax.Array | None = None
 
 
 @struct.dataclass
