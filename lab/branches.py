@@ -139,7 +139,6 @@ class Decisions:
 
 def _episode_decisions(held, scenario, env_config, key, *, every: int, count: int) -> Decisions:
     plant0, crowd0, p0, coll0, goal0 = env_lib.episode_start(held, scenario, env_config, key)
-    deadline = getattr(scenario, "max_steps", None)
 
     def advance(carry, t):
         plant_s, crowd, ps, ended = carry
@@ -147,8 +146,8 @@ def _episode_decisions(held, scenario, env_config, key, *, every: int, count: in
         plant_n, crowd_n, ps_n, _, info, coll, success = env_lib.advance(
             held, scenario, env_config, plant_s=plant_s, crowd=crowd, pstate=ps,
             running=running, t=t)
-        timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
-        return (plant_n, crowd_n, ps_n, ended | (running & (coll | success | timeup))), info
+        return (plant_n, crowd_n, ps_n, ended | env_lib.episode_ends(
+            scenario, running=running, collision=coll, success=success, t=t)), info
 
     def block(carry, j):
         t0 = j * every
@@ -202,7 +201,6 @@ class Outcome:
 def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps: int,
             hold: bool, v_max: float) -> Outcome:
     dt = env_config.control_dt
-    deadline = getattr(scenario, "max_steps", None)
     pstate = with_override(pstate, ClassOverride(index=jnp.asarray(index, jnp.int32),
                                                  hold=jnp.asarray(hold)))
 
@@ -217,8 +215,8 @@ def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps
         plant_n, crowd_n, ps_n, _, _, coll, success = env_lib.advance(
             held, scenario, env_config, plant_s=plant_s, crowd=crowd_s, pstate=ps,
             running=running, t=t)
-        timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
-        new_end = running & (coll | success | timeup)
+        new_end = env_lib.episode_ends(scenario, running=running, collision=coll,
+                                       success=success, t=t)
         min_d = jnp.where(running, jnp.minimum(min_d, distance(plant_n.pose, crowd_n)), min_d)
         carry = (plant_n, crowd_n, ps_n, ended | new_end, collided | (new_end & coll),
                  reached | (new_end & success & ~coll), min_d, n_run + running)

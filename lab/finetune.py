@@ -164,7 +164,7 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
             rounds.append({"round": r + 1, "labelled": 0, "loss": None})
             log(f"round {r + 1}: no decision that matters yet")
             continue
-        all_feats, all_valid, all_target = _concat([d for d in data])
+        all_feats, all_valid, all_target = _concat(data)
         before = float(closed_loop_loss(params, all_feats, all_valid, all_target, net_config))
         losses = []
         for i in range(cfg.steps):

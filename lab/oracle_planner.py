@@ -42,7 +42,6 @@ def _oracle_episode(held, scenario, env_config, key, *, config: br.BranchConfig
                     ) -> OracleOutcome:
     steps, every = config.steps(env_config.control_dt)
     t_max = env_config.timeout_steps
-    deadline = getattr(scenario, "max_steps", None)
     plant0, crowd0, p0, coll0, goal0 = env_lib.episode_start(held, scenario, env_config, key)
     v_max = held.config.v_max
 
@@ -52,8 +51,8 @@ def _oracle_episode(held, scenario, env_config, key, *, config: br.BranchConfig
         plant_n, crowd_n, ps_n, _, info, coll, success = env_lib.advance(
             held, scenario, env_config, plant_s=plant_s, crowd=crowd, pstate=ps,
             running=running, t=t)
-        timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
-        new_end = running & (coll | success | timeup | (t + 1 >= t_max))
+        new_end = (env_lib.episode_ends(scenario, running=running, collision=coll,
+                                        success=success, t=t) | (running & (t + 1 >= t_max)))
         return (plant_n, crowd_n, ps_n, ended | new_end, jnp.where(new_end, t + 1, end_step),
                 collided | (new_end & coll), reached | (new_end & success & ~coll)), info
 

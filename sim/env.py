@@ -279,6 +279,14 @@ def advance(planner: PlannerLike, scenario: Scenario, config: EnvConfig, *, plan
     return plant_next, crowd_next, pstate_next, command, info, coll, success
 
 
+def episode_ends(scenario: Scenario, *, running, collision, success, t) -> jax.Array:
+    """() bool: a running episode ends at row t + 1, on a collision, a success or the
+    scenario's own deadline (Scenario.max_steps, when it has one)."""
+    deadline = getattr(scenario, "max_steps", None)
+    timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
+    return running & (collision | success | timeup)
+
+
 def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = EnvConfig(),
                 key: jax.Array | None = None) -> Trajectory:
     """Simulate one (unbatched) scenario for config.timeout_steps steps; pure and traceable.
@@ -295,9 +303,7 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
             planner, scenario, config, plant_s=plant_s, crowd=crowd, pstate=pstate,
             running=running, t=t)
         pose = plant_s.pose
-        deadline = getattr(scenario, "max_steps", None)
-        timeup = jnp.zeros((), bool) if deadline is None else t + 1 >= deadline
-        new_end = running & (coll | success | timeup)
+        new_end = episode_ends(scenario, running=running, collision=coll, success=success, t=t)
         carry = (plant_next, crowd_next, pstate_next, ended | new_end,
                  jnp.where(new_end, t + 1, end_step), collided | (new_end & coll),
                  reached | (new_end & success & ~coll))
