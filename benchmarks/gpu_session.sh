@@ -11,6 +11,12 @@
 #   filter's uncertainty (planner.inflation_confidence=0.95), 512 episodes (issue 36 item 2).
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
+# headroom: `shine branches --oracle` in corridor and crossflow, HEADROOM_EPISODES episodes
+#   (default 1024), one sampled decision per episode (the table is beside the point here):
+#   the oracle planner against SHINE on the same episodes (issue 37 item 3).
+# finetune: `shine finetune` in crossflow (FT_EPISODES per round, default 256, 4 decisions
+#   each), then `shine bench` of the fine-tuned and the shipped SHINE and Guidance-MPCC on
+#   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
@@ -40,14 +46,29 @@ for part in ${parts//,/ }; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --episodes 256 \
           --out "$out/branches/$sc" > "$out/branches_$sc.log" 2>&1 &
       done ;;
+    headroom)
+      for sc in corridor crossflow; do
+        timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
+          --episodes "${HEADROOM_EPISODES:-1024}" --set branches.decisions=1 \
+          --out "$out/headroom/$sc" > "$out/headroom_$sc.log" 2>&1 &
+      done ;;
+    finetune)
+      ft="$out/finetune" n=${EVAL_EPISODES:-1024}
+      timeout "$limit" bash -c "python -m shine_cli finetune --scenario crossflow \
+          --episodes ${FT_EPISODES:-256} --rounds 2 --steps 200 --set branches.decisions=4 \
+          --out $ft && python -m shine_cli bench --scenario crossflow --seed 101 \
+          --episodes $n --planners gmpcc,shine --out $ft/eval_shipped \
+        && python -m shine_cli bench --scenario crossflow --seed 101 --episodes $n \
+          --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
+        > "$out/finetune.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, headroom, finetune, profile)" >&2
        exit 2 ;;
   esac
 done
 wait
 if [ "$profile" = 1 ]; then
-  timeout "$limit" python -m benchmarks.profile --out "$out/profile" \
+  timeout "${PROFILE_LIMIT:-$limit}" python -m benchmarks.profile --out "$out/profile" \
     --batches 256,4096,16384 --repeats 3 > "$out/profile.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"

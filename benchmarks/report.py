@@ -325,12 +325,25 @@ def render_profile(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_replay_floor(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.replay_floor` replay_floor.json: per scene (then pooled) how many
+    screened humans came closer to someone than the robot's contact distance."""
+    distance = data["contact_distance"]
+    header = ["scene", "screened humans", f"closer than {distance:.3f} m to someone",
+              "rate [95% Wilson]", "median least distance m"]
+    rows = [[anchor(entry["id"], scene), "pooled" if scene == "all" else scene, str(c["n"]),
+             str(c["k"]), with_ci(c["rate"], c["ci95"]), fmt(c["median_nearest"])]
+            for scene, c in data["scenes"].items()]
+    return header, rows, None
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
     "worlds": render_worlds,
     "branches": render_branches,
     "profile": render_profile,
+    "replay_floor": render_replay_floor,
 }
 
 

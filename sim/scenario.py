@@ -14,7 +14,8 @@ crowd model; `social_force_config` turns them into a `SocialForceConfig`. `crowd
 (static) names the scenario's own crowd model (shine_sim.env.crowd_model: "social_force",
 "orca"). Optional, None unless set: `recorded`, a shine_sim.recorded.RecordedCrowd replayed
 instead of a crowd model; `max_steps` () int32, the episode's own deadline in control steps;
-`reference_time` () s and `reference_path_length` () m, the replaced human's (replays).
+`reference_time` () s, `reference_path_length` () m and `reference_nearest` () m (its least centre
+distance to anyone else), the replaced human's (replays).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class Scenario:
     max_steps: Any = None
     reference_time: Any = None
     reference_path_length: Any = None
+    reference_nearest: Any = None
 
     @property
     def n_slots(self) -> int:

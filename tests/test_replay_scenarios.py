@@ -72,6 +72,8 @@ def test_episode_start_heading_goal_timing_and_slots():
     np.testing.assert_allclose(ep.goal, [[12, 0], [0, 2]], atol=1e-6)
     np.testing.assert_allclose(ep.human_time, [10.0, 10.0])
     np.testing.assert_allclose(ep.human_path_length, [12.0, 12.0], atol=1e-5)
+    # the human's own least distance to anyone: 0 walks 0.5 m beside 4; 1 passes 4 at 1.5 m
+    np.testing.assert_allclose(ep.human_nearest, [0.5, 1.5], atol=1e-4)
     assert ep.timeout_steps.tolist() == [400, 400]  # 2 x 10 s at 0.05 s
     assert ep.crowd.positions.shape == (2, 3, 601, 2)  # T = 30 s / 0.05 s
     # five others overlap the window; the 3 nearest the walker in space-time take the slots:
@@ -166,3 +168,25 @@ def test_eth_replay_matches_the_recording(data_dir):
     # the replayed crowd walks at human speeds at the annotation's timing (about 2.5 m/s at 0.4 s)
     speed = np.linalg.norm(c.velocities[c.present], axis=-1)
     assert 1.0 < np.median(speed[speed > 0.2]) < 1.8
+
+
+def test_human_contacts_count_the_recorded_humans_closer_than_the_bodies():
+    from types import SimpleNamespace
+
+    from shine_sim.evaluation import bench
+
+    pos, here = _tracks()
+    ep = rs.episodes_from_tracks(pos, here, [0, 1], config=CONFIG, scene="toy", recording="toy")
+    scenarios = rs.to_scenarios(ep)
+    per_episode = {"success": np.array([True, False]), "time_to_goal": np.array([10.0, 30.0]),
+                   "path_length": np.array([12.0, 0.0])}
+    out = bench.relative_to_human(per_episode, scenarios, contact_distance=0.525)
+    # human 0 came within 0.5 m of track 4 (< 0.525 m), human 1 never within 1.5 m
+    assert out["human_contacts"]["k"] == 1 and out["human_contacts"]["n"] == 2
+    assert out["human_contacts"]["contact_distance"] == 0.525
+    assert out["time"] == 1.0 and out["n"] == 1
+    none = bench.relative_to_human(per_episode, SimpleNamespace(
+        reference_time=scenarios.reference_time,
+        reference_path_length=scenarios.reference_path_length, reference_nearest=None),
+        contact_distance=0.525)
+    assert "human_contacts" not in none

@@ -213,7 +213,10 @@ class ReplaySet:
 
     robot_start (E, 3) [x, y, heading] m, rad; goal (E, 2) m; goal_radius (E,) m;
     timeout_steps (E,) int control steps; crowd: RecordedCrowd (E, P, T+1, ...), row 0 the
-    human's first frame; human_time (E,) s; human_path_length (E,) m; n_truncated (E,) int
+    human's first frame; human_time (E,) s; human_path_length (E,) m; human_nearest (E,) m, the
+    human's own least centre distance to anyone else at the same control row of the episode
+    (FAR if nobody shares a row with it; the floor a replay sets: a human closer to someone than
+    the robot's contact distance could not have been followed without contact); n_truncated (E,) int
     tracks in the window left out for lack of slots; nearest_dropped (E,) m, the path distance of
     the nearest of them (FAR if none); scene, recording (E,) str; track_id, first_frame (E,) int
     (the human's track and its first frame index in the recording); screen: scene -> counts
@@ -227,6 +230,7 @@ class ReplaySet:
     crowd: RecordedCrowd
     human_time: np.ndarray
     human_path_length: np.ndarray
+    human_nearest: np.ndarray
     n_truncated: np.ndarray
     nearest_dropped: np.ndarray
     scene: tuple[str, ...]
@@ -367,6 +371,7 @@ def episodes_from_tracks(positions: np.ndarray, present: np.ndarray, tracks, *,
         "goal_radius": np.full(n_ep, c.goal_radius, np.float32),
         "timeout_steps": np.zeros(n_ep, np.int32),
         "human_time": np.zeros(n_ep, np.float32), "human_path_length": np.zeros(n_ep, np.float32),
+        "human_nearest": np.full(n_ep, FAR, np.float32),
         "n_truncated": np.zeros(n_ep, np.int32), "nearest_dropped": np.full(n_ep, FAR, np.float32),
         "track_id": track_ids[tracks].astype(np.int64), "first_frame": np.zeros(n_ep, np.int64),
     }
@@ -392,6 +397,10 @@ def episodes_from_tracks(positions: np.ndarray, present: np.ndarray, tracks, *,
         here[:, timeout + 1:] = False  # the episode ends at its timeout
         here[p] = False  # the human is the robot
         others = np.flatnonzero(here.any(1))
+        shared = here[others] & crowd.present[p][None]  # rows where the human and another are
+        if shared.any():
+            gap = np.linalg.norm(crowd.positions[others] - crowd.positions[p][None], axis=-1)
+            out["human_nearest"][e] = gap[shared].min()
         near, path = _ranking(crowd.positions[others], here[others], crowd.positions[p],
                               crowd.present[p], own, config=c, stride=stride)
         rank = np.lexsort((path, near))  # nearest in space-time first, then to the path
@@ -484,7 +493,8 @@ def to_scenarios(replays: ReplaySet) -> Scenario:
     where the human did, heading along its first motion, and succeeds within goal_radius of the
     human's last position; the crowd is the recording (Scenario.recorded, replayed as it is),
     each episode ends at its own deadline (Scenario.max_steps = timeout_steps) and keeps the
-    human's time and path length (reference_time, reference_path_length)."""
+    human's time, path length and least distance to anyone else (reference_time,
+    reference_path_length, reference_nearest)."""
     f = np.float32
     crowd = replays.crowd
     pos0 = np.asarray(crowd.positions, f)[:, :, 0]
@@ -502,4 +512,5 @@ def to_scenarios(replays: ReplaySet) -> Scenario:
         recorded=jax.tree.map(jnp.asarray, crowd),
         max_steps=jnp.asarray(replays.timeout_steps, jnp.int32),
         reference_time=jnp.asarray(replays.human_time, f),
-        reference_path_length=jnp.asarray(replays.human_path_length, f))
+        reference_path_length=jnp.asarray(replays.human_path_length, f),
+        reference_nearest=jnp.asarray(replays.human_nearest, f))

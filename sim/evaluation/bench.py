@@ -81,9 +81,13 @@ def make_planner(name: str, config=None, *, weights: str | None = None, robot=No
     return planner.Planner(config, params)
 
 
-def relative_to_human(per_episode, scenarios) -> dict:
+def relative_to_human(per_episode, scenarios, *, contact_distance: float) -> dict:
     """Time to goal and path length over the replaced human's (replays), mean and 95% interval
-    over the successful episodes: {"time": ..., "path_length": ..., "ci95": {...}, "n"}."""
+    over the successful episodes: {"time": ..., "path_length": ..., "ci95": {...}, "n"}; and
+    "human_contacts": the share of all episodes whose recorded human came closer than
+    contact_distance m (centres; the robot's body plus a pedestrian's) to someone else, with
+    its Wilson interval: the episodes no planner could pass as the human did without a contact
+    (a floor under the replays' collision rate, not a bound: the robot may find another way)."""
     from shine_sim.evaluation import stats
 
     success = np.asarray(per_episode["success"], bool)
@@ -92,6 +96,12 @@ def relative_to_human(per_episode, scenarios) -> dict:
                              ("path_length", "path_length", scenarios.reference_path_length)):
         ratio = np.asarray(per_episode[mine], np.float64) / np.maximum(np.asarray(human), 1e-6)
         out[key], out["ci95"][key] = stats.mean_interval(ratio[success])
+    if scenarios.reference_nearest is not None:
+        close = np.asarray(scenarios.reference_nearest) < contact_distance
+        k, n = int(close.sum()), int(close.size)
+        out["human_contacts"] = {"rate": k / n if n else None, "k": k, "n": n,
+                                 "ci95": list(stats.wilson_interval(k, n)),
+                                 "contact_distance": contact_distance}
     return out
 
 
@@ -221,7 +231,9 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
         per_episode = metrics.batch_metrics(traj, env_config.control_dt, config.metrics)
         summaries[name] = metrics.summarize(per_episode)
         if scenarios.reference_time is not None:  # replays: the replaced human's own figures
-            summaries[name]["relative_to_human"] = relative_to_human(per_episode, scenarios)
+            summaries[name]["relative_to_human"] = relative_to_human(
+                per_episode, scenarios,
+                contact_distance=env_config.robot_radius + env_config.pedestrian_radius)
         if uses_guidance(obj):  # else metrics.json's "guidance" is null
             summaries[name]["guidance"] = metrics.summarize_guidance(
                 metrics.batch_guidance(traj))
