@@ -17,6 +17,8 @@
 # finetune: `shine finetune` in crossflow (FT_EPISODES per round, default 256, 4 decisions
 #   each), then `shine bench` of the fine-tuned and the shipped SHINE and Guidance-MPCC on
 #   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
+# replay: the replays (558 screened tracks) for LMPCC, Guidance-MPCC and SHINE, with the
+#   success on the episodes whose recorded human kept clear of everyone (issue 36).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
@@ -46,6 +48,9 @@ for part in ${parts//,/ }; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --episodes 256 \
           --out "$out/branches/$sc" > "$out/branches_$sc.log" 2>&1 &
       done ;;
+    replay)
+      timeout "$limit" python -m benchmarks.worlds --out "$out/replay" --episodes 558 \
+        --parallel 1 --worlds replay --planners lmpcc,gmpcc,shine > "$out/replay.log" 2>&1 & ;;
     headroom)
       for sc in corridor crossflow; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
@@ -62,7 +67,7 @@ for part in ${parts//,/ }; do
           --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
         > "$out/finetune.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, headroom, finetune, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, profile)" >&2
        exit 2 ;;
   esac
 done

@@ -57,9 +57,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     tree = resolve(args)
 
+    from shine_jax.errors import DataError
     from shine_sim import provenance
     from shine_sim.evaluation.metrics import write_json
-    from shine_jax.errors import DataError
     from shine_train import eth_ucy
 
     scenes = [s for s in args.scenes.split(",") if s]

@@ -87,6 +87,9 @@ def summarize(out: Path, worlds: list[str]) -> dict:
                 "time_to_goal": entry.get("time_to_goal"),
                 "time_vs_human": (entry.get("relative_to_human") or {}).get("time"),
                 "path_vs_human": (entry.get("relative_to_human") or {}).get("path_length"),
+                # replays: success where the recorded human kept clear of everyone
+                "success_human_clear": (entry.get("relative_to_human") or {}).get(
+                    "success_human_clear"),
             }
         table["worlds"][world] = rows
         table["paired"][world] = result.get("paired")
@@ -108,6 +111,14 @@ def markdown(table: dict) -> str:
                 f"{_fmt(r['collision'])} | {_fmt(r['active_contacts'])} | "
                 f"{_fmt(r['passive_contacts'])} | {_fmt(r['time_to_goal'], digits=2)} | "
                 f"{_fmt(r['time_vs_human'], digits=2)} |")
+    clear = [(world, name, r["success_human_clear"]) for world, rows in table["worlds"].items()
+             for name, r in (rows or {}).items() if r.get("success_human_clear")]
+    if clear:
+        lines += ["", "Replays, success on the episodes whose recorded human kept clear of "
+                  "everyone (`python -m benchmarks.replay_floor`):", "",
+                  "| world | planner | k / n | success [95% CI] |", "|---|---|---|---|"]
+        lines += [f"| {w} | {name} | {c['k']} / {c['n']} | {_fmt(c['rate'], c['ci95'])} |"
+                  for w, name, c in clear]
     lines += ["", "SHINE's paired success (same episodes; McNemar's exact test):", "",
               "| world | against | both | only SHINE | only the other | neither | p |",
               "|---|---|---|---|---|---|---|"]

@@ -185,6 +185,9 @@ def test_human_contacts_count_the_recorded_humans_closer_than_the_bodies():
     assert out["human_contacts"]["k"] == 1 and out["human_contacts"]["n"] == 2
     assert out["human_contacts"]["contact_distance"] == 0.525
     assert out["time"] == 1.0 and out["n"] == 1
+    # episode 0 (its human close to someone) succeeded, episode 1 (clear) did not
+    assert (out["success_human_close"]["k"], out["success_human_close"]["n"]) == (1, 1)
+    assert (out["success_human_clear"]["k"], out["success_human_clear"]["n"]) == (0, 1)
     none = bench.relative_to_human(per_episode, SimpleNamespace(
         reference_time=scenarios.reference_time,
         reference_path_length=scenarios.reference_path_length, reference_nearest=None),

@@ -87,7 +87,9 @@ def relative_to_human(per_episode, scenarios, *, contact_distance: float) -> dic
     "human_contacts": the share of all episodes whose recorded human came closer than
     contact_distance m (centres; the robot's body plus a pedestrian's) to someone else, with
     its Wilson interval: the episodes no planner could pass as the human did without a contact
-    (a floor under the replays' collision rate, not a bound: the robot may find another way)."""
+    (a floor under the replays' collision rate, not a bound: the robot may find another way);
+    "success_human_clear" / "success_human_close": the planner's success on the episodes whose
+    human kept clear of everyone / did not."""
     from shine_sim.evaluation import stats
 
     success = np.asarray(per_episode["success"], bool)
@@ -102,6 +104,11 @@ def relative_to_human(per_episode, scenarios, *, contact_distance: float) -> dic
         out["human_contacts"] = {"rate": k / n if n else None, "k": k, "n": n,
                                  "ci95": list(stats.wilson_interval(k, n)),
                                  "contact_distance": contact_distance}
+        # the planner's success on the episodes whose human kept clear of everyone, and on the rest
+        for key, where in (("success_human_clear", ~close), ("success_human_close", close)):
+            ks, ns = int(np.sum(success[where])), int(np.sum(where))
+            out[key] = {"rate": ks / ns if ns else None, "k": ks, "n": ns,
+                        "ci95": list(stats.wilson_interval(ks, ns))}
     return out
 
 
