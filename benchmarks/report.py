@@ -337,6 +337,26 @@ def render_replay_floor(data: dict, entry: dict) -> Rendered:
     return header, rows, None
 
 
+def render_replay_split(data: dict, entry: dict) -> Rendered:
+    """`shine bench --scenario replay` metrics.json: each planner's success on all episodes, on
+    those whose recorded human kept clear of everyone, and on the rest (relative_to_human)."""
+    header = ["planner", "all episodes [95% Wilson]", "human kept clear", "human came close",
+              "humans closer than the contact distance"]
+    rows = []
+    for name, e in data["planners"].items():
+        rel = e.get("relative_to_human") or {}
+        if "success_human_clear" not in rel:
+            raise ReportError(f"{entry['file']}: planner {name!r} has no success_human_clear "
+                              "(a replay run from before it was recorded)")
+        cell = lambda c: f"{with_ci(c['rate'], c['ci95'])} (n = {c['n']})"
+        rows.append([anchor(entry["id"], name), name,
+                     f"{with_ci(e['success_rate'], e['ci95']['success_rate'])} "
+                     f"(n = {e['n_episodes']})",
+                     cell(rel["success_human_clear"]), cell(rel["success_human_close"]),
+                     cell(rel["human_contacts"])])
+    return header, rows, data["run"].get("device")
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -344,6 +364,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "branches": render_branches,
     "profile": render_profile,
     "replay_floor": render_replay_floor,
+    "replay_split": render_replay_split,
 }
 
 
