@@ -71,6 +71,7 @@ from shine_jax.mpc.building import (
     straight_reference,
 )
 from shine_jax.mpc.config import (
+    DERIVATIVES,
     ON_FAILURE,
     PENALTY_UPDATES,
     SCHEDULES,
@@ -90,8 +91,8 @@ from shine_jax.mpc.warm_start import (
 )
 
 __all__ = [
-    "ON_FAILURE", "PENALTY_UPDATES", "SCHEDULES", "CostWeights", "MPCConfig", "Problem",
-    "Solution", "brake_command", "brake_controls", "check_problem", "clip_controls", "constraints",
-    "fit_obstacles", "initial_guess", "make_problem", "nearest_obstacles", "objective", "rollout",
-    "shift", "solve", "straight_reference", "warm_start_from_path",
+    "DERIVATIVES", "ON_FAILURE", "PENALTY_UPDATES", "SCHEDULES", "CostWeights", "MPCConfig",
+    "Problem", "Solution", "brake_command", "brake_controls", "check_problem", "clip_controls",
+    "constraints", "fit_obstacles", "initial_guess", "make_problem", "nearest_obstacles",
+    "objective", "rollout", "shift", "solve", "straight_reference", "warm_start_from_path",
 ]

@@ -16,6 +16,7 @@ NORM_TINY = 1e-24  #: squared norms at or below it count as 0 (numerics.norm)
 SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
 ON_FAILURE = ("brake", "least_violation")  # MPCConfig.on_failure
 PENALTY_UPDATES = ("violated", "all")  # MPCConfig.penalty_update
+DERIVATIVES = ("implicit", "unrolled")  # MPCConfig.derivative
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,10 +92,19 @@ class MPCConfig:
     #: (docs/history/benchmarks-2026-12.md).
     on_failure: str = "brake"
     failure_stages: int = 5
+    #: Which quantity the solution's derivatives are of. "implicit" (default): of the KKT point
+    #: the solver converges to (``mpc.implicit``: the implicit function theorem at the returned
+    #: iterate's active set; free unless differentiated). It is not the derivative of the
+    #: iterate returned when the budget or the early stop ends the solve before convergence
+    #: (benchmarks/derivative_check.py measures the gap; docs/differentiable.md, "Which
+    #: derivative"). "unrolled": of the returned iterate itself, by differentiating through
+    #: the solver's iterations (run with the "fixed" schedule, which gives the same iterates:
+    #: reverse mode cannot pass a while_loop); memory and time grow with the budget.
+    derivative: str = "implicit"
 
     def __post_init__(self):
         for name, valid in (("schedule", SCHEDULES), ("on_failure", ON_FAILURE),
-                            ("penalty_update", PENALTY_UPDATES)):
+                            ("penalty_update", PENALTY_UPDATES), ("derivative", DERIVATIVES)):
             check_choice(getattr(self, name), valid, name=f"MPCConfig.{name}")
         if not 1 <= self.failure_stages <= self.horizon_steps:
             raise ValueError("failure_stages must be in 1..horizon_steps")

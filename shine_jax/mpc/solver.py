@@ -4,6 +4,8 @@ command on failure, and ``solve`` (with envelope-theorem gradients of the object
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -198,6 +200,10 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     return u, lam, it * config.inner_iterations
 
 
+def _fixed_schedule(config: MPCConfig) -> MPCConfig:
+    return dataclasses.replace(config, schedule="fixed")
+
+
 def _where(flag, a, b):
     return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
 
@@ -249,15 +255,23 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     if multi_start:
         init_controls = initial_guess(fixed, config, init_controls)
     u0 = clip_controls(init_controls, config)
-    u, lam, iterations = _al_solve(u0, fixed, config)
-    u = jax.lax.stop_gradient(u)
-    lam = jax.lax.stop_gradient(lam)
+    if config.derivative == "unrolled":
+        # The returned iterate's own derivative: through the iterations (the "fixed" schedule
+        # gives the same iterates in scans, which reverse mode can pass).
+        u_diff, lam, iterations = _al_solve(u0, problem, _fixed_schedule(config))
+        u = jax.lax.stop_gradient(u_diff)
+        lam = jax.lax.stop_gradient(lam)
+    else:
+        u, lam, iterations = _al_solve(u0, fixed, config)
+        u = jax.lax.stop_gradient(u)
+        lam = jax.lax.stop_gradient(lam)
     g = constraints(u, fixed, config)
     max_violation = jnp.max(g)
     feasible = max_violation <= config.tolerance
-    # Controls, states and command: implicit derivatives at the solution (mpc.implicit); zero
-    # where the solve failed. Same values as u.
-    u_diff = differentiable_controls(u, problem, lam, feasible, config)
+    if config.derivative != "unrolled":
+        # Controls, states and command: implicit derivatives at the solution (mpc.implicit);
+        # zero where the solve failed. Same values as u.
+        u_diff = differentiable_controls(u, problem, lam, feasible, config)
     states = rollout(problem.state, u_diff, config)
     lam = lam.reshape(-1)
     # Envelope theorem: value J(u*), derivative of the Lagrangian at (u*, lambda*).
