@@ -7,9 +7,13 @@ the mean episode objective of ``tree.diff`` over ``tree.tune.episodes`` fresh tr
 per step (``tree.scenario``, seeds train_seed + step; the kinematic plant). A parameter without a
 pathwise derivative (the consistency factor: it only enters the class choice, an argmin) gets a
 central difference of step fd_step in log space on the same episodes (common random numbers).
-A step whose gradient is not finite is rejected (theta kept, counted). Cost accounting: every
-step is counted in forward-equivalents, the backward pass at its measured cost (the wall time
-of value-and-gradient over that of the objective alone, both compiled, on the same batch).
+A step whose gradient is not finite is rejected (theta kept, counted). ``tune.estimator`` picks
+the gradient (shine_lab.estimators): "pathwise" (the above), "smoothed" (antithetic Gaussian
+smoothing of every parameter, scale smoothing_sigma in log space, smoothing_samples pairs on the
+step's episodes) or "mixed" (the pathwise gradient where it agrees with the smoothed one).
+Cost accounting: every step is counted in forward-equivalents, the backward pass at its
+measured cost (the wall time of value-and-gradient over that of the objective alone, both
+compiled, on the same batch), a smoothing pair as 2.
 
 Comparison (compare_random): a gradient-free (1+1) evolution strategy with the 1/5 success rule
 at the same cost in forward-equivalents: each iteration evaluates the incumbent and one
@@ -38,6 +42,8 @@ from shine_jax import kinds
 from shine_jax.errors import check_choice
 
 METHODS = ("adam", "random")
+#: Adam's gradient (shine_lab.estimators.ESTIMATORS; here so that the config needs no jax).
+ESTIMATORS = ("pathwise", "smoothed", "mixed")
 #: Parameters that enter only discrete decisions: their slope comes from central differences.
 NON_SMOOTH = ("consistency",)
 
@@ -58,9 +64,19 @@ class TuneConfig:
     method: str = "adam"  # "adam" | "random" (the (1+1)-ES alone)
     compare_random: bool = True  # also the (1+1)-ES at equal cost
     random_scale: float = 0.2  # initial perturbation scale of the (1+1)-ES, log space
+    #: Adam's gradient (shine_lab.estimators): "pathwise" (jax.grad; central differences for
+    #: NON_SMOOTH parameters), "smoothed" (antithetic Gaussian smoothing of every parameter,
+    #: 2 x smoothing_samples objective evaluations, sees discrete events), "mixed" (the
+    #: pathwise one where it agrees with the smoothed one, else the smoothed one).
+    estimator: str = "pathwise"
+    smoothing_sigma: float = 0.05  # the smoothing's standard deviation, log space
+    smoothing_samples: int = 8  # antithetic pairs per step (same episodes: common numbers)
 
     def __post_init__(self):
         check_choice(self.method, METHODS, name="tune.method")
+        check_choice(self.estimator, ESTIMATORS, name="tune.estimator")
+        if self.smoothing_sigma <= 0 or self.smoothing_samples < 1:
+            raise ValueError("tune.smoothing_sigma must be > 0 and smoothing_samples >= 1")
         for name in ("steps", "episodes", "eval_episodes", "eval_chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"tune.{name} must be >= 1, got {getattr(self, name)}")
@@ -120,7 +136,7 @@ class _Problem:
     def __init__(self, tree, params):
         import jax
 
-        from shine_lab import diff
+        from shine_lab import diff, estimators
 
         self.tree = tree
         self.names = check_params(tree.tune.params, tree.planner)
@@ -133,11 +149,46 @@ class _Problem:
             return f({**smooth_theta, **rest}, scenarios, keys)
 
         self.value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+        cfg = tree.tune
+
+        def smoothed(theta, scenarios, keys, key):
+            return estimators.smoothed_gradient(
+                lambda th, _key: f(th, scenarios, keys)[0], theta, key,
+                sigma=cfg.smoothing_sigma, samples=cfg.smoothing_samples, sequential=True)
+
+        self.smoothed = jax.jit(smoothed)
         self.smooth, self.rough = smooth, [n for n in self.names if n in NON_SMOOTH]
         self.backward_cost = None  # forward-equivalents of one value-and-gradient
 
-    def gradient(self, theta, scenarios, keys, fd_step):
-        """(objective, EpisodeTerms, gradient dict, forward-equivalents used)."""
+    def gradient(self, theta, scenarios, keys, fd_step, *, estimator: str = "pathwise",
+                 key=None):
+        """(objective, EpisodeTerms, gradient dict, forward-equivalents used, info) by the
+        estimator (TuneConfig.estimator; key: the smoothing's PRNG key); info: {"estimator"}
+        and for "mixed" whether the pathwise gradient was kept, the cosine and norm ratio."""
+        import jax.numpy as jnp
+
+        from shine_lab import estimators
+
+        info = {"estimator": estimator}
+        if estimator == "pathwise":
+            return (*self.pathwise(theta, scenarios, keys, fd_step), info)
+        pairs_cost = 2.0 * self.tree.tune.smoothing_samples
+        smoothed = self.smoothed(theta, scenarios, keys, key)
+        if estimator == "smoothed":
+            value, terms = self.f(theta, scenarios, keys)
+            return value, terms, smoothed, 1.0 + pairs_cost, info
+        value, terms, pathwise, cost = self.pathwise(theta, scenarios, keys, fd_step)
+        test = estimators.agreement(pathwise, smoothed)
+        keep = bool(test["agree"])
+        info.update(pathwise_kept=keep, cosine=float(test["cosine"]),
+                    norm_ratio=float(test["norm_ratio"]))
+        grads = {n: jnp.asarray(pathwise[n] if keep else smoothed[n], jnp.float32)
+                 for n in self.names}
+        return value, terms, grads, cost + pairs_cost, info
+
+    def pathwise(self, theta, scenarios, keys, fd_step):
+        """(objective, EpisodeTerms, gradient dict, forward-equivalents used): jax.grad, and
+        central differences for the NON_SMOOTH parameters."""
         import jax.numpy as jnp
 
         sm = {n: theta[n] for n in self.smooth}
@@ -177,7 +228,9 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
     history, rejected, cost = [], 0, 0.0
     for step in range(cfg.steps):
         scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
-        value, terms, grads, c = problem.gradient(theta, scenarios, keys, cfg.fd_step)
+        value, terms, grads, c, info = problem.gradient(
+            theta, scenarios, keys, cfg.fd_step, estimator=cfg.estimator,
+            key=jax.random.fold_in(jax.random.PRNGKey(cfg.train_seed), step))
         cost += c
         ok = bool(jnp.isfinite(value)) and all(bool(jnp.isfinite(g)) for g in grads.values())
         if ok:
@@ -188,6 +241,7 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
         history.append({"step": step, "objective": float(value), "accepted": ok,
                         "cost": round(cost, 2),
                         "gradient": {n: float(g) for n, g in grads.items()},
+                        "estimator": info,
                         "theta": {n: float(jnp.exp(v)) for n, v in theta.items()},
                         "terms": _terms_mean(terms)})
         if progress is not None:
@@ -390,6 +444,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
         final_objective[name] = float(problem.f(run["theta"], scenarios, keys)[0])
     result: dict[str, Any] = {
         "params": list(problem.names),
+        "estimator": cfg.estimator,
         "theta_before": diff.natural(theta0),
         "backward_cost_forward_equivalents": problem.backward_cost,
         "objective_on_eval_seed": final_objective,

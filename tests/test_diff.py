@@ -106,6 +106,7 @@ def test_parameter_names():
     (["tune", "--params", "crowd.strength"], 1, "would change the crowd"),
     (["tune", "--set", "tune.stepz=3"], 2, "unknown config key 'tune.stepz'"),
     (["tune", "--set", "tune.fd_step=-1"], 2, "fd_step"),
+    (["tune", "--set", "tune.estimator=magic"], 2, "tune.estimator"),
     (["sensitivity", "--params", "consistency,mpc.w_lag"], 1, "log space"),
     (["sensitivity", "--set", "diff.window=-2"], 2, "diff.window"),
 ])

@@ -76,3 +76,45 @@ def test_held_out_loop_under_the_configured_theta_is_the_benchmark_loop():
                                   tree.metrics)
     np.testing.assert_array_equal(before["success"], plain["success"])
     np.testing.assert_allclose(before["path_length"], plain["path_length"], rtol=1e-4)
+
+
+def test_tune_estimator_is_a_config_choice_and_mixed_falls_back_at_a_jump():
+    """tune.estimator is reachable by --set and checked; _Problem.gradient's "mixed" keeps the
+    pathwise gradient on a smooth objective and takes the smoothed one across a jump (a toy
+    objective in place of the closed loop), each at its stated cost."""
+    import jax.numpy as jnp
+
+    from shine_cli import config
+    from shine_jax.overrides import ConfigError
+    from shine_lab import estimators, tune
+
+    assert tune.ESTIMATORS == estimators.ESTIMATORS
+    tree = config.resolve_tree(config.bench_base(), assignments=["tune.estimator=mixed",
+                                                                 "tune.smoothing_samples=256",
+                                                                 "tune.smoothing_sigma=0.3"])
+    assert tree.tune.estimator == "mixed" and config.TuneConfig().estimator == "pathwise"
+    with pytest.raises(ConfigError, match="tune.estimator"):
+        config.resolve_tree(config.bench_base(), assignments=["tune.estimator=magic"])
+
+    def make(objective):
+        problem = object.__new__(tune._Problem)
+        problem.tree, problem.names = tree, ("x",)
+        problem.smooth, problem.rough, problem.backward_cost = ["x"], [], 1.0
+        problem.f = lambda th, s, k: (objective(th["x"]), None)
+        problem.value_and_grad = lambda sm, rest, s, k: (
+            (objective(sm["x"]), None), {"x": jax.grad(objective)(sm["x"])})
+        problem.smoothed = lambda th, s, k, key: estimators.smoothed_gradient(
+            lambda t, _k: objective(t["x"]), th, key, sigma=0.3, samples=256)
+        return problem
+
+    theta, key = {"x": jnp.asarray(-0.1)}, jax.random.PRNGKey(3)
+    jump = make(lambda x: -0.1 * x + jnp.where(x > 0.0, 1.0, 0.0))
+    _, _, g, cost, info = jump.gradient(theta, None, None, 0.1, estimator="mixed", key=key)
+    assert not info["pathwise_kept"] and float(g["x"]) > 0.5 and cost == 1.0 + 512
+    _, _, g, cost, info = jump.gradient(theta, None, None, 0.1, estimator="pathwise", key=key)
+    assert float(g["x"]) == pytest.approx(-0.1) and cost == 1.0
+    smooth = make(lambda x: (x - 1.0) ** 2)
+    _, _, g, _, info = smooth.gradient(theta, None, None, 0.1, estimator="mixed", key=key)
+    assert info["pathwise_kept"] and float(g["x"]) == pytest.approx(-2.2)
+    _, _, g, cost, _ = smooth.gradient(theta, None, None, 0.1, estimator="smoothed", key=key)
+    assert float(g["x"]) == pytest.approx(-2.2, rel=0.2) and cost == 1.0 + 512
