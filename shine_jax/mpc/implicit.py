@@ -22,6 +22,11 @@ switch); ``jax.custom_jvp`` rule, linear in the tangents, so ``jax.jvp``, ``jax.
 Where the solve failed (``ok`` false; Solution.fallback is set and the command is the brake) the
 derivative is zero, and a non-finite linear solve (a singular Hessian) gives zero too: never
 NaN. ``stationarity_residual`` measures how far u* is from a KKT point.
+
+This is ``MPCConfig.derivative = "implicit"``, the default: the derivative of the converged
+solution. Where the early stop ends the solve before convergence it is not the derivative of
+the returned iterate (``"unrolled"`` gives that one; docs/differentiable.md, "Which derivative",
+has the measured gap).
 """
 
 from __future__ import annotations
