@@ -357,6 +357,26 @@ def render_replay_split(data: dict, entry: dict) -> Rendered:
     return header, rows, data["run"].get("device")
 
 
+def render_derivative_check(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.derivative_check` derivative_check.json: per derivative and
+    reference, on the problems whose command depends on the pedestrians, the share agreeing
+    within the tolerance (Wilson interval) and the median relative error."""
+    from shine_sim.evaluation import stats
+
+    tol = data["tolerance"]
+    header = ["derivative, precision vs reference", "problems", f"agree within {tol:g}",
+              "share [95% Wilson]", "median relative error", "omega's median"]
+    rows = []
+    for key, c in data["figures_nontrivial"].items():
+        rows.append([anchor(entry["id"], key), key.replace("_", " "), str(c["n"]),
+                     str(c["agreeing"]),
+                     with_ci(c["share_agreeing"], stats.wilson_interval(c["agreeing"], c["n"]),
+                             2),
+                     f"{c['median_relative_error']:.2g}",
+                     f"{c['per_output_median']['omega']:.2g}"])
+    return header, rows, None
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -365,6 +385,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "profile": render_profile,
     "replay_floor": render_replay_floor,
     "replay_split": render_replay_split,
+    "derivative_check": render_derivative_check,
 }
 
 
