@@ -12,8 +12,9 @@
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
 # headroom: `shine branches --oracle` in corridor and crossflow, HEADROOM_EPISODES episodes
-#   (default 1024), one sampled decision per episode (the table is beside the point here):
-#   the oracle planner against SHINE on the same episodes (issue 37 item 3).
+#   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
+#   point here): the oracle planner against SHINE on the same episodes, in chunks of 256
+#   episodes whose headroom so far is written after each (issue 37 item 3).
 # finetune: `shine finetune` in crossflow (FT_EPISODES per round, default 256, 4 decisions
 #   each), then `shine bench` of the fine-tuned and the shipped SHINE and Guidance-MPCC on
 #   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
@@ -54,7 +55,7 @@ for part in ${parts//,/ }; do
     headroom)
       for sc in corridor crossflow; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
-          --episodes "${HEADROOM_EPISODES:-1024}" --set branches.decisions=1 \
+          --episodes "${HEADROOM_EPISODES:-4096}" --set branches.decisions=1 \
           --out "$out/headroom/$sc" > "$out/headroom_$sc.log" 2>&1 &
       done ;;
     finetune)

@@ -78,6 +78,45 @@ def figure(result: dict, path) -> None:
     plt.close(fig)
 
 
+def _run_oracle(held, scenarios, tree, keys, *, result: dict, out, progress: bool, log) -> None:
+    """The oracle planner and the planner's own run on the same episodes, in chunks of
+    branches.oracle_chunk episodes; after each chunk result["headroom"] holds the episodes so
+    far ("episodes_done") and DIR/branches.json is rewritten, so a run cut short keeps them."""
+    import time
+
+    from shine_lab import oracle_planner
+    from shine_sim.evaluation import metrics
+
+    cfg = tree.branches
+    n = int(keys.shape[0])
+    batch = oracle_planner.oracle_batch(held, tree.env, config=cfg)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="episode", desc="oracle planner")
+    t0, parts, own = time.time(), [], []
+    take = lambda tree_, ix: jax.tree.map(lambda x: x[ix], tree_)
+    for idx, real in oracle_planner.chunks(n, cfg.oracle_chunk):
+        best = batch(take(scenarios, idx), keys[idx])
+        mine = env_lib.run_batch(held, take(scenarios, idx), tree.env, keys=keys[idx])
+        parts.append(jax.tree.map(lambda x, real=real: np.asarray(x)[:real], best))
+        own.append(np.asarray(mine.reached_goal)[:real])
+        merged = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+        room = oracle_planner.headroom(merged, np.concatenate(own), name=tree.planner.kind)
+        room["episodes_done"] = int(merged.reached.shape[0])
+        result["headroom"] = room
+        result["run"]["timing"]["oracle_s"] = round(time.time() - t0, 2)
+        metrics.write_json(result, out / "branches.json")
+        if bar is not None:
+            bar.update(real)
+        else:
+            log(f"oracle planner: {room['episodes_done']} / {n} episodes, "
+                f"{time.time() - t0:.0f} s")
+    if bar is not None:
+        bar.close()
+
+
 def run(tree, *, out, weights: str | None = None, progress: bool = True, log=print,
         oracle: bool = False) -> dict:
     """`shine branches` on a resolved config tree (its scenario, episodes, seed, env, planner
@@ -123,15 +162,11 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
                       "timing": {"collect_s": round(t_collect, 2),
                                  "branches_s": round(t_branches, 2),
                                  "branches_per_minute": round(60 * n_branches / t_branches, 1)}}}
-    if oracle:
-        from shine_lab import oracle_planner
-
-        t0 = time.time()
-        best = oracle_planner.oracle_episodes(held, scenarios, tree.env, keys, config=cfg)
-        own = env_lib.run_batch(held, scenarios, tree.env, keys=keys)
-        result["headroom"] = oracle_planner.headroom(best, own.reached_goal, name=kind)
-        result["run"]["timing"]["oracle_s"] = round(time.time() - t0, 2)
     out.mkdir(parents=True, exist_ok=True)
+    metrics.write_json(result, out / "branches.json")  # the table, before the oracle's hours
+    if oracle:
+        _run_oracle(held, scenarios, tree, keys, result=result, out=out, progress=progress,
+                    log=log)
     metrics.write_json(result, out / "branches.json")
     text = markdown(result)
     atomic.write_text(out / "branches.md", text)

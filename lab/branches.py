@@ -49,7 +49,8 @@ class BranchConfig:
     or "free" (only the decision is forced); clearance_target m: the centre distance the oracle
     prefers (the bodies touch at env.robot_radius + env.pedestrian_radius); progress_tolerance
     m: branches whose progress is this close to the best one's are equivalent; chunk: branches
-    per compiled batch (None: all)."""
+    per compiled batch (None: all); oracle_chunk: episodes per compiled batch of the oracle
+    planner (`shine branches --oracle` writes the headroom after each; None: all at once)."""
 
     horizon: float = 4.0
     every: float = 1.0
@@ -58,14 +59,17 @@ class BranchConfig:
     clearance_target: float = 0.55
     progress_tolerance: float = 0.25
     chunk: int | None = None
+    oracle_chunk: int | None = 256
 
     def __post_init__(self):
         check_choice(self.hold, HOLDS, name="branches.hold")
         if self.horizon <= 0 or self.every <= 0 or self.decisions < 1:
             raise ValueError("branches.horizon and branches.every must be > 0 and "
                              "branches.decisions >= 1")
-        if self.progress_tolerance < 0 or (self.chunk is not None and self.chunk < 1):
-            raise ValueError("branches.progress_tolerance must be >= 0 and branches.chunk >= 1")
+        if self.progress_tolerance < 0 or any(c is not None and c < 1
+                                              for c in (self.chunk, self.oracle_chunk)):
+            raise ValueError("branches.progress_tolerance must be >= 0, branches.chunk and "
+                             "branches.oracle_chunk >= 1")
 
     def steps(self, control_dt: float) -> tuple[int, int]:
         """(control periods per branch, control periods between decisions)."""

@@ -89,13 +89,29 @@ def _oracle_episode(held, scenario, env_config, key, *, config: br.BranchConfig
                          end_step=end_step, replans=replans, switched=switched)
 
 
+def oracle_batch(held: br.Held, env_config, *, config: br.BranchConfig):
+    """jit(vmap) of one oracle-planner episode: f(scenarios (E,), keys (E,)) -> OracleOutcome
+    (E,). Build it once and call it per chunk of the same size (one compilation)."""
+    env_lib.make_plant(env_config.plant, env_config.plant_config)  # built outside the trace
+    return jax.jit(jax.vmap(lambda s, k: _oracle_episode(held, s, env_config, k, config=config)))
+
+
 def oracle_episodes(held: br.Held, scenarios, env_config, keys, *, config: br.BranchConfig
                     ) -> OracleOutcome:
     """OracleOutcome (E,) of the oracle planner on batched scenarios (E) with planner keys
     (E,) (the same keys as `shine bench`'s episodes pair them with the planner's own run)."""
-    env_lib.make_plant(env_config.plant, env_config.plant_config)  # built outside the trace
-    fn = jax.jit(jax.vmap(lambda s, k: _oracle_episode(held, s, env_config, k, config=config)))
-    return fn(scenarios, keys)
+    return oracle_batch(held, env_config, config=config)(scenarios, keys)
+
+
+def chunks(n: int, size: int | None):
+    """Index arrays covering 0..n-1 in chunks of `size` (None: one), each padded to `size` by
+    repeating its own indices (one compiled shape), with the count of real entries."""
+    import numpy as np
+
+    size = n if size is None else min(size, n)
+    for lo in range(0, n, size):
+        real = min(size, n - lo)
+        yield np.resize(np.arange(lo, lo + real), size), real
 
 
 def headroom(oracle: OracleOutcome, own_success, *, name: str) -> dict:

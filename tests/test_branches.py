@@ -82,6 +82,8 @@ def test_bad_branch_settings_are_one_error():
         br.BranchConfig(hold="sometimes")
     with pytest.raises(ValueError, match="decisions"):
         br.BranchConfig(decisions=0)
+    with pytest.raises(ValueError, match="oracle_chunk"):
+        br.BranchConfig(oracle_chunk=0)
     with pytest.raises(ValueError, match="guided"):
         br.Held(pl.Planner(pl.PlannerConfig(kind="lmpcc")))
 
@@ -137,9 +139,21 @@ def test_forcing_another_class_changes_the_continuation(closed_loop):
     (["--scenario", "replay"], "built from recordings"),
     (["--set", "branches.hold=sometimes"], "branches.hold"),
     (["--set", "branches.decisions=0"], "branches.decisions"),
+    (["--set", "branches.oracle_chunk=0"], "branches.oracle_chunk"),
 ])
 def test_shine_branches_rejects_bad_flags_in_one_line(args, message, shine_fails):
     assert message in shine_fails("branches", *args)
+
+
+def test_oracle_chunks_cover_every_episode_once_at_one_shape():
+    from shine_lab import oracle_planner as op
+
+    parts = list(op.chunks(10, 4))
+    assert [real for _, real in parts] == [4, 4, 2]
+    assert {len(idx) for idx, _ in parts} == {4}  # padded: one compiled shape
+    assert np.concatenate([idx[:real] for idx, real in parts]).tolist() == list(range(10))
+    assert [len(idx) for idx, _ in op.chunks(3, None)] == [3]
+    assert [len(idx) for idx, _ in op.chunks(3, 8)] == [3]  # never wider than the batch
 
 
 def test_headroom_pairs_the_oracle_with_the_planner():
