@@ -76,7 +76,8 @@ def test_box_keeps_samples_inside(corridor):
 def _terms(**kw):
     base = dict(margin=jnp.asarray(0.5), min_clearance=jnp.asarray(0.5),
                 collided=jnp.asarray(False), collided_moving=jnp.asarray(False),
-                plausible=jnp.asarray(True), prior=jnp.asarray(1.0))
+                plausible=jnp.asarray(True), prior=jnp.asarray(1.0),
+                moving_clearance=jnp.asarray(0.5))
     base.update({k: jnp.asarray(v) for k, v in kw.items()})
     return attack.Terms(**base)
 

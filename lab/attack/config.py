@@ -12,6 +12,7 @@ VARIABLES = ("x", "y", "heading", "speed", "desired_speed", "lane")
 PATTERNS = ("head_on", "crossing_from_left", "crossing_from_right", "overtaking", "from_behind",
             "standing")
 SIDES = ("left", "right")
+ARMS = ("gradient", "iid", "cem")  # the search arms of `shine attack` (docs/attack.md, "Arms")
 ATTACK_PLANNERS = KINDS
 FORMAT = "shine-jax failures v1"
 N_VARIABLES = len(VARIABLES)
@@ -54,6 +55,37 @@ class BoxConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CEMConfig:
+    """The cross-entropy arm: a diagonal Gaussian on u per slot, truncated to the box.
+
+    The arm's budget (the gradient arm's evaluations) is split over `iterations`; each draws
+    budget / (episodes x iterations) samples per slot (at least 2) from the prior's plausibility
+    rule (``sample_plausible``) with the current mean and std, and moves both towards the
+    `elite_fraction` lowest scores: new = smoothing x elite + (1 - smoothing) x old. Defaults
+    as in the rare-event CEM literature (de Boer et al. 2005: elite fraction 0.01-0.2,
+    smoothing 0.7)."""
+
+    iterations: int = 5  # the budget is split over this many iterations
+    elite_fraction: float = 0.2  # share of each iteration's samples that form the elite
+    smoothing: float = 0.7  # alpha of the mean and std updates (1: no smoothing)
+    min_std: float = 0.05  # floor of the std, as a fraction of the prior's std
+    tries: int = 16  # rejection-sampling tries per sample (as the i.i.d. arm's)
+
+    def __post_init__(self):
+        if self.iterations < 1:
+            raise ValueError(f"attack.cem.iterations must be >= 1, got {self.iterations}")
+        if self.tries < 1:
+            raise ValueError(f"attack.cem.tries must be >= 1, got {self.tries}")
+        if not 0 < self.elite_fraction <= 1:
+            raise ValueError(f"attack.cem.elite_fraction must be in (0, 1], got "
+                             f"{self.elite_fraction}")
+        if not 0 < self.smoothing <= 1:
+            raise ValueError(f"attack.cem.smoothing must be in (0, 1], got {self.smoothing}")
+        if not 0 <= self.min_std <= 1:
+            raise ValueError(f"attack.cem.min_std must be in [0, 1], got {self.min_std}")
+
+
+@dataclasses.dataclass(frozen=True)
 class AttackConfig:
     """The attack's loop and energy (SI units; u is the box's normalised coordinate)."""
 
@@ -74,7 +106,9 @@ class AttackConfig:
     standing_speed: float = 0.2  # m/s: slower colliding pedestrians are "standing"
     validate_margin: float = -1.0  # m: a restart's closest point below it is validated too
     through_planner: bool = False  # True: the gradient also flows through the planner's MPC
+    arms: tuple[str, ...] = ("gradient", "iid", "cem")  # the arms `shine attack` runs (ARMS)
     box: BoxConfig = BoxConfig()  # the plausibility box and its prior
+    cem: CEMConfig = CEMConfig()  # the cross-entropy arm
 
     def __post_init__(self):
         for name in ("horizon", "steps", "restart_steps", "max_rejections"):
@@ -85,3 +119,8 @@ class AttackConfig:
                 raise ValueError(f"attack {name} must be > 0, got {getattr(self, name)}")
         if self.temperature < 0:
             raise ValueError(f"attack temperature must be >= 0, got {self.temperature}")
+        arms = tuple(self.arms)
+        bad = [a for a in arms if a not in ARMS]
+        if bad or not arms or len(set(arms)) != len(arms):
+            raise ValueError(f"attack.arms must be distinct names from {','.join(ARMS)}, got "
+                             f"{','.join(map(str, arms)) or 'none'}")

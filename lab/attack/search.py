@@ -41,7 +41,9 @@ class SlotState:
 @struct.dataclass
 class Terms:
     """One proposal's rollout: moving margin and hard minimum clearance (m), collided,
-    collided_moving (robot faster than moving_speed at the collision row), plausible, prior."""
+    collided_moving (robot faster than moving_speed at the collision row), plausible, prior;
+    moving_clearance: the hard minimum of the moving margin's terms (m; the margin at
+    margin_tau -> 0, the cross-entropy arm's score)."""
 
     margin: jax.Array
     min_clearance: jax.Array
@@ -49,6 +51,7 @@ class Terms:
     collided_moving: jax.Array
     plausible: jax.Array
     prior: jax.Array
+    moving_clearance: jax.Array
 
 
 @struct.dataclass
@@ -79,8 +82,9 @@ class _Detached:
 
 def moving_terms(rows, scenario: Scenario, env_config: env_lib.EnvConfig,
                  config: AttackConfig):
-    """(moving margin, hard min clearance, collided, collided_moving) of episode rows
-    (``shine_lab.diff.episode_rows``)."""
+    """(moving margin, hard min clearance, collided, collided_moving, moving clearance) of
+    episode rows (``shine_lab.diff.episode_rows``); the moving clearance is the hard minimum
+    over rows and pedestrians of clearance + slow_weight x slow(v) (m)."""
     pose, vel, peds, active, collided, _ = rows
     dtype = pose.dtype
     ran = active[1:]  # row t + 1 was produced by a running step
@@ -95,9 +99,10 @@ def moving_terms(rows, scenario: Scenario, env_config: env_lib.EnvConfig,
     logits = jnp.concatenate([logits, jnp.full((1,), -10.0 / tau, dtype)])
     margin = -tau * jax.nn.logsumexp(logits)
     hard = jnp.min(jnp.where(counted, gap, 10.0))
+    hard_moving = jnp.min(jnp.where(counted, g, 10.0))
     last = jnp.maximum(jnp.sum(active.astype(jnp.int32)) - 1, 0)
     moving = jnp.abs(vel[last, 0]) > config.moving_speed
-    return margin, hard, collided, collided & moving
+    return margin, hard, collided, collided & moving, hard_moving
 
 
 def propose(s: SlotState, key: jax.Array, box: Box, config: AttackConfig) -> jax.Array:
@@ -188,7 +193,7 @@ class Attack:
             crowd = to_crowd(values(u, box), box.crowd, box.y_limits)
             sc = scenario.replace(crowd=crowd)
             rows = diff_lib.episode_rows(rollout_planner, sc, ecfg, pkey, dcfg)
-            margin, hard, collided, moving = moving_terms(rows, sc, ecfg, cfg)
+            margin, hard, collided, moving, hard_moving = moving_terms(rows, sc, ecfg, cfg)
             wide = box.hi > box.lo
             z = jnp.where(wide, (u - box.u0) / box.sigma, 0.0)
             prior = 0.5 * jnp.sum(z * z)
@@ -198,7 +203,8 @@ class Attack:
             total = (margin / cfg.margin_scale + cfg.prior_weight * prior
                      + cfg.plausibility_weight * penalty)
             return total, Terms(margin=margin, min_clearance=hard, collided=collided,
-                                collided_moving=moving, plausible=ok, prior=prior)
+                                collided_moving=moving, plausible=ok, prior=prior,
+                                moving_clearance=hard_moving)
 
         grad = jax.value_and_grad(energy, has_aux=True)
 
