@@ -1,14 +1,16 @@
 """`shine attack`: crowd initial conditions that make a planner collide (docs/attack.md).
 
     shine attack [--planner shine] [--episodes 8] [--steps 30] [--horizon 400] [--out DIR]
-                 [--iid-budget N] [--set KEY=VALUE] [--config FILE] [--print-config]
+                 [--arms gradient,iid,cem] [--iid-budget N] [--set KEY=VALUE] [--config FILE]
+                 [--print-config]
 
 The planner, the crowd, the scenario (corridor by default), the validation plant (planar MJX
 by default) and the attack's own settings (the tree's `attack` section,
 shine_lab.attack.AttackConfig: attack.FIELD, its box attack.box.FIELD, e.g. --set
 attack.step_size=0.2 --set attack.box.position_x=3) come from the one config tree (--set,
 --config, --print-config as in every command; `--config DIR/attack.json` repeats a run).
---steps and --horizon are attack.steps and attack.horizon.
+--steps, --horizon and --arms are attack.steps, attack.horizon and attack.arms (the arms at
+one budget of closed-loop evaluations: gradient, iid, cem; docs/attack.md, "Arms").
 Defaults are sized for a 2-core CPU: 8 episodes, 30 steps (lmpcc: about 5 minutes with the
 i.i.d. baseline; shine: about 20); a GPU run: --episodes 1024 (docs/attack.md).
 """
@@ -52,6 +54,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "forward + backward pass each: attack.steps")
     p.add_argument("--horizon", type=positive_int, help="control periods of the "
                    "differentiable rollout: attack.horizon")
+    p.add_argument("--arms", metavar="A,B", help="comma-separated arms run at the same budget "
+                   "of closed-loop evaluations: gradient (the attack), iid (i.i.d. prior "
+                   "draws), cem (the cross-entropy method): attack.arms (default: all three)")
     p.add_argument("--iid-budget", type=positive_int, metavar="N", help="cap the i.i.d. "
                    "baseline at N replays (default: the attack's budget in closed-loop "
                    "evaluations; a cap is reported)")
@@ -82,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     tree = config.resolve(args, base_tree(), values={
         "scenario": args.scenario, "episodes": args.episodes, "seed": args.seed,
         "planner.kind": args.planner, "attack.steps": args.steps,
-        "attack.horizon": args.horizon})
+        "attack.horizon": args.horizon, "attack.arms": None if args.arms is None else tuple(
+            a.strip() for a in args.arms.split(","))})
     attack.run(tree, planner=args.planner, out=args.out, config=tree.attack,
                iid_budget=args.iid_budget, chunk=args.chunk, weights=args.weights,
                progress=sys.stderr.isatty())

@@ -83,9 +83,15 @@ from shine_lab.attack.box import (  # noqa: F401
     to_crowd,
     values,
 )
+from shine_lab.attack.cem import (  # noqa: F401
+    CEMState,
+    cem_loop,
+    population_size,
+)
 from shine_lab.attack.command import (  # noqa: F401
     Setup,
     attack_loop,
+    cem_arm,
     failures_empty,
     iid_draws,
     judge,
@@ -94,6 +100,7 @@ from shine_lab.attack.command import (  # noqa: F401
     setup,
 )
 from shine_lab.attack.config import (  # noqa: F401
+    ARMS,
     ATTACK_PLANNERS,
     CROWD_FIELDS,
     FORMAT,
@@ -104,6 +111,7 @@ from shine_lab.attack.config import (  # noqa: F401
     VARIABLES,
     AttackConfig,
     BoxConfig,
+    CEMConfig,
 )
 from shine_lab.attack.figure import (  # noqa: F401
     failures_figure,
@@ -115,8 +123,11 @@ from shine_lab.attack.files import (  # noqa: F401
     save_failures,
 )
 from shine_lab.attack.rates import (  # noqa: F401
+    arm_summary,
+    clopper_pearson,
     compare,
     distinct,
+    fisher_exact,
     pattern_counts,
     rate,
 )
@@ -136,13 +147,13 @@ from shine_lab.attack.validation import (  # noqa: F401
     failures,
 )
 
-__all__ = ["ATTACK_PLANNERS", "Attack", "AttackConfig", "Box", "BoxConfig",
-           "CROWD_FIELDS", "FORMAT", "IterationOutput", "N_VARIABLES", "PATTERNS",
-           "Replayer", "SCENARIO_FIELDS", "SIDES", "Setup", "SlotState", "Terms",
-           "VARIABLES", "attack_loop", "classify", "compare", "distinct", "failures",
-           "failures_empty", "failures_figure", "iid_draws", "init_slots", "judge",
-           "load_failure_info", "load_failure_keys", "load_failures", "make_box",
-           "moving_terms", "pattern_counts", "planner_keys", "plausible", "propose",
-           "rate", "run", "sample_plausible", "sample_prior", "save_failures",
-           "separation_violations", "setup", "support", "take", "to_crowd", "update",
-           "values"]
+__all__ = ["ARMS", "ATTACK_PLANNERS", "Attack", "AttackConfig", "Box", "BoxConfig", "CEMConfig",
+           "CEMState", "CROWD_FIELDS", "FORMAT", "IterationOutput", "N_VARIABLES", "PATTERNS",
+           "Replayer", "SCENARIO_FIELDS", "SIDES", "Setup", "SlotState", "Terms", "VARIABLES",
+           "arm_summary", "attack_loop", "cem_arm", "cem_loop", "classify", "clopper_pearson", "compare",
+           "distinct", "failures", "failures_empty", "failures_figure", "fisher_exact",
+           "iid_draws", "init_slots", "judge", "load_failure_info", "load_failure_keys",
+           "load_failures", "make_box", "moving_terms", "pattern_counts", "planner_keys",
+           "plausible", "population_size", "propose", "rate", "run", "sample_plausible",
+           "sample_prior", "save_failures", "separation_violations", "setup", "support", "take",
+           "to_crowd", "update", "values"]
