@@ -14,7 +14,8 @@ slow(v): ``Terms.moving_clearance``); a plausible sample whose rollout collided 
 moved (``Terms.collided_moving``) is a candidate, goes to validation and scores
 CANDIDATE_BONUS lower; an implausible or non-finite one scores +inf and is never in the elite.
 The loop counts evaluations: one per rollout, one per candidate's validation, and stops when
-the budget cannot pay for another batch of B rollouts.
+the budget cannot pay for another batch of B rollouts (so it ends within one batch of the
+budget: less than B under it, or over it by the last batch's validations, at most B).
 
     state = init_state(box); u, found = sample(key, state, box, box_config, n, tries)
     state = update(state, u, score, evaluated, box, config)            # jitted, vmapped
@@ -114,8 +115,9 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
     evaluate(u (B, P, 6), found (B,)) -> (score (B,), candidate (B,)), numpy or jax: one batch
     of rollouts, sample j of every slot (one evaluation each). Each candidate costs
     validation_cost more. The loop stops when fewer than B evaluations are left (the last
-    iteration may be partial). Returns the candidates (episode, u, iteration), evaluations
-    (rollouts + validation_cost x candidates, <= budget), rollouts, population, iterations run,
+    iteration may be partial), so budget - B < evaluations <= budget + B x validation_cost.
+    Returns the candidates (episode, u, iteration), evaluations (rollouts + validation_cost x
+    candidates), unspent (budget - evaluations), rollouts, population, iterations run,
     seconds (rollouts and updates, no compilation of evaluate), per iteration the median over
     slots of the best score (m) and the mean std (u units)."""
     b, p = (int(d) for d in box.lo.shape[:2])
