@@ -7,8 +7,10 @@
     found = failures(Replayer(ctx.planner, env_config, chunk=64)(sc, ctx.keys[episode]))
     save_failures("failures.npz", sc, keys=ctx.keys[episode]); load_failures("failures.npz")
 
-`run(tree, ...)` is `shine attack` (docs/attack.md): the attack, the i.i.d. baseline of the same
-box at the same evaluation budget, the validation replays, the patterns and the files.
+`run(tree, ...)` is `shine attack` (docs/attack.md): the arms of AttackConfig.arms at one
+evaluation budget (the gradient attack, the i.i.d. baseline of the same box, the cross-entropy
+arm ``cem_loop``), the validation replays, the patterns, exact intervals and Fisher's test of
+each arm against i.i.d., and the files.
 
 **Variables** (``VARIABLES``, per pedestrian): start x, y (m); heading (rad, the initial
 velocity's direction off the direction to the goal; it relaxes within the Social Force tau);
@@ -150,8 +152,8 @@ from shine_lab.attack.validation import (  # noqa: F401
 __all__ = ["ARMS", "ATTACK_PLANNERS", "Attack", "AttackConfig", "Box", "BoxConfig", "CEMConfig",
            "CEMState", "CROWD_FIELDS", "FORMAT", "IterationOutput", "N_VARIABLES", "PATTERNS",
            "Replayer", "SCENARIO_FIELDS", "SIDES", "Setup", "SlotState", "Terms", "VARIABLES",
-           "arm_summary", "attack_loop", "cem_arm", "cem_loop", "classify", "clopper_pearson", "compare",
-           "distinct", "failures", "failures_empty", "failures_figure", "fisher_exact",
+           "arm_summary", "attack_loop", "cem_arm", "cem_loop", "classify", "clopper_pearson",
+           "compare", "distinct", "failures", "failures_empty", "failures_figure", "fisher_exact",
            "iid_draws", "init_slots", "judge", "load_failure_info", "load_failure_keys",
            "load_failures", "make_box", "moving_terms", "pattern_counts", "planner_keys",
            "plausible", "population_size", "propose", "rate", "run", "sample_plausible",
