@@ -38,10 +38,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "generator's sample, with a prior) that make the planner collide, by gradient descent "
         "with Langevin noise and restarts on the smooth collision margin of the differentiable "
         "closed loop; validate every candidate with the full closed loop (a collision while "
-        "the robot moves counts), compare with i.i.d. sampling of the same box at the same "
-        "number of closed-loop evaluations, and classify the failures by passing pattern. "
+        "the robot moves counts), compare with i.i.d. sampling and a cross-entropy search of "
+        "the same box at the same number of closed-loop evaluations (--arms), and classify the "
+        "failures by passing pattern. "
         "Writes DIR/attack.json, DIR/failures.npz (replayable: shine bench --scenarios), "
-        "DIR/iid_failures.npz and DIR/failures.png.")
+        "DIR/cem_failures.npz, DIR/iid_failures.npz and DIR/failures.png.")
     p.add_argument("--planner", choices=PLANNERS, default="shine",
                    help="planner to attack (default: %(default)s)")
     p.add_argument("--episodes", type=positive_int, help="nominal episodes of the scenario, "
