@@ -104,8 +104,10 @@ def test_budget_accounting_is_equal_across_arms(box):
                                budget)
         assert full["evaluations"] == full["rollouts"] + full["candidates"]
         assert budget - 2 < full["evaluations"] <= budget + 2  # 2 slots, 2 validations
-    assert attack.population_size(41, 2, config) == 6 and cem.expected_iterations(41, 2,
-                                                                                   config) == 4
+    assert attack.population_size(41, 2, config) == 10  # min_population; 41 // 6 = 6
+    assert cem.expected_iterations(41, 2, config) == 2
+    big = attack.CEMConfig(iterations=3, min_population=2)
+    assert attack.population_size(41, 2, big) == 6 and cem.expected_iterations(41, 2, big) == 4
 
 
 def test_exact_interval_and_fisher():
@@ -134,7 +136,8 @@ def test_exact_interval_and_fisher():
 
 @pytest.mark.parametrize("kw", [dict(iterations=0), dict(elite_fraction=0.0),
                                 dict(elite_fraction=1.5), dict(smoothing=0.0),
-                                dict(smoothing=2.0), dict(min_std=-0.1), dict(tries=0)])
+                                dict(smoothing=2.0), dict(min_std=-0.1), dict(tries=0),
+                                dict(min_population=1)])
 def test_cem_config_rejects_bad_values(kw):
     with pytest.raises(ValueError) as e:
         attack.CEMConfig(**kw)

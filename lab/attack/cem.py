@@ -53,8 +53,9 @@ def init_state(box: Box) -> CEMState:
 
 
 def population_size(budget: int, slots: int, config: CEMConfig) -> int:
-    """Samples per slot and iteration: the budget split over config.iterations (at least 2)."""
-    return max(2, int(budget) // max(int(slots) * config.iterations, 1))
+    """Samples per slot and iteration: the budget split over config.iterations (at least
+    config.min_population)."""
+    return max(config.min_population, int(budget) // max(int(slots) * config.iterations, 1))
 
 
 def sample(key: jax.Array, state: CEMState, box: Box, box_config: BoxConfig, n: int,

@@ -59,13 +59,15 @@ class CEMConfig:
     """The cross-entropy arm: a diagonal Gaussian on u per slot, truncated to the box.
 
     The arm's budget (the gradient arm's evaluations) is split over `iterations`; each draws
-    budget / (episodes x iterations) samples per slot (at least 2) from the prior's plausibility
+    budget / (episodes x iterations) samples per slot (at least min_population: a smaller
+    budget runs fewer, the last one partial) from the prior's plausibility
     rule (``sample_plausible``) with the current mean and std, and moves both towards the
     `elite_fraction` lowest scores: new = smoothing x elite + (1 - smoothing) x old. Defaults
     as in the rare-event CEM literature (de Boer et al. 2005: elite fraction 0.01-0.2,
     smoothing 0.7)."""
 
     iterations: int = 5  # the budget is split over this many iterations
+    min_population: int = 10  # samples per slot and iteration at least (>= 2)
     elite_fraction: float = 0.2  # share of each iteration's samples that form the elite
     smoothing: float = 0.7  # alpha of the mean and std updates (1: no smoothing)
     min_std: float = 0.05  # floor of the std, as a fraction of the prior's std
@@ -74,6 +76,9 @@ class CEMConfig:
     def __post_init__(self):
         if self.iterations < 1:
             raise ValueError(f"attack.cem.iterations must be >= 1, got {self.iterations}")
+        if self.min_population < 2:
+            raise ValueError(f"attack.cem.min_population must be >= 2, got "
+                             f"{self.min_population}")
         if self.tries < 1:
             raise ValueError(f"attack.cem.tries must be >= 1, got {self.tries}")
         if not 0 < self.elite_fraction <= 1:
