@@ -120,7 +120,7 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
     Returns the candidates (episode, u, iteration), evaluations (rollouts + validation_cost x
     candidates), unspent (budget - evaluations), rollouts, population, iterations run,
     seconds (rollouts and updates, no compilation of evaluate), per iteration the median over
-    slots of the best score (m) and the mean std (u units)."""
+    slots of the best score without the candidates' bonus (m) and the mean std (u units)."""
     b, p = (int(d) for d in box.lo.shape[:2])
     n = population_size(budget, b, config)
     draw = jax.jit(lambda k, s, bx: sample(k, s, bx, box_config, n, config.tries))
@@ -134,13 +134,14 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
         u, found = draw(jax.random.fold_in(key, it), state, box)
         u, found = np.asarray(u), np.asarray(found)
         scores = np.full((b, n), np.inf, np.float32)
+        hits = np.zeros((b, n), bool)
         evaluated = np.zeros((n,), bool)
         for j in range(n):
             if budget - used < b:
                 break
             s, cand = evaluate(u[:, j], found[:, j])
             s, cand = np.asarray(s), np.asarray(cand, bool)
-            scores[:, j] = s
+            scores[:, j], hits[:, j] = s, cand
             evaluated[j] = True
             rollouts += b
             hit = np.flatnonzero(cand)
@@ -151,7 +152,8 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
         state = step(state, jnp.asarray(u), jnp.asarray(scores), jnp.asarray(evaluated), box)
         jax.block_until_ready(state)
         seconds += time.time() - t0
-        best.append(float(np.median(np.min(scores[:, evaluated], 1))))
+        plain = scores + CANDIDATE_BONUS * hits  # the score without the candidates' bonus
+        best.append(float(np.median(np.min(plain[:, evaluated], 1))))
         spread.append(float(np.mean(np.asarray(state.std))))
         if log is not None:
             log(f"cem iteration {it}: {int(evaluated.sum())} samples per slot, candidates "
