@@ -20,6 +20,11 @@
 #   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
 # replay: the replays (558 screened tracks) for LMPCC, Guidance-MPCC and SHINE, with the
 #   success on the episodes whose recorded human kept clear of everyone (issue 36).
+# attack: `shine attack` with its three arms (gradient, iid, cem) at one budget, 64 slots x 32
+#   steps (CEM needs >= 3 iterations of >= 10 samples per slot), SHINE, corridor (issue 39
+#   item 4).
+# tune: `shine tune` with the pathwise and the smoothed estimator, 4,096 held-out paired
+#   episodes each (issue 39 items 2-3).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
@@ -52,6 +57,15 @@ for part in ${parts//,/ }; do
     replay)
       timeout "$limit" python -m benchmarks.worlds --out "$out/replay" --episodes 558 \
         --parallel 1 --worlds replay --planners lmpcc,gmpcc,shine > "$out/replay.log" 2>&1 & ;;
+    attack)
+      timeout "$limit" python -m shine_cli attack --planner shine --episodes 64 --steps 32 \
+        --arms gradient,iid,cem --out "$out/attack" > "$out/attack.log" 2>&1 & ;;
+    tune)
+      for est in pathwise smoothed; do
+        timeout "$limit" python -m shine_cli tune --planner shine --episodes 256 --steps 50 \
+          --eval-episodes 4096 --set tune.estimator=$est --out "$out/tune_$est" \
+          > "$out/tune_$est.log" 2>&1 &
+      done ;;
     headroom)
       for sc in corridor crossflow; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
@@ -68,7 +82,7 @@ for part in ${parts//,/ }; do
           --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
         > "$out/finetune.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, profile)" >&2
        exit 2 ;;
   esac
 done
