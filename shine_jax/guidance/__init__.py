@@ -27,7 +27,8 @@ Algorithm (fixed shapes and capacities, no Python loops over samples or pedestri
    discarded); one that sees exactly two guards, lies strictly between them in time and meets the
    acceleration limit at itself (|dv| <= a_max * mean duration of its two legs) connects them;
    one that sees one earlier guard and a goal connects that guard to its best visible goal (least
-   distance + goal cost among those meeting the acceleration limit); anything else is discarded.
+   distance + goal cost among those meeting the acceleration limit; goal_rule="first": the first
+   such goal in list order, the reference's); anything else is discarded.
    Class-aware replacement: connectors between the same guards whose guard-connector-guard
    sub-paths have the same H-signature form one class, of which the smoothest (least |dv|) is
    kept; classes are admitted in order of first appearance up to max_connectors. This equals the
@@ -79,6 +80,7 @@ from __future__ import annotations
 from shine_jax.guidance.checks import path_clear, with_path
 from shine_jax.guidance.config import (
     CANDIDATE_ORDERS,
+    GOAL_RULES,
     STATUS_GOAL_IN_COLLISION,
     STATUS_INVALID_INPUT,
     STATUS_NAMES,
@@ -94,8 +96,8 @@ from shine_jax.guidance.geometry import resample, segment_clear
 from shine_jax.guidance.pipeline import plan
 
 __all__ = [
-    "CANDIDATE_ORDERS", "STATUS_GOAL_IN_COLLISION", "STATUS_INVALID_INPUT", "STATUS_NAMES",
-    "STATUS_NO_PATH", "STATUS_OK", "STATUS_START_IN_COLLISION", "TRAINING", "GuidanceConfig",
-    "GuidanceResult", "fan_classes", "path_clear", "plan", "resample", "segment_clear",
-    "with_path",
+    "CANDIDATE_ORDERS", "GOAL_RULES", "STATUS_GOAL_IN_COLLISION", "STATUS_INVALID_INPUT",
+    "STATUS_NAMES", "STATUS_NO_PATH", "STATUS_OK", "STATUS_START_IN_COLLISION", "TRAINING",
+    "GuidanceConfig", "GuidanceResult", "fan_classes", "path_clear", "plan", "resample",
+    "segment_clear", "with_path",
 ]

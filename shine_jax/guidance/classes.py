@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from shine_jax.guidance.config import GuidanceConfig
 from shine_jax.guidance.geometry import first_true, resample, squared_norm
-from shine_jax.guidance.roadmap import Bridges, Roadmap, Visibility
+from shine_jax.guidance.roadmap import Bridges, Roadmap, Visibility, pick_goal
 from shine_jax.guidance.scene import Scene
 from shine_jax.homology import first_of_class
 
@@ -40,7 +40,7 @@ def _pad_waypoints(way_k, way_p, width: int):
 def waypoint_candidates(sc: Scene, vis: Visibility, rm: Roadmap, br: Bridges, h_bridge, done_cost,
                 done_seq, cfg: GuidanceConfig) -> Candidates:
     """Phase 4b: the candidates as waypoints: the searched paths (start, then (connector, end)
-    per hop), the straight start-goal segment (to its cheapest visible goal) and the bridges
+    per hop), the straight start-goal segment (to its visible goal by pick_goal) and the bridges
     (h_bridge (B, M) their classes)."""
     dtype, m = sc.start.dtype, sc.obstacles.shape[0]
     n, n_b, n_h = cfg.horizon_steps, cfg.beam_width, cfg.max_hops
@@ -62,7 +62,7 @@ def waypoint_candidates(sc: Scene, vis: Visibility, rm: Roadmap, br: Bridges, h_
     search_goal = rm.goal[last]
     # The straight start-goal segment.
     direct_score = jnp.sqrt(squared_norm(goals - start)) + goal_costs
-    direct_goal = jnp.argmin(jnp.where(vis.direct, direct_score, jnp.inf))
+    direct_goal = pick_goal(vis.direct, direct_score, cfg.goal_rule)
 
     width = max(2 * n_h + 1, 4)
     direct_k = jnp.array([[0.0, float(n)]], dtype)

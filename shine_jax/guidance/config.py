@@ -19,6 +19,8 @@ STATUS_NAMES = ("ok", "no_path", "goal_in_collision", "start_in_collision", "inv
 
 #: GuidanceConfig.candidate_order values.
 CANDIDATE_ORDERS = ("cheapest", "longest")
+#: GuidanceConfig.goal_rule values.
+GOAL_RULES = ("best", "first")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,11 +60,17 @@ class GuidanceConfig:
     candidate_order: str = "cheapest"
     #: The straight start-goal segment is a candidate (the reference PRM has no such edge).
     direct_candidate: bool = True
+    #: Which goal a connection (a goal connector, a bridge, the straight segment) goes to among
+    #: the goals it sees within the limits: "best" (least distance + goal cost) or "first" (the
+    #: first in list order, the reference's; see docs/reference_quirks.md).
+    goal_rule: str = "best"
 
     def __post_init__(self):
         if self.candidate_order not in CANDIDATE_ORDERS:
             raise ValueError(f"unknown candidate_order {self.candidate_order!r}; expected one of "
                              f"{CANDIDATE_ORDERS}")
+        if self.goal_rule not in GOAL_RULES:
+            raise ValueError(f"unknown goal_rule {self.goal_rule!r}; expected one of {GOAL_RULES}")
         for name in ("horizon_steps", "n_samples", "n_paths", "sample_retries", "spline_knots",
                      "beam_width", "max_hops"):
             if getattr(self, name) < 1:

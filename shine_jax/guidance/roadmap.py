@@ -19,6 +19,15 @@ from shine_jax.guidance.scene import Scene
 from shine_jax.homology import same_class
 
 
+def pick_goal(fits: jax.Array, score: jax.Array, rule: str) -> jax.Array:
+    """The goal (...) int of each connection from the goals it can reach, fits (..., G) bool,
+    and their scores (..., G) (distance + goal cost, m): rule "best" the least score, "first"
+    the first that fits in list order (GuidanceConfig.goal_rule); 0 where none fits."""
+    if rule == "first":
+        return jnp.argmax(fits, axis=-1)
+    return jnp.argmin(jnp.where(fits, score, jnp.inf), axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Visibility:
     """Who sees whom. start (S,), goal (S, G), direct (G,) (the start to each goal), sees_goal
@@ -85,7 +94,7 @@ class _Connectors:
     """Candidate connectors, one per sample (S,): cand bool (a connector by the node rules);
     g_from, c_to nodes (0 the start, j + 1 guard candidate j, goal_node = max_guards + 1 the
     goals); p_a (S, 2), k_a (S,) the from-guard; end_p (S, 2), end_k (S,) the far end (a guard or
-    the best goal, best_goal (S,)); smooth (S,) |dv| m/s; edge_cost (S,) m (+ goal cost);
+    the goal of pick_goal, best_goal (S,)); smooth (S,) |dv| m/s; edge_cost (S,) m (+ goal cost);
     goal_score (S, G) distance + goal cost; is_guard (Gc,) bool."""
 
     cand: jax.Array
@@ -144,7 +153,7 @@ def node_rules(sc: Scene, s: Samples, vis: Visibility, cfg: GuidanceConfig) -> _
     dv_goal = jnp.sqrt(squared_norm(v_goal - v_in[:, None]))
     goal_fits = vis.goal & (dv_goal <= (a_lim * (n - k_a))[:, None])
     goal_score = vis.goal_dist + sc.goal_costs[None]
-    best_goal = jnp.argmin(jnp.where(goal_fits, goal_score, jnp.inf), axis=1)
+    best_goal = pick_goal(goal_fits, goal_score, cfg.goal_rule)
     one = s.active & (n_seen == 1) & vis.sees_goal & (k_a < k_s) & jnp.any(goal_fits, axis=1)
     goal_node = n_gc + 1  # the "to" node of goal connectors
     end_p = jnp.where(two[:, None], node_p[g_to], sc.goals[best_goal])
@@ -171,9 +180,9 @@ class Bridges:
 
 def draw_bridges(sc: Scene, s: Samples, vis: Visibility, con: _Connectors,
              cfg: GuidanceConfig) -> Bridges:
-    """Phase 3b: bridges start -> sample -> partner -> partner's best goal: the random partners,
-    and each seed's seed_partners random later seeds beside other pedestrians (combining their
-    two sides); within the acceleration limit at both waypoints."""
+    """Phase 3b: bridges start -> sample -> partner -> partner's goal (pick_goal): the random
+    partners, and each seed's seed_partners random later seeds beside other pedestrians
+    (combining their two sides); within the acceleration limit at both waypoints."""
     n, n_pb, n_seed, n_spb = (cfg.horizon_steps, cfg.bridge_partners, s.n_seed,
                               s.n_seed_partners)
     sample_p, k_s, start, goals = s.p, s.k_f, sc.start, sc.goals
@@ -194,7 +203,7 @@ def draw_bridges(sc: Scene, s: Samples, vis: Visibility, con: _Connectors,
         b_from = jnp.concatenate([b_from, s_from])
         b_to = jnp.concatenate([b_to, s_to])
         bridge_on = jnp.concatenate([bridge_on, s_on])
-    b_goal = jnp.argmin(jnp.where(vis.goal[b_to], con.goal_score[b_to], jnp.inf), axis=1)
+    b_goal = pick_goal(vis.goal[b_to], con.goal_score[b_to], cfg.goal_rule)
     v1 = step_velocity(start, 0.0, sample_p[b_from], k_s[b_from], cfg.dt)
     v2 = step_velocity(sample_p[b_from], k_s[b_from], sample_p[b_to], k_s[b_to], cfg.dt)
     v3 = step_velocity(sample_p[b_to], k_s[b_to], goals[b_goal], float(n), cfg.dt)
