@@ -10,7 +10,8 @@ one jitted vmap: one compilation per (bucket, chunk) shape.
 Two generators (`CandidateConfig`): "ours" (the default, above) and "reference", which rebuilds
 the reference implementation's candidate sets switch by switch (docs/reference_quirks.md):
 longest member first, planning from rest, no straight or bridge candidates, equal goal costs,
-uniform samples only, 1000 samples.
+uniform samples only, 1000 samples, each connection to the first goal it reaches in list order,
+the start and the goals pushed out of the neighbours.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from shine_jax.checkpoint import CANDIDATE_GENERATORS
 from shine_train.problems import GOAL_OFFSETS, RADIUS, Problems, class_labels, human_h
 
 BUCKETS = (8, 16, 32, 80)
+#: The reference's push-outs (m from a neighbour's centre): the start at step 0, the goals at N.
+START_PUSH_OUT = 0.495
+GOAL_PUSH_OUT = 0.675
 #: Candidate generators by name ("ours", "reference"); `CandidateConfig.named`.
 GENERATORS = CANDIDATE_GENERATORS
 
@@ -56,6 +60,14 @@ class CandidateConfig:
         the straight line passes (GuidanceConfig.seed_pedestrians; ours, not in the
         reference). False: uniform samples only (seed_pedestrians=0).
     n_samples [1000]: roadmap samples per plan; None: the training preset's (256).
+    first_goal [True]: a connection goes to the first goal it reaches in list order (the
+        human's end, then the corners; guidance goal_rule="first"). False: the one of least
+        distance + goal cost (goal_rule="best").
+    push_out [True]: the start is moved radially out to START_PUSH_OUT (0.495 m) from every
+        neighbour closer than that at step 0, and each goal to GOAL_PUSH_OUT (0.675 m) from every
+        neighbour closer at step N (push_out; one pass, nearest neighbour first). False: planned
+        where they are (a start inside a neighbour's 0.45 m gives no candidates; such goals are
+        unusable).
     """
 
     name: str = "ours"
@@ -65,6 +77,8 @@ class CandidateConfig:
     equal_goal_costs: bool = False
     seed_samples: bool = True
     n_samples: int | None = None
+    first_goal: bool = False
+    push_out: bool = False
 
     def __post_init__(self):
         if self.n_samples is not None and self.n_samples < 1:
@@ -81,7 +95,7 @@ class CandidateConfig:
         """The reference implementation's candidate sets, every quirk switched on."""
         return cls(name="reference", longest_first=True, start_at_rest=True,
                    direct_and_bridges=False, equal_goal_costs=True, seed_samples=False,
-                   n_samples=1000)
+                   n_samples=1000, first_goal=True, push_out=True)
 
     @classmethod
     def named(cls, name: str) -> CandidateConfig:
@@ -103,6 +117,8 @@ class CandidateConfig:
             fields["seed_pedestrians"] = 0
         if self.n_samples is not None:
             fields["n_samples"] = self.n_samples
+        if self.first_goal:
+            fields["goal_rule"] = "first"
         return training_config(**{**fields, **overrides})
 
     def goal_costs(self) -> np.ndarray:
@@ -136,20 +152,44 @@ def training_config(**overrides) -> guidance.GuidanceConfig:
     return dataclasses.replace(guidance.GuidanceConfig.training(), **overrides)
 
 
-@functools.lru_cache(maxsize=8)
-def _planner(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool):
-    return jax.jit(_batched(config, goal_costs, at_rest))
+def push_out(points: jax.Array, centres: jax.Array, mask: jax.Array,
+             distance: float) -> jax.Array:
+    """points (P, 2) m, each moved radially out to `distance` m from every present centre
+    (M, 2) m (mask (M,) bool) closer than that, one centre at a time in slot order (a later
+    push may bring a point back near an earlier centre); a point on a centre moves along +x."""
+    def push(p, centre_on):
+        centre, on = centre_on
+        d = p - centre
+        r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+        unit = jnp.where((r > 1e-9)[:, None], d / jnp.maximum(r, 1e-9)[:, None],
+                         jnp.array([1.0, 0.0], p.dtype))
+        return jnp.where((on & (r < distance))[:, None], centre + distance * unit, p), None
+
+    out, _ = jax.lax.scan(push, points, (centres, mask))
+    return out
 
 
 @functools.lru_cache(maxsize=8)
-def _batched(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool):
-    """vmapped plan over problems; goal_costs (5,) per goal; at_rest: zero start velocity."""
+def _planner(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool,
+             pushed: bool):
+    return jax.jit(_batched(config, goal_costs, at_rest, pushed))
+
+
+@functools.lru_cache(maxsize=8)
+def _batched(config: guidance.GuidanceConfig, goal_costs: tuple[float, ...], at_rest: bool,
+             pushed: bool):
+    """vmapped plan over problems; goal_costs (5,) per goal; at_rest: zero start velocity;
+    pushed: the start and goals pushed out of the neighbours (CandidateConfig.push_out)."""
     costs = jnp.asarray(goal_costs, jnp.float32)
 
     def one(key, start_velocity, goals, obstacles, mask):
         radii = jnp.full(obstacles.shape[0], RADIUS, jnp.float32)
         v0 = jnp.zeros_like(start_velocity) if at_rest else start_velocity
-        r = guidance.plan(key, start=jnp.zeros(2), start_velocity=v0, goals=goals,
+        start = jnp.zeros(2)
+        if pushed:
+            start = push_out(start[None], obstacles[:, 0], mask, START_PUSH_OUT)[0]
+            goals = push_out(goals, obstacles[:, -1], mask, GOAL_PUSH_OUT)
+        r = guidance.plan(key, start=start, start_velocity=v0, goals=goals,
                           goal_costs=costs, obstacles=obstacles, obstacle_radii=radii,
                           config=config, obstacle_mask=mask)
         return r.h, r.valid, r.length, r.acceleration, r.paths
@@ -165,7 +205,8 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     """Candidates for every problem (fresh keys per problem from key).
 
     candidates: the generator (default CandidateConfig.ours()); config: its guidance config
-    (default candidates.guidance()); candidates' start velocity and goal costs apply either way.
+    (default candidates.guidance()); candidates' start velocity, goal costs and push-outs apply
+    either way.
     chunk: problems per jitted call; buckets: neighbour-slot capacities (one compilation each);
     device_list: split every chunk over these devices (shine_jax.sharding; same result).
     keep_paths: also return the guidance paths (Candidates.paths; about 100 floats per problem).
@@ -173,7 +214,7 @@ def generate(key: jax.Array, problems: Problems, config: guidance.GuidanceConfig
     candidates = candidates or CandidateConfig.ours()
     config = config or candidates.guidance()
     plan_args = (config, tuple(float(x) for x in candidates.goal_costs()),
-                 candidates.start_at_rest)
+                 candidates.start_at_rest, candidates.push_out)
     n, m = problems.neighbour_mask.shape
     k = config.n_paths
     out_h = np.zeros((n, k, m), np.float32)
