@@ -6,11 +6,14 @@
 Settings (shine_train.candidates.CandidateConfig; docs/reference_quirks.md): "ours" (the
 default generator), each switch alone on top of ours (longest_first, start_at_rest,
 no_direct = direct_and_bridges False, first_goal = the goal rule "first", equal_goal_costs,
-push_out = the start and goal push-outs), and "reference" (every switch, uniform samples only,
-1000 samples). For every setting and scene (the whole test scene of its leave-one-out split, or
-a random subset of --max-problems problems, the same problems for every setting), one candidate
-set per problem (shine_train.candidates.generate, fixed key) scored as Table I scores it
-(shine_train.evaluate.score) on the problems with more than one valid class:
+push_out = the start and goal push-outs), the reference's goal handling as a pair
+(equal_costs_first_goal: equal goal costs and the first goal; with our distance costs the two
+goal rules differ only where the human's end is out of reach), and "reference" (every switch,
+uniform samples only, 1000 samples). For every setting and scene (the whole test scene of its
+leave-one-out split, or a random subset of --max-problems problems, the same problems for every
+setting), one candidate set per problem (shine_train.candidates.generate, fixed key) scored
+as Table I scores it (shine_train.evaluate.score) on the problems with more than one valid
+class:
 
 - J_len: accuracy of "take the shortest candidate", with its 95 % Wilson interval and n (the
   problems counted);
@@ -41,6 +44,7 @@ SWITCHES = {
     "first_goal": {"first_goal": True},
     "equal_goal_costs": {"equal_goal_costs": True},
     "push_out": {"push_out": True},
+    "equal_costs_first_goal": {"equal_goal_costs": True, "first_goal": True},
     "reference": None,
 }
 #: Keys of every row of candidate_ablation.json (per scene and pooled).
