@@ -46,11 +46,12 @@ def test_presets():
     ours, ref = cand.CandidateConfig.ours(), cand.CandidateConfig.reference()
     assert ours == cand.CandidateConfig() and ours.name == "ours"
     assert (ref.name, ref.longest_first, ref.start_at_rest, ref.direct_and_bridges,
-            ref.equal_goal_costs, ref.seed_samples, ref.n_samples) == (
-        "reference", True, True, False, True, False, 1000)
+            ref.equal_goal_costs, ref.seed_samples, ref.n_samples, ref.first_goal,
+            ref.push_out) == ("reference", True, True, False, True, False, 1000, True, True)
     g = ref.guidance()
     assert (g.candidate_order, g.direct_candidate, g.bridge_partners, g.seed_partners,
-            g.seed_pedestrians, g.n_samples) == ("longest", False, 0, 0, 0, 1000)
+            g.seed_pedestrians, g.n_samples, g.goal_rule) == (
+        "longest", False, 0, 0, 0, 1000, "first")
     assert ours.guidance() == cand.training_config()  # ours: the training preset, unchanged
     assert cand.CandidateConfig.named("reference") == ref
     with pytest.raises(ValueError, match="unknown candidate generator 'mine'"):
