@@ -34,7 +34,8 @@ import sys
 import time
 from pathlib import Path
 
-SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+from shine_train.eth_ucy import SCENES
+
 #: Each setting's CandidateConfig fields on top of ours ("reference": the reference preset).
 SWITCHES = {
     "ours": {},
@@ -159,11 +160,11 @@ def build_parser() -> argparse.ArgumentParser:
                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="writes DIR/candidate_ablation.json and DIR/candidate_ablation.md")
-    p.add_argument("--scenes", type=_names(SCENES, "scene(s)"), default=list(SCENES),
+    p.add_argument("--scenes", type=_names(tuple(SCENES), "scene(s)"), default=list(SCENES),
                    metavar="LIST", help="comma-separated test scenes (default: all five)")
     p.add_argument("--settings", type=_names(tuple(SWITCHES), "setting(s)"),
                    default=list(SWITCHES), metavar="LIST",
-                   help=f"comma-separated settings (default: all: {','.join(SWITCHES)})")
+                   help=f"comma-separated settings (default: all: {', '.join(SWITCHES)})")
     p.add_argument("--max-problems", type=_positive, metavar="N",
                    help="a random subset of N problems per scene (default: every problem)")
     p.add_argument("--seed", type=int, default=0, help="problem subset and planning key "
