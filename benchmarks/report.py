@@ -377,6 +377,18 @@ def render_derivative_check(data: dict, entry: dict) -> Rendered:
     return header, rows, None
 
 
+def render_candidate_ablation(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.candidate_ablation` candidate_ablation.json: per candidate switch
+    and scene (then pooled), J_len's accuracy with its Wilson interval, the problems counted,
+    J_len's errors and the share of problems with two or more classes."""
+    header = ["setting", "scene", "J_len [95% Wilson]", "n", "J_len errors",
+              ">= 2 classes [95% Wilson]"]
+    rows = [[anchor(entry["id"], r["setting"], r["scene"]), r["setting"], r["scene"],
+             with_ci(r["J_len"], r["J_len_ci"]), str(r["n"]), str(r["n_len_errors"]),
+             with_ci(r["multi_class"], r["multi_class_ci"])] for r in data["rows"]]
+    return header, rows, data.get("device")
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -386,6 +398,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "replay_floor": render_replay_floor,
     "replay_split": render_replay_split,
     "derivative_check": render_derivative_check,
+    "candidate_ablation": render_candidate_ablation,
 }
 
 
