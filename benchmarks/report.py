@@ -389,6 +389,17 @@ def render_candidate_ablation(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_ci_time(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.ci_time` ci_time.json: CI's run on a clean clone, timed."""
+    header = ["commit", "exit", "tests passed", "failed", "pytest s", "whole run s",
+              "budget s", "within budget"]
+    row = [anchor(entry["id"]), data["commit"][:7], str(data["returncode"]),
+           str(data["passed"]), str(data["failed"]), fmt(data["pytest_s"], 0),
+           fmt(data["wall_s"], 0), fmt(data["budget_s"], 0),
+           "yes" if data["within_budget"] else "no"]
+    return header, [row], None
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -399,6 +410,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "replay_split": render_replay_split,
     "derivative_check": render_derivative_check,
     "candidate_ablation": render_candidate_ablation,
+    "ci_time": render_ci_time,
 }
 
 

@@ -212,3 +212,16 @@ def test_readme_figures_link_to_rows_that_hold_them():
         assert key in rows, f"README links BENCHMARKS.md#{key}, which is no row"
         assert re.search(rf"(?<![0-9.]){re.escape(value)}(?![0-9])", rows[key]), (
             f"README's {value} is not in row {key}")
+
+
+def test_ci_time_parses_pytest_summaries():
+    from benchmarks import ci_time
+
+    log = ("....\n===== slowest 12 durations =====\n1.0s call x\n"
+           "555 passed in 645.04s (0:10:45)\nAll checks passed!\n")
+    got = ci_time.parse_pytest(log)
+    assert got["passed"] == 555 and got["failed"] == 0 and got["pytest_s"] == 645.04
+    log = "==== 3 failed, 550 passed, 2 skipped in 600.5s ====\n"
+    got = ci_time.parse_pytest(log)
+    assert (got["failed"], got["passed"], got["skipped"], got["pytest_s"]) == (3, 550, 2, 600.5)
+    assert ci_time.parse_pytest("no summary")["pytest_s"] is None
