@@ -64,6 +64,10 @@ def main(argv=None) -> int:
         clone = Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(repo), str(clone)], check=True)
         env = {k: v for k, v in os.environ.items() if k not in ("SHINE_DATA", "VIRTUAL_ENV")}
+        venv = os.environ.get("VIRTUAL_ENV")  # CI has no virtual environment active
+        if venv:
+            env["PATH"] = os.pathsep.join(d for d in env.get("PATH", "").split(os.pathsep)
+                                          if not d.startswith(venv))
         env["CI"] = "true"
         t0 = time.time()
         proc = subprocess.run(["bash", ".ci/run"], cwd=clone, env=env, capture_output=True,
