@@ -284,6 +284,12 @@ def render_branches(data: dict, entry: dict) -> Rendered:
     for key in sorted(t["branch_collisions"]):
         rows.append(row(f"collisions-{key}", f"branch collisions, {key.replace('_', ' ')}",
                         t["branch_collisions"][key]))
+    if "realized" in t:  # files from before the realized classes have none
+        rows.append(row("realized-decisions", "decisions whose branches drove two or more ways "
+                        "past the crowd (of those with 2 or more classes)",
+                        t["realized"]["decisions_with_2_or_more_realized"]))
+        rows.append(row("realized-forced", "forced branches that drove another way than the "
+                        "chosen one", t["realized"]["forced_branches_realized"]))
     mine = t["selectors"][planner]
     for name in sorted(t["selectors"]):
         for subset, what in (("all", "all decisions with 2 or more classes"),

@@ -30,7 +30,12 @@ def markdown(result: dict) -> str:
              f"- of those, decisions that matter: {_fmt(t['matter'])}",
              f"- some class collides: {_fmt(t['branch_collisions']['any_class'])}; the oracle's "
              f"collides: {_fmt(t['branch_collisions']['oracle'])}; the planner's: "
-             f"{_fmt(t['branch_collisions']['as_run'])}", "",
+             f"{_fmt(t['branch_collisions']['as_run'])}",
+             *([f"- decisions whose branches drove >= 2 ways past the crowd (the forced class "
+                f"realized): {_fmt(t['realized']['decisions_with_2_or_more_realized'])}; forced "
+                f"branches that drove another way than the chosen one: "
+                f"{_fmt(t['realized']['forced_branches_realized'])}"] if "realized" in t else []),
+             "",
              "| selector | picks the oracle class (>= 2 classes) | on decisions that matter |",
              "|---|---|---|"]
     for name, row in t["selectors"].items():

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from shine_jax import kinds, selectors
+from shine_jax import homology, kinds, selectors
 from shine_jax.errors import check_choice
 from shine_jax.planner import ClassOverride
 from shine_sim import env as env_lib
@@ -190,7 +190,9 @@ class Outcome:
     """One branch (any leading axes): collided, reached () bool; min_distance () m; progress
     () m toward the goal; time_lost () s; jerk () m/s^3 (RMS of the speed's second
     derivative); elapsed () s until the branch ended (collision, goal) or the horizon;
-    end_pose (3,) the robot's pose then."""
+    end_pose (3,) the robot's pose then; realized (P,) the H-signature of the path the robot
+    actually drove over the branch against the crowd's actual tracks (homology.h_signature:
+    per pedestrian slot 0 / +-1, absent slots 0): which way it really passed each person."""
 
     collided: jax.Array
     reached: jax.Array
@@ -200,6 +202,7 @@ class Outcome:
     jerk: jax.Array
     elapsed: jax.Array
     end_pose: jax.Array
+    realized: jax.Array
 
 
 def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps: int,
@@ -224,12 +227,13 @@ def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps
         min_d = jnp.where(running, jnp.minimum(min_d, distance(plant_n.pose, crowd_n)), min_d)
         carry = (plant_n, crowd_n, ps_n, ended | new_end, collided | (new_end & coll),
                  reached | (new_end & success & ~coll), min_d, n_run + running)
-        return carry, (plant_n.velocity[0], running)
+        return carry, (plant_n.velocity[0], running, plant_n.pose[:2], crowd_n.positions,
+                       crowd_n.mask)
 
     init = (plant, crowd, pstate, jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros((), bool),
             distance(plant.pose, crowd), jnp.zeros((), jnp.int32))
-    (plant_e, _, _, _, collided, reached, min_d, n_run), (speeds, running) = jax.lax.scan(
-        body, init, jnp.arange(steps, dtype=jnp.int32))
+    (plant_e, _, _, _, collided, reached, min_d, n_run), (speeds, running, xy, peds, here) = (
+        jax.lax.scan(body, init, jnp.arange(steps, dtype=jnp.int32)))
     progress = (jnp.linalg.norm(plant.pose[:2] - scenario.goal)
                 - jnp.linalg.norm(plant_e.pose[:2] - scenario.goal))
     elapsed = n_run * dt
@@ -238,9 +242,15 @@ def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps
     second = (v[2:] - 2.0 * v[1:-1] + v[:-2]) / dt**2
     both = ok[2:]  # rows i-1, i, i+1 all active (activity only ends)
     jerk = jnp.sqrt(jnp.sum(jnp.where(both, second**2, 0.0)) / jnp.maximum(jnp.sum(both), 1))
+    # The class actually driven: the robot's path (held where the branch ended) against the
+    # crowd's tracks, the slots present throughout (others count 0).
+    path = jnp.concatenate([plant.pose[None, :2], xy])  # (steps+1, 2)
+    wires = jnp.concatenate([crowd.positions[None], peds]).swapaxes(0, 1)  # (P, steps+1, 2)
+    present = crowd.mask & jnp.all(here, axis=0)
+    realized = jnp.where(present, homology.h_signature(path, wires), 0.0)
     return Outcome(collided=collided, reached=reached, min_distance=min_d, progress=progress,
                    time_lost=elapsed - progress / v_max, jerk=jerk, elapsed=elapsed,
-                   end_pose=plant_e.pose)
+                   end_pose=plant_e.pose, realized=realized)
 
 
 def run_branches(held: Held, scenarios, env_config, decisions: Decisions, *,
@@ -356,4 +366,21 @@ def summarize(decisions: Decisions, outcomes: Outcome, *, config: BranchConfig, 
         "any_class": rate(np.any(valid & ~safe, -1), counted),
         "oracle": rate(~oracle_safe, counted),
         "as_run": rate(~chosen_safe & (chosen >= 0), counted)}
+    table["realized"] = realized_classes(decisions, outcomes, counted=counted, rate=rate)
     return table
+
+
+def realized_classes(decisions: Decisions, outcomes: Outcome, *, counted, rate) -> dict:
+    """How often forcing a class makes the robot pass the crowd another way: per counted
+    decision, whether the valid branches drove >= 2 distinct realized classes (Outcome.realized),
+    and per forced branch (a valid class other than the one chosen) whether it drove a class
+    other than the chosen branch's. Where a forced class is not realized the MPC (or its
+    backup) went the chosen way anyway, and no selector's choice could change that pass."""
+    valid = np.asarray(decisions.valid, bool)
+    h = np.asarray(outcomes.realized)  # (E, S, K, P)
+    chosen = np.clip(np.asarray(decisions.chosen), 0, valid.shape[-1] - 1)
+    mine = np.take_along_axis(h, chosen[..., None, None], -2)  # (E, S, 1, P)
+    other = np.any(h != mine, -1)  # (E, S, K): drove another way than the chosen branch
+    forced = valid & counted[..., None] & (np.arange(valid.shape[-1]) != chosen[..., None])
+    return {"decisions_with_2_or_more_realized": rate(np.any(valid & other, -1), counted),
+            "forced_branches_realized": rate(other, forced)}

@@ -51,7 +51,8 @@ def _outcome(collided, min_distance, progress):
     z = np.zeros_like(arrays[1])
     return br.Outcome(collided=arrays[0].astype(bool), reached=z.astype(bool),
                       min_distance=arrays[1], progress=arrays[2], time_lost=z, jerk=z, elapsed=z,
-                      end_pose=np.zeros(arrays[1].shape + (3,)))
+                      end_pose=np.zeros(arrays[1].shape + (3,)),
+                      realized=np.zeros(arrays[1].shape + (2,)))
 
 
 def test_the_oracle_avoids_the_collision_then_the_close_pass_then_takes_progress():
@@ -75,6 +76,25 @@ def test_the_oracle_avoids_the_collision_then_the_close_pass_then_takes_progress
     assert table["branch_collisions"]["any_class"]["k"] == 1
     assert table["branch_collisions"]["oracle"]["k"] == 0
     assert table["branch_collisions"]["as_run"]["k"] == 1
+    assert table["realized"]["forced_branches_realized"]["k"] == 0  # all drove alike here
+
+
+def test_realized_classes_count_the_branches_that_drove_another_way():
+    # two decisions, three classes, two pedestrians; the chosen class is 0 in both
+    valid = np.array([[[True, True, False], [True, True, True]]])
+    decisions = SimpleNamespace(valid=valid, chosen=np.array([[0, 0]]))
+    realized = np.zeros((1, 2, 3, 2))
+    realized[0, 1, 2, 1] = 1.0  # decision 1: class 2 passed pedestrian 1 the other way
+    realized[0, 0, 2, 0] = -1.0  # decision 0: an invalid class's difference does not count
+    outcomes = SimpleNamespace(realized=realized)
+    counted = np.array([[True, True]])
+
+    def rate(hits, where):
+        return int(np.sum(hits & where)), int(np.sum(where))
+
+    out = br.realized_classes(decisions, outcomes, counted=counted, rate=rate)
+    assert out["decisions_with_2_or_more_realized"] == (1, 2)
+    assert out["forced_branches_realized"] == (1, 3)  # forced: (0, 1), (1, 1), (1, 2)
 
 
 def test_bad_branch_settings_are_one_error():
@@ -118,6 +138,13 @@ def test_the_chosen_class_branch_continues_the_episode(closed_loop):
                                    atol=2e-3)
         checked += 1
     assert checked >= 2
+
+
+def test_the_chosen_branch_realizes_the_episodes_own_pass(closed_loop):
+    _, _, decisions, outcomes, _ = closed_loop
+    realized = np.asarray(outcomes.realized)
+    assert realized.shape[-1] == np.asarray(decisions.h).shape[-1]  # one per pedestrian slot
+    assert np.all(np.isin(realized, [-1.0, 0.0, 1.0]))
 
 
 def test_forcing_another_class_changes_the_continuation(closed_loop):
