@@ -1,10 +1,10 @@
 """CI's wall time on a clean clone: `.ci/run` as CI runs it, timed, its counts kept as data.
 
-    python -m benchmarks.ci_time --out DIR [--repo .] [--budget 900]
+    python -m benchmarks.ci_time --out DIR [--repo .] [--data-dir D] [--budget 900]
 
-Clones the repository's HEAD into a fresh temporary directory (beside a `shared` link to the
-data directory's shared/ folder, as CI has it), runs `CI=true bash .ci/run` there (the README's
-install and test command, then the linter), and writes DIR/ci_time.json: the commit, the wall
+Clones the repository's HEAD into a fresh temporary directory, runs `CI=true bash .ci/run` there
+(the README's install and test command, then the linter) with the ETH/UCY data of --data-dir
+(default: $SHINE_DATA) as SHINE_DATA, and writes DIR/ci_time.json: the commit, the wall
 time of the whole run and of pytest, the tests passed / failed / skipped, the exit status and
 the budget (CI's 15 minutes). Run it alone on the machine: other jobs inflate the time. Exit
 status: that of `.ci/run`.
@@ -47,23 +47,23 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--repo", type=Path, default=Path("."), help="the repository to clone "
                         "(its HEAD; default: .)")
-    parser.add_argument("--shared", type=Path, default=None, help="the shared/ folder CI finds "
-                        "beside the clone (default: ../shared of --repo)")
+    parser.add_argument("--data-dir", default=os.environ.get("SHINE_DATA"),
+                        help="the ETH/UCY directory the tests read (default: $SHINE_DATA)")
     parser.add_argument("--budget", type=float, default=900.0, help="CI's budget in s")
     args = parser.parse_args(argv)
     repo = args.repo.resolve()
-    shared = (args.shared or repo.parent / "shared").resolve()
     if not (repo / ".git").exists():
         parser.exit(2, f"{parser.prog}: error: {repo} is not a git checkout\n")
-    if not (shared / "data" / "eth_ucy").is_dir():
-        parser.exit(2, f"{parser.prog}: error: no data at {shared}/data/eth_ucy (--shared)\n")
+    if not args.data_dir or not Path(args.data_dir).is_dir():
+        parser.exit(2, f"{parser.prog}: error: no ETH/UCY data directory (--data-dir or "
+                    f"$SHINE_DATA; got {args.data_dir!r})\n")
     commit = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], check=True,
                             capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory() as tmp:
-        os.symlink(shared, Path(tmp) / "shared")
         clone = Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(repo), str(clone)], check=True)
-        env = {k: v for k, v in os.environ.items() if k not in ("SHINE_DATA", "VIRTUAL_ENV")}
+        env = {k: v for k, v in os.environ.items() if k != "VIRTUAL_ENV"}
+        env["SHINE_DATA"] = str(Path(args.data_dir).resolve())
         venv = os.environ.get("VIRTUAL_ENV")  # CI has no virtual environment active
         if venv:
             env["PATH"] = os.pathsep.join(d for d in env.get("PATH", "").split(os.pathsep)
