@@ -34,6 +34,7 @@ import sys
 import time
 from pathlib import Path
 
+from shine_cli.options import positive_int
 from shine_train.eth_ucy import SCENES
 
 #: Each setting's CandidateConfig fields on top of ours ("reference": the reference preset).
@@ -69,16 +70,6 @@ def _names(allowed, kind):
                                              f"choose from {','.join(allowed)}")
         return names
     return parse
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
 
 
 def setting_config(name: str):
@@ -165,11 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", type=_names(tuple(SWITCHES), "setting(s)"),
                    default=list(SWITCHES), metavar="LIST",
                    help=f"comma-separated settings (default: all: {', '.join(SWITCHES)})")
-    p.add_argument("--max-problems", type=_positive, metavar="N",
+    p.add_argument("--max-problems", type=positive_int, metavar="N",
                    help="a random subset of N problems per scene (default: every problem)")
     p.add_argument("--seed", type=int, default=0, help="problem subset and planning key "
                    "(default: %(default)s)")
-    p.add_argument("--chunk", type=_positive, default=64, metavar="N",
+    p.add_argument("--chunk", type=positive_int, default=64, metavar="N",
                    help="problems per jitted candidate batch (default: %(default)s)")
     p.add_argument("--data-dir", metavar="D", help="ETH/UCY directory (default: $SHINE_DATA)")
     return p
