@@ -9,13 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from problem_builders import straight_problem
 
 from benchmarks import candidate_ablation as ablation
 from shine_jax import guidance
 from shine_jax.guidance import GuidanceConfig
 from shine_jax.guidance.roadmap import pick_goal
 from shine_train import candidates as cand
-from shine_train import problems
 
 # Two goals, both visible and within every limit from anywhere in the sampling box (no
 # obstacles, generous speed and acceleration limits): goal 0 (the first in list order) is
@@ -87,30 +87,10 @@ def test_push_out_moves_points_radially_to_the_distance():
                                atol=1e-6)  # far: unmoved; near: out along the ray; on: +x
 
 
-def _problem(neighbour) -> problems.Problems:
-    """One problem: the human walks straight 6 m along +x in 12 steps; one standing neighbour."""
-    n, dt = problems.FUTURE, 0.4
-    goal = np.array([6.0, 0.0])
-    v = goal / (n * dt)
-    hist = (np.arange(-7, 1)[:, None] * dt) * v
-    fut = (np.arange(n + 1)[:, None] * dt) * v
-    nb = np.asarray(neighbour, np.float32)
-    f32 = lambda a: np.array(a, np.float32)  # noqa: E731
-    return problems.Problems(
-        robot_history=f32(hist[None]), robot_future=f32(fut[None]), start_velocity=f32(v[None]),
-        neighbour_history=f32(np.broadcast_to(nb, (1, 1, 8, 2))),
-        neighbour_present=np.ones((1, 1, 8), bool),
-        neighbour_future=f32(np.broadcast_to(nb, (1, 1, n + 1, 2))),
-        neighbour_mask=np.ones((1, 1), bool),
-        goals=f32((goal + problems.GOAL_OFFSETS)[None]),
-        source=np.zeros((1, 3), np.int64), rotation=np.zeros(1, np.float32),
-        n_truncated=np.zeros(1, np.int64))
-
-
 def test_push_out_plans_a_start_inside_a_neighbour():
     # A neighbour standing 0.3 m beside the start (inside its 0.45 m disk): no candidates
     # without the push-out; with it the start moves out to 0.495 m and the planner finds paths.
-    p = _problem((0.0, 0.3))
+    p = straight_problem((0.0, 0.3))
     config = cand.CandidateConfig(n_samples=64)
     kw = {"chunk": 1, "buckets": (), "keep_paths": True}
     stuck = cand.generate(jax.random.PRNGKey(0), p, candidates=config, **kw)

@@ -7,35 +7,14 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from problem_builders import GOAL, straight_problem
 
 from shine_train import candidates as cand
 from shine_train import evaluate, problems
 
-N, DT = 12, 0.4
-GOAL = np.array([6.0, 0.0])  # m, reached in N steps: 1.25 m/s along +x
-
-
-def _problem(neighbour=(3.0, 30.0)) -> problems.Problems:
-    """One problem: the human walks straight to GOAL at constant speed; one standing neighbour
-    (default 30 m to the side: outside the sampling box, so every path is in one class)."""
-    v = GOAL / (N * DT)
-    hist = (np.arange(-7, 1)[:, None] * DT) * v
-    fut = (np.arange(N + 1)[:, None] * DT) * v
-    nb = np.asarray(neighbour, np.float32)
-    f32 = lambda a: np.array(a, np.float32)  # noqa: E731
-    return problems.Problems(
-        robot_history=f32(hist[None]), robot_future=f32(fut[None]), start_velocity=f32(v[None]),
-        neighbour_history=f32(np.broadcast_to(nb, (1, 1, 8, 2))),
-        neighbour_present=np.ones((1, 1, 8), bool),
-        neighbour_future=f32(np.broadcast_to(nb, (1, 1, N + 1, 2))),
-        neighbour_mask=np.ones((1, 1), bool),
-        goals=f32((GOAL + problems.GOAL_OFFSETS)[None]),
-        source=np.zeros((1, 3), np.int64), rotation=np.zeros(1, np.float32),
-        n_truncated=np.zeros(1, np.int64))
-
 
 def _generate(config: cand.CandidateConfig, p=None) -> cand.Candidates:
-    return cand.generate(jax.random.PRNGKey(0), p or _problem(), candidates=config, chunk=1,
+    return cand.generate(jax.random.PRNGKey(0), p or straight_problem(), candidates=config, chunk=1,
                          buckets=(), keep_paths=True)
 
 
@@ -111,7 +90,7 @@ def test_reference_sampler_finds_both_sides_of_a_pedestrian():
     # straight line, which runs through the pedestrian). With equal goal costs as well, the
     # two sides end at opposite corners and each has H = 0 against its own chord: one class
     # (docs/reference_quirks.md), so the goal costs stay ours here.
-    p = _problem(neighbour=(3.0, 0.0))
+    p = straight_problem(neighbour=(3.0, 0.0))
     config = dataclasses.replace(cand.CandidateConfig.reference(), equal_goal_costs=False,
                                  n_samples=256)
     c = _generate(config, p)
