@@ -115,14 +115,6 @@ def make_problems(key, config, n: int, pedestrians: int):
         jax.random.split(key, n))
 
 
-def _as(dtype, tree):
-    import jax
-    import jax.numpy as jnp
-
-    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating)
-                        else x, tree)
-
-
 def reverse_mode(problems, directions, config):
     """jax.jacrev of the command w.r.t. the obstacles, projected: (E, k, 2)."""
     import jax
@@ -206,6 +198,7 @@ def check(*, problems: int = 64, pedestrians: int = 12, directions: int = 3,
     import jax
 
     from shine_cli.config import robot_planner
+    from shine_jax.numerics import cast_floats
 
     config = robot_planner().mpc if config is None else config
     converged = converged_config(config)
@@ -217,14 +210,14 @@ def check(*, problems: int = 64, pedestrians: int = 12, directions: int = 3,
         import jax.numpy as jnp
 
         derivative = {
-            "shipped_f32": reverse_mode(_as(jnp.float32, batch), dirs, config),
+            "shipped_f32": reverse_mode(cast_floats(batch, jnp.float32), dirs, config),
             "shipped_f64": reverse_mode(batch, dirs, config),
             "converged_f64": reverse_mode(batch, dirs, converged),
-            "unrolled_f32": reverse_mode(_as(jnp.float32, batch), dirs, unrolled),
+            "unrolled_f32": reverse_mode(cast_floats(batch, jnp.float32), dirs, unrolled),
             "unrolled_f64": reverse_mode(batch, dirs, unrolled),
         }
         shipped = solve_summary(batch, config)
-        iterations_f32 = solve_summary(_as(jnp.float32, batch), config)[3]
+        iterations_f32 = solve_summary(cast_floats(batch, jnp.float32), config)[3]
         conv = solve_summary(batch, converged)
         fd = {"returned": central_differences(batch, dirs, config),
               "converged": central_differences(batch, dirs, converged)}

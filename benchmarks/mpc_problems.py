@@ -19,7 +19,7 @@ from shine_jax.mpc import (
     solve,
 )
 from shine_jax.mpc.config import NORM_EPS
-from shine_jax.numerics import smooth_norm
+from shine_jax.numerics import cast_floats, smooth_norm
 from shine_jax.prediction import constant_velocity
 
 
@@ -66,12 +66,6 @@ def random_problem(key: jax.Array, config: MPCConfig = MPCConfig(), *,
     return make_problem(state, goal, paths, config=config, mask=mask)
 
 
-def _to_float64(tree):
-    return jax.tree_util.tree_map(
-        lambda a: jnp.asarray(np.asarray(a), jnp.float64) if np.asarray(a).dtype.kind == "f"
-        else jnp.asarray(a), tree)
-
-
 def compare_with_slsqp(problems: Problem, config: MPCConfig = MPCConfig(),
                        solutions: Solution | None = None, *, maxiter: int = 200,
                        feasibility_tol: float = 1e-6) -> dict:
@@ -102,7 +96,7 @@ def compare_with_slsqp(problems: Problem, config: MPCConfig = MPCConfig(),
         cons = jax.jit(lambda u, p: -constraints(u.reshape(shape), p, config))  # SLSQP: >= 0
         jac = jax.jit(jax.jacfwd(lambda u, p: -constraints(u.reshape(shape), p, config)))
         for i in range(n):
-            p = _to_float64(jax.tree_util.tree_map(lambda a, i=i: a[i], problems))
+            p = cast_floats(jax.tree_util.tree_map(lambda a, i=i: a[i], problems), jnp.float64)
             u0 = np.asarray(solutions.controls[i], np.float64).reshape(-1)
             j_ours = float(fun(u0, p))
             t0 = time.perf_counter()

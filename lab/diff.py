@@ -43,7 +43,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from shine_jax import mpc
-from shine_jax.numerics import smooth_norm
+from shine_jax.numerics import cast_floats, smooth_norm
 from shine_jax.planner import Planner, PlannerConfig, Tunable
 from shine_sim import env as env_lib
 
@@ -260,11 +260,6 @@ def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfi
                         collided=collided, reached=reached)
 
 
-def _as(dtype, tree):
-    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating)
-                        else x, tree)
-
-
 def make_events(*, planner_config: PlannerConfig, params: Any, env_config: env_lib.EnvConfig,
                 diff: DiffConfig = DiffConfig()) -> Callable[..., dict]:
     """g(theta, scenarios, keys) -> the discrete events of each step of each episode of
@@ -279,7 +274,7 @@ def make_events(*, planner_config: PlannerConfig, params: Any, env_config: env_l
         return episode_rows(planner, scenario, cfg, key, diff, events=True)[6]
 
     def g(theta, scenarios, keys):
-        theta, scenarios = _as(dtype, theta), _as(dtype, scenarios)
+        theta, scenarios = cast_floats(theta, dtype), cast_floats(scenarios, dtype)
         return jax.vmap(one, in_axes=(None, 0, 0))(theta, scenarios, keys)
 
     return g
@@ -308,7 +303,7 @@ def make_objective(*, planner_config: PlannerConfig, params: Any,
     def f(theta, scenarios, keys, crowd=None):
         if crowd is not None:
             scenarios = scenarios.replace(crowd=crowd)
-        theta, scenarios = _as(dtype, theta), _as(dtype, scenarios)
+        theta, scenarios = cast_floats(theta, dtype), cast_floats(scenarios, dtype)
         terms = jax.vmap(one, in_axes=(None, 0, 0))(theta, scenarios, keys)
         return jnp.mean(terms.objective), terms
 

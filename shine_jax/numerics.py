@@ -1,4 +1,5 @@
-"""Small numerics shared by the library and the simulator: norms with finite gradients, angle wrap.
+"""Small numerics shared by the library and the simulator: norms with finite gradients, angle wrap,
+a pytree's floats cast to one precision.
 
 One home for them, so that every module computes a distance and an angle the same way.
 """
@@ -58,3 +59,13 @@ def inverse(a: jax.Array) -> jax.Array:
     "CPU deadlock"). Elsewhere: jnp.linalg.inv."""
     cpu = jnp.vectorize(_gauss_jordan_inverse, signature="(n,n)->(n,n)")
     return jax.lax.platform_dependent(a, cpu=cpu, default=jnp.linalg.inv)
+
+
+def cast_floats(tree, dtype):
+    """The pytree with every floating leaf cast to dtype (e.g. jnp.float64 with x64 on, to check
+    a float32 computation); integer and bool leaves unchanged."""
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree.map(cast, tree)
