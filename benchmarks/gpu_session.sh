@@ -13,8 +13,9 @@
 #   x 4 classes each (issue 37).
 # headroom: `shine branches --oracle` in corridor and crossflow, HEADROOM_EPISODES episodes
 #   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
-#   point here): the oracle planner against SHINE on the same episodes, in chunks of 256
-#   episodes whose headroom so far is written after each (issue 37 item 3).
+#   point here): the oracle planner against SHINE on the same episodes, in chunks of
+#   ORACLE_CHUNK (default 256) episodes whose headroom so far is written after each (issue 37
+#   item 3).
 # finetune: `shine finetune` in crossflow (FT_EPISODES per round, default 256, 4 decisions
 #   each), then `shine bench` of the fine-tuned and the shipped SHINE and Guidance-MPCC on
 #   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
@@ -70,6 +71,7 @@ for part in ${parts//,/ }; do
       for sc in corridor crossflow; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
           --episodes "${HEADROOM_EPISODES:-4096}" --set branches.decisions=1 \
+          --set branches.oracle_chunk="${ORACLE_CHUNK:-256}" \
           --out "$out/headroom/$sc" > "$out/headroom_$sc.log" 2>&1 &
       done ;;
     finetune)
