@@ -2,29 +2,53 @@
 they walk, against the ETH/UCY recordings.
 
     python -m benchmarks.crowd_realism --out DIR [--episodes 200] [--seed 0] [--radius 3]
-        [--search] [--data-dir DIR] [--set KEY=VALUE] [--config FILE]
+        [--search [--search-episodes 100] [--search-chunk 50] [--robot-outcomes 3]
+         [--robot-episodes 256]
+         [--robot-planners shine,gmpcc,lmpcc] [--robot-parallel N]]
+        [--data-dir DIR] [--set KEY=VALUE] [--config FILE]
 
 Encounter (the same definition on both sides): two pedestrians present in the same frames, their
 minimum centre distance over those frames, kept when it is below `--radius` (3 m). Both are
 sampled at ETH/UCY's 2.5 Hz (the corridor's 20 Hz positions every 8th step), since a coarser
 sampling raises a minimum. Walking speed: |p(t + 0.4 s) - p(t)| / 0.4 s over consecutive frames
-of a track. ETH/UCY: every file of the five evaluation scenes (eth, hotel, univ, zara1, zara2).
-Corridor: `--episodes` seeded corridor crowds (env.social_force with the corridor's walls, the
-crowd alone: no robot) over env.timeout_steps; a pedestrian counts as present while inside the
-walls' x range and not yet within stop_radius of its goal (arrived pedestrians stand still).
+of a track; "walking" samples are those >= MOVING_SPEED (0.3 m/s; ETH/UCY's median 0.98 m/s).
+ETH/UCY: every file of the five evaluation scenes (eth, hotel, univ, zara1, zara2).
+Corridor: `--episodes` seeded corridor crowds (the tree's layout.corridor draws the starts and
+the desired speeds, env.social_force with the corridor's walls moves them, the crowd alone: no
+robot) over env.timeout_steps; a pedestrian counts as present while inside the walls' x range
+and not yet within stop_radius of its goal (arrived pedestrians stand still).
 
 Reported: the two-sample Kolmogorov-Smirnov statistic (largest CDF gap) of the minimum distances
-and of the speeds, quantiles, and with `--search` a grid over the crowd's strength A, range B
-and anisotropy lambda (the calibrated preset, configs/crowd_calibrated.toml and
-`SocialForceConfig.calibrated()`, is the grid's best). Writes DIR/crowd_realism.json (with
-"config") and DIR/crowd_realism.png (CDFs of both quantities).
+and of the speeds, quantiles, and "objective" = max(KS all encounters, KS head-on encounters,
+KS walking speed) (OBJECTIVE; "objective_distance": the first two only, the calibration's
+target before the speeds were matched).
+
+`--search`: the calibration over the crowd's Social Force strength A, range B and anisotropy
+lambda (GRID, env.social_force.*) and its desired speed (SPEED_GRID: layout.corridor.speed_mean
+/ speed_std, the corridor generator's N(mean, std) m/s, clipped): every point of the product,
+and the calibrated preset (`SocialForceConfig.calibrated()`, configs/crowd_calibrated.toml) at
+the tree's speeds, `--search-episodes` crowds each (the same seeded starts and speed draws).
+Every point is a set of `--set` assignments ("settings"), applied to the tree as `shine bench
+--set` would; up to `--search-chunk` points run as one batched rollout (the GRID fields traced,
+one compile). The best (lowest objective) point is written as DIR/crowd_best.toml
+(`shine bench --config DIR/crowd_best.toml`, or this script's `--config`).
+`--robot-outcomes K` (with --search; 0: none): `shine bench` in the corridor (the shipped
+configuration, the tree's --config / --set, then the point's settings) for the K best distinct
+points and the preset, `--robot-planners` at `--robot-episodes` episodes of the same seed
+(paired: the same starts and desired-speed draws), `--robot-parallel` runs at a time (on a GPU
+they share the card); each run's files under DIR/robot/NAME/, and per point and planner the
+success and collision rates with Wilson intervals and the time to goal (benchmarks.worlds'
+summary) under "robot_outcomes". Writes DIR/crowd_realism.json (with "config") and
+DIR/crowd_realism.png (CDFs of both quantities).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import functools
 import itertools
+import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -37,6 +61,13 @@ QUANTILES = (0.05, 0.1, 0.25, 0.5, 0.75, 0.9)
 #: The calibration grid (--search): strength A m/s^2, range B m, anisotropy lambda.
 GRID = {"strength": (3.0, 4.0, 5.0, 6.0, 8.0), "range": (0.5, 0.75, 1.0, 1.25),
         "anisotropy_lambda": (0.7, 0.4)}
+#: The desired-speed grid (--search): the corridor generator's mean and std, m/s.
+SPEED_GRID = {"speed_mean": (0.9, 1.0, 1.1, 1.2, 1.4), "speed_std": (0.15, 0.26)}
+#: The config-tree section of each searched field (a point's `--set` keys).
+SECTIONS = {**{k: "env.social_force" for k in GRID}, **{k: "layout.corridor" for k in SPEED_GRID}}
+OBJECTIVE = "max(KS all encounters, KS head-on encounters, KS walking speed)"
+BEST_FILE = "crowd_best.toml"
+ROBOT_PLANNERS = "shine,gmpcc,lmpcc"
 
 
 def encounters(positions: np.ndarray, present: np.ndarray, *, radius: float = 3.0,
@@ -82,6 +113,37 @@ def encounter_min_distances(positions: np.ndarray, present: np.ndarray, *,
     return encounters(positions, present, radius=radius)["distance"]
 
 
+def batch_encounters(positions: np.ndarray, present: np.ndarray, *, radius: float = 3.0,
+                     min_speed: float = 0.3, dt: float = 0.4) -> dict:
+    """`encounters` of E crowds at once, pooled: positions (E, T, P, 2) m, present (E, T, P).
+
+    The same pairs and values, episode by episode in order, as concatenating `encounters` of
+    each episode; vectorised over episodes and pairs (one loop over the T frames), for the small
+    corridor crowds (the recordings' hundreds of tracks use `encounters`, which indexes the
+    present ones per frame)."""
+    pos = positions.astype(np.float64)
+    e_len, t_len, n = present.shape
+    best = np.full((e_len, n, n), np.inf)
+    first = np.full((e_len, n, n), -1)
+    last = np.full((e_len, n, n), -1)
+    for t in range(t_len):
+        both = present[:, t, :, None] & present[:, t, None, :]
+        d = np.linalg.norm(pos[:, t, :, None] - pos[:, t, None], axis=-1)
+        best = np.where(both, np.minimum(best, d), best)
+        first = np.where(both & (first < 0), t, first)
+        last = np.where(both, t, last)
+    i, j = np.triu_indices(n, 1)
+    e, k = np.nonzero(best[:, i, j] < radius)
+    i, j = i[k], j[k]
+    t0, t1 = first[e, i, j], last[e, i, j]
+    di, dj = pos[e, t1, i] - pos[e, t0, i], pos[e, t1, j] - pos[e, t0, j]
+    ni, nj = np.linalg.norm(di, axis=-1), np.linalg.norm(dj, axis=-1)
+    span = np.maximum(t1 - t0, 1) * dt
+    moving = (t1 > t0) & (ni / span >= min_speed) & (nj / span >= min_speed)
+    cos = np.sum(di * dj, -1) / np.maximum(ni * nj, 1e-12)
+    return {"distance": best[e, i, j], "cos": cos, "moving": moving}
+
+
 #: Encounter geometries: the angle between the two displacements (as benchmarks.passing_data).
 HEAD_ON_COS = -np.cos(np.pi / 6)  # opposite within 30 degrees
 SAME_COS = np.cos(np.pi / 6)
@@ -100,10 +162,12 @@ def geometry_masks(enc: dict) -> dict[str, np.ndarray]:
 def walking_speeds(positions: np.ndarray, present: np.ndarray, dt: float) -> np.ndarray:
     """|p(t + 1) - p(t)| / dt for every track present in consecutive frames; (K,) m/s.
 
-    positions (T, P, 2) m, present (T, P) bool, dt s between frames.
+    positions (..., T, P, 2) m, present (..., T, P) bool (leading axes: episodes, pooled in
+    order), dt s between frames.
     """
-    both = present[1:] & present[:-1]
-    step = np.linalg.norm(positions[1:].astype(np.float64) - positions[:-1], axis=-1)
+    both = present[..., 1:, :] & present[..., :-1, :]
+    pos = positions.astype(np.float64)
+    step = np.linalg.norm(pos[..., 1:, :, :] - pos[..., :-1, :, :], axis=-1)
     return step[both] / dt
 
 
@@ -145,51 +209,102 @@ def eth_ucy_samples(data_dir=None, *, radius: float = 3.0) -> dict:
             "per_scene": per_scene}
 
 
-def corridor_tracks(sf_config, *, episodes: int, seed: int, n_peds: int, steps: int):
-    """Corridor crowds without a robot: positions (E, T//STRIDE + 1, P, 2) at 2.5 Hz, present
-    (same without the last axis) and goals (E, P, 2)."""
+@functools.cache
+def _crowd_rollout(config, steps: int):
+    """jit(vmap over points of vmap over episodes) of the crowd alone, 2.5 Hz positions
+    (N, E, T//STRIDE + 1, P, 2): config's GRID fields (strength, range, anisotropy_lambda) are
+    traced, given per point as params (N, 3), so a grid compiles once per batch shape."""
+    import dataclasses
+
     import jax
 
-    from shine_sim import scenarios
     from shine_sim import social_force as sf
 
-    keys = scenarios.episode_keys(seed, episodes)
-    scen = jax.vmap(lambda k: scenarios.corridor(k, n_peds))(keys)
-    config = scen.social_force_config(sf_config)
-    run = jax.jit(jax.vmap(lambda s: sf.rollout(s, None, None, config=config, n_steps=steps)[1]))
-    traj = np.asarray(run(scen.crowd))[:, ::STRIDE]
-    goals = np.asarray(scen.crowd.goals)
+    def one(params, crowd):
+        cfg = dataclasses.replace(config, **dict(zip(GRID, params, strict=True)))
+        run = lambda s: sf.rollout(s, None, None, config=cfg, n_steps=steps)[1][::STRIDE]
+        return jax.vmap(run)(crowd)
+
+    return jax.jit(jax.vmap(one))
+
+
+def _static_part(config):
+    """config with its GRID fields zeroed: points with equal static parts share a rollout."""
+    import dataclasses
+
+    return dataclasses.replace(config, **dict.fromkeys(GRID, 0.0))
+
+
+def corridor_tracks(sf_configs, layouts, *, episodes: int, seed: int, n_peds: int, steps: int):
+    """Corridor crowds without a robot, one batch of E = episodes per point i (sf_configs[i]
+    moves layouts[i]'s crowds; None: the reference layout), all in one batched rollout:
+    positions (N, E, T//STRIDE + 1, P, 2) m at 2.5 Hz, present (same without the last axis) bool
+    and goals (N, E, P, 2) m. Each layout's crowds are `shine bench`'s corridor episodes of that
+    layout and seed (shine_sim.env.make_scenarios); the configs may differ in GRID's fields only
+    (ValueError otherwise)."""
+    import jax
+    import jax.numpy as jnp
+
+    from shine_sim import env
+
+    if len(sf_configs) != len(layouts) or not sf_configs:
+        raise ValueError(f"one layout per Social Force config, got {len(sf_configs)} and "
+                         f"{len(layouts)}")
+    made = {}
+    for layout in layouts:
+        if layout not in made:
+            made[layout] = env.make_scenarios("corridor", seed, episodes, n_peds, layout=layout)
+    static = {_static_part(c) for c in sf_configs}
+    if len(static) > 1:
+        raise ValueError(f"the Social Force configs of one batch may differ in "
+                         f"{', '.join(GRID)} only")
+    first = made[layouts[0]]
+    config = first.social_force_config(_static_part(sf_configs[0]))
+    if any(tuple(made[lay].walls) != tuple(first.walls) for lay in made):
+        raise ValueError("the layouts of one batch must share their walls")
+    crowd = jax.tree.map(lambda *xs: jnp.stack(xs), *[made[lay].crowd for lay in layouts])
+    params = jnp.asarray([[getattr(c, k) for k in GRID] for c in sf_configs], jnp.float32)
+    traj = np.asarray(_crowd_rollout(config, steps)(params, crowd))
+    goals = np.asarray(crowd.goals)
     x0, x1 = min(w[0] for w in config.walls), max(w[2] for w in config.walls)
     inside = (traj[..., 0] >= x0) & (traj[..., 0] <= x1)
-    arrived = np.linalg.norm(traj - goals[:, None], axis=-1) < config.stop_radius
+    arrived = np.linalg.norm(traj - goals[:, :, None], axis=-1) < config.stop_radius
     return traj, inside & ~arrived, goals
 
 
-def corridor_samples(sf_config, *, episodes: int, seed: int, n_peds: int, steps: int,
-                     radius: float = 3.0) -> dict:
-    """{"encounters", "speeds"} of the corridor crowd under sf_config (see the module doc)."""
-    traj, present, _ = corridor_tracks(sf_config, episodes=episodes, seed=seed, n_peds=n_peds,
-                                       steps=steps)
-    dt = STRIDE * sf_config.dt
-    return {"encounters": _pool([encounters(traj[e], present[e], radius=radius, dt=dt)
-                                 for e in range(len(traj))]),
-            "speeds": np.concatenate([walking_speeds(traj[e], present[e], dt)
-                                      for e in range(len(traj))])}
+def corridor_samples(sf_configs, layouts, *, episodes: int, seed: int, n_peds: int, steps: int,
+                     radius: float = 3.0) -> list[dict]:
+    """[{"encounters", "speeds"}] of the corridor crowd per point (sf_configs[i], layouts[i]);
+    see the module doc and `corridor_tracks`."""
+    traj, present, _ = corridor_tracks(sf_configs, layouts, episodes=episodes, seed=seed,
+                                       n_peds=n_peds, steps=steps)
+    dt = STRIDE * sf_configs[0].dt
+    return [{"encounters": batch_encounters(traj[i], present[i], radius=radius, dt=dt),
+             "speeds": walking_speeds(traj[i], present[i], dt)} for i in range(len(traj))]
+
+
+def objective(ks_all: float, ks_head_on: float, ks_walking_speed: float) -> float:
+    """The calibration's target (OBJECTIVE): the largest of the three KS statistics."""
+    return max(ks_all, ks_head_on, ks_walking_speed)
 
 
 def compare(ours: dict, data: dict) -> dict:
     """KS statistics of ours against data: minimum distances per geometry (GEOMETRIES with
     encounters on both sides), speeds (all samples and moving ones); the summaries of ours;
-    "objective": the larger of the "all" and "head-on" distance statistics (the calibration's
-    target)."""
+    "objective": `objective` of the "all" and "head-on" distance statistics and the walking
+    speeds' (OBJECTIVE, the calibration's target); "objective_distance": the larger of the two
+    distance statistics alone."""
     g_ours, g_data = geometry_masks(ours["encounters"]), geometry_masks(data["encounters"])
     d_ours, d_data = ours["encounters"]["distance"], data["encounters"]["distance"]
     ks = {g: ks_statistic(d_ours[m], d_data[g_data[g]]) for g, m in g_ours.items()
           if m.sum() and g_data[g].sum()}
     walking = lambda v: v[v >= MOVING_SPEED]
-    return {"ks_distance": ks, "objective": max(ks["all"], ks["head-on"]),
+    ks_walking = ks_statistic(walking(ours["speeds"]), walking(data["speeds"]))
+    head_on = ks.get("head-on", 1.0)  # no head-on encounter at all: the worst match
+    return {"ks_distance": ks, "objective": objective(ks["all"], head_on, ks_walking),
+            "objective_distance": max(ks["all"], head_on),
             "ks_speed": ks_statistic(ours["speeds"], data["speeds"]),
-            "ks_walking_speed": ks_statistic(walking(ours["speeds"]), walking(data["speeds"])),
+            "ks_walking_speed": ks_walking,
             "distances": {g: summary(d_ours[m]) for g, m in g_ours.items() if m.sum()},
             "speeds": summary(ours["speeds"]),
             "walking_speeds": summary(walking(ours["speeds"]))}
@@ -203,23 +318,163 @@ def data_summary(data: dict) -> dict:
             "walking_speeds": summary(data["speeds"][data["speeds"] >= MOVING_SPEED])}
 
 
-def search(base, data: dict, *, episodes: int, seed: int, n_peds: int, steps: int,
-           radius: float) -> list[dict]:
-    """Every GRID point: its parameters and KS statistics, best (lowest objective) first."""
-    rows = []
-    names = list(GRID)
-    for values in itertools.product(*(GRID[k] for k in names)):
-        params = dict(zip(names, values, strict=True))
-        cfg = dataclasses.replace(base, **params)
-        r = compare(corridor_samples(cfg, episodes=episodes, seed=seed, n_peds=n_peds,
-                                     steps=steps, radius=radius), data)
-        rows.append({**params, "objective": r["objective"], "ks_distance": r["ks_distance"],
-                     "ks_walking_speed": r["ks_walking_speed"],
-                     "median_head_on": r["distances"]["head-on"]["quantiles"]["0.5"]})
-        print(f"  {params}: objective {r['objective']:.3f} (all {r['ks_distance']['all']:.3f}, "
-              f"head-on {r['ks_distance']['head-on']:.3f}), walking speed "
-              f"{r['ks_walking_speed']:.3f}", flush=True)
-    return sorted(rows, key=lambda r: r["objective"])
+def settings(point: dict) -> list[str]:
+    """A point {field: value} (fields of GRID / SPEED_GRID) as `--set` assignments."""
+    unknown = sorted(set(point) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown search field(s) {', '.join(unknown)}; use {', '.join(SECTIONS)}")
+    return [f"{SECTIONS[k]}.{k}={v}" for k, v in point.items()]
+
+
+def point_tree(tree, point: dict):
+    """The tree with a point's settings applied through the `--set` path (shine_cli.config)."""
+    from shine_cli.config import resolve_tree
+
+    return resolve_tree(tree, assignments=settings(point))
+
+
+def point_of(tree) -> dict:
+    """The searched fields' values in a tree: {field: value}."""
+    return {k: float(getattr(tree.env.social_force if SECTIONS[k] == "env.social_force"
+                             else tree.layout.corridor, k)) for k in SECTIONS}
+
+
+def best_toml(point: dict, row: dict) -> str:
+    """The text of DIR/crowd_best.toml: the point as a partial tree for `--config`."""
+    lines = ["# The best point of `python -m benchmarks.crowd_realism --search`: objective "
+             f"{row['objective']:.4f} = {OBJECTIVE}",
+             f"# (KS all {row['ks_distance']['all']:.4f}, head-on "
+             f"{row['ks_distance'].get('head-on', float('nan')):.4f}, walking speed "
+             f"{row['ks_walking_speed']:.4f}).",
+             f"#   shine bench --config {BEST_FILE}"]
+    for section in dict.fromkeys(SECTIONS.values()):
+        lines += ["", f"[{section}]"]
+        lines += [f"{k} = {float(v)!r}" for k, v in point.items() if SECTIONS[k] == section]
+    return "\n".join(lines) + "\n"
+
+
+def _row(point: dict, stage: str, r: dict) -> dict:
+    return {"stage": stage, **point, "settings": settings(point), "objective": r["objective"],
+            "objective_distance": r["objective_distance"], "ks_distance": r["ks_distance"],
+            "ks_walking_speed": r["ks_walking_speed"],
+            "median_walking_speed": r["walking_speeds"]["quantiles"]["0.5"],
+            "median_head_on": (r["distances"].get("head-on") or {}).get("quantiles",
+                                                                         {}).get("0.5")}
+
+
+def evaluate(tree, points: list[dict], data: dict, *, stage, episodes: int, radius: float,
+             chunk: int = 50) -> list[dict]:
+    """Rows (`_row`) of points (each every SECTIONS field) over the tree: up to `chunk` points
+    that differ in GRID's fields and speeds only run as one batched rollout (one compile per
+    batch shape)."""
+    groups: dict = {}
+    for n, point in enumerate(points):
+        t = point_tree(tree, point)
+        groups.setdefault(_static_part(t.env.social_force), []).append((n, point, t))
+    rows: dict[int, dict] = {}
+    for items in groups.values():
+        for lo in range(0, len(items), chunk):
+            part = items[lo:lo + chunk]
+            samples = corridor_samples([t.env.social_force for _, _, t in part],
+                                       [t.layout for _, _, t in part], episodes=episodes,
+                                       seed=tree.seed, n_peds=tree.pedestrians,
+                                       steps=tree.env.timeout_steps, radius=radius)
+            for (n, point, _), sample in zip(part, samples, strict=True):
+                row = rows[n] = _row(point, stage, compare(sample, data))
+                ks = row["ks_distance"]
+                print(f"  [{stage}] {' '.join(row['settings'])}: objective "
+                      f"{row['objective']:.3f} (all {ks['all']:.3f}, head-on "
+                      f"{ks.get('head-on', float('nan')):.3f}, walking speed "
+                      f"{row['ks_walking_speed']:.3f}; median {row['median_walking_speed']:.2f}"
+                      " m/s)", flush=True)
+    return [rows[n] for n in range(len(points))]
+
+
+def grid_points(grid=GRID, speed_grid=SPEED_GRID) -> list[dict]:
+    """Every point of the product of grid and speed_grid, as {field: value}."""
+    both = {**grid, **speed_grid}
+    return [dict(zip(both, values, strict=True))
+            for values in itertools.product(*both.values())]
+
+
+def search(tree, data: dict, *, episodes: int, radius: float, grid=GRID,
+           speed_grid=SPEED_GRID, chunk: int = 50) -> dict:
+    """The calibration (module doc): every point of grid x speed_grid and the calibrated preset
+    at the tree's speeds, `episodes` crowds each; {"rows": best (lowest objective) first, each
+    with "stage" "grid" or "preset"; "best": the first row; "preset": the preset's row}."""
+    from shine_sim import social_force as sf
+
+    start = point_of(tree)
+    preset = {**start, **sf.CALIBRATED}
+    points = grid_points(grid, speed_grid)
+    stage = ["grid"] * len(points)
+    if preset not in points:
+        points, stage = [*points, preset], [*stage, "preset"]
+    rows = evaluate(tree, points, data, stage="grid", episodes=episodes, radius=radius,
+                    chunk=chunk)
+    for row, s in zip(rows, stage, strict=True):
+        row["stage"] = s
+    order = sorted(range(len(rows)), key=lambda i: rows[i]["objective"])
+    return {"rows": [rows[i] for i in order], "best": rows[order[0]],
+            "preset": rows[points.index(preset)]}
+
+
+def point_name(point: dict) -> str:
+    """A folder name of a point: A6_B0.75_l0.7_v1.0_s0.26."""
+    short = {"strength": "A", "range": "B", "anisotropy_lambda": "l", "speed_mean": "v",
+             "speed_std": "s"}
+    return "_".join(f"{short[k]}{point[k]:g}" for k in SECTIONS)
+
+
+def robot_outcomes(points: dict[str, dict], out: Path, *, episodes: int, planners: str,
+                   seed: int, config_files=(), assignments=(), parallel: int = 1,
+                   chunk: int | None = None) -> dict:
+    """`shine bench` in the corridor per named point (benchmarks.worlds' command line: the
+    shipped configuration, then config_files and assignments, then the point's settings), at
+    most `parallel` at a time (XLA's preallocation off: they share a GPU), each into out/NAME/;
+    returns {"points": {name: {"point", "command", "rc", "wall_s", "planners": {planner:
+    figures}, "paired"}}} (figures: benchmarks.worlds.summarize's, with Wilson intervals)."""
+    from benchmarks import worlds
+
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false", PYTHONUNBUFFERED="1")
+    extra = [x for f in config_files for x in ("--config", str(f))]
+    commands = {name: worlds.bench_command("corridor", episodes=episodes, planners=planners,
+                                           out=out, chunk=chunk,
+                                           settings=[*assignments, *settings(point)], seed=seed)
+                for name, point in points.items()}
+    for name, cmd in commands.items():  # worlds.bench_command writes into out/corridor
+        cmd[cmd.index("--out") + 1] = str(out / name)
+        cmd += extra
+    todo, running, status = list(commands), {}, {}
+    while todo or running:
+        while todo and len(running) < parallel:
+            name = todo.pop(0)
+            with open(out / f"{name}.log", "w") as log:
+                running[name] = (subprocess.Popen(commands[name], stdout=log,
+                                                  stderr=subprocess.STDOUT, env=env),
+                                 time.time())
+            print(f"robot outcomes: started {name}: {' '.join(commands[name][1:])}", flush=True)
+        time.sleep(1)
+        for name, (proc, t0) in list(running.items()):
+            if proc.poll() is not None:
+                status[name] = {"rc": proc.returncode, "wall_s": round(time.time() - t0, 1)}
+                print(f"robot outcomes: {name} rc {proc.returncode} in "
+                      f"{status[name]['wall_s']} s", flush=True)
+                del running[name]
+    table = worlds.summarize(out, list(points))
+    return {"episodes": episodes, "planners": planners.split(","), "seed": seed,
+            "points": {name: {"point": points[name], "settings": settings(points[name]),
+                              "command": " ".join(["shine", *commands[name][3:]]),
+                              **status[name], "planners": table["worlds"][name],
+                              "paired": table["paired"].get(name),
+                              "device": (table["runs"].get(name) or {}).get("device")}
+                       for name in points}}
+
+
+def top_points(rows: list[dict], k: int) -> list[dict]:
+    """The k best distinct points of the search's rows (best first), as {field: value}."""
+    return [{f: r[f] for f in SECTIONS} for r in rows[:k]]
 
 
 def plot(path: Path, data: dict, crowds: dict[str, dict], radius: float) -> None:
@@ -262,9 +517,30 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed (the tree's, 0)")
     parser.add_argument("--radius", type=float, default=3.0, help="encounter radius m (3)")
     parser.add_argument("--search", action="store_true", help="run the calibration grid")
+    parser.add_argument("--search-chunk", type=int, default=50, metavar="N",
+                        help="grid points per batched rollout of --search (50)")
+    parser.add_argument("--robot-outcomes", type=int, default=3, metavar="K",
+                        help="with --search: `shine bench` for the K best points and the "
+                        "preset (3; 0: none)")
+    parser.add_argument("--robot-episodes", type=int, default=256,
+                        help="episodes per point and planner of --robot-outcomes (256)")
+    parser.add_argument("--robot-planners", default=ROBOT_PLANNERS,
+                        help=f"planners of --robot-outcomes ({ROBOT_PLANNERS})")
+    parser.add_argument("--robot-parallel", type=int, default=None, metavar="N",
+                        help="`shine bench` runs at a time (default: all K + 1)")
     parser.add_argument("--data-dir", default=None, help="ETH/UCY directory ($SHINE_DATA)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
+    if min(args.episodes, args.search_episodes, args.robot_episodes, args.search_chunk) < 1 or \
+            args.robot_outcomes < 0 or (args.robot_parallel is not None and
+                                        args.robot_parallel < 1):
+        parser.error("--episodes, --search-episodes, --search-chunk, --robot-episodes and "
+                     "--robot-parallel must be >= 1, --robot-outcomes >= 0")
+    from shine_sim.evaluation.bench import PLANNERS
+
+    bad = [n for n in args.robot_planners.split(",") if n not in PLANNERS]
+    if bad or not args.robot_planners:
+        parser.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
     tree = resolve(args, values={"seed": args.seed})
     from shine_sim import social_force as sf
 
@@ -272,16 +548,17 @@ def main(argv=None) -> None:
     data = eth_ucy_samples(args.data_dir, radius=args.radius)
     run = dict(seed=tree.seed, n_peds=tree.pedestrians, steps=tree.env.timeout_steps,
                radius=args.radius)
-    crowds = {"this tree's crowd": corridor_samples(tree.env.social_force,
-                                                    episodes=args.episodes, **run)}
+    crowds = {"this tree's crowd": corridor_samples([tree.env.social_force], [tree.layout],
+                                                    episodes=args.episodes, **run)[0]}
     calibrated = sf.SocialForceConfig.calibrated(dt=tree.env.control_dt)
     for name, cfg in (("reference crowd", sf.SocialForceConfig(dt=tree.env.control_dt)),
                       ("calibrated preset", calibrated)):
         if tree.env.social_force != cfg:
-            crowds[name] = corridor_samples(cfg, episodes=args.episodes, **run)
+            crowds[name] = corridor_samples([cfg], [tree.layout], episodes=args.episodes,
+                                            **run)[0]
     report = {
         "config": config_dict(tree), "episodes": args.episodes, "radius": args.radius,
-        "stride": STRIDE, "moving_speed": MOVING_SPEED,
+        "stride": STRIDE, "moving_speed": MOVING_SPEED, "objective": OBJECTIVE,
         "eth_ucy": {**data_summary(data),
                     "per_scene": {k: data_summary(v) for k, v in data["per_scene"].items()}},
         "crowds": {k: compare(v, data) for k, v in crowds.items()},
@@ -293,12 +570,41 @@ def main(argv=None) -> None:
               f"{r['distances']['head-on']['quantiles']['0.5']:.2f} m (ETH/UCY "
               f"{report['eth_ucy']['distances']['head-on']['quantiles']['0.5']:.2f} m)")
     if args.search:
-        report["search"] = {"grid": {k: list(v) for k, v in GRID.items()},
-                            "episodes": args.search_episodes, "objective":
-                            "max(KS all encounters, KS head-on encounters)",
-                            "rows": search(tree.env.social_force, data,
-                                           episodes=args.search_episodes, **run)}
-        print(f"best: {report['search']['rows'][0]}")
+        t0 = time.perf_counter()
+        found = search(tree, data, episodes=args.search_episodes, radius=args.radius,
+                       chunk=args.search_chunk)
+        best = found["best"]
+        point = {k: best[k] for k in SECTIONS}
+        report["search"] = {
+            "grid": {k: list(v) for k, v in GRID.items()},
+            "speed_grid": {k: list(v) for k, v in SPEED_GRID.items()},
+            "episodes": args.search_episodes, "objective": OBJECTIVE,
+            "points": len(found["rows"]),
+            "rows": found["rows"], "best": {**best, "config_file": BEST_FILE},
+            "preset": found["preset"],
+            "preset_is_best": all(best[k] == found["preset"][k] for k in SECTIONS),
+            "eth_ucy_median_walking_speed":
+                report["eth_ucy"]["walking_speeds"]["quantiles"]["0.5"],
+            "wall_s": round(time.perf_counter() - t0, 1)}
+        from shine_jax.atomic import write_text
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_text(args.out / BEST_FILE, best_toml(point, best))
+        print(f"best: {' '.join(best['settings'])}: objective {best['objective']:.3f} (the "
+              f"preset's {found['preset']['objective']:.3f}); wrote {args.out / BEST_FILE}")
+        write_report(args.out, "crowd_realism.json", report)  # keep the search if bench fails
+        if args.robot_outcomes:
+            points = {f"top{i + 1}_{point_name(p)}": p
+                      for i, p in enumerate(top_points(found["rows"], args.robot_outcomes))}
+            preset = {k: found["preset"][k] for k in SECTIONS}
+            if preset not in points.values():
+                points[f"preset_{point_name(preset)}"] = preset
+            t0 = time.perf_counter()
+            report["robot_outcomes"] = robot_outcomes(
+                points, args.out / "robot", episodes=args.robot_episodes,
+                planners=args.robot_planners, seed=tree.seed, config_files=args.config_files,
+                assignments=args.set, parallel=args.robot_parallel or len(points))
+            report["robot_outcomes"]["wall_s"] = round(time.perf_counter() - t0, 1)
     report["wall_s"] = time.perf_counter() - start
     write_report(args.out, "crowd_realism.json", report)
     plot(args.out / "crowd_realism.png", data, crowds, args.radius)

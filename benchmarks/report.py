@@ -406,6 +406,45 @@ def render_ci_time(data: dict, entry: dict) -> Rendered:
     return header, [row], None
 
 
+CROWD_FIELDS = ("strength", "range", "anisotropy_lambda", "speed_mean", "speed_std")
+
+
+def render_crowd_search(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.crowd_realism --search` crowd_realism.json: per point with robot
+    outcomes (the K best and the preset; without them the 5 best points) its rank, parameters,
+    objective and three KS statistics, its median walking speed beside ETH/UCY's, then one row
+    per planner: success and collisions [95% Wilson] and time to goal."""
+    search = data["search"]
+    header = ["point", "rank", "A m/s^2", "B m", "lambda", "speed mean m/s", "speed std m/s",
+              "objective", "KS all", "KS head-on", "KS walking speed",
+              "median walking speed m/s (ETH/UCY)", "planner", "n", "success [95% CI]",
+              "collisions [95% CI]", "time to goal s"]
+    key = lambda r: tuple(r[f] for f in CROWD_FIELDS)  # noqa: E731
+    rank = {key(r): n for n, r in enumerate(search["rows"], 1)}
+    by_key = {key(r): r for r in search["rows"]}
+    outcomes = (data.get("robot_outcomes") or {}).get("points")
+    if outcomes:
+        points = [(name, by_key[key(o["point"])], o.get("planners") or {})
+                  for name, o in outcomes.items()]
+    else:
+        points = [(f"top{n}", r, {}) for n, r in enumerate(search["rows"][:5], 1)]
+    eth = search["eth_ucy_median_walking_speed"]
+    rows = []
+    for name, r, planners in points:
+        ks = r["ks_distance"]
+        crowd = [name, str(rank[key(r)]), *(f"{r[f]:g}" for f in CROWD_FIELDS),
+                 fmt(r["objective"]), fmt(ks.get("all")), fmt(ks.get("head-on")),
+                 fmt(r["ks_walking_speed"]), f"{r['median_walking_speed']:.2f} ({eth:.2f})"]
+        for planner, p in (planners.items() if planners else [("-", None)]):
+            robot = ["-"] * 4 if p is None else [
+                str(p["n"]), with_ci(p["success"], p["success_ci95"], 2),
+                with_ci(p["collision"], p["collision_ci95"], 2),
+                with_ci(p["time_to_goal"], p.get("time_to_goal_ci95"), 1)]
+            rows.append([anchor(entry["id"], name, planner), *crowd, planner, *robot])
+    devices = sorted({o["device"] for o in (outcomes or {}).values() if o.get("device")})
+    return header, rows, ", ".join(devices) or None
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -417,6 +456,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "derivative_check": render_derivative_check,
     "candidate_ablation": render_candidate_ablation,
     "ci_time": render_ci_time,
+    "crowd_search": render_crowd_search,
 }
 
 

@@ -85,6 +85,7 @@ def summarize(out: Path, worlds: list[str]) -> dict:
                 "active_contacts_ci95": ci.get("active_contacts"),
                 "passive_contacts": (entry.get("contacts") or {}).get("passive"),
                 "time_to_goal": entry.get("time_to_goal"),
+                "time_to_goal_ci95": ci.get("time_to_goal"),
                 "time_vs_human": (entry.get("relative_to_human") or {}).get("time"),
                 "path_vs_human": (entry.get("relative_to_human") or {}).get("path_length"),
                 # replays: success where the recorded human kept clear of everyone

@@ -70,3 +70,71 @@ def test_calibrated_preset_loads_and_differs_from_default():
     for key, value in sf.CALIBRATED.items():
         assert getattr(tree.env.social_force, key) == value
     assert resolve_tree().env.social_force == sf.SocialForceConfig()  # the default is untouched
+
+
+def test_batch_encounters_equal_the_pooled_per_episode_ones():
+    pos, present = _tracks()
+    pos2 = pos + np.array([0.0, 0.1])  # a second episode, shifted
+    got = cr.batch_encounters(np.stack([pos, pos2]), np.stack([present, present]), dt=0.4)
+    want = cr._pool([cr.encounters(p, present, dt=0.4) for p in (pos, pos2)])
+    for k in want:
+        np.testing.assert_allclose(got[k], want[k])
+    np.testing.assert_allclose(cr.walking_speeds(np.stack([pos, pos2]), np.stack([present] * 2),
+                                                 0.4),
+                               np.concatenate([cr.walking_speeds(p, present, 0.4)
+                                               for p in (pos, pos2)]))
+
+
+def test_objective_includes_the_walking_speed():
+    """The same encounters on both sides, but our crowd walks 0.5 m/s faster: the distance
+    statistics are 0 and the objective is the walking speeds' KS statistic."""
+    pos, present = _tracks()
+    enc = cr.encounters(pos, present, dt=0.4)
+    speeds = np.linspace(0.6, 1.4, 50)
+    data = {"encounters": enc, "speeds": speeds}
+    same = cr.compare({"encounters": enc, "speeds": speeds}, data)
+    fast = cr.compare({"encounters": enc, "speeds": speeds + 0.5}, data)
+    assert same["objective"] == 0.0 and fast["objective_distance"] == 0.0
+    assert fast["objective"] == fast["ks_walking_speed"] > 0.5
+    assert cr.objective(0.1, 0.2, 0.3) == 0.3 and "walking speed" in cr.OBJECTIVE
+
+
+def test_best_point_file_round_trips_through_config(tmp_path, capsys):
+    import json
+
+    point = {"strength": 5.0, "range": 1.0, "anisotropy_lambda": 0.4, "speed_mean": 1.0,
+             "speed_std": 0.15}
+    row = {"objective": 0.1, "ks_distance": {"all": 0.05, "head-on": 0.1},
+           "ks_walking_speed": 0.08}
+    path = tmp_path / cr.BEST_FILE
+    path.write_text(cr.best_toml(point, row))
+    with pytest.raises(SystemExit) as stop:  # this script's own --config
+        cr.main(["--config", str(path), "--print-config"])
+    assert stop.value.code == 0
+    tree = json.loads(capsys.readouterr().out)
+    assert {k: tree["env"]["social_force"][k] for k in cr.GRID} == {
+        k: point[k] for k in cr.GRID}
+    assert {k: tree["layout"]["corridor"][k] for k in cr.SPEED_GRID} == {
+        k: point[k] for k in cr.SPEED_GRID}
+    from shine_cli.config import resolve_tree  # and `shine bench --config`'s path
+
+    assert cr.point_of(resolve_tree(files=[path])) == point
+
+
+def test_speed_override_reaches_the_scenario():
+    """A point's --set assignments give the corridor generator its desired speeds."""
+    from shine_cli.config import resolve_tree
+    from shine_sim import env
+
+    base = resolve_tree()
+    point = {**cr.point_of(base), "speed_mean": 0.9, "speed_std": 0.0}
+    assert "layout.corridor.speed_mean=0.9" in cr.settings(point)
+    tree = cr.point_tree(base, point)
+    assert tree == resolve_tree(assignments=cr.settings(point))
+    crowd = env.make_scenarios("corridor", 0, 2, 4, layout=tree.layout).crowd
+    np.testing.assert_allclose(np.asarray(crowd.desired_speed), 0.9)
+    assert base.layout.corridor.speed_mean == 1.4 and base.layout.corridor.speed_std > 0
+    assert len(cr.grid_points()) == np.prod([len(v) for v in {**cr.GRID,
+                                                              **cr.SPEED_GRID}.values()])
+    with pytest.raises(ValueError, match="unknown search field"):
+        cr.settings({"speed": 1.0})
