@@ -225,3 +225,33 @@ def test_ci_time_parses_pytest_summaries():
     got = ci_time.parse_pytest(log)
     assert (got["failed"], got["passed"], got["skipped"], got["pytest_s"]) == (3, 550, 2, 600.5)
     assert ci_time.parse_pytest("no summary")["pytest_s"] is None
+
+
+def test_crowd_search_renderer():
+    row = lambda a, v, obj: {"strength": a, "range": 0.75, "anisotropy_lambda": 0.7,  # noqa: E731
+                             "speed_mean": v, "speed_std": 0.26, "objective": obj,
+                             "ks_distance": {"all": 0.05, "head-on": 0.08},
+                             "ks_walking_speed": obj, "median_walking_speed": v - 0.05}
+    rows = [row(5.0, 1.0, 0.09), row(6.0, 1.4, 0.4)]
+    outcome = {"n": 8, "success": 0.75, "success_ci95": [0.41, 0.93], "collision": 0.25,
+               "collision_ci95": [0.07, 0.59], "time_to_goal": 21.34,
+               "time_to_goal_ci95": [20.0, 22.5]}
+    fields = ("strength", "range", "anisotropy_lambda", "speed_mean", "speed_std")
+    data = {"search": {"rows": rows, "eth_ucy_median_walking_speed": 0.9845},
+            "robot_outcomes": {"points": {
+                name: {"point": {k: r[k] for k in fields}, "device": "H100",
+                       "planners": {"shine": outcome, "lmpcc": outcome}}
+                for name, r in (("top1", rows[0]), ("preset", rows[1]))}}}
+    header, out, device = report.render_crowd_search(data, {"id": "c"})
+    assert device == "H100" and len(out) == 4 and len(out[0]) == len(header) + 1
+    first = dict(zip(["key", *header], out[0], strict=True))
+    assert first["key"] == "c-top1-shine" and first["rank"] == "1"
+    assert first["objective"] == "0.090" and first["KS walking speed"] == "0.090"
+    assert first["median walking speed m/s (ETH/UCY)"] == "0.95 (0.98)"
+    assert first["success [95% CI]"] == "0.75 [0.41, 0.93]"
+    assert first["time to goal s"] == "21.3 [20.0, 22.5]"
+    assert out[2][0] == "c-preset-shine" and out[2][2] == "2"
+    del data["robot_outcomes"]  # the search alone: its best points, no robot columns
+    _, out, device = report.render_crowd_search(data, {"id": "c"})
+    assert device is None and [r[0] for r in out] == ["c-top1", "c-top2"]
+    assert out[0][-4:] == ["-"] * 4
