@@ -26,8 +26,9 @@ target before the speeds were matched).
 `--search`: the calibration over the crowd's Social Force strength A, range B and anisotropy
 lambda (GRID, env.social_force.*) and its desired speed (SPEED_GRID: layout.corridor.speed_mean
 / speed_std, the corridor generator's N(mean, std) m/s, clipped): every point of the product,
-and the calibrated preset (`SocialForceConfig.calibrated()`, configs/crowd_calibrated.toml) at
-the tree's speeds, `--search-episodes` crowds each (the same seeded starts and speed draws).
+and the calibrated preset (configs/crowd_calibrated.toml over the tree: SocialForceConfig.
+calibrated() at the tree's speeds while the file sets none), `--search-episodes` crowds each
+(the same seeded starts and speed draws).
 Every point is a set of `--set` assignments ("settings"), applied to the tree as `shine bench
 --set` would; up to `--search-chunk` points run as one batched rollout (the GRID fields traced,
 one compile). The best (lowest objective) point is written as DIR/crowd_best.toml
@@ -67,6 +68,8 @@ SPEED_GRID = {"speed_mean": (0.9, 1.0, 1.1, 1.2, 1.4), "speed_std": (0.15, 0.26)
 SECTIONS = {**{k: "env.social_force" for k in GRID}, **{k: "layout.corridor" for k in SPEED_GRID}}
 OBJECTIVE = "max(KS all encounters, KS head-on encounters, KS walking speed)"
 BEST_FILE = "crowd_best.toml"
+#: The calibrated preset (SocialForceConfig.calibrated()'s values), the search's "preset" row.
+PRESET_FILE = Path(__file__).resolve().parent.parent / "configs" / "crowd_calibrated.toml"
 ROBOT_PLANNERS = "shine,gmpcc,lmpcc"
 
 
@@ -339,6 +342,14 @@ def point_of(tree) -> dict:
                              else tree.layout.corridor, k)) for k in SECTIONS}
 
 
+def preset_tree(tree):
+    """The tree with the calibrated preset's file (PRESET_FILE: its env.social_force and, where
+    it sets them, layout.corridor's speeds) applied over it."""
+    from shine_cli.config import resolve_tree
+
+    return resolve_tree(tree, files=[PRESET_FILE])
+
+
 def best_toml(point: dict, row: dict) -> str:
     """The text of DIR/crowd_best.toml: the point as a partial tree for `--config`."""
     lines = ["# The best point of `python -m benchmarks.crowd_realism --search`: objective "
@@ -400,12 +411,9 @@ def grid_points(grid=GRID, speed_grid=SPEED_GRID) -> list[dict]:
 def search(tree, data: dict, *, episodes: int, radius: float, grid=GRID,
            speed_grid=SPEED_GRID, chunk: int = 50) -> dict:
     """The calibration (module doc): every point of grid x speed_grid and the calibrated preset
-    at the tree's speeds, `episodes` crowds each; {"rows": best (lowest objective) first, each
-    with "stage" "grid" or "preset"; "best": the first row; "preset": the preset's row}."""
-    from shine_sim import social_force as sf
-
-    start = point_of(tree)
-    preset = {**start, **sf.CALIBRATED}
+    (`preset_tree`), `episodes` crowds each; {"rows": best (lowest objective) first, each with
+    "stage" "grid" or "preset"; "best": the first row; "preset": the preset's row}."""
+    preset = point_of(preset_tree(tree))
     points = grid_points(grid, speed_grid)
     stage = ["grid"] * len(points)
     if preset not in points:
@@ -543,6 +551,7 @@ def main(argv=None) -> None:
         parser.error(f"unknown planner(s) {','.join(bad) or '(none)'}; use {','.join(PLANNERS)}")
     tree = resolve(args, values={"seed": args.seed})
     from shine_sim import social_force as sf
+    from shine_sim.scenarios import LayoutConfig
 
     start = time.perf_counter()
     data = eth_ucy_samples(args.data_dir, radius=args.radius)
@@ -550,12 +559,12 @@ def main(argv=None) -> None:
                radius=args.radius)
     crowds = {"this tree's crowd": corridor_samples([tree.env.social_force], [tree.layout],
                                                     episodes=args.episodes, **run)[0]}
-    calibrated = sf.SocialForceConfig.calibrated(dt=tree.env.control_dt)
-    for name, cfg in (("reference crowd", sf.SocialForceConfig(dt=tree.env.control_dt)),
-                      ("calibrated preset", calibrated)):
-        if tree.env.social_force != cfg:
-            crowds[name] = corridor_samples([cfg], [tree.layout], episodes=args.episodes,
-                                            **run)[0]
+    preset = preset_tree(tree)
+    for name, cfg, layout in (
+            ("reference crowd", sf.SocialForceConfig(dt=tree.env.control_dt), LayoutConfig()),
+            ("calibrated preset", preset.env.social_force, preset.layout)):
+        if (tree.env.social_force, tree.layout) != (cfg, layout):
+            crowds[name] = corridor_samples([cfg], [layout], episodes=args.episodes, **run)[0]
     report = {
         "config": config_dict(tree), "episodes": args.episodes, "radius": args.radius,
         "stride": STRIDE, "moving_speed": MOVING_SPEED, "objective": OBJECTIVE,

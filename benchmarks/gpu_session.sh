@@ -26,6 +26,10 @@
 # tune: `shine tune` with the pathwise and the smoothed estimator, 4,096 held-out paired
 #   episodes each (issue 39 items 2-3).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
+# crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
+#   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
+#   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
+#   the 3 best points and the calibrated preset, 4 runs at a time (issue 38 item 4).
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
 # start and end times).
@@ -81,8 +85,12 @@ for part in ${parts//,/ }; do
         && python -m shine_cli bench --scenario crossflow --seed 101 --episodes $n \
           --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
         > "$out/finetune.log" 2>&1 & ;;
+    crowd)
+      timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
+        --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
+        --robot-planners lmpcc,gmpcc,shine > "$out/crowd.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, crowd, profile)" >&2
        exit 2 ;;
   esac
 done

@@ -138,3 +138,10 @@ def test_speed_override_reaches_the_scenario():
                                                               **cr.SPEED_GRID}.values()])
     with pytest.raises(ValueError, match="unknown search field"):
         cr.settings({"speed": 1.0})
+
+
+def test_search_preset_is_the_preset_file_at_the_trees_speeds():
+    from shine_cli.config import resolve_tree
+
+    base = resolve_tree(assignments=["layout.corridor.speed_mean=1.1"])
+    assert cr.point_of(cr.preset_tree(base)) == {**cr.point_of(base), **sf.CALIBRATED}
