@@ -48,8 +48,6 @@ from __future__ import annotations
 import argparse
 import functools
 import itertools
-import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -445,7 +443,6 @@ def robot_outcomes(points: dict[str, dict], out: Path, *, episodes: int, planner
     from benchmarks import worlds
 
     out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false", PYTHONUNBUFFERED="1")
     extra = [x for f in config_files for x in ("--config", str(f))]
     commands = {name: worlds.bench_command("corridor", episodes=episodes, planners=planners,
                                            out=out, chunk=chunk,
@@ -454,22 +451,7 @@ def robot_outcomes(points: dict[str, dict], out: Path, *, episodes: int, planner
     for name, cmd in commands.items():  # worlds.bench_command writes into out/corridor
         cmd[cmd.index("--out") + 1] = str(out / name)
         cmd += extra
-    todo, running, status = list(commands), {}, {}
-    while todo or running:
-        while todo and len(running) < parallel:
-            name = todo.pop(0)
-            with open(out / f"{name}.log", "w") as log:
-                running[name] = (subprocess.Popen(commands[name], stdout=log,
-                                                  stderr=subprocess.STDOUT, env=env),
-                                 time.time())
-            print(f"robot outcomes: started {name}: {' '.join(commands[name][1:])}", flush=True)
-        time.sleep(1)
-        for name, (proc, t0) in list(running.items()):
-            if proc.poll() is not None:
-                status[name] = {"rc": proc.returncode, "wall_s": round(time.time() - t0, 1)}
-                print(f"robot outcomes: {name} rc {proc.returncode} in "
-                      f"{status[name]['wall_s']} s", flush=True)
-                del running[name]
+    status = worlds.run_parallel(commands, out, parallel=parallel, prog="robot outcomes")
     table = worlds.summarize(out, list(points))
     return {"episodes": episodes, "planners": planners.split(","), "seed": seed,
             "points": {name: {"point": points[name], "settings": settings(points[name]),

@@ -131,6 +131,32 @@ def markdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+
+def run_parallel(commands: dict[str, list[str]], out: Path, *, parallel: int,
+                 prog: str = PROG) -> dict[str, dict]:
+    """Run the named command lines, at most `parallel` at a time (XLA's preallocation off: they
+    share a GPU), each logging to out/NAME.log; returns {name: {"rc", "wall_s"}}."""
+    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false", PYTHONUNBUFFERED="1")
+    todo = list(commands)
+    running: dict[str, tuple[subprocess.Popen, float]] = {}
+    status: dict[str, dict] = {}
+    while todo or running:
+        while todo and len(running) < parallel:
+            name = todo.pop(0)
+            with open(out / f"{name}.log", "w") as log:  # the child keeps its own copy
+                running[name] = (subprocess.Popen(commands[name], stdout=log,
+                                                  stderr=subprocess.STDOUT, env=env),
+                                 time.time())
+            print(f"{prog}: started {name}: {' '.join(commands[name][1:])}", flush=True)
+        time.sleep(1)
+        for name, (proc, t0) in list(running.items()):
+            if proc.poll() is not None:
+                status[name] = {"rc": proc.returncode, "wall_s": round(time.time() - t0, 1)}
+                print(f"{prog}: {name} finished rc {proc.returncode} in "
+                      f"{status[name]['wall_s']} s", flush=True)
+                del running[name]
+    return status
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -155,27 +181,10 @@ def main(argv=None) -> int:
     if args.episodes < 1 or args.parallel < 1:
         p.error("--episodes and --parallel must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false", PYTHONUNBUFFERED="1")
-    todo = list(worlds)
-    running: dict[str, tuple[subprocess.Popen, float]] = {}
-    status = {}
-    while todo or running:
-        while todo and len(running) < args.parallel:
-            world = todo.pop(0)
-            cmd = bench_command(world, episodes=args.episodes, planners=args.planners,
-                                out=args.out, chunk=args.chunk, settings=args.set,
-                                seed=args.seed)
-            with open(args.out / f"{world}.log", "w") as log:  # the child keeps its own copy
-                running[world] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                                   env=env), time.time())
-            print(f"{PROG}: started {world}: {' '.join(cmd[1:])}", flush=True)
-        time.sleep(2)
-        for world, (proc, t0) in list(running.items()):
-            if proc.poll() is not None:
-                status[world] = {"rc": proc.returncode, "wall_s": round(time.time() - t0, 1)}
-                print(f"{PROG}: {world} finished rc {proc.returncode} in "
-                      f"{status[world]['wall_s']} s", flush=True)
-                del running[world]
+    commands = {world: bench_command(world, episodes=args.episodes, planners=args.planners,
+                                     out=args.out, chunk=args.chunk, settings=args.set,
+                                     seed=args.seed) for world in worlds}
+    status = run_parallel(commands, args.out, parallel=args.parallel, prog=PROG)
     table = summarize(args.out, worlds)
     table["status"] = status
     from shine_sim.evaluation.metrics import write_json
