@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -310,6 +311,8 @@ class Programs:
     store: Any  # (buffer, transitions, active) -> buffer (donated)
     updates: Any  # (carry, buffer, re3_params, key) -> (carry, metrics): a round's updates
     optimiser: Any
+    #: whether every argument but epsilon has a leading seed axis (seed_programs)
+    seeds: bool = False
 
 
 @functools.lru_cache(maxsize=8)
@@ -340,16 +343,36 @@ def programs(drl_config: drl.DRLConfig, config: DRLTrainConfig, discount: float)
         optimiser=optimiser)
 
 
+@functools.lru_cache(maxsize=8)
+def seed_programs(drl_config: drl.DRLConfig, config: DRLTrainConfig,
+                  discount: float) -> Programs:
+    """programs() with a leading seed axis S on every argument and result but epsilon (vmap,
+    then jit): S independent runs as one program each, about the cost of one on a GPU, where a
+    gradient step of batch 100 is bound by kernel latency."""
+    one = programs(drl_config, config, discount)
+    return Programs(rollout=jax.jit(jax.vmap(one.rollout, in_axes=(0, 0, None))),
+                    store=jax.jit(jax.vmap(one.store), donate_argnums=0),
+                    updates=jax.jit(jax.vmap(one.updates), donate_argnums=0),
+                    optimiser=one.optimiser, seeds=True)
+
+
 def run_round(prog: Programs, config: DRLTrainConfig, state: TrainState, epsilon: float, *,
               do_update: bool) -> tuple[TrainState, dict]:
     """One round: n_envs episodes into the buffer, then (do_update) a round's gradient steps.
-    Returns the new state and the round's metrics (device scalars)."""
-    key, k_roll, k_upd = jax.random.split(state.key, 3)
-    keys = jax.random.split(k_roll, config.n_envs)
+    Returns the new state and the round's metrics (device scalars). With seed_programs, state
+    and metrics have a leading seed axis and each seed splits its own key as one run would."""
+    split3 = lambda k: jax.random.split(k, 3)  # noqa: E731
+    envs = lambda k: jax.random.split(k, config.n_envs)  # noqa: E731
+    if prog.seeds:
+        split3, envs = jax.vmap(split3), jax.vmap(envs)
+    parts = split3(state.key)
+    key, k_roll, k_upd = (parts[..., i, :] for i in range(3))
+    keys = envs(k_roll)
     trs, active, summary = prog.rollout(state.params, keys, jnp.float32(epsilon))
     buffer = prog.store(state.buffer, trs, active)
-    metrics = {k: jnp.mean(v.astype(jnp.float32)) for k, v in summary.items()}
-    metrics["env_steps"] = jnp.sum(active)
+    axes = (-1,) if prog.seeds else None  # over the episodes ([T,] N); per seed
+    metrics = {k: jnp.mean(v.astype(jnp.float32), axis=axes) for k, v in summary.items()}
+    metrics["env_steps"] = jnp.sum(active, axis=(-2, -1) if prog.seeds else None)
     state = state.replace(buffer=buffer, key=key)
     if do_update:
         carry = (state.params, state.target, state.opt_state, state.re3_stats)
@@ -402,31 +425,129 @@ def train(drl_config: drl.DRLConfig = drl.DRLConfig(),
           progress: bool = True, log=print) -> tuple[Any, dict]:
     """Train; returns (params, meta). out: checkpoint written (atomically) after each
     evaluation and at the end. meta: the schedule, timing, device and the evaluation history."""
-    discount = drl_config.discount(config.env.v_pref)
-    prog = programs(drl_config, config, discount)
-    key = jax.random.PRNGKey(config.seed)
-    state = init_state(drl_config, config, key, prog.optimiser)
-    eval_keys = jax.random.split(jax.random.PRNGKey(config.seed + 1), config.eval_episodes)
-    history, curve = [], []
+    [(params, meta)] = _train(drl_config, config, (config.seed,), [out], vmapped=False,
+                              progress=progress, log=log)
+    return params, meta
+
+
+SEEDS_FILE = "drl_seeds.json"
+
+
+def seed_checkpoint(out_dir: str | Path, seed: int) -> Path:
+    """Where train_seeds writes seed's checkpoint: out_dir/drl_seed{seed}.msgpack."""
+    return Path(out_dir) / f"drl_seed{seed}.msgpack"
+
+
+def check_seeds(seeds) -> tuple[int, ...]:
+    """The seeds as a tuple of ints; ValueError (one line) when empty, negative, repeated or not
+    integers."""
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("seeds: none given")
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int | np.integer)]
+    if bad:
+        raise ValueError(f"seeds must be integers, got {bad[0]!r}")
+    if min(seeds) < 0:
+        raise ValueError(f"seeds must be >= 0, got {min(seeds)}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds repeat: {', '.join(map(str, seeds))}")
+    return tuple(int(s) for s in seeds)
+
+
+def train_seeds(drl_config: drl.DRLConfig = drl.DRLConfig(),
+                config: DRLTrainConfig = DRLTrainConfig(), seeds=(0, 1, 2), *,
+                out_dir: str | Path | None = None, progress: bool = True, log=print,
+                record: dict | None = None) -> list[tuple[Any, dict]]:
+    """train() for several seeds at once: one program over a leading seed axis (seed_programs),
+    so S seeds cost about one on a GPU. Seed s gets exactly the keys train() derives from
+    config.seed = s (its networks, episodes, batches and evaluation episodes), so each equals
+    train() of that seed up to float reassociation. Returns [(params, meta)] in seed order, each
+    meta as train()'s (drl_train.seed = s) plus "seed" and "trained_with_seeds".
+
+    out_dir: after every evaluation, each seed's checkpoint out_dir/drl_seed{s}.msgpack (drl.save,
+    atomically) and out_dir/drl_seeds.json (SEEDS_FILE: per seed its final evaluation, history,
+    checkpoint and steps; the wall time, device and `record`, e.g. the command and the config
+    tree; "complete" false until the last round), so a stopped run leaves its last evaluation.
+    """
+    seeds = check_seeds(seeds)
+    outs = [None if out_dir is None else seed_checkpoint(out_dir, s) for s in seeds]
     t0 = time.time()
-    gradient_steps = env_steps = 0
-    meta: dict[str, Any] = {}
+
+    def summary(metas, complete):
+        from shine_jax.atomic import write_text
+        from shine_sim.evaluation.metrics import json_safe
+
+        doc = {"seeds": list(seeds), "complete": complete,
+               "wall_s": round(time.time() - t0, 1), "device": jax.devices()[0].device_kind,
+               **(record or {}),
+               "drl": _to_dict(drl_config), "drl_train": _to_dict(config),
+               "runs": {str(s): {"checkpoint": outs[i].name, "final": m["history"][-1],
+                                 "history": m["history"], "episodes": m["episodes"],
+                                 "gradient_steps": m["gradient_steps"],
+                                 "env_steps": m["env_steps"], "seconds": m["seconds"]}
+                        for i, (s, m) in enumerate(zip(seeds, metas, strict=True))}}
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        write_text(Path(out_dir) / SEEDS_FILE,
+                   json.dumps(json_safe(doc), indent=2, allow_nan=False) + "\n")
+
+    results = _train(drl_config, config, seeds, outs, vmapped=True, progress=progress, log=log,
+                     on_checkpoint=None if out_dir is None else summary)
+    for _, meta in results:
+        meta.update(seed=meta["drl_train"]["seed"], trained_with_seeds=list(seeds))
+    return results
+
+
+def _to_dict(config):
+    from shine_jax import overrides
+
+    return overrides.to_dict(config)
+
+
+def _train(drl_config, config, seeds, outs, *, vmapped, progress, log, on_checkpoint=None):
+    """The training loop of train() (one seed, unbatched programs) and train_seeds() (a leading
+    seed axis): [(params, meta)] per seed. on_checkpoint(metas, complete) after each
+    evaluation's checkpoints are written."""
+    discount = drl_config.discount(config.env.v_pref)
+    prog = (seed_programs if vmapped else programs)(drl_config, config, discount)
+    init = _init_state(drl_config, config, prog.optimiser)
+    keys = [jax.random.PRNGKey(s) for s in seeds]
+    eval_keys = [jax.random.split(jax.random.PRNGKey(s + 1), config.eval_episodes)
+                 for s in seeds]
+    if vmapped:
+        state = _vmapped(init)(jnp.stack(keys))
+        eval_keys = jnp.stack(eval_keys)
+        pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    else:
+        state, eval_keys = init(keys[0]), eval_keys[0]
+        pick = lambda tree, i: tree  # noqa: E731
+    configs = [dataclasses.replace(config, seed=s) for s in seeds]
+    n = len(seeds)
+    histories, curves = [[] for _ in seeds], [[] for _ in seeds]
+    env_steps = [0] * n
+    t0 = time.time()
+    gradient_steps = 0
+    metas: list[dict] = [{} for _ in seeds]
+    name = (lambda i: "") if n == 1 else (lambda i: f"seed {seeds[i]}: ")
 
     def run_eval(episode: int):
-        ev = evaluation_summary(prog.rollout(state.params, eval_keys, jnp.float32(0.0))[2],
-                                drl_config.model_dt)
-        ev.update(episode=episode, gradient_steps=gradient_steps,
-                  seconds=round(time.time() - t0, 1))
-        history.append(ev)
-        line = (f"episode {episode}: eval success {ev['success_rate']:.2f}, collision "
-                f"{ev['collision_rate']:.2f}, timeout {ev['timeout_rate']:.2f}, return "
-                f"{ev['return']:.3f} ({gradient_steps} gradient steps, {ev['seconds']:.0f} s)")
-        (bar.write if bar is not None else log)(line)
+        summary = jax.tree.map(np.asarray, prog.rollout(state.params, eval_keys,
+                                                        jnp.float32(0.0))[2])
+        for i in range(n):
+            ev = evaluation_summary(pick(summary, i), drl_config.model_dt)
+            ev.update(episode=episode, gradient_steps=gradient_steps,
+                      seconds=round(time.time() - t0, 1))
+            histories[i].append(ev)
+            line = (f"{name(i)}episode {episode}: eval success {ev['success_rate']:.2f}, "
+                    f"collision {ev['collision_rate']:.2f}, timeout {ev['timeout_rate']:.2f}, "
+                    f"return {ev['return']:.3f} ({gradient_steps} gradient steps, "
+                    f"{ev['seconds']:.0f} s)")
+            (bar.write if bar is not None else log)(line)
 
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=config.rounds * config.n_envs, unit="episode", desc="train-drl")
+        bar = tqdm(total=config.rounds * config.n_envs, unit="episode",
+                   desc="train-drl" if n == 1 else f"train-drl x{n} seeds")
     run_eval(0)
     for r in range(config.rounds):
         if r % config.target_rounds == 0:
@@ -434,25 +555,36 @@ def train(drl_config: drl.DRLConfig = drl.DRLConfig(),
         episode = r * config.n_envs
         state, m = run_round(prog, config, state, config.epsilon(episode),
                              do_update=r >= config.warmup_rounds)
-        m = {k: float(v) for k, v in m.items()}
-        env_steps += int(m.pop("env_steps"))
+        m = {k: np.atleast_1d(np.asarray(v, np.float64)) for k, v in m.items()}  # (S,)
+        for i in range(n):
+            env_steps[i] += int(m["env_steps"][i])
         if r >= config.warmup_rounds:
             gradient_steps += config.updates_per_round
-        curve.append({"episode": episode + config.n_envs, **{k: round(v, 5)
-                                                            for k, v in m.items()}})
+        for i in range(n):
+            curves[i].append({"episode": episode + config.n_envs,
+                              **{k: round(float(v[i]), 5) for k, v in m.items()
+                                 if k != "env_steps"}})
         if bar is not None:
             bar.update(config.n_envs)
-            bar.set_postfix(ret=f"{m['return']:.2f}", success=f"{m['success']:.2f}",
-                            loss=f"{m.get('loss_q', float('nan')):.2g}")
+            each = lambda k: "/".join(f"{v:.2g}" for v in m[k]) if k in m else "nan"  # noqa
+            bar.set_postfix(ret=each("return"), success=each("success"), loss=each("loss_q"))
         if (r + 1) % config.eval_rounds == 0 or r + 1 == config.rounds:
             run_eval(episode + config.n_envs)
-            meta = _meta(drl_config, config, discount, history, curve, gradient_steps,
-                         env_steps, time.time() - t0)
-            if out is not None:
-                drl.save(out, state.params, drl_config, meta=meta)
+            metas = [_meta(drl_config, configs[i], discount, histories[i], curves[i],
+                           gradient_steps, env_steps[i], time.time() - t0) for i in range(n)]
+            for i, out in enumerate(outs):
+                if out is not None:
+                    drl.save(out, pick(state.params, i), drl_config, meta=metas[i])
+            if on_checkpoint is not None:
+                on_checkpoint(metas, r + 1 == config.rounds)
     if bar is not None:
         bar.close()
-    return state.params, meta
+    return [(pick(state.params, i), metas[i]) for i in range(n)]
+
+
+@functools.lru_cache(maxsize=8)
+def _vmapped(fn):
+    return jax.jit(jax.vmap(fn))
 
 
 def _meta(drl_config, config, discount, history, curve, gradient_steps, env_steps, seconds):
