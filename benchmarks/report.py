@@ -406,6 +406,35 @@ def render_ci_time(data: dict, entry: dict) -> Rendered:
     return header, [row], None
 
 
+def render_drl_seeds(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.drl_seeds` drl_seeds.json: per checkpoint and crowd the corridor
+    success with its Wilson interval, collisions, timeouts and time to goal, the training run's
+    final circle-crossing evaluation and the ship rule's pick (it never looks at the corridor);
+    then per crowd the trained seeds' spread."""
+    header = ["checkpoint", "crowd", "n", "success [95% CI]", "collisions", "timeouts",
+              "time to goal s", "training eval success / collisions", "ship rule"]
+    pick = data["ship"]["pick"]
+    rows = []
+    for label, r in data["rows"].items():
+        tf = r.get("training_final")
+        train = f"{fmt(tf['success_rate'], 2)} / {fmt(tf['collision_rate'], 2)}" if tf else "-"
+        for crowd in data["crowds"]:
+            c = r["crowds"][crowd]
+            rows.append([anchor(entry["id"], label, crowd), label, crowd, str(c["n"]),
+                         with_ci(c["success"], c["success_ci95"]), fmt(c["collision"]),
+                         fmt(c["timeout"]), fmt(c["time_to_goal"], 2), train,
+                         "picked" if label == pick else "-"])
+    for crowd in data["crowds"]:
+        sp = data["spread"][crowd]
+        if not sp["n_seeds"]:
+            continue
+        rows.append([anchor(entry["id"], "spread", crowd), f"{sp['n_seeds']} seeds: spread",
+                     crowd, "-", f"{fmt(sp['min'])} to {fmt(sp['max'])} "
+                     f"({'intervals overlap' if sp['overlap'] else 'intervals apart'})",
+                     "-", "-", "-", "-", "-"])
+    return header, rows, data.get("device")
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -417,6 +446,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "derivative_check": render_derivative_check,
     "candidate_ablation": render_candidate_ablation,
     "ci_time": render_ci_time,
+    "drl_seeds": render_drl_seeds,
 }
 
 

@@ -8,7 +8,7 @@ its `drl_train` section (shine_train.drl.DRLTrainConfig, the reference's budget 
 --quick starts from DRLTrainConfig.smoke() (seconds on a CPU). Prints the evaluation curve,
 then the checkpoint, the wall time, the gradient and environment steps. --seeds trains
 several seeds at once as one vmapped program (shine_train.drl.train_seeds): --out is then a
-directory that gets DIR/drl_seed{s}.msgpack per seed and DIR/drl_seeds.json.
+directory that gets DIR/drl_seed{s}.msgpack per seed and DIR/drl_seeds_train.json.
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    f"(default: {DEFAULT_SEEDS_OUT})")
     p.add_argument("--seeds", metavar="LIST", help="comma-separated distinct seeds >= 0 "
                    "(e.g. 0,1,2), trained side by side in one program (about the cost of one "
-                   "on a GPU): DIR/drl_seed{s}.msgpack each, DIR/drl_seeds.json; drl_train.seed "
-                   "is then unused")
+                   "on a GPU): DIR/drl_seed{s}.msgpack each, DIR/drl_seeds_train.json; "
+                   "drl_train.seed is then unused")
     p.add_argument("--quick", action="store_true",
                    help="a tiny smoke run (DRLTrainConfig.smoke(); --set on top)")
     overrides.add_arguments(p)

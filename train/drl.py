@@ -430,7 +430,8 @@ def train(drl_config: drl.DRLConfig = drl.DRLConfig(),
     return params, meta
 
 
-SEEDS_FILE = "drl_seeds.json"
+#: train_seeds' summary beside the checkpoints (benchmarks.drl_seeds writes drl_seeds.json)
+SEEDS_FILE = "drl_seeds_train.json"
 
 
 def seed_checkpoint(out_dir: str | Path, seed: int) -> Path:
@@ -464,10 +465,11 @@ def train_seeds(drl_config: drl.DRLConfig = drl.DRLConfig(),
     train() of that seed up to float reassociation. Returns [(params, meta)] in seed order, each
     meta as train()'s (drl_train.seed = s) plus "seed" and "trained_with_seeds".
 
-    out_dir: after every evaluation, each seed's checkpoint out_dir/drl_seed{s}.msgpack (drl.save,
-    atomically) and out_dir/drl_seeds.json (SEEDS_FILE: per seed its final evaluation, history,
-    checkpoint and steps; the wall time, device and `record`, e.g. the command and the config
-    tree; "complete" false until the last round), so a stopped run leaves its last evaluation.
+    out_dir: after every evaluation, each seed's checkpoint out_dir/drl_seed{s}.msgpack
+    (drl.save, atomically) and out_dir/drl_seeds_train.json (SEEDS_FILE: per seed its final
+    evaluation, history, checkpoint and steps; the wall time, device and `record`, e.g. the
+    command and the config tree; "complete" false until the last round), so a stopped run
+    leaves its last evaluation.
     """
     seeds = check_seeds(seeds)
     outs = [None if out_dir is None else seed_checkpoint(out_dir, s) for s in seeds]
@@ -508,8 +510,9 @@ def _train(drl_config, config, seeds, outs, *, vmapped, progress, log, on_checkp
     seed axis): [(params, meta)] per seed. on_checkpoint(metas, complete) after each
     evaluation's checkpoints are written."""
     discount = drl_config.discount(config.env.v_pref)
-    prog = (seed_programs if vmapped else programs)(drl_config, config, discount)
-    init = _init_state(drl_config, config, prog.optimiser)
+    common = dataclasses.replace(config, seed=0)  # the programs never read the seed: one cache
+    prog = (seed_programs if vmapped else programs)(drl_config, common, discount)
+    init = _init_state(drl_config, common, prog.optimiser)
     keys = [jax.random.PRNGKey(s) for s in seeds]
     eval_keys = [jax.random.split(jax.random.PRNGKey(s + 1), config.eval_episodes)
                  for s in seeds]

@@ -112,6 +112,22 @@ def relative_to_human(per_episode, scenarios, *, contact_distance: float) -> dic
     return out
 
 
+def seeded_episodes(config, episodes: int | None = None):
+    """(batched Scenario, planner keys (E, 2)) of `shine bench`'s seeded episodes of a resolved
+    tree: its scenario, seed and pedestrians, E = episodes (None: the tree's). Every planner
+    and checkpoint run on these is paired episode by episode."""
+    import jax
+
+    from shine_sim import env
+    from shine_sim.scenarios import episode_keys
+
+    n = config.episodes if episodes is None else episodes
+    keys = jax.random.split(jax.random.fold_in(episode_keys(config.seed, 1)[0], 1), n)
+    scenarios = env.make_scenarios(config.scenario, config.seed, n, config.pedestrians,
+                                   layout=config.layout)
+    return scenarios, keys
+
+
 def uses_guidance(planner) -> bool:
     """Whether a benchmark planner chooses among guidance classes (gmpcc, shine)."""
     return kinds.guided(getattr(getattr(planner, "config", None), "kind", None))
@@ -198,11 +214,10 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     import jax
 
     from shine_jax import overrides, sharding
-    from shine_sim import env
     from shine_sim.evaluation import figures, metrics
     from shine_sim.scenarios import episode_keys
 
-    scenario, episodes, seed = config.scenario, config.episodes, config.seed
+    episodes, seed = config.episodes, config.seed
     if replay is not None:
         scenarios_file, loaded, stored = replay
         episodes = int(loaded.robot_start.shape[0])
@@ -218,13 +233,12 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                                   robot=config.social_force_robot,
                                   drl=getattr(config, "drl", None))
                for name in planners}
-    keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
     if replay is not None:
         scenarios = loaded
+        keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1), episodes)
         keys = keys if stored is None else stored
     else:
-        scenarios = env.make_scenarios(scenario, seed, episodes, config.pedestrians,
-                                       layout=config.layout)
+        scenarios, keys = seeded_episodes(config)
     bar = None
     if progress:
         from tqdm import tqdm
