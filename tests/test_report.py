@@ -225,3 +225,29 @@ def test_ci_time_parses_pytest_summaries():
     got = ci_time.parse_pytest(log)
     assert (got["failed"], got["passed"], got["skipped"], got["pytest_s"]) == (3, 550, 2, 600.5)
     assert ci_time.parse_pytest("no summary")["pytest_s"] is None
+
+
+def test_drl_seeds_renderer_rows_pick_and_spread():
+    crowd = lambda s, t: {"n": 1000, "success": s, "success_ci95": [s - 0.03, s + 0.03],  # noqa
+                          "collision": 0.1, "timeout": 0.9 - s, "time_to_goal": t}
+    data = {"device": "NVIDIA H100 80GB HBM3", "crowds": ["reference", "calibrated"],
+            "rows": {"seed1": {"training_final": {"success_rate": 0.91, "collision_rate": 0.07},
+                               "crowds": {"reference": crowd(0.8, 21.5),
+                                          "calibrated": crowd(0.9, None)}},
+                     "shipped": {"training_final": None,
+                                 "crowds": {"reference": crowd(0.786, 22.0),
+                                            "calibrated": crowd(0.89, 21.0)}}},
+            "spread": {"reference": {"n_seeds": 1, "min": 0.8, "max": 0.8, "overlap": True},
+                       "calibrated": {"n_seeds": 0}},
+            "ship": {"pick": "seed1"}}
+    header, rows, device = report.render_drl_seeds(data, {"id": "drl-seeds"})
+    assert device == "NVIDIA H100 80GB HBM3" and header[-1] == "ship rule"
+    cells = {r[0]: dict(zip(header, r[1:], strict=True)) for r in rows}
+    seed1 = cells["drl-seeds-seed1-reference"]
+    assert seed1["success [95% CI]"] == "0.800 [0.770, 0.830]" and seed1["ship rule"] == "picked"
+    assert seed1["training eval success / collisions"] == "0.91 / 0.07"
+    assert cells["drl-seeds-seed1-calibrated"]["time to goal s"] == "-"
+    assert cells["drl-seeds-shipped-reference"]["ship rule"] == "-"
+    assert cells["drl-seeds-shipped-reference"]["training eval success / collisions"] == "-"
+    assert "intervals overlap" in cells["drl-seeds-spread-reference"]["success [95% CI]"]
+    assert "drl-seeds-spread-calibrated" not in cells  # no trained seed there
