@@ -26,6 +26,15 @@
 # tune: `shine tune` with the pathwise and the smoothed estimator, 4,096 held-out paired
 #   episodes each (issue 39 items 2-3).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
+# drl_seeds: `shine train-drl --seeds DRL_SEEDS` (default 0,1,2, the reference's budget, one
+#   vmapped program; a checkpoint per seed after every evaluation, so a run stopped by its limit
+#   leaves its last one), then `python -m benchmarks.drl_seeds` on them: each seed and the
+#   shipped weights in the corridor, reference and calibrated crowd, DRL_EPISODES paired
+#   episodes (default 1000), and the ship rule's pick (issue 38 item 4). Each step has its own
+#   limit (DRL_TRAIN_LIMIT, DRL_BENCH_LIMIT; default LIMIT); the bench runs only after a
+#   finished training.
+# drl_seeds_bench: that bench alone, on the checkpoints in DRL_SEEDS_DIR (default
+#   DIR/drl_seeds), e.g. a later session's copy of an earlier one's.
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
 # start and end times).
@@ -81,8 +90,19 @@ for part in ${parts//,/ }; do
         && python -m shine_cli bench --scenario crossflow --seed 101 --episodes $n \
           --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
         > "$out/finetune.log" 2>&1 & ;;
+    drl_seeds)
+      ds="$out/drl_seeds"
+      { timeout "${DRL_TRAIN_LIMIT:-$limit}" python -m shine_cli train-drl \
+          --seeds "${DRL_SEEDS:-0,1,2}" --out "$ds" > "$out/drl_seeds_train.log" 2>&1 \
+        && timeout "${DRL_BENCH_LIMIT:-$limit}" python -m benchmarks.drl_seeds --dir "$ds" \
+          --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1
+      } & ;;
+    drl_seeds_bench)
+      ds="${DRL_SEEDS_DIR:-$out/drl_seeds}"
+      timeout "${DRL_BENCH_LIMIT:-$limit}" python -m benchmarks.drl_seeds --dir "$ds" \
+        --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, drl_seeds, drl_seeds_bench, profile)" >&2
        exit 2 ;;
   esac
 done
