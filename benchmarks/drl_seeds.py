@@ -154,7 +154,7 @@ def decide(rows: dict[str, dict]) -> dict:
 def markdown(doc: dict) -> str:
     """The table printed at the end (and the spread and the pick)."""
     def num(x, ci=None, digits=3):
-        if x is None:
+        if x is None or x != x:  # none, or NaN (no successful episode)
             return "-"
         return f"{x:.{digits}f}" + (f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else "")
 
