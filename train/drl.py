@@ -2,6 +2,10 @@
 buffer, double DQN targets with a target network, RE3 exploration, one-step lookahead.
 
     params, meta = train(DRLConfig(), DRLTrainConfig(), out="checkpoints/drl.msgpack")
+    runs = train_seeds(DRLConfig(), DRLTrainConfig(), (0, 1, 2), out_dir="checkpoints/seeds")
+
+train_seeds runs the same loop over a leading seed axis (seed_programs: the jitted pieces
+vmapped), each seed with the keys train() derives from its seed (docs/drl.md, "Seeds").
 
 Schedule (docs/drl.md). The reference runs one episode, then 50 batches of 100, 10,000 times.
 Here a round runs n_envs episodes side by side (vmap; each to its end or the time limit, a
