@@ -443,6 +443,33 @@ def render_crowd_search(data: dict, entry: dict) -> Rendered:
             rows.append([anchor(entry["id"], name, planner), *crowd, planner, *robot])
     devices = sorted({o["device"] for o in (outcomes or {}).values() if o.get("device")})
     return header, rows, ", ".join(devices) or None
+def render_drl_seeds(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.drl_seeds` drl_seeds.json: per checkpoint and crowd the corridor
+    success with its Wilson interval, collisions, timeouts and time to goal, the training run's
+    final circle-crossing evaluation and the ship rule's pick (it never looks at the corridor);
+    then per crowd the trained seeds' spread."""
+    header = ["checkpoint", "crowd", "n", "success [95% CI]", "collisions", "timeouts",
+              "time to goal s", "training eval success / collisions", "ship rule"]
+    pick = data["ship"]["pick"]
+    rows = []
+    for label, r in data["rows"].items():
+        tf = r.get("training_final")
+        train = f"{fmt(tf['success_rate'], 2)} / {fmt(tf['collision_rate'], 2)}" if tf else "-"
+        for crowd in data["crowds"]:
+            c = r["crowds"][crowd]
+            rows.append([anchor(entry["id"], label, crowd), label, crowd, str(c["n"]),
+                         with_ci(c["success"], c["success_ci95"]), fmt(c["collision"]),
+                         fmt(c["timeout"]), fmt(c["time_to_goal"], 2), train,
+                         "picked" if label == pick else "-"])
+    for crowd in data["crowds"]:
+        sp = data["spread"][crowd]
+        if not sp["n_seeds"]:
+            continue
+        rows.append([anchor(entry["id"], "spread", crowd), f"{sp['n_seeds']} seeds: spread",
+                     crowd, "-", f"{fmt(sp['min'])} to {fmt(sp['max'])} "
+                     f"({'intervals overlap' if sp['overlap'] else 'intervals apart'})",
+                     "-", "-", "-", "-", "-"])
+    return header, rows, data.get("device")
 
 
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
@@ -457,6 +484,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "candidate_ablation": render_candidate_ablation,
     "ci_time": render_ci_time,
     "crowd_search": render_crowd_search,
+    "drl_seeds": render_drl_seeds,
 }
 
 
