@@ -25,11 +25,27 @@ Per episode (``EpisodeTerms``; rows 1..steps that were active):
 - jerk: root mean square of the robot's jerk, from its speed (m/s^3); omega: mean of
   sqrt(omega^2 + eps^2) (rad/s);
 - time_to_goal: the distance to cover at the start / max(progress, 0.05 m/s) (s, extrapolated).
-objective = w_margin s softplus((safe_clearance - margin) / s) + w_jerk jerk + w_omega omega
-            - w_progress progress, with s = temperature; the batch objective is its mean.
+- collision_soft: a smooth collision indicator, sigmoid(-margin / s) in (0, 1): about 1 once
+  the robot is inside a pedestrian by more than s, about 0 when it keeps clear by more than s;
+- time_soft: a smooth time to goal, dt x the sum over rows 0..steps-1 of a soft "not yet
+  arrived" indicator, sigmoid(remaining / goal_temperature) (remaining: m to the success line
+  or the goal circle), 0 from the row the episode reached the goal (s; an episode that does not
+  arrive counts every row: censored at steps x dt).
+objective ("surrogate", the default):
+    w_margin s softplus((safe_clearance - margin) / s) + w_jerk jerk + w_omega omega
+    - w_progress progress, with s = temperature;
+objective ("pareto", the success-time trade-off over whole episodes):
+    collision_soft + time_weight x time_soft,
+    time_weight = lambda per second (default 0.05: one collision costs as much as 20 s);
+the batch objective is its mean. diff.steps = 0 runs whole episodes (env.timeout_steps).
 
 Parameters (``PARAMETERS``) are optimised in log space: theta[name] = log(value), so they stay
-positive. "mpc.weights" expands to every positive MPC cost weight of the config.
+positive. "mpc.weights" expands to every positive MPC cost weight of the config;
+"pedestrian_margin" is the planning radius's allowance (planner.pedestrian_margin: the radius
+kept around every pedestrian is pedestrian_radius + it, in the guidance and in the MPC's
+collision constraints) and "v_max" the speed limit (planner.v_max: the MPC's v <= v_max
+constraints and command clip, the guidance's speed cones); both reach the planner as
+``Tunable`` arrays that replace every use of their config field.
 """
 
 from __future__ import annotations
@@ -43,6 +59,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from shine_jax import mpc
+from shine_jax.errors import check_choice
 from shine_jax.numerics import cast_floats, smooth_norm
 from shine_jax.planner import Planner, PlannerConfig, Tunable
 from shine_sim import env as env_lib
@@ -52,8 +69,13 @@ MPC_WEIGHTS = ("w_a", "w_omega", "w_goal", "goal_delta", "w_contour", "w_lag", "
                "reference_velocity")
 #: Social Force crowd parameters (SocialForceConfig fields) that can be differentiated.
 CROWD_PARAMETERS = ("strength", "range", "tau")
-PARAMETERS = tuple(f"mpc.{n}" for n in MPC_WEIGHTS) + ("consistency",) + tuple(
-    f"crowd.{n}" for n in CROWD_PARAMETERS)
+#: Planner fields that decide outcomes (PlannerConfig fields, through Tunable arrays): the
+#: planning radius's allowance around pedestrians (m) and the speed limit (m/s).
+PLANNER_PARAMETERS = ("pedestrian_margin", "v_max")
+PARAMETERS = tuple(f"mpc.{n}" for n in MPC_WEIGHTS) + ("consistency",) + PLANNER_PARAMETERS \
+    + tuple(f"crowd.{n}" for n in CROWD_PARAMETERS)
+#: DiffConfig.objective values (module docstring).
+OBJECTIVES = ("surrogate", "pareto")
 GROUPS = {"mpc.weights": "every positive MPC cost weight (w_a, w_omega, w_goal, w_contour, "
                          "w_lag, w_velocity)"}
 _SMOOTH_ABS_EPS = 1e-2  # rad/s in sqrt(omega^2 + eps^2)
@@ -64,8 +86,14 @@ _FAR = 10.0  # m: the clearance counted when no pedestrian is present
 class DiffConfig:
     """The differentiable episode: length, truncation, and the objective's terms (SI units)."""
 
-    steps: int = 200  # control periods per episode (10 s at 20 Hz)
+    steps: int = 200  # control periods per episode (10 s at 20 Hz); 0: env.timeout_steps
     window: int = 50  # truncated backpropagation every `window` steps (0: through everything)
+    #: "surrogate" (margin penalty, jerk, omega, progress) or "pareto" (collision_soft +
+    #: time_weight x time_soft over the episode); module docstring.
+    objective: str = "surrogate"
+    time_weight: float = 0.05  # lambda, per s of time to goal: 1 collision = 1 / lambda s
+    goal_temperature: float = 0.25  # m, the soft "not yet arrived" indicator's scale
+    remat: bool = False  # jax.checkpoint each step (reverse mode: memory of one step per row)
     temperature: float = 0.05  # m, soft minimum of the clearances and the margin penalty
     safe_clearance: float = 0.2  # m: the margin penalty grows below it
     w_margin: float = 10.0
@@ -75,8 +103,11 @@ class DiffConfig:
     float64: bool = False  # check mode: the episode in double precision
 
     def __post_init__(self):
-        if self.steps < 1:
-            raise ValueError(f"diff.steps must be >= 1, got {self.steps}")
+        check_choice(self.objective, OBJECTIVES, name="diff.objective")
+        if self.steps < 0:
+            raise ValueError(f"diff.steps must be >= 0 (0: the env's episode), got {self.steps}")
+        if self.time_weight < 0 or self.goal_temperature <= 0:
+            raise ValueError("diff.time_weight must be >= 0 and diff.goal_temperature > 0")
         if self.window < 0:
             raise ValueError(f"diff.window must be >= 0, got {self.window}")
         if self.temperature <= 0:
@@ -96,6 +127,13 @@ class EpisodeTerms:
     time_to_goal: jax.Array
     collided: jax.Array
     reached: jax.Array
+    collision_soft: jax.Array
+    time_soft: jax.Array
+
+
+def episode_steps(diff: DiffConfig, env_config: env_lib.EnvConfig) -> DiffConfig:
+    """diff with steps resolved: 0 becomes env_config.timeout_steps (whole episodes)."""
+    return diff if diff.steps else dataclasses.replace(diff, steps=env_config.timeout_steps)
 
 
 def resolve_names(spec: str | list[str] | tuple[str, ...], planner_config: PlannerConfig
@@ -112,6 +150,8 @@ def resolve_names(spec: str | list[str] | tuple[str, ...], planner_config: Plann
                         and getattr(planner_config.mpc, n) > 0]
         elif item in PARAMETERS:
             expanded = [item]
+        elif item in ("planner.pedestrian_margin", "planner.v_max"):  # the config key
+            expanded = [item[8:]]
         else:
             raise ValueError(f"unknown parameter {item!r}; choose from "
                              f"{', '.join(PARAMETERS + tuple(GROUPS))}")
@@ -130,8 +170,8 @@ def config_value(name: str, planner_config: PlannerConfig, env_config: env_lib.E
     """The configured (natural, not log) value of a parameter."""
     if name.startswith("mpc."):
         return float(getattr(planner_config.mpc, name[4:]))
-    if name == "consistency":
-        return float(planner_config.consistency)
+    if name == "consistency" or name in PLANNER_PARAMETERS:
+        return float(getattr(planner_config, name))
     if name.startswith("crowd."):
         return float(getattr(env_config.social_force, name[6:]))
     raise ValueError(f"unknown parameter {name!r}")
@@ -149,17 +189,25 @@ def natural(theta: dict[str, jax.Array]) -> dict[str, float]:
     return {n: float(jnp.exp(v)) for n, v in theta.items()}
 
 
-def config_overrides(theta: dict[str, jax.Array]) -> dict[str, float]:
+def config_overrides(theta: dict[str, jax.Array], planner_config: PlannerConfig | None = None
+                     ) -> dict[str, float]:
     """The config-tree keys and values of theta (for ``--set`` / ``--config``): planner.mpc.*,
-    planner.consistency, env.social_force.*."""
+    planner.consistency, planner.pedestrian_margin, planner.v_max, env.social_force.*: the
+    fields the planner reads. A pedestrian margin above planner_config's inflation_max also
+    raises planner.inflation_max to it (PlannerConfig requires inflation_max >= the margin;
+    the step under the Tunable margin uses max(margin, inflation_max) as the bound, the same)."""
     out = {}
     for n, v in natural(theta).items():
         if n.startswith("mpc."):
             out[f"planner.{n}"] = v
-        elif n == "consistency":
-            out["planner.consistency"] = v
+        elif n == "consistency" or n in PLANNER_PARAMETERS:
+            out[f"planner.{n}"] = v
         else:
             out[f"env.social_force.{n[6:]}"] = v
+    margin = out.get("planner.pedestrian_margin")
+    if (margin is not None and planner_config is not None
+            and margin > planner_config.inflation_max):
+        out["planner.inflation_max"] = margin
     return out
 
 
@@ -175,7 +223,8 @@ def apply_theta(theta: dict[str, jax.Array], planner_config: PlannerConfig,
     if crowd:
         env_config = dataclasses.replace(
             env_config, social_force=dataclasses.replace(env_config.social_force, **crowd))
-    return Tunable(mpc_weights=weights, consistency=consistency), env_config
+    planner = {n: jnp.exp(theta[n]).astype(dtype) for n in PLANNER_PARAMETERS if n in theta}
+    return Tunable(mpc_weights=weights, consistency=consistency, **planner), env_config
 
 
 def _cut(flag, tree):
@@ -189,6 +238,7 @@ def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: Di
     (S+1, P, 2), active (S+1,) bool, collided (), reached ()); with events, a seventh element:
     the discrete events of each step {"class_index" (S,) int32, "fallback" (S,) bool,
     "active_set" (S, N * C) bool (StepInfo's), "running" (S,) bool}."""
+    diff = episode_steps(diff, env_config)
     plant0, crowd0, pstate0, coll0, goal0 = env_lib.episode_start(planner, scenario, env_config,
                                                                   key)
 
@@ -211,6 +261,8 @@ def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: Di
                      "running": running},)
         return carry, row
 
+    if diff.remat:
+        body = jax.checkpoint(body)
     ended0 = coll0 | goal0
     init = (plant0, crowd0, pstate0, ended0, coll0, goal0 & ~coll0)
     (_, _, _, _, collided, reached), rows = jax.lax.scan(
@@ -226,6 +278,7 @@ def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfi
                   ) -> EpisodeTerms:
     """The smooth per-episode terms (EpisodeTerms) of episode_rows' output."""
     pose, vel, peds, active, collided, reached = rows
+    diff = episode_steps(diff, env_config)
     dt = env_config.control_dt
     dtype = pose.dtype
     # Rows 1..S that were simulated (row t + 1 exists when row t was running).
@@ -252,12 +305,32 @@ def episode_terms(rows, scenario, env_config: env_lib.EnvConfig, diff: DiffConfi
     om = moved.astype(dtype)
     omega = jnp.sum(om * jnp.sqrt(vel[1:, 1] ** 2 + _SMOOTH_ABS_EPS**2)) / jnp.maximum(
         jnp.sum(om), 1.0)
-    penalty = tau * jax.nn.softplus((diff.safe_clearance - margin) / tau)
-    objective = (diff.w_margin * penalty + diff.w_jerk * jerk + diff.w_omega * omega
-                 - diff.w_progress * progress)
+    collision_soft = jax.nn.sigmoid(-margin / tau)
+    time_soft = soft_time_to_goal(pose, active, reached, scenario, dt, diff.goal_temperature)
+    if diff.objective == "pareto":
+        objective = collision_soft + diff.time_weight * time_soft
+    else:
+        penalty = tau * jax.nn.softplus((diff.safe_clearance - margin) / tau)
+        objective = (diff.w_margin * penalty + diff.w_jerk * jerk + diff.w_omega * omega
+                     - diff.w_progress * progress)
     return EpisodeTerms(objective=objective, margin=margin, min_clearance=min_clearance,
                         progress=progress, jerk=jerk, omega=omega, time_to_goal=time_to_goal,
-                        collided=collided, reached=reached)
+                        collided=collided, reached=reached, collision_soft=collision_soft,
+                        time_soft=time_soft)
+
+
+def soft_time_to_goal(pose, active, reached, scenario, dt: float, temperature: float):
+    """The smooth time to goal (s) of rows pose (S+1, 3), active (S+1,) (episode_rows'),
+    reached (): dt x sum over rows r = 0..S-1 of sigmoid(remaining_r / temperature), remaining
+    the distance (m) to the success line (x beyond success_x) or to the goal circle (radius
+    goal_radius), and 0 from the row at which the episode reached the goal (it ended there:
+    active[r + 1] false). Never arriving counts every row (S dt)."""
+    remaining = jnp.where(scenario.use_success_x, scenario.success_x - pose[:-1, 0],
+                          smooth_norm(pose[:-1, :2] - scenario.goal, 1e-12)
+                          - scenario.goal_radius)
+    arrived = reached & ~active[1:]
+    not_arrived = jnp.where(arrived, 0.0, jax.nn.sigmoid(remaining / temperature))
+    return dt * jnp.sum(not_arrived)
 
 
 def make_events(*, planner_config: PlannerConfig, params: Any, env_config: env_lib.EnvConfig,
@@ -265,6 +338,7 @@ def make_events(*, planner_config: PlannerConfig, params: Any, env_config: env_l
     """g(theta, scenarios, keys) -> the discrete events of each step of each episode of
     make_objective's episodes (episode_rows' events, leading axis E): what a pathwise
     derivative does not see. Pure and traceable (jit it)."""
+    diff = episode_steps(diff, env_config)
     env_config = dataclasses.replace(env_config, plant="kinematic", early_exit=False)
     dtype = jnp.float64 if diff.float64 else jnp.float32
 
@@ -287,7 +361,9 @@ def make_objective(*, planner_config: PlannerConfig, params: Any,
 
     scenarios: a batched Scenario (E,), keys (E, 2) the planners' PRNG keys; crowd: optional
     initial crowd states (E,) replacing the scenarios' (the attack's variables). Pure and
-    traceable (jit it; differentiate w.r.t. theta or crowd). The plant is the kinematic one."""
+    traceable (jit it; differentiate w.r.t. theta or crowd). The plant is the kinematic one;
+    diff.steps = 0: whole episodes of env_config.timeout_steps."""
+    diff = episode_steps(diff, env_config)
     env_config = dataclasses.replace(env_config, plant="kinematic", early_exit=False)
     if diff.float64 and not jax.config.jax_enable_x64:
         raise ValueError("diff.float64 needs double precision: "

@@ -98,14 +98,15 @@ def nearest_obstacles(state, positions, *, radii, mask, max_obstacles: int):
 
 
 def make_problem(state, goal, positions, *, config: MPCConfig, radii=None, mask=None,
-                 reference=None, weights: CostWeights | None = None) -> Problem:
+                 reference=None, weights: CostWeights | None = None, v_max=None) -> Problem:
     """Problem from P >= 0 pedestrians' predictions (P, N+1, 2) (m; an empty array: none).
 
     The problem has config.max_obstacles slots: with more pedestrians, the max_obstacles nearest
     the robot now (stage 0, from the disk's edge) are kept; with fewer, the rest are masked
     padding (``nearest_obstacles``). radii (P,) default to config.pedestrian_radius, mask (P,)
-    to all True, reference (N+1, 2) to the straight line to the goal at v_max. Wrong shapes
-    raise a one-line ValueError.
+    to all True, reference (N+1, 2) to the straight line to the goal at v_max; v_max: the speed
+    limit as a () array (Problem.v_max; None: config.v_max). Wrong shapes raise a one-line
+    ValueError.
     """
     n1 = config.horizon_steps + 1
     state = jnp.asarray(state)
@@ -128,8 +129,11 @@ def make_problem(state, goal, positions, *, config: MPCConfig, radii=None, mask=
         radii, mask = jnp.zeros((1,), state.dtype), jnp.zeros((1,), bool)
     obst, r, m = nearest_obstacles(state, positions, radii=radii, mask=mask,
                                    max_obstacles=config.max_obstacles)
-    ref = straight_reference(state, goal, config) if reference is None else reference
-    problem = Problem(state, goal, jnp.asarray(ref, state.dtype), obst, r, m, weights)
+    ref = (straight_reference(state, goal, config, speed=v_max) if reference is None
+           else reference)
+    v_max = None if v_max is None else jnp.asarray(v_max, state.dtype)
+    problem = Problem(state, goal, jnp.asarray(ref, state.dtype), obst, r, m, weights,
+                      v_max=v_max)
     check_problem(problem, config)
     return problem
 

@@ -155,6 +155,10 @@ class Problem:
     weights: CostWeights | None = None  # None: the config's defaults
     #: (M,) bool: pedestrians whose half-plane applies (config.half_planes); None: all of them
     plane_mask: jax.Array | None = None
+    #: () m/s: the speed limit in place of config.v_max (an array, so that it can be
+    #: differentiated: the v <= v_max constraints, the command's clip, the warm starts and the
+    #: straight reference follow it); None: config.v_max
+    v_max: jax.Array | None = None
 
 
 @struct.dataclass

@@ -32,6 +32,11 @@ def _weights(problem: Problem, config: MPCConfig) -> CostWeights:
     return CostWeights.from_config(config, jnp.result_type(problem.state.dtype, jnp.float32))
 
 
+def speed_limit(problem: Problem, config: MPCConfig):
+    """The problem's speed limit (m/s): Problem.v_max where set, else config.v_max."""
+    return config.v_max if problem.v_max is None else problem.v_max
+
+
 def reference_tangents(reference: jax.Array) -> jax.Array:
     """Unit tangents (N+1, 2) of a reference path (forward differences, last one backward)."""
     d = jnp.concatenate([reference[1:] - reference[:-1], reference[-1:] - reference[-2:-1]], 0)
@@ -61,6 +66,7 @@ class SolverContext:
     clear: jax.Array  # (M,) r_i + robot_radius (+ safety margin inside the solver)
     mask: jax.Array  # (M,) bool
     margin: jax.Array  # () safety margin (0 for the public constraints)
+    v_max: jax.Array  # () speed limit (m/s; speed_limit)
 
 
 def solver_context(problem: Problem, config: MPCConfig, margin: float) -> SolverContext:
@@ -77,7 +83,8 @@ def solver_context(problem: Problem, config: MPCConfig, margin: float) -> Solver
     dtype = problem.obstacles.dtype
     return SolverContext(stages=stages, goal=problem.goal, weights=_weights(problem, config),
                     clear=problem.obstacle_radii + config.robot_radius + margin,
-                    mask=problem.obstacle_mask, margin=jnp.asarray(margin, dtype))
+                    mask=problem.obstacle_mask, margin=jnp.asarray(margin, dtype),
+                    v_max=jnp.asarray(speed_limit(problem, config), dtype))
 
 
 def state_cost(x, st: Stages, ctx: SolverContext):
@@ -101,7 +108,7 @@ def constraint_values(x, st: Stages, ctx: SolverContext, config: MPCConfig):
     if config.half_planes:
         parts.append(jnp.where(st.plane_on, ctx.clear - jnp.sum(st.normal * d, -1), MASKED))
     v = x[..., 3:4]
-    parts += [config.v_min - v, v - config.v_max + ctx.margin]  # stopping stays exact
+    parts += [config.v_min - v, v - ctx.v_max + ctx.margin]  # stopping stays exact
     return jnp.concatenate(parts, -1)
 
 

@@ -20,6 +20,7 @@ from shine_jax.mpc.problem import (
     objective,
     rollout,
     solver_context,
+    speed_limit,
     stage_model_full,
     state_cost,
 )
@@ -250,7 +251,8 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     fixed = jax.lax.stop_gradient(problem)
     dtype = jnp.result_type(fixed.state.dtype, jnp.float32)
     if init_controls is None:
-        init_controls = warm_start_from_path(fixed.state, fixed.reference, config)
+        init_controls = warm_start_from_path(fixed.state, fixed.reference, config,
+                                             v_max=fixed.v_max)
     init_controls = jax.lax.stop_gradient(jnp.asarray(init_controls, dtype))
     if multi_start:
         init_controls = initial_guess(fixed, config, init_controls)
@@ -278,7 +280,7 @@ def solve(problem: Problem, config: MPCConfig = MPCConfig(), init_controls=None,
     lagrangian = objective(u, problem, config) + jnp.dot(lam, constraints(u, problem, config))
     value = objective(u, fixed, config) + lagrangian - jax.lax.stop_gradient(lagrangian)
     v_cmd = jnp.clip(problem.state[3] + u_diff[0, 0] * config.control_period, config.v_min,
-                     config.v_max)
+                     speed_limit(problem, config))
     plan_command = jnp.stack([v_cmd, u_diff[0, 1]])
     command = jnp.where(feasible, plan_command, _failure_command(plan_command, g, fixed, config))
     return Solution(controls=u_diff, states=states, objective=value, max_violation=max_violation,

@@ -23,14 +23,17 @@ def clip_controls(controls: jax.Array, config: MPCConfig) -> jax.Array:
     return jnp.clip(controls, -hi, hi)
 
 
-def warm_start_from_path(state: jax.Array, path: jax.Array, config: MPCConfig) -> jax.Array:
-    """Controls (N, 2) whose rollout follows path (N+1, 2) (stage k at t = k dt).
+def warm_start_from_path(state: jax.Array, path: jax.Array, config: MPCConfig, *,
+                         v_max=None) -> jax.Array:
+    """Controls (N, 2) whose rollout follows path (N+1, 2) (stage k at t = k dt); v_max: the
+    speed limit (m/s; None: config.v_max, an array: Problem.v_max).
 
     Closed-loop tracking with the model: at each stage the heading is turned toward the next path
     point (at most w_max) and the speed is set so that the average speed over the stage covers the
     remaining distance (slower when the heading error is large), within the bounds.
     """
     dt = config.dt
+    v_max = config.v_max if v_max is None else v_max
 
     def step(s, target):
         d = target - s[:2]
@@ -40,7 +43,7 @@ def warm_start_from_path(state: jax.Array, path: jax.Array, config: MPCConfig) -
         err = wrap_angle(jnp.arctan2(d[1], d[0]) - s[2])
         omega = jnp.clip(err / dt, -config.w_max, config.w_max)
         v_des = dist / dt * jnp.maximum(jnp.cos(err), 0.0)
-        v_next = jnp.clip(2.0 * v_des - s[3], config.v_min, config.v_max)
+        v_next = jnp.clip(2.0 * v_des - s[3], config.v_min, v_max)
         a = jnp.clip((v_next - s[3]) / dt, -config.a_max, config.a_max)
         u = jnp.stack([a, omega])
         return dynamics.rk4_step(s, u, dt), u
@@ -84,16 +87,17 @@ def initial_guess(problem: Problem, config: MPCConfig, init_controls=None) -> ja
     sideways by each of config.warm_start_offsets (ramped in over the first 2 s), and braking
     (config.warm_start_brake). Score: objective + 1e3 * total constraint violation.
     """
-    state, ref = problem.state, problem.reference
+    state, ref, v_max = problem.state, problem.reference, problem.v_max
     if init_controls is None:
-        init_controls = warm_start_from_path(state, ref, config)
+        init_controls = warm_start_from_path(state, ref, config, v_max=v_max)
     cands = [clip_controls(jnp.asarray(init_controls, state.dtype), config)]
     if config.warm_start_offsets:
         tang = reference_tangents(ref)
         normal = jnp.stack([-tang[:, 1], tang[:, 0]], -1)
         ramp = jnp.minimum(1.0, jnp.arange(ref.shape[0], dtype=ref.dtype) / 10.0)[:, None]
         paths = jnp.stack([ref + d * ramp * normal for d in config.warm_start_offsets])
-        cands += list(jax.vmap(lambda p: warm_start_from_path(state, p, config))(paths))
+        cands += list(jax.vmap(lambda p: warm_start_from_path(state, p, config, v_max=v_max))(
+            paths))
     if config.warm_start_brake:
         cands.append(brake_controls(state, config))
     if len(cands) == 1:

@@ -10,8 +10,8 @@ from shine_jax import mpc
 
 def backup_init(config: mpc.MPCConfig, problem, mpc_state, warm, warm_valid):
     """The backup's initial controls: the warm start, else the straight line's."""
-    return jnp.where(warm_valid, warm, mpc.warm_start_from_path(mpc_state, problem.reference,
-                                                                config))
+    return jnp.where(warm_valid, warm, mpc.warm_start_from_path(
+        mpc_state, problem.reference, config, v_max=problem.v_max))
 
 
 def rescued(sol, backup):
@@ -50,7 +50,8 @@ def solve_beside_backup(config: mpc.MPCConfig, problem, reference, init, mpc_sta
 def solve_all(config: mpc.MPCConfig, problem, g, class_costs, index, has_class, warm, same):
     """MPC on every class in parallel; the best-ranked feasible class wins."""
     k = g.valid.shape[0]
-    inits = jax.vmap(lambda p: mpc.warm_start_from_path(problem.state, p, config))(g.paths)
+    inits = jax.vmap(lambda p: mpc.warm_start_from_path(problem.state, p, config,
+                                                        v_max=problem.v_max))(g.paths)
     inits = jnp.where((same & (jnp.arange(k) == index))[:, None, None], warm, inits)
     sols = jax.vmap(lambda ref, u: mpc.solve(problem.replace(reference=ref), config, u,
                                              multi_start=False))(g.paths, inits)

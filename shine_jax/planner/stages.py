@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from typing import Any
 
 import jax
@@ -35,11 +37,13 @@ def _roll_in(buffer: jax.Array, value: jax.Array, axis: int) -> jax.Array:
     return rolled.at[tuple(index)].set(value)
 
 
-def goal_grid(position: jax.Array, goal: jax.Array, config: PlannerConfig
-              ) -> tuple[jax.Array, jax.Array]:
-    """Guidance goals (G, 2) around a reachable sub-goal toward goal, and their costs (G,)."""
+def goal_grid(position: jax.Array, goal: jax.Array, config: PlannerConfig, *,
+              max_velocity=None) -> tuple[jax.Array, jax.Array]:
+    """Guidance goals (G, 2) around a reachable sub-goal toward goal, and their costs (G,);
+    max_velocity: the speed limit (m/s; None: config.guidance.max_velocity)."""
     g = config.guidance
-    reach = config.subgoal_fraction * g.max_velocity * g.horizon_steps * g.dt
+    speed = g.max_velocity if max_velocity is None else max_velocity
+    reach = config.subgoal_fraction * speed * g.horizon_steps * g.dt
     d = goal - position
     dist = jnp.sqrt(jnp.sum(d * d) + 1e-12)
     direction = jnp.where(dist > 1e-6, d / dist, jnp.array([1.0, 0.0], d.dtype))
@@ -66,10 +70,12 @@ def _agent_frame(points: jax.Array, origin: jax.Array, heading: jax.Array) -> ja
     return jnp.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def predict(config: PlannerConfig, state: PlannerState, observation: Observation) -> Prediction:
+def predict(config: PlannerConfig, state: PlannerState, observation: Observation, *,
+            margin=None) -> Prediction:
     """Stage 1: sanitise the observation (non-finite pedestrians dropped, non-finite velocities
     zeroed), predict the pedestrians over the horizon (PlannerConfig.prediction) and append this
-    step to the histories. Shapes as in Prediction."""
+    step to the histories. Shapes as in Prediction; margin: the pedestrian margin (m; an array
+    in place of config.pedestrian_margin, planning_radii)."""
     mcfg = config.mpc
     n = mcfg.horizon_steps
     obs = observation
@@ -96,7 +102,7 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
         pred = prediction.constant_velocity(ped_pos, ped_vel, steps=n, dt=mcfg.dt)
         ped_mask = tracked = ped_ok
     radii, ped_mask = planning_radii(config, kalman, seen=ped_mask, tracked=tracked,
-                                     dtype=pred.dtype)
+                                     dtype=pred.dtype, margin=margin)
     pred = jnp.where(ped_mask[:, None, None], pred, 0.0)
     return Prediction(
         robot_ok=robot_ok, pose=pose, velocity=velocity,
@@ -112,39 +118,52 @@ def predict(config: PlannerConfig, state: PlannerState, observation: Observation
 
 
 def planning_radii(config: PlannerConfig, kalman: prediction.KalmanState, *, seen: jax.Array,
-                   tracked: jax.Array, dtype) -> tuple[jax.Array, jax.Array]:
+                   tracked: jax.Array, dtype, margin=None) -> tuple[jax.Array, jax.Array]:
     """Radii (P,) m kept around the pedestrians (plus the robot radius) and the planned ones
     (P,) bool. Without inflation (PlannerConfig.inflates): the planning radius around the seen
     ones. With it: the body plus the larger of pedestrian_margin and the filtered position's
     confidence radius u, at most inflation_max, around the seen ones and around tracks missed
-    this step (a dropout: the filter predicts them on) while u <= inflation_max."""
-    base = jnp.full(seen.shape, config.planning_radius, dtype)
+    this step (a dropout: the filter predicts them on) while u <= inflation_max. margin: the
+    pedestrian margin as an array (m; None: config.pedestrian_margin, Tunable.pedestrian_margin)
+    in both."""
+    if margin is None:
+        base = jnp.full(seen.shape, config.planning_radius, dtype)
+        margin = config.pedestrian_margin
+    else:
+        base = jnp.broadcast_to(config.pedestrian_radius + jnp.asarray(margin, dtype),
+                                seen.shape)
     if not config.inflates:
         return base, seen
     spread = prediction.position_uncertainty(kalman, 0, config.mpc.dt, config.kalman,
                                              confidence=config.inflation_confidence)[:, 0]
     spread = spread.astype(dtype)
     planned = tracked & (seen | (spread <= config.inflation_max))
-    allowance = jnp.clip(spread, config.pedestrian_margin, config.inflation_max)
+    allowance = jnp.clip(spread, margin, jnp.maximum(margin, config.inflation_max))
     return jnp.where(planned, config.pedestrian_radius + allowance, base), planned
 
 
 def guide(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
-          key: jax.Array) -> Guidance:
+          key: jax.Array, max_velocity=None) -> Guidance:
     """Stage 2: guidance candidates toward the goal grid (guidance.plan with the PRNG key), and
-    which of them continue the class followed at the last replan (previous_class)."""
+    which of them continue the class followed at the last replan (previous_class).
+    max_velocity: the speed limit as a () array (Tunable.v_max; None: the config's); the
+    guidance uses it arithmetically only (speed cones, visibility, the goal's reach)."""
     position, start_velocity = predicted.pose[:2], predicted.start_velocity
-    goals, goal_costs = goal_grid(position, predicted.goal, config)
+    goals, goal_costs = goal_grid(position, predicted.goal, config, max_velocity=max_velocity)
+    gcfg = (config.guidance if max_velocity is None
+            else dataclasses.replace(config.guidance, max_velocity=max_velocity))
     g = guidance.plan(key, start=position, start_velocity=start_velocity, goals=goals,
                       goal_costs=goal_costs, obstacles=predicted.obstacles,
-                      obstacle_radii=predicted.radii, config=config.guidance,
+                      obstacle_radii=predicted.radii, config=gcfg,
                       obstacle_mask=predicted.mask)
-    g, continues, known = previous_class(config, state, g, predicted=predicted)
+    g, continues, known = previous_class(config, state, g, predicted=predicted,
+                                         guidance_config=gcfg)
     return Guidance(result=g, continues=continues, known=known)
 
 
 def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.GuidanceResult, *,
-                   predicted: Prediction) -> tuple[guidance.GuidanceResult, jax.Array, jax.Array]:
+                   predicted: Prediction, guidance_config: guidance.GuidanceConfig | None = None
+                   ) -> tuple[guidance.GuidanceResult, jax.Array, jax.Array]:
     """Finds the class followed at the last replan among the candidates g (K paths).
 
     Returns (g, continues (K,) bool, known () bool): known when a class was followed within
@@ -152,8 +171,11 @@ def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.Guida
     class_match="path", when sampling missed that class but the previous path, shifted by the
     elapsed time and re-anchored at the robot, is still collision-free, it is added as a
     candidate (guidance.with_path, per keep_previous_path) so the consistency factor can keep it.
+    guidance_config: the guidance's settings (None: config.guidance; guide's with a tuned speed
+    limit).
     """
     cfg = config
+    gcfg = config.guidance if guidance_config is None else guidance_config
     pred, ped_mask = predicted.obstacles, predicted.mask
     age = state.previous_age + 1
     known = state.previous_valid & (age <= cfg.previous_max_age)
@@ -170,13 +192,13 @@ def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.Guida
     if cfg.keep_previous_path == "never":
         return g, hit, known
     keep = (known & ~jnp.any(hit)
-            & guidance.path_clear(before, pred, predicted.radii, config=cfg.guidance,
+            & guidance.path_clear(before, pred, predicted.radii, config=gcfg,
                                   obstacle_mask=ped_mask))
     if cfg.keep_previous_path == "dwell":
         keep = keep & (state.dwell < cfg.min_dwell_steps)
     h = homology.h_signature(before, pred) * ped_mask
     g, slot = guidance.with_path(g, before, h, start_velocity=predicted.start_velocity,
-                                 config=cfg.guidance, insert=keep)
+                                 config=gcfg, insert=keep)
     hit = jnp.where(keep, jnp.arange(hit.shape[0]) == slot, hit)
     return g, hit, known
 
@@ -245,33 +267,34 @@ def impose(state: PlannerState, guided: Guidance, chosen: Selection, *,
 
 
 def mpc_problem(config: PlannerConfig, predicted: Prediction, *,
-                weights: mpc.CostWeights | None = None) -> mpc.Problem:
+                weights: mpc.CostWeights | None = None, v_max=None) -> mpc.Problem:
     """The step's MPC problem (straight reference to the goal, the predicted pedestrians as
     obstacles; mpc.make_problem) before a guidance path replaces the reference; weights: the
-    cost weights as arrays (None: config.mpc's)."""
+    cost weights as arrays (None: config.mpc's); v_max: the speed limit as a () array
+    (Problem.v_max; None: config.mpc.v_max)."""
     return mpc.make_problem(predicted.mpc_state, predicted.goal, predicted.obstacles,
                             config=config.mpc, radii=predicted.radii, mask=predicted.mask,
-                            weights=weights)
+                            weights=weights, v_max=v_max)
 
 
 def solve(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
           guided: Guidance | None = None, selection: Selection | None = None,
           class_costs: jax.Array | None = None,
-          weights: mpc.CostWeights | None = None) -> Solution:
+          weights: mpc.CostWeights | None = None, v_max=None) -> Solution:
     """Stage 5: the MPC on the selected class's path (the straight line without guidance, as
     lmpcc; with mpc_all_classes on every class), the unguided backup where configured, and the
     command: the brake for a bad robot state or a non-finite solution. guided, selection and
     class_costs: the outputs of guide, select and score (None: no guidance); weights: the MPC's
-    cost weights as arrays (None: config.mpc's)."""
+    cost weights as arrays (None: config.mpc's); v_max: the speed limit (mpc_problem)."""
     cfg = config
     mcfg = cfg.mpc
     mpc_state = predicted.mpc_state
-    problem = mpc_problem(cfg, predicted, weights=weights)
+    problem = mpc_problem(cfg, predicted, weights=weights, v_max=v_max)
     warm = jnp.where(state.controls_valid, mpc.shift(state.controls, mcfg), 0.0)
     if guided is None:
         reference = problem.reference
         init = jnp.where(state.controls_valid, warm,
-                         mpc.warm_start_from_path(mpc_state, reference, mcfg))
+                         mpc.warm_start_from_path(mpc_state, reference, mcfg, v_max=v_max))
         sol = mpc.solve(problem, mcfg, init)
         index = jnp.full((), -1, jnp.int32)
     else:
@@ -279,7 +302,8 @@ def solve(config: PlannerConfig, state: PlannerState, predicted: Prediction, *,
                                      selection.same)
         parallel_backup = cfg.unguided_backup and cfg.backup_schedule == "parallel"
         reference = jnp.where(has_class, g.paths[index], problem.reference)
-        init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg))
+        init = jnp.where(same, warm, mpc.warm_start_from_path(mpc_state, reference, mcfg,
+                                                              v_max=v_max))
         if cfg.mpc_all_classes:
             sol, index = backup.solve_all(mcfg, problem, g, class_costs, index, has_class, warm,
                                           same)

@@ -33,10 +33,18 @@ class Tunable:
     """Planner quantities as arrays, so that a step can be differentiated (or vmapped) with
     respect to them; a None field keeps the config's value. mpc_weights: the MPC's cost weights
     (mpc.CostWeights); consistency (): the consistency factor (it only enters the class
-    choice, an argmin: its pathwise derivative is zero)."""
+    choice, an argmin: its pathwise derivative is zero); pedestrian_margin () m: the allowance
+    of PlannerConfig.pedestrian_margin (the planning radius around every pedestrian is
+    pedestrian_radius + it: the guidance's and the MPC's collision constraints, and the lower
+    bound of the inflation); v_max () m/s: PlannerConfig.v_max, the speed limit (the MPC's
+    v <= v_max constraints, its command clip, warm starts and straight reference, the
+    guidance's speed cones and goal reach). Each replaces every use of its config field, so
+    a step under Tunable arrays equal to the config's values is the configured step."""
 
     mpc_weights: mpc.CostWeights | None = None
     consistency: jax.Array | None = None
+    pedestrian_margin: jax.Array | None = None
+    v_max: jax.Array | None = None
 
 
 class Planner:
@@ -92,12 +100,12 @@ class Planner:
               ) -> tuple[jax.Array, PlannerState, StepInfo]:
         cfg = self.config
         n = cfg.mpc.horizon_steps
-        predicted = predict(cfg, state, observation)
+        tune = self.tunable
+        predicted = predict(cfg, state, observation, margin=tune.pedestrian_margin)
         key, k_plan = jax.random.split(state.key)
         dtype = predicted.obstacles.dtype
-        tune = self.tunable
         if not kinds.guided(cfg.kind):  # predict + solve
-            solution = solve(cfg, state, predicted, weights=tune.mpc_weights)
+            solution = solve(cfg, state, predicted, weights=tune.mpc_weights, v_max=tune.v_max)
             paths = jnp.zeros((1, n + 1, 2), dtype)
             g_valid = jnp.zeros((1,), bool)
             class_costs = class_lengths = jnp.full((1,), jnp.inf, dtype)
@@ -114,7 +122,9 @@ class Planner:
             # ... from the carried state either (its previous path, class and dwell): under
             # forward mode a scan's carry holds dense tangents, which would otherwise be pushed
             # through every guidance operation (wasted work, and 0 * inf where one is singular)
-            guided = guide(cfg, jax.lax.stop_gradient(state), discrete, key=k_plan)
+            guided = guide(cfg, jax.lax.stop_gradient(state), discrete, key=k_plan,
+                           max_velocity=None if tune.v_max is None
+                           else jax.lax.stop_gradient(tune.v_max))
             g = guided.result
             class_costs = score(cfg, g, discrete, params=jax.lax.stop_gradient(self.params))
             chosen = select(cfg, state, guided, class_costs=class_costs,
@@ -123,7 +133,8 @@ class Planner:
                 chosen = impose(state, guided, chosen, class_costs=class_costs,
                                 override=override)
             solution = solve(cfg, state, predicted, guided=guided, selection=chosen,
-                             class_costs=class_costs, weights=tune.mpc_weights)
+                             class_costs=class_costs, weights=tune.mpc_weights,
+                             v_max=tune.v_max)
             has_class, index = chosen.has_class, solution.index
             followed_path = g.paths[index]
             changed = has_class & guided.known & ~guided.continues[index]
