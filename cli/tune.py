@@ -17,17 +17,21 @@ QUICK = {"tune.steps": 2, "tune.episodes": 2, "tune.eval_episodes": 2, "diff.ste
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "tune", help="tune planner parameters by gradient through the closed loop",
-        description="Optimise planner parameters (MPC cost weights, the consistency factor; "
-        "log space) with optax Adam on the differentiable "
-        "closed loop (shine_lab.diff: soft collision margin, progress, jerk, |omega| over "
-        "diff.steps control periods, kinematic plant, implicit MPC derivatives), on fresh "
+        description="Optimise planner parameters (MPC cost weights, the consistency factor, "
+        "the planning radius's allowance planner.pedestrian_margin, the speed limit "
+        "planner.v_max; log space) with optax Adam on the differentiable "
+        "closed loop (shine_lab.diff, kinematic plant, implicit MPC derivatives; "
+        "diff.objective: 'surrogate' = soft collision margin, progress, jerk, |omega| over "
+        "diff.steps control periods, or 'pareto' = soft collisions + diff.time_weight x soft "
+        "time to goal, diff.steps=0 for whole episodes), on fresh "
         "training episodes each step; then a gradient-free (1+1)-ES at the same simulator cost; "
         "then the full closed loop (MJX plant) on held-out episodes before and after, paired "
         "by seed. Writes DIR/tune.json (replay the tuned values: shine bench --config "
         "DIR/tune.json) and DIR/tune.png. Settings: the tune and diff sections of the config "
         "tree (docs/differentiable.md).")
     options.add_differentiable_arguments(
-        p, params_key="tune.params", params_default="mpc.weights,consistency",
+        p, params_key="tune.params",
+        params_default="mpc.weights,consistency,pedestrian_margin,v_max",
         quick_help="a tiny smoke run (2 steps of 2 episodes, 20-step episodes, the held-out "
         "loop on the kinematic plant and 5 s episodes; --set on top)", out_default="out/tune")
     p.add_argument("--episodes", type=positive_int, help="tune.episodes: training episodes per "

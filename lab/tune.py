@@ -21,7 +21,17 @@ Gaussian perturbation (scale random_scale in log space) on the same fresh episod
 
 Held-out: the full closed loop (``tree.env``: the planar MJX plant by default, whole episodes)
 on eval_episodes episodes of eval_seed, before and after (and with the random search's theta),
-paired by seed: success, collision and jerk with 95 % intervals, success changes by McNemar.
+paired by seed: success, collision, time to goal and jerk with 95 % intervals, success changes
+by McNemar, time to goal (on the episodes that succeed both times, and censored: a failure
+counted at the episode's length) and jerk as paired mean differences with t intervals, and a
+verdict per run against the issue's target (``verdict``: time to goal -10 % at no significant
+loss of success, or success +1 point at McNemar p < 0.01).
+
+What is tuned (``tune.params``, shine_lab.diff.PARAMETERS): by default the MPC's cost weights,
+the consistency factor, the planning radius's allowance around pedestrians
+(planner.pedestrian_margin) and the speed limit (planner.v_max); the objective is
+``tree.diff``'s (``diff.objective = "pareto"``: soft collisions + lambda x soft time to goal
+over whole episodes with ``diff.steps = 0``).
 
 Writes DIR/tune.json (theta before / after, the objective per step, held-out figures and the
 paired test, the accounting, the config tree with the tuned values: ``shine bench --config
@@ -52,7 +62,8 @@ NON_SMOOTH = ("consistency",)
 class TuneConfig:
     """`shine tune` settings (theta is in log space: step sizes are relative changes)."""
 
-    params: str = "mpc.weights,consistency"  # comma-separated shine_lab.diff.PARAMETERS
+    #: comma-separated shine_lab.diff.PARAMETERS (planner ones; crowd.* are refused)
+    params: str = "mpc.weights,consistency,pedestrian_margin,v_max"
     steps: int = 50  # optimiser steps
     episodes: int = 256  # training episodes per step (fresh seeds every step)
     learning_rate: float = 0.05  # Adam, per step in log space
@@ -287,7 +298,8 @@ def tuned_tree(tree, theta, derived=None):
     from shine_jax import overrides
     from shine_lab import diff
 
-    return overrides.resolve(tree, values=diff.config_overrides(theta), derived=derived)
+    return overrides.resolve(tree, values=diff.config_overrides(theta, tree.planner),
+                             derived=derived)
 
 
 class HeldOut:
@@ -339,11 +351,36 @@ def _summary(per_episode) -> dict:
         out[key] = {"rate": k / n, "interval": list(stats.wilson_interval(k, n))}
     mean, ci = stats.mean_interval(np.asarray(per_episode["avg_jerk"]))
     out["jerk"] = {"mean": mean, "interval": list(ci)}
+    ok = np.asarray(per_episode["success"], bool)
+    mean, ci = stats.mean_interval(np.asarray(per_episode["time_to_goal"], float)[ok])
+    out["time_to_goal"] = {"mean": mean, "interval": list(ci), "episodes": int(ok.sum())}
     return out
 
 
+#: The issue's targets (issue 39): time to goal -10 % at no significant loss of success, or
+#: success +1 point at McNemar p < 0.01.
+TIME_TARGET = -0.10
+SUCCESS_TARGET, SUCCESS_P = 0.01, 0.01
+LOSS_P = 0.05  # a success loss with McNemar p below this is significant
+
+
+def _paired_change(after, before) -> dict:
+    from shine_sim.evaluation import stats
+
+    delta = np.asarray(after, float) - np.asarray(before, float)
+    mean, ci = stats.mean_interval(delta)
+    base = float(np.mean(np.asarray(before, float))) if delta.size else math.nan
+    rel = (lambda x: x / base if base else math.nan)
+    return {"mean": mean, "interval": list(ci), "relative": rel(mean),
+            "relative_interval": [rel(ci[0]), rel(ci[1])], "episodes": int(delta.size)}
+
+
 def paired(before, after) -> dict:
-    """Success and jerk after vs before on the same episodes."""
+    """Success, time to goal and jerk after vs before on the same episodes: McNemar's exact
+    test and the paired success change; the paired time-to-goal change (s) on the episodes
+    that succeed both times, and with every failure counted at the episode's full length
+    (time_to_goal is the episode's duration); the paired jerk change; each with a 95 % t
+    interval and relative to before's mean."""
     from shine_sim.evaluation import stats
 
     a = np.asarray(before["success"], bool)
@@ -352,14 +389,39 @@ def paired(before, after) -> dict:
     n = a.size
     diff = b.astype(float) - a.astype(float)
     d_mean, d_ci = stats.mean_interval(diff)
-    jerk = np.asarray(after["avg_jerk"], float) - np.asarray(before["avg_jerk"], float)
-    j_mean, j_ci = stats.mean_interval(jerk)
-    base_jerk = float(np.mean(np.asarray(before["avg_jerk"], float)))
+    t_a = np.asarray(before["time_to_goal"], float)
+    t_b = np.asarray(after["time_to_goal"], float)
+    both = a & b
+    horizon = float(max(np.max(t_a, initial=0.0), np.max(t_b, initial=0.0)))
     return {"episodes": n, "fixed": fixed, "broken": broken,
             "mcnemar_p": stats.mcnemar_p(fixed, broken),
             "success_change": {"mean": d_mean, "interval": list(d_ci)},
-            "jerk_change": {"mean": j_mean, "interval": list(j_ci),
-                            "relative": j_mean / base_jerk if base_jerk else math.nan}}
+            "time_change": _paired_change(t_b[both], t_a[both]),
+            "time_change_censored": _paired_change(np.where(b, t_b, horizon),
+                                                   np.where(a, t_a, horizon)),
+            "jerk_change": _paired_change(after["avg_jerk"], before["avg_jerk"])}
+
+
+def verdict(p: dict) -> dict:
+    """The issue's target on one paired comparison (``paired``): {"met": bool, "line": str}.
+    Met: the time to goal (episodes that succeed both times) falls by >= 10 % with its interval
+    below 0 and no significant success loss (McNemar p >= LOSS_P or no loss), or success rises by
+    >= 1 point with McNemar p < 0.01."""
+    s, t = p["success_change"], p["time_change"]
+    loss = s["mean"] < 0 and p["mcnemar_p"] < LOSS_P
+    faster = (t["relative"] <= TIME_TARGET and t["interval"][1] < 0) if t["episodes"] > 1 \
+        else False
+    better = s["mean"] >= SUCCESS_TARGET and p["mcnemar_p"] < SUCCESS_P
+    met = (faster and not loss) or better
+    why = ("time to goal -10 % at no significant loss of success" if faster and not loss else
+           "success +1 point at McNemar p < 0.01" if better else "neither target")
+    line = (f"{'MET' if met else 'NOT MET'} ({why}): time to goal {t['relative']:+.1%} "
+            f"[{t['relative_interval'][0]:+.1%}, {t['relative_interval'][1]:+.1%}] on "
+            f"{t['episodes']} episodes that succeed both times; success "
+            f"{s['mean']:+.3f} [{s['interval'][0]:+.3f}, {s['interval'][1]:+.3f}], McNemar p "
+            f"{p['mcnemar_p']:.3g} ({p['fixed']} fixed, {p['broken']} broken); jerk "
+            f"{p['jerk_change']['relative']:+.1%}")
+    return {"met": bool(met), "line": line}
 
 
 def figure(result: dict, path: Path) -> Path:
@@ -476,6 +538,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
             bar.close()
         result["held_out"] = {name: _summary(p) for name, p in per.items()}
         result["paired"] = {name: paired(per["before"], per[name]) for name in runs}
+        result["verdict"] = {name: verdict(p) for name, p in result["paired"].items()}
         result["held_out_seconds"] = round(time.time() - t_eval, 1)
     result["seconds"] = round(time.time() - t_start, 1)
     result["device"] = jax.devices()[0].device_kind
@@ -499,6 +562,8 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
                 f"(change {p['success_change']['mean']:+.3f} "
                 f"[{p['success_change']['interval'][0]:+.3f}, "
                 f"{p['success_change']['interval'][1]:+.3f}], McNemar p {p['mcnemar_p']:.3g}); "
+                f"time to goal {p['time_change']['relative']:+.1%}; "
                 f"jerk {p['jerk_change']['relative']:+.1%}")
+            log(f"verdict {name}: {result['verdict'][name]['line']}")
     log(f"wrote {out}/tune.json and tune.png ({result['seconds']:.0f} s)")
     return result

@@ -90,6 +90,7 @@ def test_parameter_names():
     cfg = bench.planner_config("shine")
     assert diff.resolve_names("mpc.weights,consistency", cfg) == (
         "mpc.w_a", "mpc.w_omega", "mpc.w_goal", "consistency")
+    assert diff.resolve_names("pedestrian_margin,v_max", cfg) == ("pedestrian_margin", "v_max")
     with pytest.raises(ValueError, match="unknown parameter 'mpc.w_foo'"):
         diff.resolve_names("mpc.w_foo", cfg)
     with pytest.raises(ValueError, match="log space"):
@@ -107,6 +108,7 @@ def test_parameter_names():
     (["tune", "--set", "tune.stepz=3"], 2, "unknown config key 'tune.stepz'"),
     (["tune", "--set", "tune.fd_step=-1"], 2, "fd_step"),
     (["tune", "--set", "tune.estimator=magic"], 2, "tune.estimator"),
+    (["tune", "--set", "diff.objective=fastest"], 2, "diff.objective"),
     (["sensitivity", "--params", "consistency,mpc.w_lag"], 1, "log space"),
     (["sensitivity", "--set", "diff.window=-2"], 2, "diff.window"),
 ])
