@@ -406,6 +406,34 @@ def render_ci_time(data: dict, entry: dict) -> Rendered:
     return header, [row], None
 
 
+def render_tune_window(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.tune_window` tune_window.json: per truncation window, the batch
+    gradient's norm, its finite episodes, its cosine and relative error against the untruncated
+    and the smoothed gradient, the median per-episode cosine, the wall time; the recommended
+    window marked."""
+    def pair(c):
+        if not c or c.get("cosine") is None:
+            return "-"
+        return f"{c['cosine']:.2f} / {c['relative_error']:.2f}"
+
+    header = ["diff.window", "|gradient|", "finite episodes",
+              "vs untruncated: cosine / rel. error", "vs smoothed: cosine / rel. error",
+              "median episode cosine vs untruncated", "s"]
+    rows = []
+    for w in data["windows"]:
+        mark = " (recommended)" if w["window"] == data.get("recommended_window") else ""
+        rows.append([anchor(entry["id"], str(w["window"])), f"{w['window']}{mark}",
+                     f"{w['norm']:.3g}", f"{w['episodes_finite']} / {data['episodes']}",
+                     pair(w.get("vs_untruncated")), pair(w.get("vs_smoothed")),
+                     fmt(w.get("episode_cosine_vs_untruncated_median"), 2),
+                     fmt(w["seconds"], 1)])
+    sm = data["smoothed"]
+    rows.append([anchor(entry["id"], "smoothed"),
+                 f"smoothed ({sm['samples']} pairs, sigma {sm['sigma']:g})",
+                 f"{sm['norm']:.3g}", "-", "-", "-", "-", fmt(sm["seconds"], 1)])
+    return header, rows, data.get("device")
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -417,6 +445,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "derivative_check": render_derivative_check,
     "candidate_ablation": render_candidate_ablation,
     "ci_time": render_ci_time,
+    "tune_window": render_tune_window,
 }
 
 

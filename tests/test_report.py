@@ -141,6 +141,28 @@ def test_worlds_branches_and_profile_renderers(tmp_path):
     assert rows[0][4:] == ["2.00 [1.00, 3.00]", "3", "0.3", "1M", "2kB", "12"]
 
 
+def test_tune_window_renderer_marks_the_recommended_window():
+    from benchmarks import tune_window
+
+    row = lambda w, norm, cos: {  # noqa: E731
+        "window": w, "norm": norm, "finite": True, "episodes_finite": 4, "seconds": 1.25,
+        "vs_untruncated": {"cosine": cos, "relative_error": 1 - cos, "norm_ratio": 1.0},
+        "vs_smoothed": {"cosine": cos - 0.1, "relative_error": 0.5, "norm_ratio": 1.0},
+        "episode_cosine_vs_untruncated_median": cos}
+    windows = [row(0, 2.0, 1.0), row(50, 1.5, 0.8)]
+    data = {"episodes": 4, "windows": windows, "device": "cpu",
+            "smoothed": {"norm": 1.0, "samples": 8, "sigma": 0.05, "seconds": 3.0},
+            **tune_window.choose(windows, 1.0)}
+    assert data["recommended_window"] == 0 and data["reference"] == "untruncated"
+    header, rows, device = report.render_tune_window(data, {"id": "tw"})
+    assert device == "cpu" and len(rows) == 3 and len(rows[0]) == len(header) + 1
+    assert rows[0][0] == "tw-0" and rows[0][1] == "0 (recommended)"
+    assert rows[1][4] == "0.80 / 0.20" and rows[2][1].startswith("smoothed (8 pairs")
+    exploded = tune_window.choose([row(0, 1e6, 1.0), row(50, 1.5, 0.8), row(100, 1.2, 0.9)],
+                                  1.0)
+    assert exploded["reference"] == "smoothed" and exploded["recommended_window"] == 100
+
+
 def test_unknown_kind_is_rejected(tmp_path):
     entry = _entry(tmp_path, "nope", {"a": 1})
     with pytest.raises(report.ReportError, match="unknown kind 'nope'"):
