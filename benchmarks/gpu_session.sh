@@ -23,8 +23,17 @@
 # attack: `shine attack` with its three arms (gradient, iid, cem) at one budget, 64 slots x 32
 #   steps (CEM needs >= 3 iterations of >= 10 samples per slot), SHINE, corridor (issue 39
 #   item 4).
-# tune: `shine tune` with the pathwise and the smoothed estimator, 4,096 held-out paired
-#   episodes each (issue 39 items 2-3).
+# tune: `shine tune` of what decides outcomes (mpc.weights, consistency, pedestrian_margin,
+#   v_max) on the success-time Pareto objective over whole episodes (diff.objective=pareto,
+#   diff.steps=0: env.timeout_steps, diff.window=TUNE_WINDOW, default 0), two runs side by
+#   side: the pathwise estimator with the (1+1)-ES at equal cost, and the smoothed one (2 pairs
+#   a step, no ES); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS (default
+#   4; smoothed: one fewer) Adam steps, 4,096 held-out paired episodes each in one batch
+#   (issue 39 item 3). Sized for about 7 minutes each sharing one card: see
+#   docs/differentiable.md, "Sizes of the GPU tune".
+# tune_window: `python -m benchmarks.tune_window`, the whole-episode gradient at windows 0, 50
+#   and 100 against the smoothed one on 8 episodes (issue 39 item 3: which window the tune
+#   needs), beside the tune runs.
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
 # Each part has its own time limit (LIMIT s, default 520) so that a slow one leaves the
 # others' files; DIR gets one folder and one log per part and gpu.txt (card, jax, commit,
@@ -61,11 +70,21 @@ for part in ${parts//,/ }; do
       timeout "$limit" python -m shine_cli attack --planner shine --episodes 64 --steps 32 \
         --arms gradient,iid,cem --out "$out/attack" > "$out/attack.log" 2>&1 & ;;
     tune)
-      for est in pathwise smoothed; do
-        timeout "$limit" python -m shine_cli tune --planner shine --episodes 256 --steps 50 \
-          --eval-episodes 4096 --set tune.estimator=$est --out "$out/tune_$est" \
-          > "$out/tune_$est.log" 2>&1 &
-      done ;;
+      te=${TUNE_EPISODES:-64} ts=${TUNE_STEPS:-4} tw=${TUNE_WINDOW:-0}
+      pareto="--set diff.objective=pareto --set diff.steps=0 --set diff.window=$tw"
+      what="--params mpc.weights,consistency,pedestrian_margin,v_max --eval-episodes 4096"
+      timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
+        --steps "$ts" $pareto --set tune.eval_chunk=4096 --set tune.estimator=pathwise \
+        --out "$out/tune_pathwise" > "$out/tune_pathwise.log" 2>&1 &
+      timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
+        --steps "$(( ts > 1 ? ts - 1 : 1 ))" $pareto --set tune.eval_chunk=4096 \
+        --set tune.estimator=smoothed --set tune.smoothing_samples=2 \
+        --set tune.compare_random=false \
+        --out "$out/tune_smoothed" > "$out/tune_smoothed.log" 2>&1 & ;;
+    tune_window)
+      timeout "$limit" python -m benchmarks.tune_window --planner shine --episodes 8 \
+        --windows 0,50,100 --steps 0 --samples 8 --out "$out/tune_window" \
+        > "$out/tune_window.log" 2>&1 & ;;
     headroom)
       for sc in corridor crossflow; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
@@ -82,7 +101,7 @@ for part in ${parts//,/ }; do
           --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
         > "$out/finetune.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, profile)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, tune_window, profile)" >&2
        exit 2 ;;
   esac
 done

@@ -56,6 +56,11 @@ def compare(g: np.ndarray, ref: np.ndarray) -> dict:
 def choose(windows: list[dict], smoothed_norm: float) -> dict:
     """The reference and the recommended window from the rows of ``run`` (module docstring)."""
     untruncated = next((w for w in windows if w["window"] == 0), None)
+    if smoothed_norm == 0.0 and all(w["norm"] == 0.0 for w in windows):
+        return {"reference": None, "recommended_window": None,
+                "reason": "every gradient is 0 at this size (no episode comes near a goal or a "
+                          "pedestrian within the rows): no information", "bias_of_recommended":
+                None}
     if (untruncated is not None and untruncated["finite"]
             and untruncated["norm"] <= EXPLODED * max(smoothed_norm, 1e-300)):
         return {"reference": "untruncated", "recommended_window": 0,
@@ -78,7 +83,6 @@ def run(tree, *, windows, samples: int, sigma: float, seed: int, weights=None,
         log=print) -> dict:
     """The measurement (module docstring) for a resolved tree; returns the result dict."""
     import jax
-    import jax.numpy as jnp
 
     from shine_lab import diff, estimators
     from shine_lab.tune import NON_SMOOTH, _batch, check_params

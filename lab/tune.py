@@ -520,6 +520,12 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     }
     best = "adam" if "adam" in runs else "random"
     tuned = tuned_tree(tree, runs[best]["theta"], derived)
+    from shine_sim.evaluation import metrics
+
+    out.mkdir(parents=True, exist_ok=True)
+    if evaluate:  # the training's figures first, in case the held-out loop is cut off
+        metrics.write_json({**result, "config": overrides.to_dict(tuned),
+                            "held_out": "not yet run"}, out / "tune.json")
     if evaluate:
         bar = None
         n_eval = 1 + len(runs)
@@ -544,9 +550,6 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     result["device"] = jax.devices()[0].device_kind
     result["config"] = overrides.to_dict(tuned)
     result["config_before"] = overrides.to_dict(tree)
-    out.mkdir(parents=True, exist_ok=True)
-    from shine_sim.evaluation import metrics
-
     metrics.write_json(result, out / "tune.json")
     figure(result, out / "tune.png")
     log(f"theta before: {result['theta_before']}")
