@@ -183,12 +183,20 @@ def _cut(flag, tree):
     return jax.tree.map(lambda x: jnp.where(flag, jax.lax.stop_gradient(x), x), tree)
 
 
+def _violation(info, dtype) -> jax.Array:
+    """() the step's MPC max_violation (StepInfo), 0 where the planner reports none."""
+    v = getattr(info, "max_violation", None)
+    return jnp.zeros((), dtype) if v is None else jax.lax.stop_gradient(
+        jnp.asarray(v, dtype))
+
+
 def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: DiffConfig, *,
                  events: bool = False):
     """Rows 0..steps of one episode: (pose (S+1, 3), velocity (S+1, 2), pedestrian positions
     (S+1, P, 2), active (S+1,) bool, collided (), reached ()); with events, a seventh element:
     the discrete events of each step {"class_index" (S,) int32, "fallback" (S,) bool,
-    "active_set" (S, N * C) bool (StepInfo's), "running" (S,) bool}."""
+    "active_set" (S, N * C) bool, "max_violation" (S,) (StepInfo's; 0 for a planner without
+    an MPC; no derivative), "running" (S,) bool}."""
     plant0, crowd0, pstate0, coll0, goal0 = env_lib.episode_start(planner, scenario, env_config,
                                                                   key)
 
@@ -208,6 +216,7 @@ def episode_rows(planner, scenario, env_config: env_lib.EnvConfig, key, diff: Di
             row += ({"class_index": jnp.asarray(info.class_index, jnp.int32),
                      "fallback": jnp.asarray(info.fallback, bool),
                      "active_set": jax.lax.stop_gradient(info.active_set),
+                     "max_violation": _violation(info, plant_n.pose.dtype),
                      "running": running},)
         return carry, row
 

@@ -157,5 +157,5 @@ class Planner:
             reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
             class_costs=class_costs, class_changed=changed & robot_ok,
             class_lengths=class_lengths, class_h=class_h, class_accelerations=class_acc,
-            active_set=sol.multipliers > 0)
+            active_set=sol.multipliers > 0, max_violation=sol.max_violation)
         return solution.command, new_state, info

@@ -52,7 +52,11 @@ class StepInfo:
     where invalid) and class_accelerations (K,) its J_acc (inf where invalid), so that any
     selector's choice can be computed from the info (shine_jax.selectors). active_set (N * C,)
     bool: the MPC's constraints with a positive multiplier at its solution (MPC kinds; None for
-    the other baselines), in ``mpc.constraints``' order.
+    the other baselines), in ``mpc.constraints``' order. max_violation () the MPC's worst
+    constraint value at its returned plan (``Solution.max_violation``: m for the collision
+    constraints and half-planes, m/s for the speed bounds; <= 0 strictly feasible, above
+    MPCConfig.tolerance infeasible, then ``fallback``; MPC kinds, None for the other
+    baselines; no derivative: it is evaluated on the problem held by stop_gradient).
     """
 
     h: jax.Array
@@ -74,6 +78,7 @@ class StepInfo:
     class_h: jax.Array | None = None
     class_accelerations: jax.Array | None = None
     active_set: jax.Array | None = None
+    max_violation: jax.Array | None = None
 
 
 @struct.dataclass
