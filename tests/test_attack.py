@@ -77,7 +77,7 @@ def _terms(**kw):
     base = dict(margin=jnp.asarray(0.5), min_clearance=jnp.asarray(0.5),
                 collided=jnp.asarray(False), collided_moving=jnp.asarray(False),
                 plausible=jnp.asarray(True), prior=jnp.asarray(1.0),
-                moving_clearance=jnp.asarray(0.5))
+                moving_clearance=jnp.asarray(0.5), score=jnp.asarray(0.5))
     base.update({k: jnp.asarray(v) for k, v in kw.items()})
     return attack.Terms(**base)
 

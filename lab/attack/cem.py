@@ -8,9 +8,11 @@ rollout and moves mean and std towards the elite (the `elite_fraction` lowest sc
 
     mean' = a mean_elite + (1 - a) mean,   std' = max(a std_elite + (1 - a) std, min_std sigma)
 
-(a: CEMConfig.smoothing). The score of a sample (m, lower is closer to a failure) is the hard
-minimum over the rows and pedestrians of the moving margin's terms (clearance + slow_weight x
-slow(v): ``Terms.moving_clearance``); a plausible sample whose rollout collided while the robot
+(a: CEMConfig.smoothing). The score of a sample (m, lower is closer to a failure) is the
+attack's objective (``Terms.score``, AttackConfig.objective): by default the hard minimum over
+the rows and pedestrians of the moving margin's terms (clearance + slow_weight x slow(v)); with
+"slack" or "brake" the MPC's violations or the planner's first brake enter it
+(``objective_score``); a plausible sample whose rollout collided while the robot
 moved (``Terms.collided_moving``) is a candidate, goes to validation and scores
 CANDIDATE_BONUS lower; an implausible or non-finite one scores +inf and is never in the elite.
 The loop counts evaluations: one per rollout, one per candidate's validation, and stops when
@@ -75,11 +77,13 @@ def sample(key: jax.Array, state: CEMState, box: Box, box_config: BoxConfig, n: 
 
 def score(terms, found) -> tuple[jax.Array, jax.Array]:
     """(score (B,) m, candidate (B,) bool) of one batch of rollouts (``Terms``) of draws with
-    plausibility flags found (B,)."""
-    finite = jnp.isfinite(terms.moving_clearance) & jnp.isfinite(terms.margin)
+    plausibility flags found (B,): ``Terms.score`` (AttackConfig.objective's; the moving
+    clearance by default), CANDIDATE_BONUS lower for a candidate, +inf where implausible or
+    not finite."""
+    finite = jnp.isfinite(terms.score) & jnp.isfinite(terms.margin)
     valid = finite & terms.plausible & found
     candidate = valid & terms.collided_moving
-    s = terms.moving_clearance - CANDIDATE_BONUS * candidate.astype(terms.margin.dtype)
+    s = terms.score - CANDIDATE_BONUS * candidate.astype(terms.margin.dtype)
     return jnp.where(valid, s, jnp.inf), candidate
 
 
@@ -110,7 +114,9 @@ def update(state: CEMState, u: jax.Array, scores: jax.Array, evaluated: jax.Arra
 
 
 def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig,
-             config: CEMConfig, budget: int, *, validation_cost: int = 1, log=None) -> dict:
+             config: CEMConfig, budget: int, *, validation_cost: int = 1, log=None,
+             state: CEMState | None = None, start: int = 0,
+             population: int | None = None) -> dict:
     """The cross-entropy arm at `budget` evaluations (closed-loop forward episodes).
 
     evaluate(u (B, P, 6), found (B,)) -> (score (B,), candidate (B,)), numpy or jax: one batch
@@ -120,13 +126,16 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
     Returns the candidates (episode, u, iteration), evaluations (rollouts + validation_cost x
     candidates), unspent (budget - evaluations), rollouts, population, iterations run,
     seconds (rollouts and updates, no compilation of evaluate), per iteration the median over
-    slots of the best score without the candidates' bonus (m) and the mean std (u units)."""
+    slots of the best score without the candidates' bonus (m) and the mean std (u units), and
+    the final "state". state, start, population: continue a previous call (its "state", at
+    iteration `start`: keys fold_in(key, iteration); its population, which otherwise is
+    ``population_size(budget, ...)``), as the rounds of `shine attack --until-failures` do."""
     b, p = (int(d) for d in box.lo.shape[:2])
-    n = population_size(budget, b, config)
+    n = population_size(budget, b, config) if population is None else int(population)
     draw = jax.jit(lambda k, s, bx: sample(k, s, bx, box_config, n, config.tries))
     step = jax.jit(lambda s, u, sc, ev, bx: update(s, u, sc, ev, bx, config))
-    state = init_state(box)
-    used, it, rollouts = 0, 0, 0
+    state = init_state(box) if state is None else state
+    used, it, rollouts = 0, int(start), 0
     episode, us, when, best, spread = [], [], [], [], []
     seconds = 0.0
     while budget - used >= b:
@@ -163,8 +172,9 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
             "u": np.stack(us) if us else np.zeros((0, p, N_VARIABLES), np.float32),
             "iteration": np.asarray(when, np.int32), "evaluations": int(used),
             "rollouts": int(rollouts), "candidates": len(episode), "population": n,
-            "iterations": it, "seconds": seconds, "best_score": best, "mean_std": spread,
-            "budget": int(budget), "unspent": int(budget - used)}
+            "iterations": it - int(start), "seconds": seconds, "best_score": best,
+            "mean_std": spread,
+            "budget": int(budget), "unspent": int(budget - used), "state": state}
 
 
 def expected_iterations(budget: int, slots: int, config: CEMConfig) -> int:

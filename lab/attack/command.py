@@ -83,25 +83,30 @@ def _bar(progress: bool, total: int, desc: str, unit: str):
     return tqdm(total=total, unit=unit, desc=desc)
 
 
-def attack_loop(ctx: Setup, key: jax.Array, progress: bool = False) -> dict[str, Any]:
+def attack_loop(ctx: Setup, key: jax.Array, progress: bool = False, *, state=None,
+                start: int = 0, forward_s: float | None = None) -> dict[str, Any]:
     """config.steps iterations of every slot (compiled ahead of time; compile time is kept
     apart): the emitted points (episode, u, kind, iteration), counters and timings, and the
-    measured forward pass of the same batch (forward-equivalents per iteration)."""
+    measured forward pass of the same batch (forward-equivalents per iteration). state, start:
+    continue a previous call's slots (its "state") at iteration `start` (the keys are
+    fold_in(key, iteration), so rounds of a longer run draw what one long run would);
+    forward_s: a previous call's forward timing (then not measured again)."""
     atk, sc, pk, box = ctx.attack, ctx.scenarios, ctx.keys, ctx.box
     steps = atk.config.steps
-    state = atk.init(box)
+    state = atk.init(box) if state is None else state
     iterate, forward, compile_iterate, compile_forward = atk.compiled(sc, pk, box)
-    jax.block_until_ready(forward(state.u, sc, pk, box))  # warm
-    times = []
-    for _ in range(2):  # the faster of two: k errs on the attack's expensive side
-        t0 = time.time()
-        jax.block_until_ready(forward(state.u, sc, pk, box))
-        times.append(time.time() - t0)
-    forward_s = min(times)
+    if forward_s is None:
+        jax.block_until_ready(forward(state.u, sc, pk, box))  # warm
+        times = []
+        for _ in range(2):  # the faster of two: k errs on the attack's expensive side
+            t0 = time.time()
+            jax.block_until_ready(forward(state.u, sc, pk, box))
+            times.append(time.time() - t0)
+        forward_s = min(times)
     episode, us, kind, when = [], [], [], []
     iter_s, finite_n, moving_n = [], 0, 0
     bar = _bar(progress, steps, f"attack {ctx.planner_name}", "step")
-    for it in range(steps):
+    for it in range(start, start + steps):
         t0 = time.time()
         state, o = iterate(state, jax.random.fold_in(key, it), sc, pk, box)
         o = _numpy_tree(jax.block_until_ready(o))
@@ -127,6 +132,7 @@ def attack_loop(ctx: Setup, key: jax.Array, progress: bool = False) -> dict[str,
             "kind": np.asarray(kind, np.int32), "iteration": np.asarray(when, np.int32),
             "proposals": steps * n, "finite": finite_n, "rejected": steps * n - finite_n,
             "restarts": int(np.asarray(state.restarts).sum()), "rollout_moving": moving_n,
+            "state": state,
             "seconds": seconds, "seconds_per_iteration": seconds / max(steps, 1),
             "forward_s": forward_s,
             "k": seconds / max(steps, 1) / max(forward_s, 1e-9),
@@ -172,12 +178,14 @@ def judge(ctx: Setup, replayer: Replayer, episode: np.ndarray, u: np.ndarray,
     return {k: np.concatenate([f[k] for f in parts]) for k in parts[0]}, kept
 
 
-def cem_arm(ctx: Setup, key: jax.Array, budget: int, forward=None, log=None
+def cem_arm(ctx: Setup, key: jax.Array, budget: int, forward=None, log=None, **resume
             ) -> dict[str, Any]:
     """The cross-entropy arm (``shine_lab.attack.cem``) on every slot at `budget` closed-loop
     evaluations: each sample one forward rollout of the attack's differentiable loop
     (``Attack.forward``, compiled once; `forward`: run()'s compiled one), each candidate one
-    validation. ``cem_loop``'s dict plus the compile seconds."""
+    validation. ``cem_loop``'s dict plus the compile seconds and the compiled "forward";
+    resume: cem_loop's state, start,
+    population (a later round of the same search)."""
     atk, sc, pk, box = ctx.attack, ctx.scenarios, ctx.keys, ctx.box
     compile_s = 0.0
     if forward is None:
@@ -190,15 +198,19 @@ def cem_arm(ctx: Setup, key: jax.Array, budget: int, forward=None, log=None
         _, terms = forward(jnp.asarray(u), sc, pk, box)
         return score(terms, jnp.asarray(found))
 
-    out = cem_loop(evaluate, key, box, atk.box_config, atk.config.cem, budget, log=log)
+    out = cem_loop(evaluate, key, box, atk.box_config, atk.config.cem, budget, log=log,
+                   **resume)
     out["compile_s"] = compile_s
+    out["forward"] = forward
     return out
 
 
 def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
         config: AttackConfig | None = None, iid_budget: int | None = None,
         chunk: int | None = None, weights: str | None = None, figure_rows: int = 4,
-        progress: bool = True, log=print, prepared: Setup | None = None) -> dict[str, Any]:
+        progress: bool = True, log=print, prepared: Setup | None = None,
+        until_failures: int | None = None, max_evaluations: int | None = None
+        ) -> dict[str, Any]:
     """`shine attack` on a resolved config tree (shine_cli.config.Config: scenario, episodes,
     seed, n_peds, env, planner): the arms of config.arms at one budget of closed-loop
     evaluations: the gradient attack on tree.episodes episodes (one slot each, config.steps
@@ -207,13 +219,21 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
     budget is episodes x steps. Then one stream of full closed-loop replays, in chunks of
     `chunk` (default min(episodes, 256)): the gradient arm's candidates, the CEM arm's, the
     i.i.d. draws; patterns; rates with Wilson and exact intervals and Fisher's exact test of each
-    arm against i.i.d.; writes out/attack.json, failures.npz (gradient), cem_failures.npz,
-    iid_failures.npz (each arm that ran), failures.png. Returns the attack.json document.
+    arm against i.i.d., the rate ratio's exact interval and the target's verdict per search arm;
+    writes out/attack.json, failures.npz (gradient), cem_failures.npz, iid_failures.npz (each
+    arm that ran), failures.png. Returns the attack.json document.
+
+    That is one round. With until_failures N and/or max_evaluations B, rounds of it follow
+    (``rounds_loop``): the gradient slots and the CEM Gaussians continue from the previous
+    round, the i.i.d. arm draws afresh, every arm gets the round's budget (the gradient arm's
+    measured evaluations of the round), until every arm has N validated failures or the next
+    round would take an arm past B evaluations; attack.json and the failures files are
+    rewritten (atomically) after every round, with the counts so far and "rounds".
     config: the attack's settings (default: tree.attack); attack.json records the tree with
     them as its attack section. prepared: a ``setup`` to reuse (its settings win)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from shine_jax import overrides
+    from shine_lab.attack.rounds import ArmRecord, rounds_loop
     from shine_sim.evaluation.reports import write_json
 
     t_start = time.time()
@@ -238,44 +258,147 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
             jobs.append(pool.submit(ctx.attack.compiled, ctx.scenarios, ctx.keys, ctx.box))
         for job in jobs:
             job.result()
-    a = attack_loop(ctx, k_attack, progress) if grad else None
-    n_cand = len(a["episode"]) if grad else 0
-    evals_fe = a["proposals"] * a["k"] + n_cand if grad else math.nan
-    # One budget in closed-loop evaluations for every arm: the gradient arm's measured one.
-    budget = int(math.ceil(evals_fe)) if grad else n_ep * config.steps
-    c = None
-    if use_cem:
-        fw = ctx.attack.compiled(ctx.scenarios, ctx.keys, ctx.box)[1] if grad else None
-        c = cem_arm(ctx, k_cem, budget, fw, log=log if progress else None)
-    n_cem = len(c["episode"]) if use_cem else 0
-    c_episode = c["episode"] if use_cem else np.zeros((0,), np.int32)
-    c_u = c["u"] if use_cem else np.zeros((0,) + ctx.box.lo.shape[1:], np.float32)
-    g_episode = a["episode"] if grad else np.zeros((0,), np.int32)
-    g_u = a["u"] if grad else np.zeros((0,) + ctx.box.lo.shape[1:], np.float32)
-    # The i.i.d. baseline: the same box and prior, the same budget in closed-loop evaluations.
-    n_iid = budget if use_iid else 0
-    capped = use_iid and iid_budget is not None and iid_budget < n_iid
-    n_iid = int(iid_budget) if capped else n_iid
-    iid_episode, iid_u, iid_ok = iid_draws(ctx, k_iid, n_iid)
-    # One replay stream: the gradient arm's candidates, the CEM arm's, then the i.i.d. draws.
-    n_search = n_cand + n_cem
-    found_all, kept = judge(ctx, replayer, np.concatenate([g_episode, c_episode, iid_episode]),
-                            np.concatenate([g_u, c_u, iid_u]), config, dt, keep=n_search,
+    shape = tuple(int(d) for d in ctx.box.lo.shape[1:])
+    rec = {name: ArmRecord(shape, keep=figure_rows) for name in ARMS if name in arms}
+    # Running totals over the rounds (the gradient arm's accounting, the CEM arm's state).
+    g = {"state": None, "forward_s": None, "kind": [], "proposals": 0, "finite": 0,
+         "rejected": 0, "rollout_moving": 0, "seconds": 0.0, "iterations": 0, "restarts": 0,
+         "compile_iterate_s": 0.0, "compile_forward_s": 0.0, "evaluations": 0.0}
+    cm = {"state": None, "start": 0, "population": None, "carry": 0, "rollouts": 0,
+          "candidates": 0, "iterations": 0, "seconds": 0.0, "compile_s": 0.0,
+          "best_score": [], "mean_std": [], "evaluations": 0, "unspent": 0}
+    totals = {"budget": 0, "iid": 0, "iid_implausible": 0}
+    fw = ctx.attack.compiled(ctx.scenarios, ctx.keys, ctx.box)[1] if grad else None
+    empty_u = np.zeros((0,) + shape, np.float32)
+
+    def one_round(r: int) -> dict[str, Any]:
+        nonlocal fw
+        g_ep, g_u, g_it = np.zeros((0,), np.int32), empty_u, np.zeros((0,), np.int32)
+        if grad:
+            a = attack_loop(ctx, k_attack, progress, state=g["state"], start=r * config.steps,
+                            forward_s=g["forward_s"])
+            g_ep, g_u, g_it = a["episode"], a["u"], a["iteration"]
+            g["state"], g["forward_s"] = a["state"], a["forward_s"]
+            for name in ("proposals", "finite", "rejected", "rollout_moving", "seconds"):
+                g[name] += a[name]
+            g["kind"] += a["kind"].tolist()
+            g["iterations"] += config.steps
+            g["restarts"] = a["restarts"]
+            g["compile_iterate_s"], g["compile_forward_s"] = (a["compile_iterate_s"],
+                                                              a["compile_forward_s"])
+            evals = a["proposals"] * a["k"] + len(g_ep)
+            g["evaluations"] += evals
+            rec["gradient"].evaluations += evals
+            # One budget in closed-loop evaluations for every arm: the gradient arm's measured.
+            budget = int(math.ceil(evals))
+        else:
+            budget = n_ep * config.steps
+        totals["budget"] += budget
+        c_ep, c_u, c_it = np.zeros((0,), np.int32), empty_u, np.zeros((0,), np.int32)
+        if use_cem:
+            c = cem_arm(ctx, k_cem, budget + cm["carry"], fw, log=log if progress else None,
+                        state=cm["state"], start=cm["start"], population=cm["population"])
+            fw = c["forward"]
+            c_ep, c_u, c_it = c["episode"], c["u"], c["iteration"]
+            cm["state"], cm["population"], cm["carry"] = c["state"], c["population"], c["unspent"]
+            cm["start"] += c["iterations"]
+            for name in ("rollouts", "candidates", "iterations", "seconds", "compile_s",
+                         "evaluations"):
+                cm[name] += c[name]
+            cm["best_score"] += c["best_score"]
+            cm["mean_std"] += c["mean_std"]
+            cm["unspent"] = c["unspent"]
+            rec["cem"].evaluations += c["evaluations"]
+        # The i.i.d. baseline: the same box and prior, the same budget in evaluations.
+        n_iid = budget if use_iid else 0
+        if use_iid and iid_budget is not None:
+            n_iid = max(min(n_iid, int(iid_budget) - totals["iid"]), 0)
+        i_ep, i_u, i_ok = iid_draws(ctx, k_iid if r == 0 else jax.random.fold_in(k_iid, r),
+                                    n_iid)
+        totals["iid"] += n_iid
+        totals["iid_implausible"] += int((~i_ok).sum())
+        # One replay stream: the gradient arm's candidates, the CEM arm's, the i.i.d. draws.
+        n_g, n_s = len(g_ep), len(g_ep) + len(c_ep)
+        found, kept = judge(ctx, replayer, np.concatenate([g_ep, c_ep, i_ep]),
+                            np.concatenate([g_u, c_u, i_u]), config, dt, keep=n_s,
                             progress=progress)
-    found = {k: v[:n_cand] for k, v in found_all.items()}
-    cem_found = {k: v[n_cand:n_search] for k, v in found_all.items()}
-    iid_found = {k: v[n_search:] for k, v in found_all.items()}
-    iid_found["failure"] = iid_found["failure"] & iid_ok  # no plausible draw: never counted
-    per_replay = replayer.seconds_per_episode
+        part = lambda lo, hi: {k: v[lo:hi] for k, v in found.items()}
+        new = {}
+        if grad:
+            new["gradient"] = rec["gradient"].add(g_ep, g_u, part(0, n_g), g_it,
+                                                  trajectories={j: t for j, t in kept.items()
+                                                                if j < n_g})
+        if use_cem:
+            new["cem"] = rec["cem"].add(c_ep, c_u, part(n_g, n_s), c_it,
+                                        trajectories={j - n_g: t for j, t in kept.items()
+                                                      if j >= n_g})
+        if use_iid:
+            f = part(n_s, None)
+            f["failure"] = f["failure"] & i_ok  # no plausible draw: never counted
+            rec["iid"].evaluations += n_iid
+            new["iid"] = rec["iid"].add(i_ep, i_u, f, plausible=i_ok)
+        if progress or r > 0 or until_failures is not None or max_evaluations is not None:
+            log(f"round {r}: budget {budget}, validated failures "
+                + ", ".join(f"{k} {rec[k].failures}" for k in rec))
+        return {"budget": budget, "failures": new}
+
+    def write(status: dict[str, Any]) -> None:
+        final = status["stopped"] != "running"
+        doc = _document(ctx, tree, rec, g, cm, totals, status, replayer, replay_env,
+                        chunk=chunk, iid_budget=iid_budget, weights=weights, t_start=t_start)
+        _write_files(out, ctx, tree, rec, figure_rows if final else 0)
+        write_json(doc, out / "attack.json")
+        write.doc = doc
+
+    rounds_loop(one_round, target=until_failures, max_evaluations=max_evaluations,
+                write=write)
+    result = write.doc
+    for name in ARMS:
+        if name not in arms:
+            continue
+        r = result["arms"][name]
+        test = r.get("fisher_vs_iid")
+        capped = name == "iid" and result["accounting"]["iid_capped"]
+        log(f"{name}: {r['failures']} validated failures in {r['evaluations']:.0f} evaluations "
+            f"= {r['per_1000']:.1f} per 1,000 [exact {r['per_1000_exact_interval'][0]:.1f}, "
+            f"{r['per_1000_exact_interval'][1]:.1f}]"
+            + (f"; Fisher against iid p = {test['p_two_sided']:.3g} (two-sided), "
+               f"{test['p_greater']:.3g} (greater)" if test else "")
+            + (" (iid capped)" if capped else ""))
+    if use_iid and (grad or use_cem):
+        other = "attack" if grad else "cem"
+        log(f"patterns ({other} / iid): " + ", ".join(
+            f"{p} {result['patterns'][other]['approach'][p]}/"
+            f"{result['patterns']['iid']['approach'][p]}" for p in PATTERNS))
+        for v in result["verdict"].values():
+            log(v["line"])
+    files = (["failures.npz"] if grad else []) + (["cem_failures.npz"] if use_cem else []) + (
+        ["iid_failures.npz"] if use_iid else []) + (
+        ["failures.png"] if grad or use_cem else [])
+    log(f"wrote {out}/attack.json" + "".join(f", {f}" for f in files))
+    return result
+
+
+def _document(ctx: Setup, tree, rec: dict, g: dict, cm: dict, totals: dict, status: dict,
+              replayer: Replayer, replay_env, *, chunk: int, iid_budget, weights,
+              t_start: float) -> dict[str, Any]:
+    """attack.json from the arms' records (``ArmRecord``) and the running totals so far."""
+    from shine_jax import overrides
+    from shine_lab.attack.rates import verdict
+
+    config = ctx.attack.config
+    arms = tuple(config.arms)
+    grad, use_cem, use_iid = "gradient" in arms, "cem" in arms, "iid" in arms
+    n_ep = tree.episodes
+    budget, n_iid = totals["budget"], totals["iid"]
+    found = {name: r.found() for name, r in rec.items()}
     selected = {}
-    for name, f, ep in (("gradient", found, g_episode), ("cem", cem_found, c_episode),
-                        ("iid", iid_found, iid_episode)):
+    for name, f in found.items():
         sel = {k: v[f["failure"]] for k, v in f.items()}
-        sel["episode"] = ep[f["failure"]]
+        sel["episode"] = rec[name].field("episode", np.zeros((0,), np.int32))[f["failure"]]
         selected[name] = sel
     n_fail = {name: int(sel["failure"].sum()) for name, sel in selected.items()}
-    evaluations = {"gradient": evals_fe, "cem": c["evaluations"] if use_cem else 0,
-                   "iid": n_iid}
+    evaluations = {name: r.evaluations for name, r in rec.items()}
     iid_ref = (n_fail["iid"], n_iid) if use_iid and n_iid > 0 else None
     arm_docs = {name: {**arm_summary(n_fail[name], evaluations[name],
                                      None if name == "iid" else iid_ref),
@@ -285,28 +408,33 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
                        "patterns": pattern_counts(selected[name]["pattern"],
                                                   selected[name]["side"])}
                 for name in ARMS if name in arms}
+    capped = bool(use_iid and iid_budget is not None and n_iid < budget)
+    per_replay = replayer.seconds_per_episode
     result = {
         "planner": ctx.planner_name, "scenario": tree.scenario,
         "run": {"support": support(tree.scenario), "episodes": n_ep, "chunk": chunk,
                 "iid_budget_cap": iid_budget, "weights": weights, "arms": list(arms),
+                "objective": config.objective,
                 "validation_plant": replay_env.plant,
                 "validation_steps": replay_env.timeout_steps},
         "config": overrides.to_dict(tree),
+        "rounds": status,
         "arms": {"budget": budget,
                  "unit": "closed-loop evaluations: one forward episode each (a gradient "
                          "iteration: k measured forward-equivalents per slot; a CEM sample: 1; "
                          "an i.i.d. draw: 1; a validation replay: 1)", **arm_docs},
-        "rates": {}, "distinct": {}, "patterns": {},
+        "verdict": {}, "rates": {}, "distinct": {}, "patterns": {},
         "accounting": {
             "unit": "one closed-loop evaluation = one forward episode; an attack iteration "
                     "costs k forward-equivalents per slot (measured), a validation replay 1",
             "budget": budget, "slots": n_ep, "iid_replays": n_iid, "iid_capped": capped,
-            "iid_implausible_draws": int((~iid_ok).sum()),
-            "iid_collisions": int(iid_found["collided"].sum()),
+            "iid_implausible_draws": totals["iid_implausible"],
+            "iid_collisions": int(found["iid"]["collided"].sum()) if use_iid else 0,
             "seconds_per_replay_episode": per_replay,
             "replayed_episodes_with_padding": replayer.episodes,
         },
-        "wall_time": {"total_s": None, "compile_replay_s": replayer.compile_seconds,
+        "wall_time": {"total_s": time.time() - t_start,
+                      "compile_replay_s": replayer.compile_seconds,
                       "replay_s": replayer.seconds, "device": jax.devices()[0].device_kind},
     }
     rates, acc, wall = result["rates"], result["accounting"], result["wall_time"]
@@ -315,7 +443,11 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
         result["distinct"]["iid"] = arm_docs["iid"]["distinct"]
         result["patterns"]["iid"] = arm_docs["iid"]["patterns"]
     if grad:
-        evals_time = a["seconds"] / max(per_replay, 1e-9) + n_cand
+        evals_fe = g["evaluations"]
+        n_cand = rec["gradient"].n
+        kind = np.asarray(g["kind"], np.int32)
+        k = g["seconds"] / max(g["iterations"], 1) / max(g["forward_s"] or 0.0, 1e-9)
+        evals_time = g["seconds"] / max(per_replay, 1e-9) + n_cand
         rates["attack"] = rate(n_fail["gradient"], evals_fe)
         rates["attack_replay_time"] = rate(n_fail["gradient"], evals_time)
         result["distinct"]["attack"] = arm_docs["gradient"]["distinct"]
@@ -323,103 +455,85 @@ def run(tree, *, planner: str = "shine", out: str | os.PathLike = "out/attack",
         if use_iid:
             result["patterns"]["comparison"] = compare(selected["gradient"], evals_fe,
                                                        selected["iid"], n_iid)
+            result["verdict"]["gradient"] = verdict("gradient", arm_docs["gradient"],
+                                                    result["patterns"]["comparison"])
         acc.update({
-            "iterations": config.steps, "proposals": a["proposals"],
-            "finite_proposals": a["finite"], "rejected_nonfinite": a["rejected"],
-            "restarts": a["restarts"], "rollout_collisions_moving": a["rollout_moving"],
+            "iterations": g["iterations"], "proposals": g["proposals"],
+            "finite_proposals": g["finite"], "rejected_nonfinite": g["rejected"],
+            "restarts": g["restarts"], "rollout_collisions_moving": g["rollout_moving"],
             "candidates": n_cand,
-            "candidates_collision": int(np.sum(a["kind"] == 1)),
-            "candidates_closest": int(np.sum(a["kind"] == 2)),
+            "candidates_collision": int(np.sum(kind == 1)),
+            "candidates_closest": int(np.sum(kind == 2)),
             "validated_failures": n_fail["gradient"],
-            "validated_collisions": int(found["collided"].sum()),
-            "seconds_per_iteration": a["seconds_per_iteration"],
-            "seconds_forward_pass": a["forward_s"],
-            "forward_equivalents_per_iteration": a["k"],
+            "validated_collisions": int(found["gradient"]["collided"].sum()),
+            "seconds_per_iteration": g["seconds"] / max(g["iterations"], 1),
+            "seconds_forward_pass": g["forward_s"],
+            "forward_equivalents_per_iteration": k,
             "evaluations_forward_equivalents": evals_fe,
             "evaluations_replay_time": evals_time})
-        wall.update({"compile_iterate_s": a["compile_iterate_s"],
-                     "compile_forward_s": a["compile_forward_s"], "attack_s": a["seconds"]})
+        wall.update({"compile_iterate_s": g["compile_iterate_s"],
+                     "compile_forward_s": g["compile_forward_s"], "attack_s": g["seconds"]})
     if use_cem:
-        rates["cem"] = rate(n_fail["cem"], c["evaluations"])
+        rates["cem"] = rate(n_fail["cem"], cm["evaluations"])
         result["distinct"]["cem"] = arm_docs["cem"]["distinct"]
         result["patterns"]["cem"] = arm_docs["cem"]["patterns"]
         if use_iid:
-            result["patterns"]["comparison_cem"] = compare(selected["cem"], c["evaluations"],
+            result["patterns"]["comparison_cem"] = compare(selected["cem"], cm["evaluations"],
                                                            selected["iid"], n_iid)
-        acc["cem"] = {"evaluations": c["evaluations"], "rollouts": c["rollouts"],
-                      "candidates": n_cem, "validated_failures": n_fail["cem"],
-                      "validated_collisions": int(cem_found["collided"].sum()),
-                      "population": c["population"], "iterations": c["iterations"],
-                      "unspent": c["unspent"], "best_score_m": c["best_score"],
-                      "mean_std": c["mean_std"]}
-        wall.update({"cem_s": c["seconds"], "compile_cem_s": c["compile_s"]})
-    search = ([("gradient", g_episode, g_u, found, a["iteration"], 0)] if grad else []) + (
-        [("cem", c_episode, c_u, cem_found, c["iteration"], n_cand)] if use_cem else [])
-    _write_files(out, ctx, tree, search, kept,
-                 (iid_episode, iid_u, iid_found) if use_iid else None, figure_rows)
-    result["wall_time"]["total_s"] = time.time() - t_start
-    write_json(result, out / "attack.json")
-    for name in ARMS:
-        if name not in arms:
-            continue
-        r = arm_docs[name]
-        test = r.get("fisher_vs_iid")
-        log(f"{name}: {r['failures']} validated failures in {r['evaluations']:.0f} evaluations "
-            f"= {r['per_1000']:.1f} per 1,000 [exact {r['per_1000_exact_interval'][0]:.1f}, "
-            f"{r['per_1000_exact_interval'][1]:.1f}]"
-            + (f"; Fisher against iid p = {test['p_two_sided']:.3g} (two-sided), "
-               f"{test['p_greater']:.3g} (greater)" if test else "")
-            + (" (iid capped)" if name == "iid" and capped else ""))
-    if use_iid and (grad or use_cem):
-        other = "attack" if grad else "cem"
-        log(f"patterns ({other} / iid): " + ", ".join(
-            f"{p} {result['patterns'][other]['approach'][p]}/"
-            f"{result['patterns']['iid']['approach'][p]}" for p in PATTERNS))
-    files = (["failures.npz"] if grad else []) + (["cem_failures.npz"] if use_cem else []) + (
-        ["iid_failures.npz"] if use_iid else []) + (["failures.png"] if search else [])
-    log(f"wrote {out}/attack.json" + "".join(f", {f}" for f in files))
+            result["verdict"]["cem"] = verdict("cem", arm_docs["cem"],
+                                               result["patterns"]["comparison_cem"])
+        acc["cem"] = {"evaluations": cm["evaluations"], "rollouts": cm["rollouts"],
+                      "candidates": cm["candidates"], "validated_failures": n_fail["cem"],
+                      "validated_collisions": int(found["cem"]["collided"].sum()),
+                      "population": cm["population"], "iterations": cm["iterations"],
+                      "unspent": budget - cm["evaluations"], "best_score_m": cm["best_score"],
+                      "mean_std": cm["mean_std"]}
+        wall.update({"cem_s": cm["seconds"], "compile_cem_s": cm["compile_s"]})
     return result
 
 
-def _write_files(out: Path, ctx: Setup, tree, search, kept, iid, figure_rows: int) -> None:
+def _write_files(out: Path, ctx: Setup, tree, rec: dict, figure_rows: int) -> None:
     """The validated failures of each arm, replayable: failures.npz (gradient), cem_failures.npz,
-    iid_failures.npz; the figure of the first search arm's. search: [(arm, episode, u, found,
-    iteration, offset into kept)]; iid: (episode, u, found) or None."""
-    meta = {"planner": ctx.planner_name, "scenario": tree.scenario, "seed": tree.seed}
+    iid_failures.npz (each arm in rec, ``ArmRecord``); with figure_rows > 0 the figure of the
+    first search arm's (gradient, else cem)."""
+    meta = {"planner": ctx.planner_name, "scenario": tree.scenario, "seed": tree.seed,
+            "objective": ctx.attack.config.objective}
     mat = lambda u, e: ctx.attack.materialize(jnp.asarray(u), jnp.asarray(e), ctx.scenarios,
                                               ctx.box)
-
-    def save(name, source, episode, u, found, extra):
+    shape = tuple(int(d) for d in ctx.box.lo.shape[1:])
+    figure = None
+    for arm in ("gradient", "cem", "iid"):
+        if arm not in rec:
+            continue
+        r = rec[arm]
+        found = r.found()
+        episode = r.field("episode", np.zeros((0,), np.int32))
+        u = r.field("u", np.zeros((0,) + shape, np.float32))
         sel = np.flatnonzero(found["failure"])
         ep = episode[sel]
+        extra = {"iteration": r.field("iteration", np.zeros((0,), np.int32))[sel]} if (
+            arm != "iid") else {}
+        name = "failures.npz" if arm == "gradient" else f"{arm}_failures.npz"
+        source = "attack" if arm == "gradient" else arm
         save_failures(out / name, mat(u[sel], ep), keys=ctx.keys[ep],
                       info={"episode": ep, "pattern": found["pattern"][sel],
                             "side": found["side"][sel], "pedestrian": found["pedestrian"][sel],
                             "end_step": found["end_step"][sel], "speed": found["speed"][sel],
-                            **{k: v[sel] for k, v in extra.items()}, "u": u[sel]},
+                            **extra, "u": u[sel]},
                       meta={**meta, "source": source})
-        return sel
-
-    figure = None
-    for arm, episode, u, found, iteration, offset in search:
-        name = "failures.npz" if arm == "gradient" else f"{arm}_failures.npz"
-        source = "attack" if arm == "gradient" else arm
-        sel = save(name, source, episode, u, found, {"iteration": iteration})
-        if figure is None:
-            figure = (arm, episode, found, sel, offset)
-    if iid is not None:
-        save("iid_failures.npz", "iid", iid[0], iid[1], iid[2], {})
-    if figure is None:
+        if figure is None and arm != "iid":
+            figure = (arm, episode, found, sel, r.kept)
+    if figure is None or figure_rows <= 0:
         return
-    arm, episode, found, sel, offset = figure
+    arm, episode, found, sel, kept = figure
     rows, seen = [], set()
     for j in sel:  # one row per pattern first, then the rest
-        if found["pattern"][j] not in seen:
+        if int(j) in kept and found["pattern"][j] not in seen:
             seen.add(found["pattern"][j])
             rows.append(int(j))
-    rows = (rows + [int(j) for j in sel if j not in rows])[:figure_rows]
+    rows = (rows + [int(j) for j in sel if int(j) in kept and j not in rows])[:figure_rows]
     label = "attack" if arm == "gradient" else arm
-    failures_figure([kept[offset + j] for j in rows],
+    failures_figure([kept[j] for j in rows],
                     [f"{label} failure {i + 1}: episode {episode[j]}, "
                      f"{PATTERNS[found['pattern'][j]]} ({SIDES[found['side'][j]]} side), robot "
                      f"{found['speed'][j]:.2f} m/s" for i, j in enumerate(rows)],

@@ -13,6 +13,8 @@ PATTERNS = ("head_on", "crossing_from_left", "crossing_from_right", "overtaking"
             "standing")
 SIDES = ("left", "right")
 ARMS = ("gradient", "iid", "cem")  # the search arms of `shine attack` (docs/attack.md, "Arms")
+#: What ranks a proposal (AttackConfig.objective; ``shine_lab.attack.objective_score``).
+OBJECTIVES = ("margin", "slack", "brake")
 ATTACK_PLANNERS = KINDS
 FORMAT = "shine-jax failures v1"
 N_VARIABLES = len(VARIABLES)
@@ -112,6 +114,14 @@ class AttackConfig:
     validate_margin: float = -1.0  # m: a restart's closest point below it is validated too
     through_planner: bool = False  # True: the gradient also flows through the planner's MPC
     arms: tuple[str, ...] = ("gradient", "iid", "cem")  # the arms `shine attack` runs (ARMS)
+    #: The ranking score (m, lower = closer to a failure; ``objective_score``): "margin" the
+    #: hard moving clearance; "slack" that less slack_weight x the MPC's summed constraint
+    #: violation; "brake" the moving clearance from the planner's first fallback (brake) on,
+    #: brake_offset higher without one. It ranks the CEM arm's samples and the gradient arm's
+    #: validation choice; the gradient arm's descent keeps the margin energy.
+    objective: str = "margin"
+    slack_weight: float = 1.0  # "slack": m of score per m (or m/s) of summed violation
+    brake_offset: float = 1.0  # m: "brake": added to the score of an episode without a brake
     box: BoxConfig = BoxConfig()  # the plausibility box and its prior
     cem: CEMConfig = CEMConfig()  # the cross-entropy arm
 
@@ -124,6 +134,12 @@ class AttackConfig:
                 raise ValueError(f"attack {name} must be > 0, got {getattr(self, name)}")
         if self.temperature < 0:
             raise ValueError(f"attack temperature must be >= 0, got {self.temperature}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"attack.objective must be one of {', '.join(OBJECTIVES)}, got "
+                             f"{self.objective!r}")
+        for name in ("slack_weight", "brake_offset"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"attack.{name} must be >= 0, got {getattr(self, name)}")
         arms = tuple(self.arms)
         bad = [a for a in arms if a not in ARMS]
         if bad or not arms or len(set(arms)) != len(arms):

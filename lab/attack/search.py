@@ -22,8 +22,8 @@ class SlotState:
     """Per slot (leading axis B): the accepted iterate u and its gradient g (B, P, 6) and
     energy; fresh: the next proposal is a prior draw; age: accepted points of this restart;
     eta: step size; fails: non-finite proposals in a row;
-    best_u, best_clear: the closest plausible point of this restart and its hard minimum
-    clearance (m); counters of rejected proposals and restarts."""
+    best_u, best_clear: the plausible point of this restart with the lowest objective score
+    (``Terms.score``, m) and that score; counters of rejected proposals and restarts."""
 
     u: jax.Array
     g: jax.Array
@@ -43,7 +43,9 @@ class Terms:
     """One proposal's rollout: moving margin and hard minimum clearance (m), collided,
     collided_moving (robot faster than moving_speed at the collision row), plausible, prior;
     moving_clearance: the hard minimum of the moving margin's terms (m; the margin at
-    margin_tau -> 0, the cross-entropy arm's score)."""
+    margin_tau -> 0); score: AttackConfig.objective's ranking score (m, ``objective_score``;
+    the moving clearance for "margin"), what the CEM arm ranks and the gradient arm's
+    validation choice keeps."""
 
     margin: jax.Array
     min_clearance: jax.Array
@@ -52,6 +54,7 @@ class Terms:
     plausible: jax.Array
     prior: jax.Array
     moving_clearance: jax.Array
+    score: jax.Array
 
 
 @struct.dataclass
@@ -80,21 +83,29 @@ class _Detached:
         return self.planner.step(state, jax.lax.stop_gradient(observation))
 
 
-def moving_terms(rows, scenario: Scenario, env_config: env_lib.EnvConfig,
-                 config: AttackConfig):
-    """(moving margin, hard min clearance, collided, collided_moving, moving clearance) of
-    episode rows (``shine_lab.diff.episode_rows``); the moving clearance is the hard minimum
-    over rows and pedestrians of clearance + slow_weight x slow(v) (m)."""
-    pose, vel, peds, active, collided, _ = rows
-    dtype = pose.dtype
+def _moving_gaps(rows, mask: jax.Array, env_config: env_lib.EnvConfig, config: AttackConfig):
+    """(gap, g, counted) over rows 1..S and pedestrians (S, P): the clearance (m), the moving
+    margin's term clearance + slow_weight x slow(v) (m), and the rows produced by a running
+    step for present pedestrians."""
+    pose, vel, peds, active = rows[:4]
     ran = active[1:]  # row t + 1 was produced by a running step
     gap = smooth_norm(pose[1:, None, :2] - peds[1:], 1e-12) - env_config.collision_distance
     v = vel[1:, 0]
     s = 0.05
     slow = s * jax.nn.softplus((config.slow_speed - jnp.abs(v)) / s)
-    counted = ran[:, None] & scenario.crowd.mask[None, :]
+    counted = ran[:, None] & mask[None, :]
+    return gap, gap + config.slow_weight * slow[:, None], counted
+
+
+def moving_terms(rows, scenario: Scenario, env_config: env_lib.EnvConfig,
+                 config: AttackConfig):
+    """(moving margin, hard min clearance, collided, collided_moving, moving clearance) of
+    episode rows (``shine_lab.diff.episode_rows``); the moving clearance is the hard minimum
+    over rows and pedestrians of clearance + slow_weight x slow(v) (m)."""
+    pose, vel, _, active, collided, _ = rows[:6]
+    dtype = pose.dtype
+    gap, g, counted = _moving_gaps(rows, scenario.crowd.mask, env_config, config)
     tau = config.margin_tau
-    g = gap + config.slow_weight * slow[:, None]
     logits = jnp.where(counted, -g / tau, -jnp.inf).reshape(-1)
     logits = jnp.concatenate([logits, jnp.full((1,), -10.0 / tau, dtype)])
     margin = -tau * jax.nn.logsumexp(logits)
@@ -103,6 +114,39 @@ def moving_terms(rows, scenario: Scenario, env_config: env_lib.EnvConfig,
     last = jnp.maximum(jnp.sum(active.astype(jnp.int32)) - 1, 0)
     moving = jnp.abs(vel[last, 0]) > config.moving_speed
     return margin, hard, collided, collided & moving, hard_moving
+
+
+def objective_score(rows, events, mask: jax.Array, env_config: env_lib.EnvConfig,
+                    config: AttackConfig) -> jax.Array:
+    """() the ranking score of one episode under config.objective (m; lower is worse for the
+    planner). rows: ``episode_rows``' first six elements (S + 1 rows); events: its events
+    dict ("fallback", "max_violation", "running" (S,) each; None for "margin"); mask (P,).
+
+    With c = the moving clearance (the hard minimum over rows 1..S and present pedestrians of
+    clearance + slow_weight x softplus(slow_speed - |v|), 10 m without any; 0: a contact
+    with a moving robot):
+    - "margin": c.
+    - "slack": c - slack_weight x V, V = the sum over the running steps of max(0,
+      max_violation) (the MPC's worst constraint value at its plan: m, or m/s for the speed
+      bounds; V = 0 when every step's plan was feasible, and then the score is c).
+    - "brake": the moving clearance over the rows from the planner's first fallback (brake)
+      on (the row that step produced and later ones); c + brake_offset when it never fell
+      back. 0: a contact with a moving robot at or after its first brake; so a brake close to
+      a pedestrian scores below an episode without one at the same clearance.
+    Neither event carries a derivative (the MPC's flags are discrete; ``max_violation`` is
+    evaluated on the problem held by stop_gradient)."""
+    _, g, counted = _moving_gaps(rows, mask, env_config, config)
+    c = jnp.min(jnp.where(counted, g, 10.0))
+    if config.objective == "margin":
+        return c
+    running = jnp.asarray(events["running"], bool)
+    if config.objective == "slack":
+        v = jnp.asarray(events["max_violation"], g.dtype)
+        total = jnp.sum(jnp.where(running, jnp.maximum(v, 0.0), 0.0))
+        return c - config.slack_weight * total
+    braked = jnp.cumsum((jnp.asarray(events["fallback"], bool) & running).astype(jnp.int32)) > 0
+    after = jnp.min(jnp.where(counted & braked[:, None], g, 10.0))
+    return jnp.where(jnp.any(braked), after, c + config.brake_offset)
 
 
 def propose(s: SlotState, key: jax.Array, box: Box, config: AttackConfig) -> jax.Array:
@@ -127,7 +171,8 @@ def update(s: SlotState, x: jax.Array, total: jax.Array, terms: Terms, g: jax.Ar
     energy and shrinks by half after an increase (within [step_size / 8, 4 step_size]). A
     plausible proposal that collided while the robot moved is emitted (1) and the slot restarts;
     a restart that ends otherwise (restart_steps accepted points, or the rejections) emits its
-    closest plausible point (2) when closer than validate_margin."""
+    plausible point of lowest objective score (2; ``Terms.score``, the moving clearance under
+    the default objective) when that is below validate_margin."""
     finite = jnp.isfinite(total) & jnp.all(jnp.isfinite(g)) & jnp.isfinite(terms.margin)
     candidate = finite & terms.collided_moving & terms.plausible
     u = jnp.where(finite, x, s.u)
@@ -141,8 +186,8 @@ def update(s: SlotState, x: jax.Array, total: jax.Array, terms: Terms, g: jax.Ar
     fails = jnp.where(finite, 0, s.fails + 1)
     base_clear = jnp.where(s.fresh, jnp.inf, s.best_clear)
     base_u = jnp.where(s.fresh, x, s.best_u)
-    better = finite & terms.plausible & (terms.min_clearance < base_clear)
-    best_clear = jnp.where(better, terms.min_clearance, base_clear)
+    better = finite & terms.plausible & (terms.score < base_clear)
+    best_clear = jnp.where(better, terms.score, base_clear)
     best_u = jnp.where(better, x, base_u)
     started = ~s.fresh | finite  # a restart whose first draw failed has not started
     end = started & (candidate | (age >= config.restart_steps)
@@ -192,8 +237,11 @@ class Attack:
         def energy(u, scenario, pkey, box):
             crowd = to_crowd(values(u, box), box.crowd, box.y_limits)
             sc = scenario.replace(crowd=crowd)
-            rows = diff_lib.episode_rows(rollout_planner, sc, ecfg, pkey, dcfg)
+            rows = diff_lib.episode_rows(rollout_planner, sc, ecfg, pkey, dcfg,
+                                         events=cfg.objective != "margin")
+            events = rows[6] if cfg.objective != "margin" else None
             margin, hard, collided, moving, hard_moving = moving_terms(rows, sc, ecfg, cfg)
+            rank = objective_score(rows, events, sc.crowd.mask, ecfg, cfg)
             wide = box.hi > box.lo
             z = jnp.where(wide, (u - box.u0) / box.sigma, 0.0)
             prior = 0.5 * jnp.sum(z * z)
@@ -204,7 +252,7 @@ class Attack:
                      + cfg.plausibility_weight * penalty)
             return total, Terms(margin=margin, min_clearance=hard, collided=collided,
                                 collided_moving=moving, plausible=ok, prior=prior,
-                                moving_clearance=hard_moving)
+                                moving_clearance=hard_moving, score=rank)
 
         grad = jax.value_and_grad(energy, has_aux=True)
 

@@ -207,3 +207,19 @@ def fisher_exact(a: int, b: int, c: int, d: int) -> dict[str, float]:
     greater = float(min(1.0, np.sum(pmf[x >= a])))
     odds = (a * d / (b * c)) if b * c > 0 else (math.inf if a * d > 0 else math.nan)
     return {"p_two_sided": two, "p_greater": greater, "odds_ratio": float(odds)}
+
+
+def rate_ratio_interval(k1: int, n1: float, k2: int, n2: float, level: float = 0.95
+                        ) -> tuple[float, tuple[float, float]]:
+    """(ratio, interval) of two event rates k1 / n1 over k2 / n2 (events per trial): the
+    exact conditional interval for rare events (Poisson counts; given k1 + k2, k1 is binomial
+    with p = R n1 / (R n1 + n2), whose Clopper-Pearson interval maps to R). Ratio inf where
+    k2 = 0 < k1 (upper bound inf), NaN where k1 = k2 = 0 or a count of trials is not
+    positive."""
+    k1, k2 = int(k1), int(k2)
+    if n1 <= 0 or n2 <= 0 or k1 + k2 == 0:
+        return math.nan, (math.nan, math.nan)
+    ratio = (k1 / n1) / (k2 / n2) if k2 > 0 else math.inf
+    lo, hi = clopper_pearson(k1, k1 + k2, level)
+    to_ratio = lambda p: (p / (1.0 - p)) * (n2 / n1) if p < 1.0 else math.inf
+    return ratio, (to_ratio(lo), to_ratio(hi))
