@@ -20,9 +20,12 @@
 #   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
 # replay: the replays (558 screened tracks) for LMPCC, Guidance-MPCC and SHINE, with the
 #   success on the episodes whose recorded human kept clear of everyone (issue 36).
-# attack: `shine attack` with its three arms (gradient, iid, cem) at one budget, 64 slots x 32
-#   steps (CEM needs >= 3 iterations of >= 10 samples per slot), SHINE, corridor (issue 39
-#   item 4).
+# attack: `shine attack --until-failures 50 --max-evaluations ATTACK_BUDGET` (default 4300): the
+#   three arms (gradient, iid, cem) in rounds of 512 slots x 4 steps at equal budget, SHINE,
+#   corridor, the objective ATTACK_OBJECTIVE (default brake), CEM with populations of 4 per
+#   slot (one CEM iteration per round); attack.json rewritten after every round, so the
+#   time limit leaves the last round's counts (issue 39 item 4). Sized to ~7 minutes on one
+#   H100 (docs/attack.md, "Until N failures").
 # tune: `shine tune` with the pathwise and the smoothed estimator, 4,096 held-out paired
 #   episodes each (issue 39 items 2-3).
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
@@ -58,8 +61,11 @@ for part in ${parts//,/ }; do
       timeout "$limit" python -m benchmarks.worlds --out "$out/replay" --episodes 558 \
         --parallel 1 --worlds replay --planners lmpcc,gmpcc,shine > "$out/replay.log" 2>&1 & ;;
     attack)
-      timeout "$limit" python -m shine_cli attack --planner shine --episodes 64 --steps 32 \
-        --arms gradient,iid,cem --out "$out/attack" > "$out/attack.log" 2>&1 & ;;
+      timeout "$limit" python -m shine_cli attack --planner shine --episodes 512 --steps 4 \
+        --arms gradient,iid,cem --objective "${ATTACK_OBJECTIVE:-brake}" --until-failures 50 \
+        --max-evaluations "${ATTACK_BUDGET:-4300}" --chunk 2560 \
+        --set attack.cem.min_population=4 --set attack.cem.elite_fraction=0.25 \
+        --out "$out/attack" > "$out/attack.log" 2>&1 & ;;
     tune)
       for est in pathwise smoothed; do
         timeout "$limit" python -m shine_cli tune --planner shine --episodes 256 --steps 50 \

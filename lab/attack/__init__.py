@@ -10,7 +10,12 @@
 `run(tree, ...)` is `shine attack` (docs/attack.md): the arms of AttackConfig.arms at one
 evaluation budget (the gradient attack, the i.i.d. baseline of the same box, the cross-entropy
 arm ``cem_loop``), the validation replays, the patterns, exact intervals and Fisher's test of
-each arm against i.i.d., and the files.
+each arm against i.i.d., and the files. AttackConfig.objective ("margin", "slack", "brake":
+``objective_score``) ranks the CEM arm's samples and the gradient arm's validation choice;
+run(..., until_failures=N, max_evaluations=B) repeats the arms in rounds at equal budget
+(``rounds_loop``) until every arm has N validated failures or B is spent, rewriting attack.json
+after every round; ``verdict`` judges the target (>= 5x i.i.d., Fisher p < 0.01, >= 2
+patterns).
 
 **Variables** (``VARIABLES``, per pedestrian): start x, y (m); heading (rad, the initial
 velocity's direction off the direction to the goal; it relaxes within the Social Force tau);
@@ -107,6 +112,7 @@ from shine_lab.attack.config import (  # noqa: F401
     CROWD_FIELDS,
     FORMAT,
     N_VARIABLES,
+    OBJECTIVES,
     PATTERNS,
     SCENARIO_FIELDS,
     SIDES,
@@ -132,6 +138,11 @@ from shine_lab.attack.rates import (  # noqa: F401
     fisher_exact,
     pattern_counts,
     rate,
+    verdict,
+)
+from shine_lab.attack.rounds import (  # noqa: F401
+    ArmRecord,
+    rounds_loop,
 )
 from shine_lab.attack.search import (  # noqa: F401
     Attack,
@@ -140,6 +151,7 @@ from shine_lab.attack.search import (  # noqa: F401
     Terms,
     init_slots,
     moving_terms,
+    objective_score,
     propose,
     update,
 )
@@ -149,13 +161,14 @@ from shine_lab.attack.validation import (  # noqa: F401
     failures,
 )
 
-__all__ = ["ARMS", "ATTACK_PLANNERS", "Attack", "AttackConfig", "Box", "BoxConfig", "CEMConfig",
-           "CEMState", "CROWD_FIELDS", "FORMAT", "IterationOutput", "N_VARIABLES", "PATTERNS",
-           "Replayer", "SCENARIO_FIELDS", "SIDES", "Setup", "SlotState", "Terms", "VARIABLES",
-           "arm_summary", "attack_loop", "cem_arm", "cem_loop", "classify", "clopper_pearson",
-           "compare", "distinct", "failures", "failures_empty", "failures_figure", "fisher_exact",
-           "iid_draws", "init_slots", "judge", "load_failure_info", "load_failure_keys",
-           "load_failures", "make_box", "moving_terms", "pattern_counts", "planner_keys",
-           "plausible", "population_size", "propose", "rate", "run", "sample_plausible",
-           "sample_prior", "save_failures", "separation_violations", "setup", "support", "take",
-           "to_crowd", "update", "values"]
+__all__ = ["ARMS", "ATTACK_PLANNERS", "ArmRecord", "Attack", "AttackConfig", "Box", "BoxConfig",
+           "CEMConfig", "CEMState", "CROWD_FIELDS", "FORMAT", "IterationOutput", "N_VARIABLES",
+           "OBJECTIVES", "PATTERNS", "Replayer", "SCENARIO_FIELDS", "SIDES", "Setup", "SlotState",
+           "Terms", "VARIABLES", "arm_summary", "attack_loop", "cem_arm", "cem_loop", "classify",
+           "clopper_pearson", "compare", "distinct", "failures", "failures_empty",
+           "failures_figure", "fisher_exact", "iid_draws", "init_slots", "judge",
+           "load_failure_info", "load_failure_keys", "load_failures", "make_box", "moving_terms",
+           "objective_score", "pattern_counts", "planner_keys", "plausible", "population_size",
+           "propose", "rate", "rounds_loop", "run", "sample_plausible", "sample_prior",
+           "save_failures", "separation_violations", "setup", "support", "take", "to_crowd",
+           "update", "values", "verdict"]

@@ -26,6 +26,7 @@ budget: less than B under it, or over it by the last batch's validations, at mos
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -113,6 +114,15 @@ def update(state: CEMState, u: jax.Array, scores: jax.Array, evaluated: jax.Arra
     return CEMState(mean=mean, std=std)
 
 
+@functools.lru_cache(maxsize=16)
+def _jitted(box_config: BoxConfig, config: CEMConfig, n: int):
+    """(draw, step): ``sample`` and ``update`` jitted for these settings, once per process (a
+    later round of the same search reuses their compilation)."""
+    draw = jax.jit(lambda k, s, bx: sample(k, s, bx, box_config, n, config.tries))
+    step = jax.jit(lambda s, u, sc, ev, bx: update(s, u, sc, ev, bx, config))
+    return draw, step
+
+
 def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig,
              config: CEMConfig, budget: int, *, validation_cost: int = 1, log=None,
              state: CEMState | None = None, start: int = 0,
@@ -132,8 +142,7 @@ def cem_loop(evaluate: Callable, key: jax.Array, box: Box, box_config: BoxConfig
     ``population_size(budget, ...)``), as the rounds of `shine attack --until-failures` do."""
     b, p = (int(d) for d in box.lo.shape[:2])
     n = population_size(budget, b, config) if population is None else int(population)
-    draw = jax.jit(lambda k, s, bx: sample(k, s, bx, box_config, n, config.tries))
-    step = jax.jit(lambda s, u, sc, ev, bx: update(s, u, sc, ev, bx, config))
+    draw, step = _jitted(box_config, config, n)
     state = init_state(box) if state is None else state
     used, it, rollouts = 0, int(start), 0
     episode, us, when, best, spread = [], [], [], [], []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import time
@@ -146,9 +147,20 @@ def iid_draws(ctx: Setup, key: jax.Array, n: int) -> tuple[np.ndarray, np.ndarra
     episode = (np.arange(n) % n_ep).astype(np.int32)
     if n == 0:
         return episode, np.zeros((0, p, N_VARIABLES), np.float32), np.zeros((0,), bool)
-    draw = jax.jit(jax.vmap(lambda k, b: sample_plausible(k, b, ctx.attack.box_config)))
-    u, ok = draw(jax.random.split(key, n), take(ctx.box, jnp.asarray(episode)))
-    return episode, np.asarray(u), np.asarray(ok)
+    # Padded to a multiple of 256 draws (the padding repeats draw 0 and is dropped), so that
+    # rounds of different sizes share one compilation.
+    m = -(-n // 256) * 256
+    keys = jax.random.split(key, n)
+    keys = jnp.concatenate([keys, jnp.broadcast_to(keys[:1], (m - n,) + keys.shape[1:])])
+    idx = np.concatenate([episode, np.zeros((m - n,), np.int32)])
+    u, ok = _iid_draw(ctx.attack.box_config)(keys, take(ctx.box, jnp.asarray(idx)))
+    return episode, np.asarray(u)[:n], np.asarray(ok)[:n]
+
+
+@functools.lru_cache(maxsize=8)
+def _iid_draw(box_config):
+    """``sample_plausible`` vmapped over (keys, boxes) and jitted, once per box setting."""
+    return jax.jit(jax.vmap(lambda k, b: sample_plausible(k, b, box_config)))
 
 
 def judge(ctx: Setup, replayer: Replayer, episode: np.ndarray, u: np.ndarray,
@@ -161,9 +173,10 @@ def judge(ctx: Setup, replayer: Replayer, episode: np.ndarray, u: np.ndarray,
     bar = _bar(progress, n, "replays", "episode")
     for lo in range(0, n, replayer.chunk):
         idx = np.arange(lo, min(lo + replayer.chunk, n))
-        sc = ctx.attack.materialize(jnp.asarray(u[idx]), jnp.asarray(episode[idx]),
+        full = np.resize(idx, replayer.chunk)  # one shape for every chunk (padding dropped)
+        sc = ctx.attack.materialize(jnp.asarray(u[full]), jnp.asarray(episode[full]),
                                     ctx.scenarios, ctx.box)
-        traj = replayer(sc, ctx.keys[episode[idx]])
+        traj = take(replayer(sc, ctx.keys[episode[full]]), slice(0, len(idx)))
         found = failures(traj, moving_speed=config.moving_speed,
                          standing_speed=config.standing_speed, dt=dt)
         parts.append(found)

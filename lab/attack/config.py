@@ -111,7 +111,7 @@ class AttackConfig:
     plausibility_weight: float = 100.0  # per m^2 of squared hinge, over (0.1 m)^2
     moving_speed: float = 0.1  # m/s: a failure's robot speed at the collision row
     standing_speed: float = 0.2  # m/s: slower colliding pedestrians are "standing"
-    validate_margin: float = -1.0  # m: a restart's closest point below it is validated too
+    validate_margin: float = -1.0  # m: a restart's lowest objective score below it: validated
     through_planner: bool = False  # True: the gradient also flows through the planner's MPC
     arms: tuple[str, ...] = ("gradient", "iid", "cem")  # the arms `shine attack` runs (ARMS)
     #: The ranking score (m, lower = closer to a failure; ``objective_score``): "margin" the

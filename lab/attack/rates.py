@@ -105,8 +105,10 @@ def verdict(name: str, arm: dict[str, Any], comparison: dict[str, Any] | None,
     met = overall and len(met_p) >= min_patterns
     where = ", ".join(f"{q} {comparison[q]['ratio']:.1f}x "
                       f"p={comparison[q]['fisher']['p_two_sided']:.2g}" for q in met_p) or "none"
+    rr = (f"{ratio:.2f}x i.i.d. [95% {lo:.2f}, {hi:.2f}]" if not math.isnan(ratio)
+          else "no failure in either arm")
     line = (f"{name}: {arm['failures']} validated failures in {arm['evaluations']:.0f} "
-            f"evaluations, {ratio:.2f}x i.i.d. [95% {lo:.2f}, {hi:.2f}], Fisher p = {p:.3g}; "
+            f"evaluations, {rr}, Fisher p = {p:.3g}; "
             f"target (>= {factor:g}x, p < {alpha:g}, in >= {min_patterns} patterns) "
             f"{'MET' if met else 'not met'}; patterns meeting it: {where}")
     return {"met": met, "overall": overall, "patterns_met": met_p, "line": line}
