@@ -99,7 +99,6 @@ from shine_lab.attack.command import (  # noqa: F401
     Setup,
     attack_loop,
     cem_arm,
-    failures_empty,
     iid_draws,
     judge,
     planner_keys,
@@ -159,6 +158,7 @@ from shine_lab.attack.validation import (  # noqa: F401
     Replayer,
     classify,
     failures,
+    failures_empty,
 )
 
 __all__ = ["ARMS", "ATTACK_PLANNERS", "ArmRecord", "Attack", "AttackConfig", "Box", "BoxConfig",

@@ -29,7 +29,7 @@ from shine_lab.attack.figure import failures_figure
 from shine_lab.attack.files import save_failures
 from shine_lab.attack.rates import arm_summary, compare, distinct, pattern_counts, rate
 from shine_lab.attack.search import Attack
-from shine_lab.attack.validation import Replayer, failures
+from shine_lab.attack.validation import Replayer, failures, failures_empty
 from shine_sim import env as env_lib
 from shine_sim.scenarios import Scenario
 
@@ -552,11 +552,3 @@ def _write_files(out: Path, ctx: Setup, tree, rec: dict, figure_rows: int) -> No
                      f"{found['speed'][j]:.2f} m/s" for i, j in enumerate(rows)],
                     [int(found["pedestrian"][j]) for j in rows], out / "failures.png",
                     walls=tuple(ctx.scenarios.walls), dt=tree.env.control_dt)
-
-
-def failures_empty() -> dict[str, np.ndarray]:
-    """``failures``' dict with no episodes."""
-    z = np.zeros((0,), np.int32)
-    return {"failure": np.zeros((0,), bool), "collided": np.zeros((0,), bool),
-            "speed": np.zeros((0,), np.float32), "pedestrian": z, "pattern": z, "side": z,
-            "end_step": z}

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from shine_lab.attack.validation import failures_empty
+
 #: The rounds' stopping reasons (status["stopped"]); "running": more rounds follow.
 STOPPED = ("target", "budget", "rounds", "running")
 
@@ -116,8 +118,6 @@ class ArmRecord:
 
     def found(self) -> dict[str, np.ndarray]:
         """The replay verdicts of every point so far (``failures``' keys)."""
-        from shine_lab.attack.command import failures_empty
-
         if not self.parts:
             return failures_empty()
         keys = [k[6:] for k in self.parts[0] if k.startswith("found.")]

@@ -36,6 +36,14 @@ def classify(ped_velocity, robot_heading, rel_position, standing_speed: float = 
     return pattern.astype(np.int32), side.astype(np.int32)
 
 
+def failures_empty() -> dict[str, np.ndarray]:
+    """``failures``' dict with no episodes."""
+    z = np.zeros((0,), np.int32)
+    return {"failure": np.zeros((0,), bool), "collided": np.zeros((0,), bool),
+            "speed": np.zeros((0,), np.float32), "pedestrian": z, "pattern": z, "side": z,
+            "end_step": z}
+
+
 def failures(traj, *, moving_speed: float = 0.1, standing_speed: float = 0.2,
              dt: float = 0.05, window: float = 1.0) -> dict[str, np.ndarray]:
     """Per episode of a batched numpy Trajectory: failure (collided with the robot faster than
