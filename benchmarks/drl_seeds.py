@@ -9,7 +9,7 @@ weights (shine_jax/weights/drl.msgpack; --no-shipped leaves them out) as one mor
 planner `drl` of `shine bench` (`--set drl.weights=FILE`: the same machinery,
 shine_sim.evaluation.bench) in the corridor on the same --episodes seeded episodes (seed
 --seed, paired across checkpoints) in two crowds: the reference crowd (`shine bench`'s default)
-and the calibrated one (shine_sim.social_force.CALIBRATED, configs/crowd_calibrated.toml).
+and the calibrated one (configs/crowd_calibrated.toml: Social Force and walking speed).
 
 Per checkpoint and crowd: success with its Wilson interval, collision, timeout and time to goal
 (successful episodes), the paired success against the shipped weights (McNemar's exact test),
@@ -190,14 +190,11 @@ def markdown(doc: dict) -> str:
 
 
 def crowd_tree(tree, crowd: str):
-    """The tree of one crowd: as given ("reference") or with the calibrated Social Force."""
-    from shine_sim import social_force as sf
+    """The tree of one crowd: as given ("reference") or with the calibrated preset's file
+    (its Social Force and its desired walking speeds) over it."""
+    from benchmarks.crowd_realism import preset_tree
 
-    if crowd == "reference":
-        return tree
-    env = dataclasses.replace(tree.env, social_force=dataclasses.replace(
-        tree.env.social_force, **sf.CALIBRATED))
-    return dataclasses.replace(tree, env=env)
+    return tree if crowd == "reference" else preset_tree(tree)
 
 
 def evaluate(tree, weights: dict[str, str | None], *, chunk: int | None = None,
@@ -290,6 +287,7 @@ def main(argv=None) -> int:
            "spread": {crowd: spread(rows, crowd) for crowd in CROWDS},
            "ship": decide(rows),
            "calibrated_social_force": config_dict(crowd_tree(tree, "calibrated").env.social_force),
+           "calibrated_walking_speed": config_dict(crowd_tree(tree, "calibrated").layout.corridor),
            "config": config_dict(tree)}
     doc["wall_s"] = round(time.time() - t0, 1)
     write_report(args.out, RESULT_FILE, doc)

@@ -419,7 +419,8 @@ def rollout(state: CrowdState, robot_positions=None, robot_velocities=None, *,
     return final, jnp.concatenate([state.positions[None], traj], axis=0)
 
 
-#: The calibrated crowd (benchmarks/crowd_realism.py): Social Force parameters whose
-#: pedestrian-pedestrian minimum distances in the corridor match ETH/UCY's; the rest as the
-#: default. configs/crowd_calibrated.toml holds the same values for --config.
-CALIBRATED = {"strength": 6.0, "range": 0.75, "anisotropy_lambda": 0.7}
+#: The calibrated crowd's Social Force part (benchmarks/crowd_realism.py --search, 2026-12-24:
+#: the best point of max(KS all encounters, KS head-on, KS walking speed) against ETH/UCY); the
+#: rest as the default. configs/crowd_calibrated.toml holds the same values for --config, and
+#: the preset's desired walking speed too (a scenario field, layout.corridor.speed_mean/std).
+CALIBRATED = {"strength": 4.0, "range": 1.25, "anisotropy_lambda": 0.4}

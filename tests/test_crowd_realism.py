@@ -140,8 +140,10 @@ def test_speed_override_reaches_the_scenario():
         cr.settings({"speed": 1.0})
 
 
-def test_search_preset_is_the_preset_file_at_the_trees_speeds():
+def test_search_preset_is_the_preset_file_over_the_tree():
     from shine_cli.config import resolve_tree
 
     base = resolve_tree(assignments=["layout.corridor.speed_mean=1.1"])
-    assert cr.point_of(cr.preset_tree(base)) == {**cr.point_of(base), **sf.CALIBRATED}
+    # the file sets the Social Force part and the walking speed: both win over the tree's
+    assert cr.point_of(cr.preset_tree(base)) == {**cr.point_of(base), **sf.CALIBRATED,
+                                                 "speed_mean": 1.2, "speed_std": 0.26}

@@ -134,6 +134,9 @@ def test_drl_seeds_quick_on_a_tiny_checkpoint(tmp_path, monkeypatch, capsys):
     row = doc["rows"]["seed3"]
     assert row["seed"] == 3 and row["crowds"]["calibrated"]["n"] == 2
     assert doc["ship"]["pick"] == "seed3" and doc["ship"]["differs_from_shipped"]
-    assert doc["calibrated_social_force"]["strength"] == 6.0 and doc["device"]
+    from shine_sim import social_force as sf
+
+    assert doc["calibrated_social_force"]["strength"] == sf.CALIBRATED["strength"]
+    assert doc["calibrated_walking_speed"]["speed_mean"] == 1.2 and doc["device"]
     assert "| seed3 | 0.25 / 0.50 | calibrated | 2 |" in capsys.readouterr().out
     assert drl_seeds.main(["--dir", str(tmp_path / "none"), "--no-shipped", "--quick"]) == 2
