@@ -474,6 +474,59 @@ def render_drl_seeds(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_attack(data: dict, entry: dict) -> Rendered:
+    """`shine attack` attack.json: per arm its closed-loop evaluations, validated failures, the
+    rate per 1,000 with its exact (Clopper-Pearson) interval, Fisher's exact p against the
+    i.i.d. arm and the rate ratio; the rounds run and why they stopped."""
+    header = ["arm", "objective", "evaluations", "validated failures", "per 1,000 [95% exact]",
+              "Fisher p vs i.i.d.", "ratio vs i.i.d.", "rounds (stopped by)"]
+    arms, rounds = data["arms"], data.get("rounds") or {}
+    stop = f"{rounds.get('rounds', 1)} ({rounds.get('stopped', '-')})"
+    rows = []
+    for arm in data["run"]["arms"]:
+        a = arms[arm]
+        fisher = (a.get("fisher_vs_iid") or {}).get("p_two_sided")
+        rows.append([anchor(entry["id"], arm), arm, data["run"].get("objective", "margin"),
+                     fmt(a["evaluations"], 0), str(a["failures"]),
+                     with_ci(a["per_1000"], a["per_1000_exact_interval"], 1),
+                     fmt(fisher) if arm != "iid" else "-",
+                     fmt(a.get("ratio_vs_iid"), 2) if arm != "iid" else "-", stop])
+    return header, rows, (data.get("wall_time") or {}).get("device")
+
+
+def render_tune(data: dict, entry: dict) -> Rendered:
+    """`shine tune` tune.json: the held-out closed loop before and after each run (Adam with its
+    estimator, the (1+1)-ES at equal cost): the tuned planning allowance and speed limit,
+    success and collisions [95% Wilson], time to goal and jerk; the paired change of success
+    [95%] with McNemar's p, of time to goal (episodes that succeed both times) and the verdict
+    against issue 39's target."""
+    header = ["run", "pedestrian_margin m", "v_max m/s", "n", "success [95% CI]",
+              "collisions [95% CI]", "time to goal s", "jerk", "success change [95%]",
+              "McNemar p", "time to goal change [95%]", "cost (forward-eq.)", "verdict"]
+    held, paired = data["held_out"], data.get("paired") or {}
+    rows = []
+    for run in ("before", *data["runs"]):
+        h = held[run]
+        theta = data["theta_before"] if run == "before" else data["runs"][run]["theta_after"]
+        pr = paired.get(run) or {}
+        tc = pr.get("time_change") or {}
+        label = run if run == "before" else f"{run} ({data['estimator']})" if run == "adam" \
+            else "(1+1)-ES"
+        rows.append([
+            anchor(entry["id"], run), label, fmt(theta.get("pedestrian_margin")),
+            fmt(theta.get("v_max"), 2), str(h["episodes"]),
+            with_ci(h["success"]["rate"], h["success"]["interval"]),
+            with_ci(h["collision"]["rate"], h["collision"]["interval"]),
+            fmt(h["time_to_goal"]["mean"], 2), fmt(h["jerk"]["mean"]),
+            with_ci(pr["success_change"]["mean"], pr["success_change"]["interval"])
+            if pr else "-", fmt(pr.get("mcnemar_p")),
+            with_ci(100 * tc["relative"], [100 * x for x in tc["relative_interval"]], 1) + " %"
+            if tc else "-",
+            fmt(data["runs"][run]["cost_forward_equivalents"], 1) if run != "before" else "-",
+            (data.get("verdict") or {}).get(run, {}).get("line", "-").split(":")[0]])
+    return header, rows, data.get("device")
+
+
 def render_tune_window(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.tune_window` tune_window.json: per truncation window, the batch
     gradient's norm, its finite episodes, its cosine and relative error against the untruncated
@@ -515,6 +568,8 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "ci_time": render_ci_time,
     "crowd_search": render_crowd_search,
     "drl_seeds": render_drl_seeds,
+    "attack": render_attack,
+    "tune": render_tune,
     "tune_window": render_tune_window,
 }
 

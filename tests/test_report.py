@@ -163,6 +163,43 @@ def test_tune_window_renderer_marks_the_recommended_window():
     assert exploded["reference"] == "smoothed" and exploded["recommended_window"] == 100
 
 
+def test_tune_renderer_rows_before_and_after_each_run():
+    arm = lambda succ, t: {  # noqa: E731
+        "episodes": 4, "success": {"rate": succ, "interval": [succ - 0.1, 1.0]},
+        "collision": {"rate": 1 - succ, "interval": [0.0, 0.5]}, "jerk": {"mean": 0.2},
+        "time_to_goal": {"mean": t}}
+    data = {"estimator": "pathwise", "device": "cpu",
+            "theta_before": {"pedestrian_margin": 0.1, "v_max": 1.5},
+            "runs": {"adam": {"theta_after": {"pedestrian_margin": 0.11, "v_max": 1.7},
+                              "cost_forward_equivalents": 20.5}},
+            "held_out": {"before": arm(1.0, 17.4), "adam": arm(0.75, 15.7)},
+            "paired": {"adam": {"mcnemar_p": 1.0, "success_change": {"mean": -0.25,
+                                                                      "interval": [-0.5, 0.0]},
+                                "time_change": {"relative": -0.096,
+                                                "relative_interval": [-0.098, -0.094]}}},
+            "verdict": {"adam": {"line": "NOT MET (neither target): details"}}}
+    header, rows, device = report.render_tune(data, {"id": "t"})
+    assert device == "cpu" and [r[0] for r in rows] == ["t-before", "t-adam"]
+    assert all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][2] == "0.100" and rows[1][3] == "1.70"
+    assert rows[1][-1] == "NOT MET (neither target)"
+    assert rows[1][11] == "-9.6 [-9.8, -9.4] %" and rows[0][9] == "-"
+
+
+def test_attack_renderer_one_row_per_arm():
+    arm = lambda f, n: {"failures": f, "evaluations": n, "per_1000": 1000 * f / n,  # noqa: E731
+                        "per_1000_exact_interval": [0.0, 9.0],
+                        "fisher_vs_iid": {"p_two_sided": 1.0}, "ratio_vs_iid": None}
+    data = {"run": {"arms": ["gradient", "iid"], "objective": "brake"},
+            "arms": {"gradient": arm(0, 420.9), "iid": arm(1, 423)},
+            "rounds": {"rounds": 5, "stopped": "budget"}, "wall_time": {"device": "cpu"}}
+    header, rows, device = report.render_attack(data, {"id": "a"})
+    assert device == "cpu" and [r[0] for r in rows] == ["a-gradient", "a-iid"]
+    assert all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][3] == "421" and rows[1][4] == "1" and rows[0][6] == "1.000"
+    assert rows[1][6] == "-" and rows[0][-1] == "5 (budget)"
+
+
 def test_unknown_kind_is_rejected(tmp_path):
     entry = _entry(tmp_path, "nope", {"a": 1})
     with pytest.raises(report.ReportError, match="unknown kind 'nope'"):
