@@ -117,6 +117,7 @@ def test_drl_seeds_table():
                                           "drl-seeds-spread-reference"}
 
 
+@pytest.mark.slow  # the whole command at --quick (12 s); its pieces are tested above
 def test_drl_seeds_quick_on_a_tiny_checkpoint(tmp_path, monkeypatch, capsys):
     """The whole script on one untrained checkpoint in one crowd (one compile; the shipped
     weights left out): the file, the rule's pick and the table."""
