@@ -126,6 +126,7 @@ def closed_loop():
     return cfg, ecfg, decisions, outcomes, traj
 
 
+@pytest.mark.slow  # the closed-loop fixture compiles three MJX loops (about 100 s on 2 cores)
 def test_the_chosen_class_branch_continues_the_episode(closed_loop):
     cfg, ecfg, decisions, outcomes, traj = closed_loop
     steps, _ = cfg.steps(ecfg.control_dt)
@@ -140,6 +141,7 @@ def test_the_chosen_class_branch_continues_the_episode(closed_loop):
     assert checked >= 2
 
 
+@pytest.mark.slow  # the closed-loop fixture compiles three MJX loops (about 100 s on 2 cores)
 def test_the_chosen_branch_realizes_the_episodes_own_pass(closed_loop):
     _, _, decisions, outcomes, _ = closed_loop
     realized = np.asarray(outcomes.realized)
@@ -147,6 +149,7 @@ def test_the_chosen_branch_realizes_the_episodes_own_pass(closed_loop):
     assert np.all(np.isin(realized, [-1.0, 0.0, 1.0]))
 
 
+@pytest.mark.slow  # the closed-loop fixture compiles three MJX loops (about 100 s on 2 cores)
 def test_forcing_another_class_changes_the_continuation(closed_loop):
     _, _, decisions, outcomes, _ = closed_loop
     valid = np.asarray(decisions.valid[0])
