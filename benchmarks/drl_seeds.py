@@ -280,14 +280,15 @@ def main(argv=None) -> int:
             rows[label]["crowds"][crowd] = f
         if SHIPPED in per_episode and len(per_episode) > 1:
             paired[crowd] = metrics.paired_outcomes(per_episode, SHIPPED)
+    calibrated = crowd_tree(tree, "calibrated")
     doc = {"command": f"{PROG} {' '.join(sys.argv[1:] if argv is None else argv)}",
            "commit": provenance.commit(), "device": jax.devices()[0].device_kind,
            "date": date.today().isoformat(), "wall_s": None, "episodes": args.episodes,
            "seed": args.seed, "crowds": list(CROWDS), "rows": rows, "paired": paired,
            "spread": {crowd: spread(rows, crowd) for crowd in CROWDS},
            "ship": decide(rows),
-           "calibrated_social_force": config_dict(crowd_tree(tree, "calibrated").env.social_force),
-           "calibrated_walking_speed": config_dict(crowd_tree(tree, "calibrated").layout.corridor),
+           "calibrated_social_force": config_dict(calibrated.env.social_force),
+           "calibrated_walking_speed": config_dict(calibrated.layout.corridor),
            "config": config_dict(tree)}
     doc["wall_s"] = round(time.time() - t0, 1)
     write_report(args.out, RESULT_FILE, doc)
