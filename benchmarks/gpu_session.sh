@@ -31,7 +31,8 @@
 #   v_max) on the success-time Pareto objective over whole episodes (diff.objective=pareto,
 #   diff.steps=0: env.timeout_steps, diff.window=TUNE_WINDOW, default 0), two runs side by
 #   side: the pathwise estimator with the (1+1)-ES at equal cost, and the smoothed one (2 pairs
-#   a step, no ES); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS (default
+#   a step, no ES), lambda = TUNE_TIME_WEIGHT (default 0.005 per second: the CPU run of
+#   2026-12-24 found 0.05 trades safety for speed); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS (default
 #   4; smoothed: one fewer) Adam steps, 4,096 held-out paired episodes each in one batch
 #   (issue 39 item 3). Sized for about 7 minutes each sharing one card: see
 #   docs/differentiable.md, "Sizes of the GPU tune".
@@ -92,6 +93,7 @@ for part in ${parts//,/ }; do
     tune)
       te=${TUNE_EPISODES:-64} ts=${TUNE_STEPS:-4} tw=${TUNE_WINDOW:-0}
       pareto="--set diff.objective=pareto --set diff.steps=0 --set diff.window=$tw"
+      pareto="$pareto --set diff.time_weight=${TUNE_TIME_WEIGHT:-0.005}"
       what="--params mpc.weights,consistency,pedestrian_margin,v_max --eval-episodes 4096"
       timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
         --steps "$ts" $pareto --set tune.eval_chunk=4096 --set tune.estimator=pathwise \
