@@ -19,8 +19,10 @@ seeds' intervals overlap).
 The ship rule (`ship_rule`) never looks at the corridor, which is the test world: among the
 checkpoints (the shipped one included) it picks the one whose final greedy evaluation in its
 training run (circle crossing, the training distribution, on the run's own evaluation episodes,
-from the checkpoint's meta) has the highest success rate; ties go to the lower collision rate,
-then to the shipped weights, then to the lower seed. The output says which it picks and whether
+from the checkpoint's meta) has the highest success rate, where a difference inside the two 95 %
+Wilson intervals is a tie (the house rule; 100 evaluation episodes resolve about 10 points); ties
+go to the lower collision rate (same tie rule), then to the shipped weights (no change without
+evidence), then to the best rates and the lower seed. The output says which it picks and whether
 that is the shipped one.
 
 Writes OUT/drl_seeds.json (atomically: per row and crowd the figures above, the spread, the
@@ -39,10 +41,16 @@ from datetime import date
 from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, resolve, write_report
+from shine_sim.evaluation import stats
 
 PROG = "python -m benchmarks.drl_seeds"
 CROWDS = ("reference", "calibrated")
 SHIPPED = "shipped"
+#: The ship rule in words (`ship_rule`), as drl_seeds.json records it.
+RULE = ("highest final greedy circle-crossing evaluation success (the training run's own "
+        "evaluation episodes), a difference inside the 95 % Wilson intervals being a tie; "
+        "ties: lowest collision (same tie rule), then the shipped weights, then the best "
+        "rates and the lowest seed; the corridor is never looked at")
 RESULT_FILE = "drl_seeds.json"
 #: --quick: episodes and control periods per episode (2 s at 20 Hz)
 QUICK_EPISODES, QUICK_STEPS = 4, 40
@@ -87,21 +95,48 @@ def parse_args(argv=None) -> argparse.Namespace:
 # The ship rule and the table (pure: no jax)
 
 
+def _tie_aware_best(labels: list[str], rate, n, higher_is_better: bool) -> list[str]:
+    """The labels no other label beats on one rate: A beats B when their 95 % Wilson intervals
+    (rate x n successes of n) are apart in A's favour; with n None the rates count as exact
+    (A beats B when strictly better)."""
+    def interval(label):
+        k, m = n(label), rate(label)
+        if k is None:
+            return (m, m)
+        return stats.wilson_interval(round(m * k), k)
+
+    def beats(a, b):
+        (a_lo, a_hi), (b_lo, b_hi) = interval(a), interval(b)
+        if n(a) is None or n(b) is None:
+            return rate(a) > rate(b) if higher_is_better else rate(a) < rate(b)
+        return a_lo > b_hi if higher_is_better else a_hi < b_lo
+
+    return [b for b in labels if not any(beats(a, b) for a in labels if a != b)]
+
+
 def ship_rule(candidates: dict[str, dict]) -> str:
     """The checkpoint to ship, by its training run's final greedy evaluation (circle crossing,
-    never the corridor): the highest success_rate; ties: the lowest collision_rate, then the
-    shipped weights (label SHIPPED), then the lowest seed. candidates: {label: {"success_rate",
-    "collision_rate", "seed" (int or None)}}; ValueError when there are none."""
+    never the corridor), with the house rule that a difference inside its interval is a tie:
+    the checkpoints no other beats on success (95 % Wilson intervals apart, on the evaluation's
+    n episodes); of those, the ones no other of them beats on collisions; of those, the shipped
+    weights (label SHIPPED) if among them: no change without evidence. candidates: {label:
+    {"success_rate", "collision_rate", "seed" (int or None), "n" (episodes; None or absent:
+    the rates count as exact)}}; without the shipped weights among the tied, the best rates
+    decide, then the lowest seed. ValueError when there are none."""
     if not candidates:
         raise ValueError("ship rule: no checkpoint to choose from")
+    n = lambda label: candidates[label].get("n")  # noqa: E731
+    pool = _tie_aware_best(list(candidates), lambda c: candidates[c]["success_rate"], n, True)
+    pool = _tie_aware_best(pool, lambda c: candidates[c]["collision_rate"], n, False)
+    if SHIPPED in pool:
+        return SHIPPED
 
-    def key(label):
+    def order(label):
         c = candidates[label]
         seed = c.get("seed")
-        return (-c["success_rate"], c["collision_rate"], label != SHIPPED,
-                seed if seed is not None else -1, label)
+        return (-c["success_rate"], c["collision_rate"], seed if seed is not None else -1, label)
 
-    return min(candidates, key=key)
+    return min(pool, key=order)
 
 
 def checkpoints(directory: Path) -> dict[int, Path]:
@@ -143,9 +178,7 @@ def decide(rows: dict[str, dict]) -> dict:
     candidates = {label: r["training_final"] | {"seed": r["seed"]} for label, r in rows.items()
                   if r.get("training_final")}
     pick = ship_rule(candidates)
-    return {"rule": "highest final greedy circle-crossing evaluation success (the training "
-            "run's own evaluation episodes); ties: lowest collision, then the shipped weights, "
-            "then the lowest seed; the corridor is never looked at",
+    return {"rule": RULE,
             "pick": pick, "pick_seed": rows[pick]["seed"],
             "shipped_is_candidate": SHIPPED in candidates,
             "differs_from_shipped": pick != SHIPPED}
@@ -229,8 +262,9 @@ def _training_final(meta: dict) -> dict | None:
     if not history:
         return None
     last = history[-1]
-    return {k: last.get(k) for k in ("success_rate", "collision_rate", "timeout_rate", "return",
-                                     "episode")}
+    final = {k: last.get(k) for k in ("success_rate", "collision_rate", "timeout_rate",
+                                      "return", "episode")}
+    return final | {"n": (meta.get("drl_train") or {}).get("eval_episodes")}
 
 
 def main(argv=None) -> int:

@@ -474,6 +474,28 @@ def render_drl_seeds(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_drl_train(data: dict, entry: dict) -> Rendered:
+    """`shine train-drl --seeds` drl_seeds_train.json: per seed the greedy circle-crossing
+    evaluation (the training run's own episodes) at the last evaluation, the lowest and highest
+    success over the second half of training (how much one checkpoint is a draw), the steps and
+    the wall time of the whole vmapped run."""
+    header = ["seed", "final eval success / collisions / timeouts", "episodes",
+              "success range over the second half", "gradient steps", "environment steps",
+              "wall s (all seeds)"]
+    rows = []
+    for seed, run in sorted(data["runs"].items(), key=lambda kv: int(kv[0])):
+        final, history = run["final"], run["history"]
+        half = [h["success_rate"] for h in history if h["episode"] >= run["episodes"] / 2]
+        spread = f"{fmt(min(half), 2)} to {fmt(max(half), 2)} ({len(half)} evaluations)" \
+            if half else "-"
+        rows.append([anchor(entry["id"], f"seed{seed}"), seed,
+                     f"{fmt(final['success_rate'], 2)} / {fmt(final['collision_rate'], 2)} / "
+                     f"{fmt(final['timeout_rate'], 2)}", fmt(run["episodes"], 0), spread,
+                     fmt(run["gradient_steps"], 0), fmt(run["env_steps"], 0),
+                     fmt(data["wall_s"], 0)])
+    return header, rows, data.get("device")
+
+
 def render_attack(data: dict, entry: dict) -> Rendered:
     """`shine attack` attack.json: per arm its closed-loop evaluations, validated failures, the
     rate per 1,000 with its exact (Clopper-Pearson) interval, Fisher's exact p against the
@@ -568,6 +590,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "ci_time": render_ci_time,
     "crowd_search": render_crowd_search,
     "drl_seeds": render_drl_seeds,
+    "drl_train": render_drl_train,
     "attack": render_attack,
     "tune": render_tune,
     "tune_window": render_tune_window,

@@ -95,6 +95,21 @@ def test_ship_rule_never_looks_at_the_corridor():
     assert pick({"seed4": tie | {"seed": 4}, "seed2": tie | {"seed": 2}}) == "seed2"
     with pytest.raises(ValueError, match="no checkpoint"):
         pick({})
+    # with the evaluation's n a difference inside the Wilson intervals is a tie (the GPU run of
+    # 2026-12-24: 0.91 against 0.88 on 100 episodes each, collisions 0.09 against 0.11)
+    run = {"seed0": (0.86, 0.07, 0), "seed1": (0.91, 0.09, 1), "seed2": (0.08, 0.05, 2),
+           "shipped": (0.88, 0.11, None)}
+    cand = {k: {"success_rate": s, "collision_rate": c, "seed": sd, "n": 100}
+            for k, (s, c, sd) in run.items()}
+    assert pick(cand) == "shipped"
+    assert pick({k: v | {"n": None} for k, v in cand.items()}) == "seed1"  # exact rates
+    # a seed far ahead wins; seed2 is beaten on success and out before collisions count
+    assert pick(cand | {"seed3": {"success_rate": 0.99, "collision_rate": 0.01, "seed": 3,
+                                  "n": 100}}) == "seed3"
+    # success tied, collisions apart: the fewer collisions, even over the shipped weights
+    assert pick({"seed5": {"success_rate": 0.90, "collision_rate": 0.01, "seed": 5, "n": 200},
+                 "shipped": {"success_rate": 0.88, "collision_rate": 0.12, "seed": 0,
+                             "n": 200}}) == "seed5"
     # the spread leaves the shipped weights out; [0.4, 0.6] and [0.89, 1.09] do not overlap
     sp = drl_seeds.spread(rows, "reference")
     assert sp["n_seeds"] == 3 and sp["max_at"] == "seed2" and sp["min"] == 0.5

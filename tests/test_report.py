@@ -338,3 +338,23 @@ def test_drl_seeds_renderer_rows_pick_and_spread():
     assert cells["drl-seeds-shipped-reference"]["training eval success / collisions"] == "-"
     assert "intervals overlap" in cells["drl-seeds-spread-reference"]["success [95% CI]"]
     assert "drl-seeds-spread-calibrated" not in cells  # no trained seed there
+
+
+def test_drl_train_renderer_spread_over_the_second_half():
+    hist = lambda *s: [{"success_rate": v, "episode": 100 * i}  # noqa: E731
+                       for i, v in enumerate(s)]
+    run = lambda h: {"final": {"success_rate": h[-1]["success_rate"], "collision_rate": 0.1,  # noqa: E731
+                               "timeout_rate": 0.0}, "history": h, "episodes": 400,
+                     "gradient_steps": 10, "env_steps": 20}
+    data = {"runs": {"10": run(hist(0.0, 0.9, 0.3, 0.7, 0.5)), "2": run(hist(0.0, 0.1))},
+            "wall_s": 12.0, "device": "H200"}
+    header, rows, device = report.render_drl_train(data, {"id": "drl-train"})
+    cells = {r[0]: dict(zip(["anchor", *header], r, strict=True)) for r in rows}
+    assert [r[1] for r in rows] == ["2", "10"] and device == "H200"  # seeds in numeric order
+    # the second half is episodes >= 200: 0.3, 0.7, 0.5 (the early 0.9 does not count)
+    assert cells["drl-train-seed10"]["success range over the second half"] == \
+        "0.30 to 0.70 (3 evaluations)"
+    assert cells["drl-train-seed10"]["final eval success / collisions / timeouts"] == \
+        "0.50 / 0.10 / 0.00"
+    # a run whose history stops before the second half
+    assert cells["drl-train-seed2"]["success range over the second half"] == "-"
