@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Every GPU measurement of the 2026-12-24 session in one script; the parts named run at the
-# same time on the card (profile: alone, after the others, since it times kernels):
+# same time on the card (profile: alone, after the others, since it times kernels). Measured on
+# one H200 (2026-12-24): tune, attack and tune_window do not fit one 600 s call when they share
+# the card (none finished; docs/differentiable.md, "Sizes of the GPU tune"): give each its own
+# call.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
