@@ -12,7 +12,9 @@ Writes DIR/mpc.json with
   compilation, with the Gauss-Newton iterations used (reference: 40-45 ms budget for the
   commercial solver; target 5 ms);
 - throughput: solves/s of a vmapped solve at each batch size on the default jax device, with the
-  feasibility rate and iterations of the batch;
+  feasibility rate and iterations of the batch, under the batch schedules `shine bench` runs on
+  that backend (the tree's `run` section, "auto": on a GPU the fixed schedule and stage unroll 5,
+  on the CPU the adaptive one; `--set run.mpc_schedule=adaptive` measures the other);
 - quality: ``mpc_problems.compare_with_slsqp`` on --quality problems (feasibility rate,
   optimality gap of SLSQP started from our solution, iterations).
 --single-thread restricts XLA's CPU backend to one thread (set before jax is imported).
@@ -74,18 +76,21 @@ def main(argv=None) -> int:
     import numpy as np
 
     from benchmarks.mpc_problems import compare_with_slsqp, random_problem
-    from shine_cli.config import offline_base
+    from shine_cli.config import Config, offline_base
     from shine_jax import mpc
 
     tree = resolve(args, offline_base())
-    config = tree.planner.mpc
+    config = tree.planner.mpc  # one robot's solve: the latency and the quality
+    # a batch as `shine bench` runs it: the backend's batch schedules (run.*: "auto")
+    batch_config = resolve(args, Config()).planner.mpc
     make = jax.jit(lambda k: random_problem(k, config))
     make_batch = jax.jit(jax.vmap(lambda k: random_problem(k, config)))
     key = jax.random.PRNGKey(args.seed)
     out = {
         "jax": jax.__version__, "python": platform.python_version(),
         "default_device": str(jax.devices()[0]), "single_thread": args.single_thread,
-        "config": config_dict(tree), "mpc_config": dataclasses.asdict(config), "latency": {},
+        "config": config_dict(tree), "mpc_config": dataclasses.asdict(config),
+        "batch_mpc_config": dataclasses.asdict(batch_config), "latency": {},
         "throughput": [], "quality": None,
     }
 
@@ -110,7 +115,7 @@ def main(argv=None) -> int:
           f"p99 {out['latency']['p99_ms']:.2f} ms, {np.mean(iters):.1f} iterations", flush=True)
 
     # Batched throughput on the default device.
-    solve_batch = jax.jit(jax.vmap(lambda p: mpc.solve(p, config)))
+    solve_batch = jax.jit(jax.vmap(lambda p: mpc.solve(p, batch_config)))
     for b in args.batches:
         batch = make_batch(jax.random.split(jax.random.fold_in(key, b), b))
         t0 = time.perf_counter()
@@ -122,14 +127,15 @@ def main(argv=None) -> int:
             jax.block_until_ready(solve_batch(batch))
             times.append(time.perf_counter() - t0)
         sec = float(np.median(times))
-        row = {"batch": b, "device": str(jax.devices()[0]), "seconds": sec,
+        row = {"batch": b, "device": str(jax.devices()[0]), "schedule": batch_config.schedule,
+               "stage_unroll": batch_config.stage_unroll, "seconds": sec,
                "solves_per_s": b / sec, "first_call_s": first,
                "feasible_rate": float(jnp.mean(sols.feasible)),
                "iterations_mean": float(jnp.mean(sols.iterations)),
                "iterations_max": int(jnp.max(sols.iterations))}
         out["throughput"].append(row)
-        print(f"batch {b}: {row['solves_per_s']:.0f} solves/s, feasible "
-              f"{row['feasible_rate']:.3f}", flush=True)
+        print(f"batch {b} ({batch_config.schedule} schedule): {row['solves_per_s']:.0f} "
+              f"solves/s, feasible {row['feasible_rate']:.3f}", flush=True)
 
     # Quality against scipy SLSQP.
     if args.quality:
