@@ -1,4 +1,5 @@
-"""notebooks/quickstart.ipynb executes end to end (CI: within 3 minutes on CPU)."""
+"""notebooks/quickstart.ipynb executes end to end (slow: within 3 minutes on CPU; -m slow), and
+the cheap static check CI runs."""
 
 import os
 from pathlib import Path
@@ -8,6 +9,7 @@ import pytest
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "quickstart.ipynb"
 
 
+@pytest.mark.slow  # about 90 s on 2 CPU cores; CI runs the static check below
 def test_quickstart_notebook_runs(data_dir, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
@@ -20,3 +22,10 @@ def test_quickstart_notebook_runs(data_dir, tmp_path, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert (tmp_path / "out" / "quickstart" / "episode.png").is_file()
+
+
+def test_quickstart_notebook_parses_compiles_and_names_exist():
+    """The cheap check of the notebook in CI (its execution above is slow-marked)."""
+    from notebook_static import check_notebook
+
+    check_notebook(NOTEBOOK)

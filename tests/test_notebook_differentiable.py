@@ -45,6 +45,7 @@ def check_gradient_agreement(nb) -> None:
         assert abs(g - fd) <= TOLERANCE * abs(fd), (name, g, fd)
 
 
+@pytest.mark.slow  # about 100 s on 2 CPU cores; CI runs the static check below
 def test_differentiable_notebook_runs(tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
@@ -87,3 +88,16 @@ def test_the_check_rejects_disagreeing_numbers():
     nb.cells[1].metadata["tags"] = []
     with pytest.raises(ValueError):  # no assertion cell
         check_gradient_agreement(nb)
+
+
+def test_differentiable_notebook_parses_compiles_and_names_exist():
+    """The cheap check of the notebook in CI (its execution above is slow-marked); the
+    gradient-check cell is present and asserts the bound."""
+    nbformat = pytest.importorskip("nbformat")
+    from notebook_static import check_notebook
+
+    check_notebook(NOTEBOOK)
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    (cell,) = [c for c in nb.cells if "gradient-check" in c.metadata.get("tags", [])]
+    assert "assert worst <= TOLERANCE" in cell.source
+    assert f"TOLERANCE = {TOLERANCE}" in "".join(c.source for c in nb.cells)
