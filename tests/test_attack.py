@@ -254,7 +254,8 @@ def test_bench_replays_a_failures_file_episode_for_episode(tmp_path, capsys):
     scenarios = env_lib.make_scenarios("corridor", 0, 2, 12)
     keys = jax.random.split(jax.random.fold_in(episode_keys(0, 1)[0], 1), 2)
     failures = attack.save_failures(tmp_path / "f.npz", scenarios, keys=keys)
-    common = ["--planners", "lmpcc", "--set", "env.plant=kinematic",
+    # the Social Force robot: the cheapest closed loop to compile (the replay is planner-blind)
+    common = ["--planners", "social_force", "--set", "env.plant=kinematic",
               "--set", "env.timeout_steps=30"]
     assert shine_cli.main(["bench", "--episodes", "2", "--out", str(tmp_path / "a")]
                           + common) == 0

@@ -23,10 +23,11 @@ GUIDANCE_KEYS = {"classes_per_replan", "multi_class_share", "differs_from_len_sh
 def test_bench_writes_tables_and_figures(tmp_path, capsys):
     out = tmp_path / "bench"
     assert main(["bench", "--episodes", "3", "--chunk", "2", "--set", "env.timeout_steps=30",
-                 "--set", "env.plant=kinematic", "--planners", "social_force,lmpcc,gmpcc",
+                 "--set", "env.plant=kinematic", "--planners", "social_force,gmpcc",
                  "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
-    assert set(doc["planners"]) == {"social_force", "lmpcc", "gmpcc"}
+    # two planners (lmpcc's closed loop, a third compile, runs in test_config's round trip)
+    assert set(doc["planners"]) == {"social_force", "gmpcc"}
     for entry in doc["planners"].values():
         assert KEYS <= set(entry) and {"relative", "ci95"} <= set(entry)
         assert set(entry["passing"]) == {"left", "right", "before", "after"}
@@ -34,7 +35,6 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
     assert doc["planners"]["social_force"]["relative"]["path_length"] in (1.0, None)
     # Closed-loop guidance statistics: only for the planner with guidance.
     assert doc["planners"]["social_force"]["guidance"] is None
-    assert doc["planners"]["lmpcc"]["guidance"] is None
     guide = doc["planners"]["gmpcc"]["guidance"]
     assert GUIDANCE_KEYS <= set(guide) and set(guide["ci95"]) == GUIDANCE_KEYS
     assert guide["n_episodes"] == 3 and 3 <= guide["n_replans"] <= 90  # 30 steps at most

@@ -200,10 +200,21 @@ def test_fuzz_subset(kind, request):
     _assert_clean(planner, groups, results, steps=2)
 
 
-def test_exported_step(lmpcc_run, tmp_path):
+@pytest.fixture(scope="module")
+def lmpcc_first():
+    """The first K scenes of each slot shape (every kind once per shape; the generator's
+    prefix: the same scenes as lmpcc_run's first K of each shape) through jit(Planner.step),
+    2 steps: the exported step's reference, without the slow 1,000-scene subset."""
+    planner = fuzz.build("lmpcc")
+    groups = fuzz.generate(K * len(fuzz.SLOT_SHAPES), slot_shapes=fuzz.SLOT_SHAPES)
+    assert {p: len(g.index) for p, g in groups.items()} == dict.fromkeys(fuzz.SLOT_SHAPES, K)
+    return planner, groups, _run(planner, groups, steps=2)
+
+
+def test_exported_step(lmpcc_first, tmp_path):
     """The first 15 scenes of each shape (every kind once per shape) through the exported
     lmpcc step, 0 pedestrian slots included: clean, and the commands of jit(Planner.step)."""
-    planner, groups, stepped = lmpcc_run
+    planner, groups, stepped = lmpcc_first
     runs, diffs = [], []
     for p, g in groups.items():
         loaded = fuzz.export_step(planner, p, tmp_path)

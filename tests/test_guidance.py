@@ -158,8 +158,9 @@ def test_candidate_switches():
 
     straight = float(np.linalg.norm(empty["goals"][0] - empty["start"]))
     np.testing.assert_allclose(lengths(), straight, rtol=1e-5)
-    assert np.all(lengths(direct_candidate=False) > straight + 1e-4)  # via a sample
-    assert np.all(lengths(candidate_order="longest") > lengths(direct_candidate=False) - 1e-5)
+    via_sample = lengths(direct_candidate=False)  # one compile per config
+    assert np.all(via_sample > straight + 1e-4)  # via a sample
+    assert np.all(lengths(candidate_order="longest") > via_sample - 1e-5)
     with pytest.raises(ValueError, match="candidate_order"):
         GuidanceConfig(candidate_order="shortest")
     with pytest.raises(ValueError, match="seed_share"):

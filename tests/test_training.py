@@ -59,12 +59,17 @@ def test_short_training_lowers_the_loss(zara_slice):
 
 def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
     ckpt = tmp_path / "ck" / "hotel.msgpack"
+    # 32 roadmap samples (the training preset's 256 in the shipped runs): the candidate compile
+    # and solve dominate the test; every output checked below is the same either way
     assert main(["train", "--test-scene", "hotel", "--quick", "--set", "train.max_problems=64",
+                 "--set", "candidates.n_samples=32",
                  "--data-dir", str(data_dir), "--out", str(ckpt)]) == 0
     params, config, meta = checkpoint.load(ckpt)
     assert meta["test_scene"] == "hotel" and "biwi_hotel.txt" not in meta["train_files"]
+    assert meta["candidates"] == "ours" and meta["guidance"]["n_samples"] == 32
     out = tmp_path / "t1"
     assert main(["evaluate-prediction", "--scenes", "hotel", "--max-samples", "48",
+                 "--set", "candidates.n_samples=32",
                  "--data-dir", str(data_dir), "--checkpoint-dir", str(ckpt.parent),
                  "--out", str(out)]) == 0
     table = json.loads((out / "table1.json").read_text())
