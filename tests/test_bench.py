@@ -26,7 +26,7 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
                  "--set", "env.plant=kinematic", "--planners", "social_force,gmpcc",
                  "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
-    # two planners (lmpcc's closed loop, a third compile, runs in test_config's round trip)
+    # two planners (lmpcc's bench loop, a third compile: tests/test_tune.py's held-out loop)
     assert set(doc["planners"]) == {"social_force", "gmpcc"}
     for entry in doc["planners"].values():
         assert KEYS <= set(entry) and {"relative", "ci95"} <= set(entry)

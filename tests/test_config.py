@@ -170,12 +170,15 @@ def test_round_trip_through_metrics_json(tmp_path, capsys):
     """The tree a tiny run records under "config", passed back with --config, is the same tree
     and gives the same metrics."""
     a, b = tmp_path / "a", tmp_path / "b"
-    assert main(["bench", "--episodes", "2", "--planners", "lmpcc", "--seed", "3",
+    # the Social Force robot: the cheapest closed loop to compile (two compiles here, one per
+    # run); the recorded tree still carries every planner field (mpc.outer_iterations below)
+    assert main(["bench", "--episodes", "2", "--planners", "social_force", "--seed", "3",
                  "--set", "env.timeout_steps=20", "--set", "env.plant=kinematic",
                  "--set", "planner.mpc.outer_iterations=4", "--out", str(a)]) == 0
     first = json.loads((a / "metrics.json").read_text())
     assert first["config"]["seed"] == 3 and first["config"]["env"]["timeout_steps"] == 20
-    assert main(["bench", "--planners", "lmpcc", "--config", str(a / "metrics.json"),
+    assert first["config"]["planner"]["mpc"]["outer_iterations"] == 4
+    assert main(["bench", "--planners", "social_force", "--config", str(a / "metrics.json"),
                  "--out", str(b)]) == 0
     second = json.loads((b / "metrics.json").read_text())
     assert second["config"] == first["config"]

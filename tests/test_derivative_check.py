@@ -28,20 +28,25 @@ def _easy_batch(config):
     return jax.tree.map(lambda x: x[None], p), (d / jnp.linalg.norm(d))[None, None]
 
 
-def test_derivatives_agree_with_central_differences_on_an_easy_problem():
+# The converged case (two compiles, about 7 s alone on 2 cores) is slow: the implicit derivative
+# of the converged command against central differences is also tests/test_gradients.py's
+# test_mpc_derivatives_match_central_differences (CI); the unrolled case is only here.
+@pytest.mark.parametrize("variant", [pytest.param("converged", marks=pytest.mark.slow),
+                                     "unrolled"])
+def test_derivatives_agree_with_central_differences_on_an_easy_problem(variant):
     """Converged solver: the implicit derivative is the command's; shipped budget: the
     unrolled derivative is the returned command's (float64, eps 1e-4 and 1e-3 agree)."""
     shipped = robot_planner().mpc
     with jax.enable_x64(True):
         batch, dirs = _easy_batch(shipped)
-        for config in (dc.converged_config(shipped),
-                       dataclasses.replace(shipped, derivative="unrolled")):
-            derivative = dc.reverse_mode(batch, dirs, config)[0]
-            fd, active, _ = dc.central_differences(batch, dirs, config, eps=(1e-3, 1e-4))
-            reference, _, spread = dc.plateau(fd[0])
-            assert spread < dc.PLATEAU_TOL and not active.any()
-            assert abs(reference[0, 1]) > 10 * dc.FLOOR  # omega moves with the pedestrian
-            assert dc.relative_error(derivative, reference) < 0.01, (config, derivative, fd)
+        config = {"converged": dc.converged_config(shipped),
+                  "unrolled": dataclasses.replace(shipped, derivative="unrolled")}[variant]
+        derivative = dc.reverse_mode(batch, dirs, config)[0]
+        fd, active, _ = dc.central_differences(batch, dirs, config, eps=(1e-3, 1e-4))
+        reference, _, spread = dc.plateau(fd[0])
+        assert spread < dc.PLATEAU_TOL and not active.any()
+        assert abs(reference[0, 1]) > 10 * dc.FLOOR  # omega moves with the pedestrian
+        assert dc.relative_error(derivative, reference) < 0.01, (config, derivative, fd)
 
 
 def test_plateau_picks_the_stable_pair():

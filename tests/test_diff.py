@@ -41,12 +41,18 @@ def loop64():
         yield f, theta, _head_on_batch(), jax.random.split(jax.random.PRNGKey(0), 1)
 
 
-def test_closed_loop_derivative_matches_central_differences(loop64):
+@pytest.fixture(scope="module")
+def loop64_jit(loop64):
+    """jit(objective) of loop64: one compile for the value and the terms (call it in x64)."""
+    return jax.jit(loop64[0])
+
+
+def test_closed_loop_derivative_matches_central_differences(loop64, loop64_jit):
     """Forward mode along a direction of all four parameters against a central difference;
     the same call twice gives the same numbers, bit for bit."""
     f, theta, sc, keys = loop64
     with jax.enable_x64(True):
-        value = jax.jit(lambda th: f(th, sc, keys)[0])
+        value = lambda th: loop64_jit(th, sc, keys)[0]  # noqa: E731
         direction = {n: jnp.asarray(d, jnp.float32) for n, d in
                      zip(theta, (1.0, -0.7, 0.5, 0.8), strict=True)}
         jvp = jax.jit(lambda th, d: jax.jvp(lambda t: f(t, sc, keys)[0], (th,), (d,)))
@@ -61,10 +67,10 @@ def test_closed_loop_derivative_matches_central_differences(loop64):
         assert float(value(theta)) == float(v0)
 
 
-def test_terms_are_finite_and_sensible(loop64):
+def test_terms_are_finite_and_sensible(loop64, loop64_jit):
     f, theta, sc, keys = loop64
     with jax.enable_x64(True):
-        _, terms = jax.jit(f)(theta, sc, keys)
+        _, terms = loop64_jit(theta, sc, keys)
     for name, v in dataclasses.asdict(terms).items():
         assert bool(jnp.all(jnp.isfinite(jnp.asarray(v, float)))), name
     assert float(terms.margin[0]) <= float(terms.min_clearance[0]) + 1e-9  # soft-min <= min

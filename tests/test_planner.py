@@ -66,6 +66,10 @@ def test_step_shapes_and_state(planners, kind):
     assert bool(jnp.all(jnp.isfinite(again.plan)))
 
 
+# Slow: about 19 s on 2 cores (a vmapped gmpcc step compile). Vmapped against single steps in
+# CI: tests/test_fuzz.py's test_exported_step (lmpcc's vmapped step against the exported
+# single-scene step) and tests/test_guidance.py's vmap test (the guidance planner).
+@pytest.mark.slow
 def test_vmap_equals_single(planners):
     planner, step = planners["gmpcc"]
     obs = [observation(s) for s in range(2)]
@@ -157,7 +161,9 @@ def test_parallel_backup_gives_the_cond_backups_solutions():
         pl.PlannerConfig(backup_schedule="later")
 
 
-@pytest.mark.parametrize("kind", ["gmpcc", "shine"])
+# gmpcc's episode is slow (a second 200-step closed-loop compile, about 19 s on 2 cores): the
+# class tracking and the guidance statistics are the same code as SHINE's, run in CI.
+@pytest.mark.parametrize("kind", [pytest.param("gmpcc", marks=pytest.mark.slow), "shine"])
 def test_head_on_switch_changes_class_exactly_once(kind):
     """Fig. 3: the pedestrian sidesteps into the robot's side; the followed class (its passing
     side, tracked across replans) changes exactly once, the robot passes on the other side and
