@@ -13,12 +13,6 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Many tests compile the same programs (the shipped planner's step, the closed loop at the same
-# shapes): JAX's persistent compilation cache lets a later compile of an identical program (same
-# HLO, same jax and backend) load the first one's executable, across tests and both workers.
-# Keyed by the program's hash, so a stale entry is never used for a changed program.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".jax_cache"))
-
 
 def _data_dir() -> Path | None:
     from shine_train.eth_ucy import cache_dir
