@@ -211,6 +211,7 @@ def test_settings_come_from_the_config_tree(tmp_path):
     assert "attack.step_size" in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.slow  # 42 s of CI; the arms at equal budget: tests/test_attack_cem.py
 def test_tiny_attack_runs_end_to_end_and_is_deterministic(tmp_path):
     """lmpcc on 2 corridor episodes, 2 iterations of a 4-step rollout, validated on the
     kinematic plant over 40 steps: every file is written, the accounting adds up, and the

@@ -22,6 +22,7 @@ def _rates(ev):
                                "gradient_steps")}
 
 
+@pytest.mark.slow  # 34 s of the CI budget (two smoke trainings); run with -m slow
 def test_train_seeds_matches_train_per_seed(tmp_path):
     runs = drl_train.train_seeds(POLICY, SMOKE, (1, 0), out_dir=tmp_path, progress=False,
                                  log=lambda s: 0, record={"command": "test"})

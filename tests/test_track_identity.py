@@ -5,6 +5,7 @@ planner behind the tracker model."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from shine_jax import planner as pl
 from shine_sim import env as env_lib
@@ -56,6 +57,7 @@ def test_the_history_forgets_the_previous_person():
     assert present[-1] and not present[:-1].any()
 
 
+@pytest.mark.slow  # 12 s of CI; the slot reset is tested above and in test_prediction.py
 def test_the_closed_loop_runs_behind_the_tracker():
     cfg = pl.PlannerConfig(kind="lmpcc", prediction="kalman", unguided_backup=False)
     planner = pl.Planner(cfg)

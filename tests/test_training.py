@@ -81,6 +81,7 @@ def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
     assert "J_theta" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # 24 s of CI; covered by test_reference_candidates.py, test_goal_rule.py
 def test_cli_train_then_evaluate_reference_candidates(data_dir, tmp_path, capsys):
     ckpt = tmp_path / "ck" / "eth.msgpack"
     assert main(["train", "--test-scene", "eth", "--quick", "--set", "train.max_problems=64",
