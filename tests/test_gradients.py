@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from benchmarks.mpc_problems import random_problem
 from shine_jax import mpc
@@ -74,6 +75,7 @@ def test_mpc_derivatives_match_central_differences():
         np.testing.assert_allclose(np.asarray(lhs), np.asarray(rhs), rtol=1e-6)
 
 
+@pytest.mark.slow  # 27 s of CI; the MPC derivatives are checked above
 def test_gradients_finite_and_zero_on_fallback():
     """Random scenes, feasible or not (not brake-safe), plus one with a pedestrian on the
     robot (no feasible plan: the brake): every gradient is finite, and the controls' gradient

@@ -137,6 +137,7 @@ def test_two_crossing_pedestrians_yield_all_four_classes():
     assert np.mean(res.n_valid == 4) >= 0.85
 
 
+@pytest.mark.slow  # 15 s of CI; the goal rule: test_goal_rule.py
 def test_candidate_switches():
     """direct_candidate=False drops the straight segment; candidate_order="longest" represents
     a class by its longest member (the reference's sort); bad option values are rejected."""

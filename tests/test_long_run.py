@@ -2,7 +2,10 @@
 
 import json
 
+import pytest
 
+
+@pytest.mark.slow  # 9 s of CI; run with -m slow
 def test_long_run_report(tmp_path):
     from benchmarks import long_run
 

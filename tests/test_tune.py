@@ -52,6 +52,7 @@ def test_tune_end_to_end_compiles_the_held_out_loop_once(tmp_path, monkeypatch):
         saved["held_out"]["before"]["success"]["rate"] * 3)
 
 
+@pytest.mark.slow  # 21 s of CI; run with -m slow
 def test_held_out_loop_under_the_configured_theta_is_the_benchmark_loop():
     """tune's held-out closed loop takes theta as arrays (one compilation for every theta);
     under the configured values it is the plain benchmark loop of the configured planner, so
