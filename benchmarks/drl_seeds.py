@@ -100,15 +100,12 @@ def _tie_aware_best(labels: list[str], rate, n, higher_is_better: bool) -> list[
     (rate x n successes of n) are apart in A's favour; with n None the rates count as exact
     (A beats B when strictly better)."""
     def interval(label):
-        k, m = n(label), rate(label)
-        if k is None:
-            return (m, m)
-        return stats.wilson_interval(round(m * k), k)
+        return stats.wilson_interval(round(rate(label) * n(label)), n(label))
 
     def beats(a, b):
-        (a_lo, a_hi), (b_lo, b_hi) = interval(a), interval(b)
         if n(a) is None or n(b) is None:
             return rate(a) > rate(b) if higher_is_better else rate(a) < rate(b)
+        (a_lo, a_hi), (b_lo, b_hi) = interval(a), interval(b)
         return a_lo > b_hi if higher_is_better else a_hi < b_lo
 
     return [b for b in labels if not any(beats(a, b) for a in labels if a != b)]

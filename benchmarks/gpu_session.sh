@@ -35,7 +35,8 @@
 #   diff.steps=0: env.timeout_steps, diff.window=TUNE_WINDOW, default 0), two runs side by
 #   side: the pathwise estimator with the (1+1)-ES at equal cost, and the smoothed one (2 pairs
 #   a step, no ES), lambda = TUNE_TIME_WEIGHT (default 0.005 per second: the CPU run of
-#   2026-12-24 found 0.05 trades safety for speed); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS (default
+#   2026-12-24 found 0.05 trades safety for speed); TUNE_EPISODES (default 64) training
+#   episodes per step, TUNE_STEPS (default
 #   4; smoothed: one fewer) Adam steps, 4,096 held-out paired episodes each in one batch
 #   (issue 39 item 3). Sized for about 7 minutes each sharing one card: see
 #   docs/differentiable.md, "Sizes of the GPU tune".

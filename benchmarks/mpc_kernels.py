@@ -36,6 +36,7 @@ def main(argv=None) -> int:
     B = 256
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     probs = jax.jit(jax.vmap(lambda k: fit_obstacles(random_problem(k, cfg), cfg)))(keys)
+
     def count(name, f, *args):
         c = jax.jit(jax.vmap(f)).lower(*args).compile()
         st = hlo_stats(c.as_text())
@@ -43,20 +44,22 @@ def main(argv=None) -> int:
               f"{st['kernels_static']:5d} flops/item {st['flops_est'] / B:10.3g} bytes/item "
               f"{st['bytes_est'] / B:10.3g}", flush=True)
         return st
+
     count("solve (whole, fixed)", lambda p: mpc.solve(p, cfg).command, probs)
     N = cfg.horizon_steps
     u = jnp.zeros((B, N, 2))
     dt = cfg.dt
     hi = jnp.array([cfg.a_max, cfg.w_max])
+
     def pieces(p, u, which):
         ctx = solver_context(p, cfg, cfg.safety_margin)
         w = ctx.weights
         r_diag = jnp.stack([2.0 * w.w_a, 2.0 * w.w_omega])
         states = rollout(p.state, u, cfg)
-        lam = jnp.zeros((N, cfg.n_constraints_per_stage))
-        mu = jnp.full(lam.shape, cfg.mu_init)
         if which == "rollout":
             return states
+        lam = jnp.zeros((N, cfg.n_constraints_per_stage))
+        mu = jnp.full(lam.shape, cfg.mu_init)
         step_jac = jax.vmap(jax.jacfwd(lambda x, uu: dynamics.rk4_step(x, uu, dt), (0, 1)))
         a, b = step_jac(states[:-1], u)
         if which == "jac":
@@ -66,16 +69,17 @@ def main(argv=None) -> int:
             return q, hq
         k, gain = S._riccati(a, b, u, q, hq, jnp.asarray(1.0), r_diag, hi, cfg.stage_unroll)
         return k, gain
-    for which in ("rollout", "jac", "stage", "riccati"):
-        count(f"cumulative: {which}", lambda p, u, which=which: pieces(p, u, which), probs, u)
+
     def merit(p, u):
         ctx = solver_context(p, cfg, cfg.safety_margin)
-        states = rollout(p.state, u, cfg)
+        x = pieces(p, u, "rollout")[1:]
         lam = jnp.zeros((N, cfg.n_constraints_per_stage))
-        mu = jnp.full(lam.shape, cfg.mu_init)
-        x = states[1:]
-        penalty = S._al_penalty(constraint_values(x, ctx.stages, ctx, cfg), lam, mu)
+        penalty = S._al_penalty(constraint_values(x, ctx.stages, ctx, cfg), lam,
+                                jnp.full(lam.shape, cfg.mu_init))
         return jnp.sum(state_cost(x, ctx.stages, ctx) + penalty) + control_cost(u, ctx.weights)
+
+    for which in ("rollout", "jac", "stage", "riccati"):
+        count(f"cumulative: {which}", lambda p, u, which=which: pieces(p, u, which), probs, u)
     count("rollout + merit", merit, probs, u)
     print("Gauss-Newton steps per solve:", cfg.outer_iterations * cfg.inner_iterations,
           "line-search step sizes:", len(S._ALPHAS))

@@ -159,9 +159,10 @@ def test_planner_step_any_count(kind):
                                           unguided_backup=False))
     step = jax.jit(planner.step)
     rng = np.random.default_rng(0)
-    # one compile per count: gmpcc (the guidance compile) beyond capacity only (its step with
-    # 6 pedestrians: tests/test_planner.py; guidance with 0: test_fuzz_subset[shine])
-    for p in (0, 20) if kind == "lmpcc" else (20,):  # 3 pedestrians: test_planner.py
+    # one compile per count: lmpcc at none and beyond capacity, gmpcc (the guidance compile)
+    # beyond capacity only (a few pedestrians: tests/test_planner.py; guidance with none:
+    # test_fuzz_subset[shine])
+    for p in (0, 20) if kind == "lmpcc" else (20,):
         obs = pl.Observation(
             robot_pose=jnp.array([0.0, 0.0, 0.1]), robot_velocity=jnp.array([1.0, 0.0]),
             goal=jnp.array([25.0, 0.0]),

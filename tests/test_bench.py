@@ -26,7 +26,8 @@ def test_bench_writes_tables_and_figures(tmp_path, capsys):
                  "--set", "env.plant=kinematic", "--planners", "social_force,gmpcc",
                  "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
-    # two planners (lmpcc's bench loop, a third compile: tests/test_tune.py's held-out loop)
+    # two planners (a third, lmpcc, would be a third compile; LMPCC's closed loop in CI:
+    # tests/test_diff.py's loop and the fuzzed exported step)
     assert set(doc["planners"]) == {"social_force", "gmpcc"}
     for entry in doc["planners"].values():
         assert KEYS <= set(entry) and {"relative", "ci95"} <= set(entry)
