@@ -11,7 +11,8 @@
 # worlds: `python -m benchmarks.worlds`, the shipped configuration, 1,024 episodes per world
 #   and planner (replays: the 558 that pass the screen), all five planners (issue 36).
 # inflated: the same worlds for LMPCC, Guidance-MPCC and SHINE with the inflation by the
-#   filter's uncertainty (planner.inflation_confidence=0.95), 512 episodes (issue 36 item 2).
+#   filter's uncertainty (planner.inflation_confidence=0.95), INFLATED_EPISODES episodes
+#   (default 1024: the worlds part's size, so each row pairs with its row; issue 36 item 2).
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
 # headroom: `shine branches --oracle` in corridor and crossflow, HEADROOM_EPISODES episodes
@@ -44,6 +45,11 @@
 #   and 100 against the smoothed one on 8 episodes (issue 39 item 3: which window the tune
 #   needs), beside the tune runs.
 # profile: `python -m benchmarks.profile` at 256 / 4,096 / 16,384 (issue 40).
+# steprows: what the profile of 2026-12-24 left (issue 40), alone on the card after the other
+#   parts: the closed-loop step of SHINE and LMPCC at 4,096 and 16,384
+#   (`benchmarks.profile --parts step`, STEP_LIMIT s, default 200), then `python -m
+#   benchmarks.mpc --problems 50 --quality 50` (the batch schedules `shine bench` runs on the
+#   backend; MPC_LIMIT s, default 150).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -69,14 +75,15 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-profile=0
+profile=0 steprows=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
       timeout "$limit" python -m benchmarks.worlds --out "$out/worlds" --episodes 1024 \
         --parallel 5 --planners social_force,drl,lmpcc,gmpcc,shine > "$out/worlds.log" 2>&1 & ;;
     inflated)
-      timeout "$limit" python -m benchmarks.worlds --out "$out/inflated" --episodes 512 \
+      timeout "$limit" python -m benchmarks.worlds --out "$out/inflated" \
+        --episodes "${INFLATED_EPISODES:-1024}" \
         --parallel 4 --worlds corridor,circle_crossing,groups,replay \
         --planners lmpcc,gmpcc,shine --set planner.inflation_confidence=0.95 \
         > "$out/inflated.log" 2>&1 & ;;
@@ -143,7 +150,8 @@ for part in ${parts//,/ }; do
       timeout "${DRL_BENCH_LIMIT:-$limit}" python -m benchmarks.drl_seeds --dir "$ds" \
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile)" >&2
+    steprows) steprows=1 ;;
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
        exit 2 ;;
   esac
 done
@@ -151,5 +159,12 @@ wait
 if [ "$profile" = 1 ]; then
   timeout "${PROFILE_LIMIT:-$limit}" python -m benchmarks.profile --out "$out/profile" \
     --batches 256,4096,16384 --repeats 3 > "$out/profile.log" 2>&1
+fi
+if [ "$steprows" = 1 ]; then
+  timeout "${STEP_LIMIT:-200}" python -m benchmarks.profile --out "$out/steprows" \
+    --parts step --planners "${STEP_PLANNERS:-shine,lmpcc}" --batches 4096,16384 --repeats 3 --no-phases \
+    --no-ceilings > "$out/steprows.log" 2>&1
+  timeout "${MPC_LIMIT:-150}" python -m benchmarks.mpc --out "$out/mpc" --problems 50 \
+    --quality 50 > "$out/mpc.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"
