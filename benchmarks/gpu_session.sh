@@ -15,7 +15,8 @@
 #   (default 1024: the worlds part's size, so each row pairs with its row; issue 36 item 2).
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
-# headroom: `shine branches --oracle` in corridor and crossflow, HEADROOM_EPISODES episodes
+# headroom: `shine branches --oracle` in HEADROOM_SCENARIOS (default "corridor crossflow"),
+#   HEADROOM_EPISODES episodes
 #   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
 #   point here): the oracle planner against SHINE on the same episodes, in chunks of
 #   ORACLE_CHUNK (default 256) episodes whose headroom so far is written after each (issue 37
@@ -119,7 +120,7 @@ for part in ${parts//,/ }; do
         --windows 0,50,100 --steps 0 --samples 8 --out "$out/tune_window" \
         > "$out/tune_window.log" 2>&1 & ;;
     headroom)
-      for sc in corridor crossflow; do
+      for sc in ${HEADROOM_SCENARIOS:-corridor crossflow}; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --oracle \
           --episodes "${HEADROOM_EPISODES:-4096}" --set branches.decisions=1 \
           --set branches.oracle_chunk="${ORACLE_CHUNK:-256}" \

@@ -184,10 +184,13 @@ def robot_planner(kind: str = "shine") -> PlannerConfig:
     """The planner `shine export` ships and `shine bench` runs: Kalman prediction of tracked
     positions, and the failure rules we recommend on a robot (they differ from the reference's,
     which PlannerConfig's defaults keep): on an infeasible solve follow the least-violating plan
-    instead of braking (mpc.on_failure = "least_violation"), and keep a fresh class's path as a
-    candidate during the dwell (keep_previous_path = "dwell"); docs/history/benchmarks-2026-12.md
-    has what each buys."""
+    instead of braking (mpc.on_failure = "least_violation"), keep a fresh class's path as a
+    candidate during the dwell (keep_previous_path = "dwell"), and keep a pedestrian whose
+    filtered position is uncertain further away (inflation_confidence = 0.95: new, coasting and
+    barely seen tracks; docs/config.md has the GPU measurement in four worlds);
+    docs/history/benchmarks-2026-12.md has what the first two buy."""
     return PlannerConfig(kind=kind, prediction="kalman", keep_previous_path="dwell",
+                         inflation_confidence=0.95,
                          mpc=MPCConfig(on_failure="least_violation"))
 
 

@@ -57,6 +57,7 @@ def test_other_bases_equal_the_old_defaults():
         tree = config.resolve_tree(config.planner_base(kind))
         assert tree.planner == PlannerConfig(kind=kind, prediction="kalman",
                                              keep_previous_path="dwell",
+                                             inflation_confidence=0.95,
                                              mpc=MPCConfig(on_failure="least_violation"))
         assert tree.planner == config.robot_planner(kind)
     tree = config.resolve_tree(config.offline_base())

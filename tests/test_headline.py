@@ -110,8 +110,10 @@ def test_shipped_fold_scores_table1_at_or_above_the_h0_rule(data_dir):
 #: pedestrians, the shipped planner tree: tracked perception, Kalman prediction, planar plant,
 #: 30 s timeout), measured 2026-12-24 on the CPU: LMPCC and Guidance-MPCC reach every goal, SHINE
 #: all but episode 3 (a passive collision, at 16.7 m).
+#: With the inflation by the filter's uncertainty shipped (2026-12-24); before it, SHINE's
+#: episode 3 was a collision.
 MAIN_JOB_OUTCOMES = {"lmpcc": ["success"] * 8, "gmpcc": ["success"] * 8,
-                     "shine": ["success"] * 3 + ["collision"] + ["success"] * 4}
+                     "shine": ["success"] * 8}
 
 
 @pytest.mark.slow  # about 100 s on 2 CPU cores (three planners, 8 episodes of up to 600 steps)
