@@ -304,6 +304,62 @@ def render_branches(data: dict, entry: dict) -> Rendered:
     return header, rows, run.get("device")
 
 
+def render_headroom(data: dict, entry: dict) -> Rendered:
+    """`shine branches --oracle` branches.json: the oracle planner against the planner as run on
+    the same episodes (paired: the difference with Newcombe's interval, McNemar's exact p), the
+    oracle's collisions and how often its replans forced another class than the planner's."""
+    h, run = data["headroom"], data["run"]
+    planner, scenario = run["planner"], data["config"]["scenario"]
+    header = ["quantity", "scenario", "k / n", "rate [95% CI]", "paired"]
+    done = h["episodes_done"]
+    verdict = ("tie" if h["mcnemar_p"] >= 0.05 else
+               "oracle better" if h["difference"] > 0 else f"{planner} better")
+    versus = (f"{verdict} ({h['only_oracle']} only the oracle / {h['only_' + planner]} only "
+              f"{planner}, McNemar p = {h['mcnemar_p']:.2g})")
+
+    def cell(c):
+        return f"{c['k']} / {c['n']}", with_ci(c["rate"], c["ci95"])
+
+    rows = [[anchor(entry["id"], "oracle"), "oracle planner success", scenario,
+             *cell(h["oracle"]), "-"],
+            [anchor(entry["id"], planner), f"{planner} success", scenario, *cell(h[planner]),
+             "-"],
+            [anchor(entry["id"], "headroom"), f"headroom: oracle minus {planner} ({done} "
+             "paired episodes)", scenario, "-", with_ci(h["difference"], h["ci95"]), versus],
+            [anchor(entry["id"], "oracle-collisions"), "oracle planner collisions", scenario,
+             *cell(h["oracle_collisions"]), "-"],
+            [anchor(entry["id"], "oracle-switched"), "oracle replans that forced another class "
+             f"than {planner}'s", scenario, f"of {h['oracle_replans']}",
+             fmt(h["oracle_switched"]), "-"]]
+    return header, rows, run.get("device")
+
+
+def render_mpc(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.mpc` mpc.json: the batched throughput rows (schedule, solves per
+    second, feasibility), the single-solve latency and the quality against SLSQP."""
+    header = ["what", "device", "batch", "schedule", "solves per s", "feasible",
+              "iterations (mean / max)"]
+    rows = []
+    for r in data["throughput"]:
+        rows.append([anchor(entry["id"], "batch", str(r["batch"])), "batched solve",
+                     r["device"], str(r["batch"]), f"{r['schedule']}, unroll {r['stage_unroll']}",
+                     fmt(r["solves_per_s"], 0), fmt(r["feasible_rate"]),
+                     f"{r['iterations_mean']:.1f} / {r['iterations_max']}"])
+    lat = data["latency"]
+    rows.append([anchor(entry["id"], "latency"), f"one solve (median {lat['median_ms']:.2f} ms, "
+                 f"p99 {lat['p99_ms']:.2f} ms)", lat["device"], "1",
+                 data["mpc_config"]["schedule"], fmt(1e3 / lat["median_ms"], 0),
+                 fmt(lat["feasible_rate"]),
+                 f"{lat['iterations_mean']:.1f} / {lat['iterations_max']}"])
+    q = data.get("quality")
+    if q:
+        rows.append([anchor(entry["id"], "quality"), "against SLSQP: relative cost gap median "
+                     f"{q['gap_median']:.4f}, max {q['gap_max']:.4f} ({q['n_problems']} "
+                     "problems)", "-", "-", "-", "-", fmt(q["feasible_rate"]),
+                     f"{q['iterations_mean']:.1f} / {q['iterations_max']}"])
+    return header, rows, data.get("default_device")
+
+
 def render_profile(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.profile` profile.json: one row per part, phase and batch (phases are
     cumulative prefixes); time is the median of the repeats, the interval their range."""
@@ -582,6 +638,8 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "table1": render_table1,
     "worlds": render_worlds,
     "branches": render_branches,
+    "headroom": render_headroom,
+    "mpc": render_mpc,
     "profile": render_profile,
     "replay_floor": render_replay_floor,
     "replay_split": render_replay_split,
