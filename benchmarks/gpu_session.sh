@@ -13,11 +13,6 @@
 # inflated: the same worlds for LMPCC, Guidance-MPCC and SHINE with the inflation by the
 #   filter's uncertainty (planner.inflation_confidence=0.95), INFLATED_EPISODES episodes
 #   (default 1024: the worlds part's size, so each row pairs with its row; issue 36 item 2).
-# reverse: the same worlds for LMPCC, Guidance-MPCC and SHINE with the MPC allowed to back
-#   away (planner.mpc.v_min=-0.5 m/s; the Jackal reverses, the plant allows |v| <= 2 m/s),
-#   REVERSE_EPISODES episodes (default 1024), paired with the `inflated` part's shipped rows
-#   (issue 36: the circle crossing's humans, blind to the robot, walk into a robot that can only
-#   go forward; docs/config.md has the CPU lead).
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
 # headroom: `shine branches --oracle` in HEADROOM_SCENARIOS (default "corridor crossflow"),
@@ -93,12 +88,6 @@ for part in ${parts//,/ }; do
         --parallel 4 --worlds corridor,circle_crossing,groups,replay \
         --planners lmpcc,gmpcc,shine --set planner.inflation_confidence=0.95 \
         > "$out/inflated.log" 2>&1 & ;;
-    reverse)
-      timeout "$limit" python -m benchmarks.worlds --out "$out/reverse" \
-        --episodes "${REVERSE_EPISODES:-1024}" \
-        --parallel 4 --worlds corridor,circle_crossing,groups,replay \
-        --planners lmpcc,gmpcc,shine --set planner.mpc.v_min=-0.5 \
-        > "$out/reverse.log" 2>&1 & ;;
     branches)
       for sc in corridor crossflow crossing; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --episodes 256 \
@@ -163,7 +152,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, reverse, branches, replay, headroom, finetune, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
        exit 2 ;;
   esac
 done
