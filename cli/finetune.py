@@ -24,7 +24,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "classes, adds it to the aggregate and takes finetune.steps Adam steps on the "
         "closed-loop term (-log of the softmax probability of the oracle-equivalent classes) "
         "plus finetune.imitation_weight x the imitation loss on finetune.imitation_problems "
-        "ETH/UCY training problems (needs the data; 0: none). Writes DIR/shine_finetuned.msgpack "
+        "ETH/UCY training problems (needs the data; 0: none; their candidates are built "
+        "train.candidate_chunk problems per compiled call: on a CPU with little memory "
+        "--set train.candidate_chunk=32, about 3.6 GB instead of about 23 GB at 256). "
+        "Writes DIR/shine_finetuned.msgpack "
         "(run it: shine bench --weights DIR/shine_finetuned.msgpack) and DIR/finetune.json.")
     p.add_argument("--scenario", help="scenario family (the tree's `scenario`; generated "
                    "families)")
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if tree.finetune.imitation_problems > 0 and tree.finetune.imitation_weight > 0:
         imitation = finetune.imitation_data(tree.finetune.imitation_problems,
                                             seed=tree.finetune.seed, data_dir=args.data_dir,
-                                            progress=sys.stderr.isatty())
+                                            progress=sys.stderr.isatty(), config=tree.train)
     params, report = finetune.finetune(tree, params=params, imitation=imitation,
                                        progress=sys.stderr.isatty())
     out = Path(args.out)

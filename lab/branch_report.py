@@ -152,9 +152,11 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
         from tqdm import tqdm
 
         bar = tqdm(total=int(np.prod(decisions.valid.shape)), unit="branch", desc="branches")
-    t0 = time.time()
-    outcomes = run_branches(held, scenarios, tree.env, decisions, config=cfg, progress=bar)
+    t0, timing = time.time(), {}
+    outcomes = run_branches(held, scenarios, tree.env, decisions, config=cfg, progress=bar,
+                            timing=timing)
     t_branches = time.time() - t0
+    t_run = max(t_branches - timing["compile_s"], 1e-9)
     if bar is not None:
         bar.close()
     n_branches = int(np.prod(decisions.valid.shape))
@@ -166,7 +168,10 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
                       "branches": n_branches,
                       "timing": {"collect_s": round(t_collect, 2),
                                  "branches_s": round(t_branches, 2),
-                                 "branches_per_minute": round(60 * n_branches / t_branches, 1)}}}
+                                 "branches_compile_s": round(timing["compile_s"], 2),
+                                 "branches_per_minute": round(60 * n_branches / t_branches, 1),
+                                 "branches_per_minute_compiled": round(
+                                     60 * n_branches / t_run, 1)}}}
     out.mkdir(parents=True, exist_ok=True)
     metrics.write_json(result, out / "branches.json")  # the table, before the oracle's hours
     if oracle:

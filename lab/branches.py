@@ -25,6 +25,7 @@ J_theta for shine) and the planner as run (with the consistency factor and the d
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import jax
@@ -254,9 +255,11 @@ def branch(held, scenario, env_config, plant, crowd, pstate, t0, index, *, steps
 
 
 def run_branches(held: Held, scenarios, env_config, decisions: Decisions, *,
-                 config: BranchConfig, progress=None) -> Outcome:
+                 config: BranchConfig, progress=None, timing: dict | None = None) -> Outcome:
     """Outcomes (E, S, K) of forcing every class k of every decision (invalid classes and
-    ended episodes are run too, as padding: mask them with decisions.valid / running)."""
+    ended episodes are run too, as padding: mask them with decisions.valid / running).
+    timing: a dict to receive "compile_s", the seconds of compiling the chunk's program (done
+    once, before the first chunk runs)."""
     steps, _ = config.steps(env_config.control_dt)
     env_lib.make_plant(env_config.plant, env_config.plant_config)  # built outside the trace
     e, s, k = decisions.valid.shape
@@ -272,15 +275,21 @@ def run_branches(held: Held, scenarios, env_config, decisions: Decisions, *,
         return branch(held, scen, env_config, plant, crowd, pstate, t, idx, steps=steps,
                        hold=config.hold == "held", v_max=v_max)
 
-    batch = jax.jit(jax.vmap(one))
+    def chunk_args(lo):
+        sel = np.resize(np.arange(lo, min(lo + chunk, n)), chunk)
+        take = lambda tree, ix: jax.tree.map(lambda x: x[ix], tree)
+        return (take(scenarios, episode[sel]), take(flat.plant, snap[sel]),
+                take(flat.crowd, snap[sel]), take(flat.pstate, snap[sel]),
+                flat.t[snap[sel]], jnp.asarray(index[sel]))
+
+    start = time.perf_counter()
+    batch = jax.jit(jax.vmap(one)).lower(*chunk_args(0)).compile()
+    if timing is not None:
+        timing["compile_s"] = time.perf_counter() - start
 
     parts = []
     for lo in range(0, n, chunk):
-        sel = np.resize(np.arange(lo, min(lo + chunk, n)), chunk)
-        take = lambda tree, ix: jax.tree.map(lambda x: x[ix], tree)
-        out = batch(take(scenarios, episode[sel]), take(flat.plant, snap[sel]),
-                    take(flat.crowd, snap[sel]), take(flat.pstate, snap[sel]),
-                    flat.t[snap[sel]], jnp.asarray(index[sel]))
+        out = batch(*chunk_args(lo))
         q = min(chunk, n - lo)
         parts.append(jax.tree.map(lambda x, q=q: np.asarray(x)[:q], out))
         if progress is not None:

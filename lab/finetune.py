@@ -188,18 +188,22 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
                     "imitation": imitation is not None}
 
 
-def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: bool = False):
+def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: bool = False,
+                   config=None):
     """(problems dict, candidates dict) of n_problems ETH/UCY training problems (every scene;
-    our candidates with the imitation training's labels) for the imitation term."""
+    our candidates with the imitation training's labels) for the imitation term. config: the
+    tree's `train` section (shine_train.fit.TrainConfig; None: its defaults), whose
+    candidate_chunk problems go through the guidance per compiled call (at most n_problems; on
+    the CPU a chunk of 256 peaks near 23 GB, one of 32 near 3.6 GB: docs/branches.md)."""
     from shine_train import candidates as cand
     from shine_train import eth_ucy, fit
 
-    config = fit.TrainConfig()
+    config = fit.TrainConfig() if config is None else config
     split = eth_ucy.leave_one_out(None)
     problems = fit.load_problems(split.train, data_dir, n_problems, seed)
     generator = cand.CandidateConfig.ours()
     c = cand.generate(jax.random.PRNGKey(seed), problems, generator.guidance(),
-                      candidates=generator, chunk=config.candidate_chunk,
+                      candidates=generator, chunk=max(1, min(config.candidate_chunk, n_problems)),
                       label_kind=config.label_kind, progress=progress)
     usable = np.flatnonzero(np.asarray(c.valid).any(-1))
     pd, cd = fit.as_dicts(problems, c, usable)
