@@ -3,7 +3,10 @@
 # same time on the card (profile: alone, after the others, since it times kernels). Measured on
 # one H200 (2026-12-24): tune, attack and tune_window do not fit one 600 s call when they share
 # the card (none finished; docs/differentiable.md, "Sizes of the GPU tune"): give each its own
-# call.
+# call. Alone on one H200 (2026-12-24): `inflated,steprows` took 484 s (the four worlds side by
+# side 277-339 s), `headroom` at HEADROOM_EPISODES=1024 ORACLE_CHUNK=512 one family per call
+# 465-520 s. What is left, one call each: finetune (issue 37: the headroom is 2-3 points),
+# tune, attack, headroom at 4,096 (four calls per family), profile's step at 16,384.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
