@@ -108,10 +108,9 @@ def test_shipped_fold_scores_table1_at_or_above_the_h0_rule(data_dir):
 
 #: `shine bench`'s per-episode outcomes on its first 8 corridor episodes (seed 0, 12
 #: pedestrians, the shipped planner tree: tracked perception, Kalman prediction, planar plant,
-#: 30 s timeout), measured 2026-12-24 on the CPU: LMPCC and Guidance-MPCC reach every goal, SHINE
-#: all but episode 3 (a passive collision, at 16.7 m).
-#: With the inflation by the filter's uncertainty shipped (2026-12-24); before it, SHINE's
-#: episode 3 was a collision.
+#: 30 s timeout), measured 2026-12-24 on the CPU: every planner reaches every goal with the
+#: inflation by the filter's uncertainty shipped (before it, SHINE's episode 3 was a passive
+#: collision at 16.7 m).
 MAIN_JOB_OUTCOMES = {"lmpcc": ["success"] * 8, "gmpcc": ["success"] * 8,
                      "shine": ["success"] * 8}
 
