@@ -25,8 +25,15 @@
 #   ORACLE_CHUNK (default 256) episodes whose headroom so far is written after each (issue 37
 #   item 3).
 # finetune: `shine finetune` in crossflow (FT_EPISODES per round, default 256, 4 decisions
-#   each), then `shine bench` of the fine-tuned and the shipped SHINE and Guidance-MPCC on
-#   held-out seed 101 (EVAL_EPISODES, default 1024) (issue 37 items 4-5).
+#   each, FT_ROUNDS rounds, default 2), then `shine bench` of the fine-tuned SHINE on held-out
+#   seed 101 (EVAL_EPISODES, default 4096, the issue's size, in chunks of EVAL_CHUNK, default
+#   2048) in FT_EVAL_SCENARIO (default crossflow); beside it on the card, the same episodes
+#   for Guidance-MPCC and the shipped SHINE, then Guidance-MPCC with the H = 0 rule as its
+#   selector (planner.heuristic=H0_rule) (issue 37 items 4-5). `python -m
+#   benchmarks.finetune_eval DIR/finetune` pairs them.
+# finetune_eval: the same three evaluations of FT_DIR's shine_finetuned.msgpack (default
+#   DIR/finetune, e.g. an earlier call's, carried in) in FT_EVAL_SCENARIO, into
+#   DIR/finetune_SCENARIO/.
 # replay: the replays (558 screened tracks) for LMPCC, Guidance-MPCC and SHINE, with the
 #   success on the episodes whose recorded human kept clear of everyone (issue 36).
 # attack: `shine attack --until-failures 50 --max-evaluations ATTACK_BUDGET` (default 4300): the
@@ -130,14 +137,28 @@ for part in ${parts//,/ }; do
           --out "$out/headroom/$sc" > "$out/headroom_$sc.log" 2>&1 &
       done ;;
     finetune)
-      ft="$out/finetune" n=${EVAL_EPISODES:-1024}
+      ft="$out/finetune" sc=${FT_EVAL_SCENARIO:-crossflow}
+      ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"
       timeout "$limit" bash -c "python -m shine_cli finetune --scenario crossflow \
-          --episodes ${FT_EPISODES:-256} --rounds 2 --steps 200 --set branches.decisions=4 \
-          --out $ft && python -m shine_cli bench --scenario crossflow --seed 101 \
-          --episodes $n --planners gmpcc,shine --out $ft/eval_shipped \
-        && python -m shine_cli bench --scenario crossflow --seed 101 --episodes $n \
-          --planners shine --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
-        > "$out/finetune.log" 2>&1 & ;;
+          --episodes ${FT_EPISODES:-256} --rounds ${FT_ROUNDS:-2} --steps 200 \
+          --set branches.decisions=4 --out $ft \
+        && python -m shine_cli bench $ev --planners shine \
+          --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
+        > "$out/finetune.log" 2>&1 &
+      timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
+          --out $ft/eval_shipped && python -m shine_cli bench $ev --planners gmpcc \
+          --set planner.heuristic=H0_rule --out $ft/eval_h0_rule" \
+        > "$out/finetune_baselines.log" 2>&1 & ;;
+    finetune_eval)
+      ft="${FT_DIR:-$out/finetune}" sc=${FT_EVAL_SCENARIO:-crossflow}
+      ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"
+      timeout "$limit" python -m shine_cli bench $ev --planners shine \
+        --weights "$ft/shine_finetuned.msgpack" --out "$out/finetune_$sc/eval_finetuned" \
+        > "$out/finetune_eval_$sc.log" 2>&1 &
+      timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
+          --out $out/finetune_$sc/eval_shipped && python -m shine_cli bench $ev \
+          --planners gmpcc --set planner.heuristic=H0_rule --out $out/finetune_$sc/eval_h0_rule" \
+        > "$out/finetune_eval_baselines_$sc.log" 2>&1 & ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -155,7 +176,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
        exit 2 ;;
   esac
 done

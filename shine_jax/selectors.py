@@ -25,6 +25,8 @@ import jax.numpy as jnp
 from shine_jax import costs
 
 SELECTORS = ("J_len", "J_acc", "J_mix", "H0_rule", "fewest_flips", "random")
+#: the deterministic rules on the H-signatures (a planner's `heuristic` may name them)
+H_RULES = ("H0_rule", "fewest_flips")
 #: m: a flip outweighs any path length (guidance paths are a few tens of metres at most)
 _FLIP_COST = 1e4
 

@@ -66,6 +66,22 @@ def test_step_shapes_and_state(planners, kind):
     assert bool(jnp.all(jnp.isfinite(again.plan)))
 
 
+def test_gmpcc_with_an_h_rule_scores_its_candidates_by_that_rule():
+    from shine_jax import selectors
+    rule = "fewest_flips"  # H0_rule is the same code with a step cost (tests/test_selectors.py)
+    cfg = pl.PlannerConfig(kind="gmpcc", heuristic=rule, guidance=SMALL, unguided_backup=False)
+    planner = pl.Planner(cfg)
+    obs = observation(seed=3)
+    _, _, info = jax.jit(planner.step)(planner.init(obs), obs)
+    valid = np.asarray(info.guidance_valid)
+    assert valid.sum() >= 2
+    want = np.asarray(selectors.rule_costs(rule, lengths=info.class_lengths, accelerations=None,
+                                           h=info.class_h, present=obs.pedestrian_mask))
+    np.testing.assert_allclose(np.asarray(info.class_costs)[valid], want[valid], rtol=1e-6)
+    flips = np.asarray(selectors.flips(info.class_h, obs.pedestrian_mask))
+    assert int(flips[int(info.class_index)]) == flips[valid].min()  # the first replan: no history
+
+
 # Slow: about 19 s on 2 cores (a vmapped gmpcc step compile). Vmapped against single steps in
 # CI: tests/test_fuzz.py's test_exported_step (lmpcc's vmapped step against the exported
 # single-scene step) and tests/test_guidance.py's vmap test (the guidance planner).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from shine_jax import costs as costs_lib
-from shine_jax import guidance, mpc, network, owned, prediction
+from shine_jax import guidance, mpc, network, owned, prediction, selectors
 from shine_jax.errors import check_choice
 from shine_jax.kinds import KINDS
 
@@ -13,6 +13,8 @@ BACKUP_SCHEDULES = ("cond", "parallel")  # PlannerConfig.backup_schedule
 MATMUL_PRECISIONS = (None, "default", "high", "highest")  # PlannerConfig.matmul_precision
 #: How the previous class is recognised among the new candidates (see PlannerConfig.class_match).
 CLASS_MATCHES = ("path", "h_ref")
+#: gmpcc's class costs: the paper's heuristics and the two H-signature rules
+HEURISTICS = costs_lib.HEURISTICS + selectors.H_RULES
 #: When the previous path is re-added as a candidate (see PlannerConfig.keep_previous_path).
 KEEP_PREVIOUS = ("never", "dwell", "always")
 
@@ -33,7 +35,10 @@ class PlannerConfig:
     is adopted while the planner's field is at its default, and a contradiction is one
     ValueError.
 
-    kind: one of KINDS. heuristic: the gmpcc cost ("length" = J_len, "acceleration", "mix").
+    kind: one of KINDS. heuristic: the gmpcc cost ("length" = J_len, "acceleration", "mix"), or
+    a rule on the candidates' H-signatures as the selector ("H0_rule": the H = 0 class where it
+    is a candidate, else the shortest; "fewest_flips": the fewest present pedestrians passed on
+    a non-zero side, ties by length; shine_jax.selectors).
     consistency: the previous class's cost is divided by it. Guidance goals: a grid of
     goal_grid = (longitudinal, lateral) points spaced over +-goal_spread = (along, across) m
     around a sub-goal on the line to the goal, at most subgoal_fraction x v_max x T ahead (the
@@ -140,7 +145,7 @@ class PlannerConfig:
                 (self.class_match, CLASS_MATCHES, "class_match"),
                 (self.backup_schedule, BACKUP_SCHEDULES, "backup_schedule"),
                 (self.matmul_precision, MATMUL_PRECISIONS, "matmul_precision"),
-                (self.heuristic, costs_lib.HEURISTICS, "heuristic")):
+                (self.heuristic, HEURISTICS, "heuristic")):
             check_choice(value, valid, name=name)
         if not 0.0 <= self.inflation_confidence < 1.0:
             raise ValueError(f"inflation_confidence must be in [0, 1), got "

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import costs as costs_lib
-from shine_jax import guidance, homology, kinds, mpc, network, prediction
+from shine_jax import guidance, homology, kinds, mpc, network, prediction, selectors
 from shine_jax.planner import backup
 from shine_jax.planner.config import PlannerConfig
 from shine_jax.planner.types import (
@@ -205,11 +205,14 @@ def previous_class(config: PlannerConfig, state: PlannerState, g: guidance.Guida
 def score(config: PlannerConfig, g: guidance.GuidanceResult, predicted: Prediction, *,
           params: Any = None) -> jax.Array:
     """Stage 3: the class costs (K,) of the candidates, lower is better: the heuristic
-    (PlannerConfig.heuristic) for gmpcc, the SHINE network (params) on the agent-frame
-    histories for shine (network.INVALID_COST where invalid). The consistency factor is applied
-    by ``select``."""
+    (PlannerConfig.heuristic: J_len, J_acc, J_mix or an H rule) for gmpcc, the SHINE network
+    (params) on the agent-frame histories for shine (network.INVALID_COST where invalid). The
+    consistency factor is applied by ``select``."""
     cfg = config
     if "heuristic" in kinds.STAGES[cfg.kind]:
+        if cfg.heuristic in selectors.H_RULES:
+            return selectors.rule_costs(cfg.heuristic, lengths=g.length, accelerations=None,
+                                        h=g.h, present=predicted.mask)
         return costs_lib.heuristic(cfg.heuristic, g.length, g.acceleration)
     out = network.cost(params, features(cfg, g, predicted), cfg.network)
     return jnp.where(g.valid, out, network.INVALID_COST)
