@@ -334,6 +334,34 @@ def render_headroom(data: dict, entry: dict) -> Rendered:
     return header, rows, run.get("device")
 
 
+def render_finetune_eval(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.finetune_eval` finetune_eval.json: each variant's success on the
+    same episodes with its paired difference to Guidance-MPCC, then the fine-tuned SHINE
+    against the shipped one (a tie at McNemar p >= 0.05)."""
+    header = ["variant", "scenario, episodes", "success [95% CI]", "collisions",
+              "time to goal s", "passes behind", "paired against Guidance-MPCC"]
+    where = f"{data['scenario']}, seed {data['seed']}, {data['episodes']}"
+
+    def versus(pair):
+        if pair is None:
+            return "-"
+        verdict = "tie" if pair["tie"] else ("higher" if pair["difference"] > 0 else "lower")
+        return (f"{with_ci(pair['difference'], pair['ci'])}: {verdict} "
+                f"(p = {pair['mcnemar_p']:.2g})")
+
+    rows = []
+    for name, v in data["variants"].items():
+        rows.append([anchor(entry["id"], name), v["label"], where,
+                     with_ci(v["success"]["rate"], v["success"]["ci"]),
+                     fmt(v["collision"]["rate"]), fmt(v["time_to_goal"]["mean"], 2),
+                     fmt(v["passes_behind"]["share"]), versus(data["paired_vs_gmpcc"].get(name))])
+    pair = data.get("finetuned_vs_shipped")
+    if pair:
+        rows.append([anchor(entry["id"], "finetuned-vs-shipped"),
+                     "fine-tuned minus shipped SHINE", where, "-", "-", "-", "-", versus(pair)])
+    return header, rows, data.get("device")
+
+
 def render_mpc(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.mpc` mpc.json: the batched throughput rows (schedule, solves per
     second, feasibility), the single-solve latency and the quality against SLSQP."""
@@ -639,6 +667,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "worlds": render_worlds,
     "branches": render_branches,
     "headroom": render_headroom,
+    "finetune_eval": render_finetune_eval,
     "mpc": render_mpc,
     "profile": render_profile,
     "replay_floor": render_replay_floor,
