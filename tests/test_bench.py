@@ -177,7 +177,9 @@ def test_closed_loop_benchmark_knows_the_bench_planners():
     assert closed_loop.DEFAULT_PLANNERS == bench.DEFAULT_PLANNERS
 
 
-@pytest.mark.parametrize("stream", [False, True])
+# The batch mode is slow (15 s on 2 cores, 2026-12-24; cut for CI's budget): the batched
+# closed loop's report in CI is test_bench_writes_tables_and_figures.
+@pytest.mark.parametrize("stream", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_closed_loop_report_is_strict_json(tmp_path, stream):
     """benchmarks.closed_loop on 2 corridor episodes with a 30-step (1.5 s) timeout: no episode
     can reach the goal 25 m away or meet anyone, so the counts are known exactly: a batch runs

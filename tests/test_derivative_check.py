@@ -28,11 +28,12 @@ def _easy_batch(config):
     return jax.tree.map(lambda x: x[None], p), (d / jnp.linalg.norm(d))[None, None]
 
 
-# The converged case (two compiles, about 7 s alone on 2 cores) is slow: the implicit derivative
-# of the converged command against central differences is also tests/test_gradients.py's
-# test_mpc_derivatives_match_central_differences (CI); the unrolled case is only here.
+# Both cases are slow (the unrolled one 22-39 s on 2 cores, 2026-12-24, cut for CI's budget):
+# the implicit derivative against central differences is tests/test_gradients.py's
+# test_mpc_derivatives_match_central_differences (CI); the unrolled case is only here, and
+# `python -m benchmarks.derivative_check` measures both on random crowd problems.
 @pytest.mark.parametrize("variant", [pytest.param("converged", marks=pytest.mark.slow),
-                                     "unrolled"])
+                                     pytest.param("unrolled", marks=pytest.mark.slow)])
 def test_derivatives_agree_with_central_differences_on_an_easy_problem(variant):
     """Converged solver: the implicit derivative is the command's; shipped budget: the
     unrolled derivative is the returned command's (float64, eps 1e-4 and 1e-3 agree)."""

@@ -17,9 +17,9 @@ def _features(key, n=24, k=4, m=3, h=8):
     robot = jnp.cumsum(0.5 * jnp.ones((n, h, 2)), 1) + 0.1 * jax.random.normal(k1, (n, h, 2))
     neighbours = 3.0 * jax.random.normal(k2, (n, m, h, 2))
     hs = jax.random.randint(k3, (n, k, m), -1, 2).astype(jnp.float32)
-    return jax.vmap(lambda r, nb, hh: network.featurize(
+    return jax.jit(jax.vmap(lambda r, nb, hh: network.featurize(
         r, jnp.ones(h, bool), neighbour_positions=nb, neighbour_present=jnp.ones((m, h), bool),
-        h=hh, candidate_mask=jnp.ones(k, bool)))(robot, neighbours, hs)
+        h=hh, candidate_mask=jnp.ones(k, bool))))(robot, neighbours, hs)
 
 
 def test_the_closed_loop_term_falls_under_its_gradient_steps():
@@ -30,7 +30,7 @@ def test_the_closed_loop_term_falls_under_its_gradient_steps():
     valid[:, 3] = False
     target = np.zeros((24, 4), bool)
     target[np.arange(24), np.arange(24) % 3] = True  # one oracle class per decision
-    loss = lambda p: ft.closed_loop_loss(p, feats, valid, target, net)
+    loss = jax.jit(lambda p: ft.closed_loop_loss(p, feats, valid, target, net))
     opt = optax.adam(1e-3)
     state, before = opt.init(params), float(loss(params))
     step = jax.jit(lambda p, s: (lambda g: opt.update(g, s, p))(jax.grad(loss)(p)))
@@ -46,8 +46,8 @@ def test_the_loss_is_zero_when_every_valid_class_is_a_target():
     params = checkpoint.load_shipped("all")[0]
     feats = _features(jax.random.PRNGKey(1), n=4)
     valid = np.ones((4, 4), bool)
-    assert float(ft.closed_loop_loss(params, feats, valid, valid, network.NetworkConfig())
-                 ) == pytest.approx(0.0, abs=1e-5)
+    loss = jax.jit(lambda p: ft.closed_loop_loss(p, feats, valid, valid, network.NetworkConfig()))
+    assert float(loss(params)) == pytest.approx(0.0, abs=1e-5)
 
 
 def test_bad_finetune_settings_are_one_error():

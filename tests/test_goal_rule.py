@@ -87,6 +87,9 @@ def test_push_out_moves_points_radially_to_the_distance():
                                atol=1e-6)  # far: unmoved; near: out along the ray; on: +x
 
 
+# Slow (two candidate compiles, 21 s on 2 cores, 2026-12-24; cut for CI's budget): the push-out's
+# geometry in CI is test_push_out_moves_points_radially_to_the_distance.
+@pytest.mark.slow
 def test_push_out_plans_a_start_inside_a_neighbour():
     # A neighbour standing 0.3 m beside the start (inside its 0.45 m disk): no candidates
     # without the push-out; with it the start moves out to 0.495 m and the planner finds paths.

@@ -66,20 +66,31 @@ def test_step_shapes_and_state(planners, kind):
     assert bool(jnp.all(jnp.isfinite(again.plan)))
 
 
-def test_gmpcc_with_an_h_rule_scores_its_candidates_by_that_rule():
+@pytest.mark.parametrize("rule", ["H0_rule", "fewest_flips"])
+def test_gmpcc_with_an_h_rule_scores_its_candidates_by_that_rule(planners, rule):
+    """Stage 3 with planner.heuristic an H rule gives shine_jax.selectors' costs of the step's
+    own candidates (the gmpcc step of the fixture; the score stage alone, not compiled)."""
+    import types
+
     from shine_jax import selectors
-    rule = "fewest_flips"  # H0_rule is the same code with a step cost (tests/test_selectors.py)
-    cfg = pl.PlannerConfig(kind="gmpcc", heuristic=rule, guidance=SMALL, unguided_backup=False)
-    planner = pl.Planner(cfg)
+    from shine_jax.planner import stages
+    planner, step = planners["gmpcc"]
     obs = observation(seed=3)
-    _, _, info = jax.jit(planner.step)(planner.init(obs), obs)
+    _, _, info = step(planner.init(obs), obs)
     valid = np.asarray(info.guidance_valid)
-    assert valid.sum() >= 2
+    assert valid.sum() >= 2 and np.abs(np.asarray(info.class_h)[valid]).sum() > 0
+    g = types.SimpleNamespace(length=info.class_lengths, acceleration=info.class_accelerations,
+                              h=info.class_h, valid=info.guidance_valid)
+    cfg = dataclasses.replace(planner.config, heuristic=rule)
+    got = np.asarray(stages.score(cfg, g, types.SimpleNamespace(mask=obs.pedestrian_mask)))
     want = np.asarray(selectors.rule_costs(rule, lengths=info.class_lengths, accelerations=None,
                                            h=info.class_h, present=obs.pedestrian_mask))
-    np.testing.assert_allclose(np.asarray(info.class_costs)[valid], want[valid], rtol=1e-6)
-    flips = np.asarray(selectors.flips(info.class_h, obs.pedestrian_mask))
-    assert int(flips[int(info.class_index)]) == flips[valid].min()  # the first replan: no history
+    np.testing.assert_array_equal(got[valid], want[valid])
+    flips = np.asarray(selectors.flips(info.class_h, obs.pedestrian_mask))[valid]
+    lengths = np.asarray(info.class_lengths)[valid]
+    best = int(np.argmin(got[valid]))
+    assert flips[best] == (flips.min() if rule == "fewest_flips" else
+                           (0 if (flips == 0).any() else flips[np.argmin(lengths)]))
 
 
 # Slow: about 19 s on 2 cores (a vmapped gmpcc step compile). Vmapped against single steps in

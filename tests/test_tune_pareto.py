@@ -162,6 +162,10 @@ def test_tunable_margin_and_speed_limit_are_the_configured_step():
     assert not np.allclose(np.asarray(tuned.command), np.asarray(plain.command))
 
 
+# Slow (16-32 s on 2 cores, 2026-12-24; cut for CI's budget): the closed-loop derivative in CI
+# is tests/test_diff.py's test_closed_loop_derivative_matches_central_differences; the new
+# parameters' plumbing in CI: test_problem_speed_limit_is_the_configured_one.
+@pytest.mark.slow
 def test_derivative_wrt_margin_and_speed_limit_is_finite_and_nonzero():
     """The pathwise derivative of the episode objective (30 steps of LMPCC, the head-on scene
     with the pedestrian 4 m ahead) w.r.t. each new parameter, for both objectives."""
