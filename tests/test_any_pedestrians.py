@@ -152,7 +152,9 @@ def test_homology_any_count():
         assert homology.h_signature(path, obst).shape == (m,)
 
 
-@pytest.mark.parametrize("kind", ["lmpcc", "gmpcc"])
+# gmpcc slow (14 s on 2 cores, 2026-12-24; cut for CI's budget): the guidance at any count in CI
+# is this file's guidance tests, the step at any count lmpcc's.
+@pytest.mark.parametrize("kind", ["lmpcc", pytest.param("gmpcc", marks=pytest.mark.slow)])
 def test_planner_step_any_count(kind):
     gcfg = guidance.GuidanceConfig(n_samples=16, horizon_steps=N)
     planner = pl.Planner(pl.PlannerConfig(kind=kind, guidance=gcfg, mpc=CFG,

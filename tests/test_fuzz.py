@@ -185,8 +185,12 @@ def lmpcc_run():
     return planner, groups, _run(planner, groups, steps=2)
 
 
+# Every kind slow (shine's 26 s on 2 cores, 2026-12-24, cut for CI's budget): the fuzzed scenes
+# in CI go through test_exported_step; every kind's masking of bad input: tests/test_planner.py's
+# test_nan_input_is_masked_and_flagged.
 @pytest.mark.parametrize("kind", [pytest.param("lmpcc", marks=pytest.mark.slow),
-                                  pytest.param("gmpcc", marks=pytest.mark.slow), "shine"])
+                                  pytest.param("gmpcc", marks=pytest.mark.slow),
+                                  pytest.param("shine", marks=pytest.mark.slow)])
 def test_fuzz_subset(kind, request):
     """SUBSET[kind] (scenes, slot shapes), 2 steps each, through the exported kind's
     Planner.step (vmapped, jitted)."""

@@ -89,6 +89,10 @@ TABLE1_SCENE, TABLE1_PROBLEMS, TABLE1_SEED = "univ", 64, 0
 TABLE1_EPSILON = 0.025
 
 
+# Slow (21-37 s on 2 cores, 2026-12-24; cut for CI's budget): the shipped network's ranking in
+# CI is test_shipped_network_ranks_the_humans_class_first, the rules' Table I arithmetic
+# tests/test_table1_rules.py; `shine evaluate-prediction` prints the table itself.
+@pytest.mark.slow
 def test_shipped_fold_scores_table1_at_or_above_the_h0_rule(data_dir):
     """Table I (shine_train.evaluate.evaluate_scene, as `shine evaluate-prediction`) on 64 fixed
     univ problems with the shipped leave-one-out fold: J_theta >= H0_rule - TABLE1_EPSILON, and

@@ -91,6 +91,9 @@ def test_mjx_follows_unicycle_without_drift(planar):
     assert len(traces) == 1
 
 
+# Slow (13 s on 2 cores, 2026-12-24; cut for CI's budget): batched episodes against single
+# ones in CI: tests/test_env.py's test_run_batch_equals_a_loop_of_run_episode.
+@pytest.mark.slow
 def test_mjx_vmap_equals_single_runs(planar):
     plant, run, run_batch, _ = planar
     starts = np.array([[0.0, 0.0, 0.0], [3.0, 1.0, -2.0], [-1.0, 4.0, 3.0]], np.float32)

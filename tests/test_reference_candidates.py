@@ -52,6 +52,9 @@ def test_equal_goal_costs():
     assert equal.length[0, 0] < ours.length[0, 0] - 0.3
 
 
+# Slow (9.5 s on 2 cores, 2026-12-24; cut for CI's budget): the reference preset's candidate
+# switches in CI: this file's other tests and tests/test_goal_rule.py.
+@pytest.mark.slow
 def test_longest_first_keeps_the_longest_member_of_a_class():
     # One class, several members: the straight segment (6 m) and longer detours via samples.
     cheapest = _generate(cand.CandidateConfig(**SMALL))
