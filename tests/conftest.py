@@ -10,6 +10,13 @@ import pytest
 
 # Parallel test workers must not each pre-allocate most of a GPU's memory.
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+# The suite compiles hundreds of small programs and runs each a few times: LLVM's expensive
+# passes cost more compile time than they save (tests/test_planner.py, test_mpc.py,
+# test_any_pedestrians.py and test_guidance.py together: 175 s -> 160 s on 2 cores, 2026-12-24).
+# Tests only: the shipped step and every command compile with XLA's defaults.
+_FAST_COMPILE = "--xla_llvm_disable_expensive_passes=true"
+if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 
 REPO = Path(__file__).resolve().parents[1]
 

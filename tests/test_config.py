@@ -169,7 +169,8 @@ def test_benchmark_script_takes_the_same_options(capsys):
 
 def test_round_trip_through_metrics_json(tmp_path, capsys):
     """The tree a tiny run records under "config", passed back with --config, is the same tree
-    and gives the same metrics."""
+    (resolved by --print-config: a second run would only repeat the first's compile; the same
+    seed giving the same metrics is tests/test_bench.py's test_same_seed_same_metrics)."""
     a, b = tmp_path / "a", tmp_path / "b"
     # the Social Force robot: the cheapest closed loop to compile (two compiles here, one per
     # run); the recorded tree still carries every planner field (mpc.outer_iterations below)
@@ -179,12 +180,14 @@ def test_round_trip_through_metrics_json(tmp_path, capsys):
     first = json.loads((a / "metrics.json").read_text())
     assert first["config"]["seed"] == 3 and first["config"]["env"]["timeout_steps"] == 20
     assert first["config"]["planner"]["mpc"]["outer_iterations"] == 4
-    assert main(["bench", "--planners", "social_force", "--config", str(a / "metrics.json"),
-                 "--out", str(b)]) == 0
-    second = json.loads((b / "metrics.json").read_text())
-    assert second["config"] == first["config"]
-    assert second["planners"] == first["planners"]
     capsys.readouterr()
+    try:
+        code = main(["bench", "--planners", "social_force", "--config", str(a / "metrics.json"),
+                     "--print-config", "--out", str(b)])
+    except SystemExit as e:
+        code = e.code
+    assert code in (0, None) and not b.exists()
+    assert json.loads(capsys.readouterr().out) == first["config"]
 
 
 def test_overrides_module_is_generic():

@@ -57,6 +57,10 @@ def test_short_training_lowers_the_loss(zara_slice):
     assert after < 0.5 * before
 
 
+# Slow (24-43 s on 2 cores, 2026-12-24; cut for CI's budget): in CI the training step is
+# test_short_training_lowers_the_loss, the candidates test_candidates_and_labels, the
+# evaluation's rules and subsets tests/test_table1_rules.py and tests/test_selectors.py.
+@pytest.mark.slow
 def test_cli_train_then_evaluate_end_to_end(data_dir, tmp_path, capsys):
     ckpt = tmp_path / "ck" / "hotel.msgpack"
     # 32 roadmap samples (the training preset's 256 in the shipped runs): the candidate compile
