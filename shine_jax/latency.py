@@ -64,16 +64,24 @@ def _stats(seconds: Sequence[float]) -> dict[str, float]:
             "mean_ms": float(ms.mean()), "min_ms": float(ms.min()), "max_ms": float(ms.max())}
 
 
-def _time(fn, args, repeats: int, warmup: int) -> list[float]:
+def _time_interleaved(calls: Sequence[tuple], repeats: int, warmup: int,
+                      block: int = 10) -> list[list[float]]:
+    """Seconds per call of each (fn, args) in calls, `repeats` timed calls each, after `warmup`
+    untimed ones: in alternating blocks of `block` calls, so that a change of the machine's
+    speed during the run (other jobs, clocks) falls on every path alike rather than on the one
+    timed last."""
     import jax
 
-    for _ in range(warmup):
-        jax.block_until_ready(fn(*args))
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        out.append(time.perf_counter() - t)
+    for fn, args in calls:
+        for _ in range(warmup):
+            jax.block_until_ready(fn(*args))
+    out: list[list[float]] = [[] for _ in calls]
+    while len(out[0]) < repeats:
+        for (fn, args), times in zip(calls, out, strict=True):
+            for _ in range(min(block, repeats - len(times))):
+                t = time.perf_counter()
+                jax.block_until_ready(fn(*args))
+                times.append(time.perf_counter() - t)
     return out
 
 
@@ -84,8 +92,11 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     compilation, in process (jax.jit) and through an exported artifact loaded by the runtime.
 
     The same inputs every repeat (one scene); the exported path includes the runtime's input
-    checks. params: as export.build_planner (None: the shipped weights for shine, random with a
-    note while they are missing; the timing does not depend on the values). device: "cpu",
+    checks. The two paths are timed in alternating blocks of 10 steps (``_time_interleaved``):
+    timed one after the other, the second path took 1-2 ms more on the shared 2-core machine
+    (2026-12-24) though both run the same compiled program. params: as export.build_planner
+    (None: the shipped weights for shine, random with a note while they are missing; the
+    timing does not depend on the values). device: "cpu",
     "gpu" or None (jax's default). Returns {"planner", "device", "device_kind",
     "single_thread", "repeats", "warmup", "pedestrians", "weights", "jax_version",
     "in_process": {"compile_s", "p50_ms", "p99_ms", "mean_ms", "min_ms", "max_ms"},
@@ -118,8 +129,6 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
         state, obs = export.example_inputs(seed=0, planner=planner, n_pedestrians=n_pedestrians,
                                            step=compiled)
         state, obs = jax.device_put((state, obs), dev)
-        in_process = {"compile_s": compile_s, **_stats(_time(compiled, (state, obs), repeats,
-                                                               warmup))}
         platform = "cpu" if dev.platform == "cpu" else "cuda"
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
@@ -130,8 +139,10 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
         flat = runtime.flatten_inputs(state, obs)
         t = time.perf_counter()
         jax.block_until_ready(step(*flat))
-        exported = {"export_s": export_s, "compile_s": time.perf_counter() - t,
-                    **_stats(_time(step, flat, repeats, warmup))}
+        exported_compile_s = time.perf_counter() - t
+        times = _time_interleaved([(compiled, (state, obs)), (step, flat)], repeats, warmup)
+        in_process = {"compile_s": compile_s, **_stats(times[0])}
+        exported = {"export_s": export_s, "compile_s": exported_compile_s, **_stats(times[1])}
     return {"planner": kind, "device": dev.platform, "device_kind": dev.device_kind,
             "single_thread": bool(threaded), "repeats": repeats, "warmup": warmup,
             "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,

@@ -367,3 +367,15 @@ def test_measure_lmpcc():
     for name in ("in_process", "exported"):
         assert result[name]["p50_ms"] > 0 and result[name]["compile_s"] > 0
     assert "exported" in latency.table(result)
+
+
+def test_latency_times_the_paths_in_alternating_blocks():
+    """Each path gets exactly `repeats` timed calls after its warmup, in alternating blocks,
+    so a slow spell of the machine falls on both paths."""
+    order = []
+    calls = [(lambda i: order.append(("a", i)), (0,)), (lambda i: order.append(("b", i)), (1,))]
+    times = latency._time_interleaved(calls, repeats=25, warmup=2, block=10)
+    assert [len(t) for t in times] == [25, 25] and all(x >= 0 for t in times for x in t)
+    timed = [name for name, _ in order[4:]]
+    assert order[:4] == [("a", 0), ("a", 0), ("b", 1), ("b", 1)]
+    assert timed == ["a"] * 10 + ["b"] * 10 + ["a"] * 10 + ["b"] * 10 + ["a"] * 5 + ["b"] * 5
