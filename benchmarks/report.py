@@ -490,6 +490,19 @@ def render_ci_time(data: dict, entry: dict) -> Rendered:
     return header, [row], None
 
 
+def render_latency(data: dict, entry: dict) -> Rendered:
+    """`shine latency` latency.json: one scene's full step, in process and through the exported
+    artifact (p50 / p99 ms after compilation; how the two paths were timed)."""
+    header = ["path", "planner", "threads", "p50 ms", "p99 ms", "repeats", "timing"]
+    threads = "one XLA thread" if data["single_thread"] else "XLA's default"
+    rows = [[anchor(entry["id"], key.replace("_", "-")), key.replace("_", "-"),
+             data["planner"], threads, fmt(data[key]["p50_ms"], 2),
+             fmt(data[key]["p99_ms"], 2), str(data["repeats"]),
+             data.get("timing", "one path after the other")]
+            for key in ("in_process", "exported")]
+    return header, rows, None
+
+
 CROWD_FIELDS = ("strength", "range", "anisotropy_lambda", "speed_mean", "speed_std")
 
 
@@ -668,6 +681,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "branches": render_branches,
     "headroom": render_headroom,
     "finetune_eval": render_finetune_eval,
+    "latency": render_latency,
     "mpc": render_mpc,
     "profile": render_profile,
     "replay_floor": render_replay_floor,

@@ -98,7 +98,7 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     (None: the shipped weights for shine, random with a note while they are missing; the
     timing does not depend on the values). device: "cpu",
     "gpu" or None (jax's default). Returns {"planner", "device", "device_kind",
-    "single_thread", "repeats", "warmup", "pedestrians", "weights", "jax_version",
+    "single_thread", "repeats", "warmup", "pedestrians", "weights", "jax_version", "timing",
     "in_process": {"compile_s", "p50_ms", "p99_ms", "mean_ms", "min_ms", "max_ms"},
     "exported": {"export_s", "compile_s", ...the same}}.
     """
@@ -146,6 +146,7 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     return {"planner": kind, "device": dev.platform, "device_kind": dev.device_kind,
             "single_thread": bool(threaded), "repeats": repeats, "warmup": warmup,
             "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,
+            "timing": "interleaved blocks of 10 steps",
             "in_process": in_process, "exported": exported}
 
 

@@ -358,3 +358,15 @@ def test_drl_train_renderer_spread_over_the_second_half():
         "0.50 / 0.10 / 0.00"
     # a run whose history stops before the second half
     assert cells["drl-train-seed2"]["success range over the second half"] == "-"
+
+
+def test_latency_rows_name_how_the_paths_were_timed():
+    data = {"planner": "shine", "single_thread": True, "repeats": 200,
+            "in_process": {"p50_ms": 2.5, "p99_ms": 3.0},
+            "exported": {"p50_ms": 2.6, "p99_ms": 3.1}}
+    header, rows, _ = report.render_latency(data, {"id": "lat"})
+    assert [r[1] for r in rows] == ["in-process", "exported"]
+    assert all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][-1] == "one path after the other"  # files written before the interleaving
+    data["timing"] = "interleaved blocks of 10 steps"
+    assert report.render_latency(data, {"id": "lat"})[1][1][-1] == data["timing"]
