@@ -13,7 +13,8 @@ Per variant: success and collision rates (Wilson intervals), time to goal and je
 successful episodes (t intervals), the share of encounters passed behind the pedestrian
 (clustered by episode); then each variant's paired success against Guidance-MPCC and the
 fine-tuned SHINE's against the shipped one (the difference with Newcombe's interval, McNemar's
-exact p: a tie at p >= 0.05). With --headroom (a `shine branches --oracle` branches.json of the
+exact p: a tie at p >= 0.05); DIR/finetune.json (`shine finetune`'s record), where present, is
+kept inside. With --headroom (a `shine branches --oracle` branches.json of the
 same scenario), the share of the oracle's measured headroom that the fine-tune recovers
 (different episodes: the ratio of two differences, stated as such). Writes DIR/finetune_eval.json
 (default; every run's config tree inside) and prints the table.
@@ -127,6 +128,9 @@ def evaluate(folder: Path, headroom: dict | None = None) -> dict:
         }
         if name != "gmpcc":
             table["paired_vs_gmpcc"][name] = _paired(ok, per["gmpcc"]["success"])
+    if (folder / "finetune.json").exists():  # the fine-tune's own record (rounds, losses, tree)
+        record = json.loads((folder / "finetune.json").read_text())
+        table["finetune"] = {"report": record.get("report"), "config": record.get("config")}
     if "shine" in per and "shine_finetuned" in per:
         pair = _paired(per["shine_finetuned"]["success"], per["shine"]["success"])
         table["finetuned_vs_shipped"] = pair
