@@ -11,9 +11,9 @@ episodes.csv and metrics.json), as benchmarks/gpu_session.sh's finetune part wri
 
 Per variant: success and collision rates (Wilson intervals), time to goal and jerk over
 successful episodes (t intervals), the share of encounters passed behind the pedestrian
-(clustered by episode); then each variant's paired success against Guidance-MPCC and the
-fine-tuned SHINE's against the shipped one (the difference with Newcombe's interval, McNemar's
-exact p: a tie at p >= 0.05); DIR/finetune.json (`shine finetune`'s record), where present, is
+(clustered by episode); then each variant's paired success against Guidance-MPCC and against
+the shipped SHINE (the difference with Newcombe's interval, McNemar's exact p: a tie at
+p >= 0.05); DIR/finetune.json (`shine finetune`'s record), where present, is
 kept inside. With --headroom (a `shine branches --oracle` branches.json of the
 same scenario), the share of the oracle's measured headroom that the fine-tune recovers
 (different episodes: the ratio of two differences, stated as such). Writes DIR/finetune_eval.json
@@ -128,6 +128,8 @@ def evaluate(folder: Path, headroom: dict | None = None) -> dict:
         }
         if name != "gmpcc":
             table["paired_vs_gmpcc"][name] = _paired(ok, per["gmpcc"]["success"])
+        if name != "shine" and "shine" in per:
+            table.setdefault("paired_vs_shine", {})[name] = _paired(ok, per["shine"]["success"])
     if (folder / "finetune.json").exists():  # the fine-tune's own record (rounds, losses, tree)
         record = json.loads((folder / "finetune.json").read_text())
         table["finetune"] = {"report": record.get("report"), "config": record.get("config")}
@@ -159,6 +161,11 @@ def markdown(table: dict) -> str:
         lines.append(f"| {v['label']} | {s['rate']:.3f} [{s['ci'][0]:.3f}, {s['ci'][1]:.3f}] "
                      f"| {c['rate']:.3f} | {t['mean']:.2f} | {j['mean']:.2f} "
                      f"| {b['share']:.3f} | {paired} |")
+    lines.append("")
+    for name, pair in (table.get("paired_vs_shine") or {}).items():
+        lines.append(f"{table['variants'][name]['label']} minus the shipped SHINE: "
+                     f"{pair['difference']:+.3f} [{pair['ci'][0]:+.3f}, {pair['ci'][1]:+.3f}], "
+                     f"McNemar p = {pair['mcnemar_p']:.2g}{' (a tie)' if pair['tie'] else ''}.")
     pair = table.get("finetuned_vs_shipped")
     if pair:
         lines += ["", f"Fine-tuned minus shipped SHINE: {pair['difference']:+.3f} "

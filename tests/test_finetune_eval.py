@@ -42,6 +42,8 @@ def test_pairs_variants_by_episode_and_reports_the_fine_tune(tmp_path):
     assert v["gmpcc"]["passes_behind"]["share"] == pytest.approx(0.5)
     pair = table["paired_vs_gmpcc"]["h0_rule"]
     assert (pair["only_a"], pair["only_b"]) == (2, 0) and pair["difference"] == pytest.approx(1 / 3)
+    assert set(table["paired_vs_shine"]) == {"gmpcc", "h0_rule", "shine_finetuned"}
+    assert table["paired_vs_shine"]["h0_rule"]["only_a"] == 1  # episode 1: SHINE collides
     ft = table["finetuned_vs_shipped"]  # episode 1 only the fine-tune, episode 3 only shipped
     assert (ft["only_a"], ft["only_b"], ft["tie"]) == (1, 1, True)
     header, rows, device = report.render_finetune_eval(table, {"id": "ft"})
