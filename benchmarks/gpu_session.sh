@@ -7,7 +7,7 @@
 # side 277-339 s), `headroom` at HEADROOM_EPISODES=1024 ORACLE_CHUNK=512 one family per call
 # 465-520 s. What is left, one call each: finetune (issue 37: the headroom is 2-3 points),
 # tune, attack, headroom at 4,096 (four calls per family), profile's step at 16,384. The
-# evening session of 2026-12-24 got no machine (seven failed starts, H100 and H200, 1,276 s of
+# evening session of 2026-12-24 got no machine (ten failed starts, H100 and H200, 1,276 s of
 # its budget): `finetune` (FT_EPISODES=128 EVAL_EPISODES=2048 LIMIT=460 fits one call, an
 # estimate) is still the first call to make.
 #

@@ -71,6 +71,10 @@ def test_fit_pads_and_keeps_the_most_relevant():
     assert not bool(kept.plane_mask[0])
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# capacity in CI: the any-count
+# tests of this file.
+@pytest.mark.slow
 def test_beyond_capacity_a_far_pedestrian_is_dropped_and_a_near_one_kept():
     cap3 = mpc.MPCConfig(horizon_steps=N, max_obstacles=3)
     solve3 = jax.jit(lambda p: mpc.solve(p, cap3))

@@ -244,6 +244,10 @@ def test_tiny_attack_runs_end_to_end_and_is_deterministic(tmp_path):
         result["accounting"]["validated_failures"]
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# the failures file's round trip in CI:
+# this file's other tests.
+@pytest.mark.slow
 def test_bench_replays_a_failures_file_episode_for_episode(tmp_path, capsys):
     """`shine bench --scenarios FILE` runs the file's episodes with its keys: written from the
     bench's own episodes and keys, it gives the bench's episodes.csv line for line; a missing

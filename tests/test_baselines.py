@@ -114,6 +114,10 @@ def test_speed_cap_binds():
     assert np.linalg.norm(u) == pytest.approx(CAP, rel=1e-5)
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# the Social Force robot in CI: tests/test_bench.py's
+# end-to-end run.
+@pytest.mark.slow
 def test_crowd_variant_is_the_former_robot():
     """variant="crowd": one step of the crowd's own model at the control period, uncapped."""
     cfg = SocialForceRobotConfig(variant="crowd")

@@ -137,6 +137,10 @@ def _run_sharded(data_dir, candidates: bool):
                           timeout=600, env=env)
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# sharding is one device_list argument of env.run_batch;
+# `shine bench --devices N` in CI: none.
+@pytest.mark.slow
 def test_sharded_episodes_equal_single_device(data_dir):
     r = _run_sharded(data_dir, candidates=False)
     assert r.returncode == 0, r.stderr[-2000:]

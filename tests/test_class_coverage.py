@@ -303,6 +303,10 @@ def test_guidance_inputs_match_the_planner_step():
 # --- the planner on a scene with known classes ----------------------------------------------------
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# the sides of a static pedestrian in CI:
+# test_static_pedestrian_sides_match_h.
+@pytest.mark.slow
 def test_one_static_pedestrian_has_two_classes_and_recall_one():
     """Start (0, 0), goal (10, 0), a static pedestrian at (5, 0.05) m: the straight line passes
     just below it and is blocked, so exactly two classes exist: below it (the straight line's

@@ -30,7 +30,8 @@ def _easy_batch(config):
 
 # Both cases are slow (the unrolled one 22-39 s on 2 cores, 2026-12-24, cut for CI's budget):
 # the implicit derivative against central differences is tests/test_gradients.py's
-# test_mpc_derivatives_match_central_differences (CI); the unrolled case is only here, and
+# test_mpc_derivatives_match_central_differences (slow too) and, in CI, inside tests/test_diff.py's
+# closed-loop derivative; the unrolled case is only here, and
 # `python -m benchmarks.derivative_check` measures both on random crowd problems.
 @pytest.mark.parametrize("variant", [pytest.param("converged", marks=pytest.mark.slow),
                                      pytest.param("unrolled", marks=pytest.mark.slow)])

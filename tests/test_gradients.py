@@ -32,6 +32,10 @@ def _with_weights(problem, config, dtype):
     return problem.replace(weights=w)
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# the MPC's implicit derivative in CI is inside tests/test_diff.py's
+# closed-loop derivative against central differences.
+@pytest.mark.slow
 def test_mpc_derivatives_match_central_differences():
     """jvp of controls, command and objective w.r.t. (state, goal, reference, obstacles, cost
     weights) against central differences along a random direction, on three feasible random

@@ -73,6 +73,10 @@ def test_start_at_rest_changes_j_acc():
     assert rest.acceleration[0, 0] > 0.3
 
 
+# Slow (cut for CI's budget: 911 s at e892c26 on 2 cores, 2026-12-24):
+# the reference preset in CI: this file's
+# other tests.
+@pytest.mark.slow
 def test_no_direct_candidate():
     with_direct = _generate(cand.CandidateConfig(**SMALL))
     without = _generate(cand.CandidateConfig(direct_and_bridges=False, **SMALL))
