@@ -186,8 +186,8 @@ def lmpcc_run():
 
 
 # Every kind slow (shine's 26 s on 2 cores, 2026-12-24, cut for CI's budget): the fuzzed scenes
-# in CI go through test_exported_step; every kind's masking of bad input: tests/test_planner.py's
-# test_nan_input_is_masked_and_flagged.
+# in CI go through test_exported_step (lmpcc); the guided kinds' masking of bad input:
+# tests/test_planner.py's test_nan_input_is_masked_and_flagged.
 @pytest.mark.parametrize("kind", [pytest.param("lmpcc", marks=pytest.mark.slow),
                                   pytest.param("gmpcc", marks=pytest.mark.slow),
                                   pytest.param("shine", marks=pytest.mark.slow)])
