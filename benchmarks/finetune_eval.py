@@ -134,7 +134,7 @@ def evaluate(folder: Path, headroom: dict | None = None) -> dict:
         record = json.loads((folder / "finetune.json").read_text())
         table["finetune"] = {"report": record.get("report"), "config": record.get("config")}
     if "shine" in per and "shine_finetuned" in per:
-        pair = _paired(per["shine_finetuned"]["success"], per["shine"]["success"])
+        pair = table["paired_vs_shine"]["shine_finetuned"]  # the headline pair, by its name
         table["finetuned_vs_shipped"] = pair
         if headroom is not None:
             h = headroom["headroom"]
@@ -166,11 +166,6 @@ def markdown(table: dict) -> str:
         lines.append(f"{table['variants'][name]['label']} minus the shipped SHINE: "
                      f"{pair['difference']:+.3f} [{pair['ci'][0]:+.3f}, {pair['ci'][1]:+.3f}], "
                      f"McNemar p = {pair['mcnemar_p']:.2g}{' (a tie)' if pair['tie'] else ''}.")
-    pair = table.get("finetuned_vs_shipped")
-    if pair:
-        lines += ["", f"Fine-tuned minus shipped SHINE: {pair['difference']:+.3f} "
-                      f"[{pair['ci'][0]:+.3f}, {pair['ci'][1]:+.3f}], McNemar p = "
-                      f"{pair['mcnemar_p']:.2g}{' (a tie)' if pair['tie'] else ''}."]
     h = table.get("headroom")
     if h and h["recovered_share"] is not None:
         lines.append(f"Share of the oracle's headroom ({h['oracle_minus_planner']:+.3f}, "
