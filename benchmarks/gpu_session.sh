@@ -64,6 +64,11 @@
 #   (`benchmarks.profile --parts step`, STEP_LIMIT s, default 200), then `python -m
 #   benchmarks.mpc --problems 50 --quality 50` (the batch schedules `shine bench` runs on the
 #   backend; MPC_LIMIT s, default 150).
+# wires: the straight-wire guidance (planner.straight_wires, issue 40) against the per-step
+#   tests it replaced, alone on the card after the other parts: the guidance plan at 256 /
+#   4,096 / 16,384 (`benchmarks.profile --parts guidance --no-phases`) with each setting, then
+#   `shine bench --episodes 4096 --planners shine` in the corridor with each (episodes per
+#   minute, success paired by seed). WIRES_LIMIT s per command (default 200).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -89,7 +94,7 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-profile=0 steprows=0
+profile=0 steprows=0 wires=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -162,6 +167,7 @@ for part in ${parts//,/ }; do
           --out $out/finetune_$sc/eval_shipped && python -m shine_cli bench $ev \
           --planners gmpcc --set planner.heuristic=H0_rule --out $out/finetune_$sc/eval_h0_rule" \
         > "$out/finetune_eval_baselines_$sc.log" 2>&1 & ;;
+    wires) wires=1 ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -194,5 +200,17 @@ if [ "$steprows" = 1 ]; then
     --no-ceilings > "$out/steprows.log" 2>&1
   timeout "${MPC_LIMIT:-150}" python -m benchmarks.mpc --out "$out/mpc" --problems 50 \
     --quality 50 > "$out/mpc.log" 2>&1
+fi
+if [ "$wires" = 1 ]; then
+  for sw in false true; do
+    timeout "${WIRES_LIMIT:-200}" python -m benchmarks.profile --out "$out/wires/guidance_$sw" \
+      --parts guidance --batches 256,4096,16384 --repeats 5 --no-phases --no-ceilings \
+      --set planner.straight_wires=$sw > "$out/wires_guidance_$sw.log" 2>&1
+  done
+  for sw in false true; do
+    timeout "${WIRES_LIMIT:-200}" python -m shine_cli bench --scenario corridor --episodes 4096 \
+      --planners shine --set planner.straight_wires=$sw --out "$out/wires/bench_$sw" \
+      > "$out/wires_bench_$sw.log" 2>&1
+  done
 fi
 date -u >> "$out/gpu.txt"

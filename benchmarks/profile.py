@@ -169,7 +169,7 @@ def guidance_prefixes(cfg) -> list[tuple[str, object]]:
             br = rmap.draw_bridges(sc, s, vis, con, cfg)
             if stage == 1:
                 return _leaves((vis, con, br))
-            h_sub, h_poly, h_bridge = rmap.roadmap_classes(sc, s, con, br)
+            h_sub, h_poly, h_bridge = rmap.roadmap_classes(sc, s, con, br, cfg)
             rm = rmap.admit_connectors(sc, s, con, h_sub, h_poly, cfg)
             if stage == 2:
                 return _leaves((vis, br, h_bridge, rm))

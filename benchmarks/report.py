@@ -492,14 +492,18 @@ def render_ci_time(data: dict, entry: dict) -> Rendered:
 
 def render_latency(data: dict, entry: dict) -> Rendered:
     """`shine latency` latency.json: one scene's full step, in process and through the exported
-    artifact (p50 / p99 ms after compilation; how the two paths were timed)."""
+    artifact (p50 / p99 ms after compilation; how the paths were timed), and with --against
+    the in-process step with that setting, timed in the same blocks."""
     header = ["path", "planner", "threads", "p50 ms", "p99 ms", "repeats", "timing"]
     threads = "one XLA thread" if data["single_thread"] else "XLA's default"
-    rows = [[anchor(entry["id"], key.replace("_", "-")), key.replace("_", "-"),
+    keys = [k for k in ("in_process", "exported", "against") if k in data]
+    name = lambda k: ("in-process with " + data[k]["label"] if k == "against"  # noqa: E731
+                      else k.replace("_", "-"))
+    rows = [[anchor(entry["id"], key.replace("_", "-")), name(key),
              data["planner"], threads, fmt(data[key]["p50_ms"], 2),
              fmt(data[key]["p99_ms"], 2), str(data["repeats"]),
              data.get("timing", "one path after the other")]
-            for key in ("in_process", "exported")]
+            for key in keys]
     return header, rows, None
 
 

@@ -39,6 +39,10 @@ def add_latency_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                         "(default: shipped, random when missing)")
     parser.add_argument("--out", metavar="DIR", default="out/latency",
                         help="output directory (default: %(default)s)")
+    parser.add_argument("--against", action="append", default=[], metavar="KEY=VALUE",
+                        help="also time, in the same interleaved blocks, the in-process step "
+                        "with this setting changed (an A/B on the same machine in the same "
+                        "minutes; repeatable, like --set), e.g. planner.straight_wires=false")
     parser.set_defaults(func=run_latency)
     return parser
 
@@ -46,9 +50,12 @@ def add_latency_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 def planner_overrides(args: argparse.Namespace) -> dict:
     """build_planner keyword arguments of args.planner_config (the tree's PlannerConfig: every
     field but kind and network, which come from --planner and the checkpoint)."""
+    return _overrides(args.planner_config)
+
+
+def _overrides(config) -> dict:
     import dataclasses
 
-    config = args.planner_config
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
             if f.name not in ("kind", "network")}
 
@@ -59,7 +66,10 @@ def run_latency(args: argparse.Namespace) -> int:
     result = measure(args.planner, repeats=args.repeats, warmup=args.warmup,
                      single_thread=args.single_thread, device=args.device,
                      params="random" if args.random_weights else None,
-                     config_overrides=planner_overrides(args))
+                     config_overrides=planner_overrides(args),
+                     against_overrides=(None if args.against_config is None
+                                        else _overrides(args.against_config)),
+                     against_label=", ".join(args.against))
     result["config"] = args.config_tree
     if args.single_thread and not result["single_thread"]:
         print("shine: warning: jax had started; --single-thread had no effect", file=sys.stderr)
@@ -134,10 +144,20 @@ def _planner_command(handler_name: str):
         import shine_cli.export as latency
         from shine_cli import config
 
-        tree = config.resolve(args, config.planner_base(args.planner),
-                              values={"planner.kind": args.planner})
+        base, values = config.planner_base(args.planner), {"planner.kind": args.planner}
+        tree = config.resolve(args, base, values=values)
         args.planner_config = tree.planner
         args.config_tree = config.config_dict(tree)
+        args.against_config = None
+        if getattr(args, "against", None):
+            try:
+                other = config.resolve_tree(base, files=args.config_files or (),
+                                            assignments=[*(args.set or ()), *args.against],
+                                            values=values)
+            except overrides.ConfigError as e:
+                print(f"shine latency: error: --against: {e}", file=sys.stderr)
+                return 2
+            args.against_config = other.planner
         return getattr(latency, handler_name)(args)
     return handler
 

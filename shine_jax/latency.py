@@ -87,7 +87,8 @@ def _time_interleaved(calls: Sequence[tuple], repeats: int, warmup: int,
 
 def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
             single_thread: bool = False, device: str | None = None, params: Any = None,
-            n_pedestrians: int = 12, config_overrides: dict | None = None) -> dict:
+            n_pedestrians: int = 12, config_overrides: dict | None = None,
+            against_overrides: dict | None = None, against_label: str = "against") -> dict:
     """Latency of one full step (ms) on the example scene (export.example_inputs), after
     compilation, in process (jax.jit) and through an exported artifact loaded by the runtime.
 
@@ -100,7 +101,11 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     "gpu" or None (jax's default). Returns {"planner", "device", "device_kind",
     "single_thread", "repeats", "warmup", "pedestrians", "weights", "jax_version", "timing",
     "in_process": {"compile_s", "p50_ms", "p99_ms", "mean_ms", "min_ms", "max_ms"},
-    "exported": {"export_s", "compile_s", ...the same}}.
+    "exported": {"export_s", "compile_s", ...the same}}. against_overrides: a second planner
+    config (build_planner keywords, e.g. the same tree with one setting changed), timed in
+    process in the same interleaved blocks on the same inputs: the result gains "against"
+    {"label": against_label, "compile_s", ...} and "ratio_p50" (in-process p50 / against p50),
+    so that an A/B of one setting is measured on the same machine in the same minutes.
     """
     if kind not in KINDS:
         raise ShineError(f"unknown planner kind {kind!r}; expected one of {', '.join(KINDS)}")
@@ -140,14 +145,26 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
         t = time.perf_counter()
         jax.block_until_ready(step(*flat))
         exported_compile_s = time.perf_counter() - t
-        times = _time_interleaved([(compiled, (state, obs)), (step, flat)], repeats, warmup)
+        calls = [(compiled, (state, obs)), (step, flat)]
+        if against_overrides is not None:
+            other = export.build_planner(kind, params=params, **against_overrides)
+            t = time.perf_counter()
+            other_step = jax.jit(other.step).lower(state0, obs0).compile()
+            against_compile_s = time.perf_counter() - t
+            calls.append((other_step, (state, obs)))
+        times = _time_interleaved(calls, repeats, warmup)
         in_process = {"compile_s": compile_s, **_stats(times[0])}
         exported = {"export_s": export_s, "compile_s": exported_compile_s, **_stats(times[1])}
-    return {"planner": kind, "device": dev.platform, "device_kind": dev.device_kind,
-            "single_thread": bool(threaded), "repeats": repeats, "warmup": warmup,
-            "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,
-            "timing": "interleaved blocks of 10 steps",
-            "in_process": in_process, "exported": exported}
+    result = {"planner": kind, "device": dev.platform, "device_kind": dev.device_kind,
+              "single_thread": bool(threaded), "repeats": repeats, "warmup": warmup,
+              "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,
+              "timing": "interleaved blocks of 10 steps",
+              "in_process": in_process, "exported": exported}
+    if against_overrides is not None:
+        result["against"] = {"label": against_label, "compile_s": against_compile_s,
+                             **_stats(times[2])}
+        result["ratio_p50"] = in_process["p50_ms"] / result["against"]["p50_ms"]
+    return result
 
 
 def table(result: dict) -> str:
@@ -156,8 +173,13 @@ def table(result: dict) -> str:
              f"pedestrians, {result['repeats']} repeats"
              f"{', one thread' if result['single_thread'] else ''})",
              f"{'path':<12}{'compile s':>10}{'p50 ms':>9}{'p99 ms':>9}{'mean ms':>9}"]
-    for name in ("in_process", "exported"):
+    for name in ("in_process", "exported", "against"):
+        if name not in result:
+            continue
         r = result[name]
         lines.append(f"{name.replace('_', '-'):<12}{r['compile_s']:>10.1f}{r['p50_ms']:>9.2f}"
                      f"{r['p99_ms']:>9.2f}{r['mean_ms']:>9.2f}")
+    if "against" in result:
+        lines.append(f"against: in process with {result['against']['label']}; in-process p50 / "
+                     f"against p50 = {result['ratio_p50']:.3f}")
     return "\n".join(lines)

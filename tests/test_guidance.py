@@ -381,6 +381,70 @@ def test_segment_visibility_is_exact():
     assert 0.1 < clear.mean() < 0.9
 
 
+def _straight_wires(rng, m):
+    """m walkers at constant velocity (straight space-time wires), (m, N+1, 2) float32."""
+    p0, v = rng.uniform(-3, 3, (m, 2)), rng.normal(0, 1.0, (m, 2))
+    return jnp.asarray(p0[:, None] + T[None, :, None] * v[:, None], jnp.float32)
+
+
+def test_straight_wire_visibility_equals_the_per_step_test():
+    """GuidanceConfig.straight_wires: one test per wire gives the per-step answer on constant-
+    velocity wires, including masked wires (clear2 < 0), zero spans and reversed segments."""
+    rng = np.random.default_rng(5)
+    obs = _straight_wires(rng, M)
+    clear2 = jnp.asarray(np.where(np.arange(M) < M - 2, 0.6**2, -1.0), jnp.float32)
+    n_seg = 512
+    ka = rng.integers(0, N + 1, n_seg)
+    kb = np.where(rng.uniform(size=n_seg) < 0.1, ka, rng.integers(0, N + 1, n_seg))
+    pa = jnp.asarray(rng.uniform(-4, 4, (n_seg, 2)), jnp.float32)
+    pb = jnp.asarray(rng.uniform(-4, 4, (n_seg, 2)), jnp.float32)
+    per_step, straight = (np.asarray(jax.jit(guidance.segment_clear, static_argnames="straight")(
+        pa, ka, pb, kb, obs, clear2, straight=s)) for s in (False, True))
+    np.testing.assert_array_equal(straight, per_step)
+    assert 0.2 < straight.mean() < 0.8 and straight[ka == kb].all()
+    # A wire that bends is outside the flag's contract: the per-step test sees the bend.
+    bent = obs.at[0, N // 2:].set(obs[0, N // 2])
+    assert not np.array_equal(*(np.asarray(guidance.segment_clear(
+        pa, ka, pb, kb, bent, clear2, straight=s)) for s in (False, True)))
+
+
+def test_straight_wire_classes_equal_the_per_step_fan():
+    rng = np.random.default_rng(6)
+    obs = _straight_wires(rng, M)
+    ks = np.stack([np.sort(rng.choice(np.arange(1, N), 3, replace=False)) for _ in range(128)])
+    way_k = jnp.asarray(np.concatenate([np.zeros((128, 1)), ks, np.full((128, 1), N)], 1),
+                        jnp.float32)
+    way_p = rng.uniform(-4, 4, (128, 5, 2)).astype(np.float32)
+    way_p[:, 0], way_p[:, -1] = [-4, 0], [4, 0]
+    fan = jax.jit(guidance.fan_classes, static_argnames="straight")
+    per_step, straight = (np.asarray(fan(jnp.asarray(way_p), way_k, obs, straight=s))
+                          for s in (False, True))
+    np.testing.assert_array_equal(straight, per_step)
+    assert np.abs(straight).max() >= 1
+
+
+@pytest.mark.slow  # CI: the two kernel tests above (visibility, fan) cover the flag's parts
+def test_straight_wires_plan_what_the_per_step_tests_plan():
+    rng = np.random.default_rng(7)
+    b = 32
+    obstacles = jnp.stack([_straight_wires(rng, M) + jnp.array([4.0, 0.0]) for _ in range(b)])
+    mask = jnp.asarray(rng.uniform(size=(b, M)) < 0.8)
+
+    def plan(cfg):
+        one = lambda k, o, m: guidance.plan(  # noqa: E731
+            k, start=jnp.zeros(2), start_velocity=jnp.array([1.0, 0.0]),
+            goals=jnp.array([[8.0, 0.0], [8.0, 1.5], [8.0, -1.5]]), goal_costs=jnp.zeros(G),
+            obstacles=o, obstacle_radii=jnp.full(M, 0.3), config=cfg, obstacle_mask=m)
+        return jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(3), b), obstacles,
+                                      mask)
+
+    a, s = plan(CFG), plan(dataclasses.replace(CFG, straight_wires=True))
+    for name in ("paths", "valid", "h", "status", "n_classes", "n_connectors"):
+        np.testing.assert_array_equal(np.asarray(getattr(s, name)), np.asarray(getattr(a, name)),
+                                      err_msg=name)
+    assert np.sum(np.asarray(a.n_valid) >= 2) >= b // 4  # several classes in many scenes
+
+
 def test_training_preset():
     tr = guidance.TRAINING
     assert tr == GuidanceConfig.training()

@@ -370,3 +370,6 @@ def test_latency_rows_name_how_the_paths_were_timed():
     assert rows[0][-1] == "one path after the other"  # files written before the interleaving
     data["timing"] = "interleaved blocks of 10 steps"
     assert report.render_latency(data, {"id": "lat"})[1][1][-1] == data["timing"]
+    data["against"] = {"label": "planner.straight_wires=false", "p50_ms": 2.9, "p99_ms": 3.4}
+    rows = report.render_latency(data, {"id": "lat"})[1]
+    assert rows[2][1] == "in-process with planner.straight_wires=false" and rows[2][4] == "2.90"

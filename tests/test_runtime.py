@@ -321,12 +321,18 @@ def test_latency_cli_writes_json(tmp_path, capsys, monkeypatch):
               "max_ms": 3.5}
     seen = {}
 
-    def fake(kind, repeats, warmup, single_thread, device, params=None, config_overrides=None):
+    def fake(kind, repeats, warmup, single_thread, device, params=None, config_overrides=None,
+             against_overrides=None, against_label=""):
         seen.update(kind=kind, repeats=repeats, single_thread=single_thread)
-        return {"planner": kind, "device": "cpu", "device_kind": "cpu", "single_thread": False,
-                "repeats": repeats, "warmup": warmup, "pedestrians": 12, "weights": None,
-                "jax_version": jax.__version__, "in_process": timing,
-                "exported": {"export_s": 0.5, **timing}}
+        out = {"planner": kind, "device": "cpu", "device_kind": "cpu", "single_thread": False,
+               "repeats": repeats, "warmup": warmup, "pedestrians": 12, "weights": None,
+               "jax_version": jax.__version__, "in_process": timing,
+               "exported": {"export_s": 0.5, **timing}}
+        if against_overrides is not None:
+            seen.update(straight=(config_overrides["straight_wires"],
+                                  against_overrides["straight_wires"]), label=against_label)
+            out.update(against={"label": against_label, **timing}, ratio_p50=1.0)
+        return out
 
     monkeypatch.setattr(cli_export, "measure", fake)
     assert shine_cli.main(["latency", "--planner", "gmpcc", "--repeats", "3", "--out",
@@ -340,6 +346,14 @@ def test_latency_cli_writes_json(tmp_path, capsys, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["latency.json"]
     with pytest.raises(SystemExit):
         shine_cli.main(["latency", "--repeats", "0"])
+    # --against: the same tree with one setting changed, timed beside it
+    assert shine_cli.main(["latency", "--planner", "gmpcc", "--out", str(tmp_path),
+                           "--against", "planner.straight_wires=false"]) == 0
+    assert seen["straight"] == (True, False) and seen["label"] == "planner.straight_wires=false"
+    assert "against" in capsys.readouterr().out
+    assert json.loads((tmp_path / "latency.json").read_text())["against"]["p50_ms"] == 2.0
+    assert shine_cli.main(["latency", "--against", "planner.nope=1"]) == 2
+    assert "--against: unknown config key" in capsys.readouterr().err
 
 
 def test_single_thread_flags_need_a_fresh_process():

@@ -64,6 +64,12 @@ class GuidanceConfig:
     #: the goals it sees within the limits: "best" (least distance + goal cost) or "first" (the
     #: first in list order, the reference's; see docs/reference_quirks.md).
     goal_rule: str = "best"
+    #: The obstacles move at constant velocity over the horizon (row k = row 0 + k/N (row N -
+    #: row 0)), so each wire is one straight space-time segment: the visibility and the class
+    #: tests run once per wire instead of once per step (the same answers up to rounding; about
+    #: N times fewer operations). Only true for such inputs: recorded futures are not straight.
+    #: The planner sets it (PlannerConfig.straight_wires): its predictions are constant velocity.
+    straight_wires: bool = False
 
     def __post_init__(self):
         if self.candidate_order not in CANDIDATE_ORDERS:

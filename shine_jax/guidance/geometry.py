@@ -20,15 +20,30 @@ def squared_norm(x: jax.Array) -> jax.Array:
     return x[..., 0] * x[..., 0] + x[..., 1] * x[..., 1]
 
 
-def segment_clear(pa, ka, pb, kb, obstacles, clear2):
+def _enters(x0, y0, dx, dy, cc):
+    """Whether the relative motion (x0, y0) + t (dx, dy), t in [0, 1], enters the disk of squared
+    radius cc: an end inside, or the closest approach interior (0 < -r0.d < |d|^2) and within
+    reach ((r0 x d)^2 < cc |d|^2), division-free. Broadcasting arrays -> bool."""
+    x1, y1 = x0 + dx, y0 + dy
+    dd = dx * dx + dy * dy
+    dot = x0 * dx + y0 * dy
+    cross = x0 * dy - y0 * dx
+    return ((x0 * x0 + y0 * y0 < cc) | (x1 * x1 + y1 * y1 < cc)
+            | ((dot < 0) & (dot + dd > 0) & (cross * cross < cc * dd)))
+
+
+def segment_clear(pa, ka, pb, kb, obstacles, clear2, *, straight: bool = False):
     """True where the space-time segment (pa, ka) -> (pb, kb) avoids every inflated disk.
 
     pa, pb (..., 2) m; ka, kb (...) steps (any order); obstacles (M, N+1, 2); clear2 (M,) squared
     inflated radii (negative: ignored). Exact: on each step interval the relative motion r0 + t d,
-    t in [0, 1], is linear; it enters the disk iff an end is inside or the closest approach is
-    interior (0 < -r0.d < |d|^2) and within reach ((r0 x d)^2 < clear2 |d|^2), division-free.
-    Returns (...) bool.
+    t in [0, 1], is linear and is tested by _enters. straight: every wire is one straight
+    space-time segment (constant velocity, row k = row 0 + k/N (row N - row 0)), so the relative
+    motion is linear over the whole span [ka, kb] and one test per wire replaces the N per-step
+    ones (equal up to rounding; GuidanceConfig.straight_wires). Returns (...) bool.
     """
+    if straight:
+        return _straight_segment_clear(pa, ka, pb, kb, obstacles, clear2)
     dtype = obstacles.dtype
     n = obstacles.shape[-2] - 1
     j = jnp.arange(n, dtype=dtype)  # interval j is [j, j + 1]
@@ -44,23 +59,35 @@ def segment_clear(pa, ka, pb, kb, obstacles, clear2):
     y0 = (pa[..., 1, None] + lam * e[..., 1, None])[..., None, :] - oy
     dx = (e[..., 0, None] * inv)[..., None, :] - dox  # relative motion over the interval
     dy = (e[..., 1, None] * inv)[..., None, :] - doy
-    x1, y1 = x0 + dx, y0 + dy
-    dd = dx * dx + dy * dy
-    dot = x0 * dx + y0 * dy
-    cross = x0 * dy - y0 * dx
-    cc = clear2[:, None]
-    inside = ((x0 * x0 + y0 * y0 < cc) | (x1 * x1 + y1 * y1 < cc)
-              | ((dot < 0) & (dot + dd > 0) & (cross * cross < cc * dd)))
+    inside = _enters(x0, y0, dx, dy, clear2[:, None])
     in_span = (j >= jnp.minimum(ka, kb)) & (j < jnp.maximum(ka, kb))  # (..., N)
     return ~jnp.any(inside & in_span[..., None, :], axis=(-2, -1))
 
 
+def _straight_segment_clear(pa, ka, pb, kb, obstacles, clear2):
+    """segment_clear for straight wires: the wire at step k is o_0 + (k / N) (o_N - o_0), so the
+    relative motion from (ka) to (kb) is one linear piece; a zero span is clear (no interval)."""
+    dtype = obstacles.dtype
+    n = obstacles.shape[-2] - 1
+    ka = jnp.asarray(ka, dtype)[..., None]
+    kb = jnp.asarray(kb, dtype)[..., None]
+    o0, rate = obstacles[:, 0], (obstacles[:, n] - obstacles[:, 0]) / n  # (M, 2), m per step
+    x0 = pa[..., 0, None] - (o0[:, 0] + ka * rate[:, 0])  # (..., M)
+    y0 = pa[..., 1, None] - (o0[:, 1] + ka * rate[:, 1])
+    dx = pb[..., 0, None] - (o0[:, 0] + kb * rate[:, 0]) - x0
+    dy = pb[..., 1, None] - (o0[:, 1] + kb * rate[:, 1]) - y0
+    inside = _enters(x0, y0, dx, dy, clear2)
+    return ~jnp.any(inside, axis=-1) | (ka[..., 0] == kb[..., 0])
+
+
 def space_time_visible(pa, ka, pb, kb, obstacles, clear2, config: GuidanceConfig):
-    """Space-time visibility: different steps, speed <= v_max and a clear segment. (...) bool."""
+    """Space-time visibility: different steps, speed <= v_max and a clear segment (per step, or
+    once per wire with config.straight_wires). (...) bool."""
     dk = jnp.abs(jnp.asarray(kb - ka, obstacles.dtype))
     reach = config.max_velocity * config.dt * dk
     fast_ok = squared_norm(pb - pa) <= reach * reach
-    return (dk > 0) & fast_ok & segment_clear(pa, ka, pb, kb, obstacles, clear2)
+    return (dk > 0) & fast_ok & segment_clear(pa, ka, pb, kb, obstacles, clear2,
+                                              straight=config.straight_wires)
 
 
 def first_true(flags: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:

@@ -58,7 +58,7 @@ def plan(key: jax.Array, *, start: jax.Array, start_velocity: jax.Array, goals: 
     vis = visibility_rounds(sc, samples, cfg)
     con = node_rules(sc, samples, vis, cfg)
     br = draw_bridges(sc, samples, vis, con, cfg)
-    h_sub, h_poly, h_bridge = roadmap_classes(sc, samples, con, br)
+    h_sub, h_poly, h_bridge = roadmap_classes(sc, samples, con, br, cfg)
     rm = admit_connectors(sc, samples, con, h_sub, h_poly, cfg)
     done_cost, done_seq = beam_search(rm, cfg)
     cands = waypoint_candidates(sc, vis, rm, br, h_bridge, done_cost, done_seq, cfg)

@@ -221,7 +221,7 @@ def draw_bridges(sc: Scene, s: Samples, vis: Visibility, con: _Connectors,
     return Bridges(k=way_k, p=way_p, ok=ok, cost=cost, goal=b_goal)
 
 
-def roadmap_classes(sc: Scene, s: Samples, con: _Connectors, br: Bridges
+def roadmap_classes(sc: Scene, s: Samples, con: _Connectors, br: Bridges, cfg: GuidanceConfig
                      ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Phase 3c: H-signatures in one fan computation (pierce_counts): each connector's sub-path
     guard-connector-end against its chord (for the replacement rule), the triangle (start, end,
@@ -238,7 +238,8 @@ def roadmap_classes(sc: Scene, s: Samples, con: _Connectors, br: Bridges
     poly_p = jnp.stack([jnp.broadcast_to(sc.start, p_a.shape), p_a, con.end_p], 1)
     fans = [triangle_fan(sub_p, sub_k), triangle_fan(poly_p, poly_k), triangle_fan(br.p, br.k)]
     pierced = pierce_counts(*(jnp.concatenate([f[i].reshape((-1,) + f[i].shape[2:])
-                                                for f in fans]) for i in range(4)), sc.obstacles)
+                                                for f in fans]) for i in range(4)), sc.obstacles,
+                            straight=cfg.straight_wires)
     splits = np.cumsum([f[1].size for f in fans])[:-1]
     h_sub, h_poly, h_bridge = (part.reshape(f[1].shape + (m,)).sum(1) * sc.maskf
                                for part, f in zip(jnp.split(pierced, splits), fans, strict=True))

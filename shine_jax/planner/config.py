@@ -119,6 +119,12 @@ class PlannerConfig:
     #: default is TF32 (a 10-bit mantissa: about 2 cm at 40 m), so a GPU plans as the CPU does;
     #: None leaves the platform default. No effect on CPUs.
     matmul_precision: str | None = "highest"
+    #: Both predictions (constant velocity, the filter's constant-velocity mean) are straight
+    #: space-time lines, so the guidance tests each wire once as one segment instead of once per
+    #: step (guidance.GuidanceConfig.straight_wires; the same classes and visibility up to
+    #: rounding, about a third of the guidance's time on one CPU thread). False: the per-step
+    #: tests (the previous path, kept for timing it against).
+    straight_wires: bool = True
 
     #: Owned field -> the section fields it fills (one source per quantity).
     OWNED = {
@@ -129,6 +135,7 @@ class PlannerConfig:
         "robot_radius": ("guidance.robot_radius", "mpc.robot_radius"),
         "history_steps": ("network.history_steps",),
         "control_period": ("mpc.control_period",),
+        "straight_wires": ("guidance.straight_wires",),
     }
 
     def __post_init__(self):
