@@ -7,6 +7,7 @@ import sys
 
 from shine_cli import options
 from shine_cli.options import positive_int
+from shine_cli.train import SCENES
 from shine_jax import overrides
 
 #: `--quick`: a smoke run (--set applies on top).
@@ -28,7 +29,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "train.candidate_chunk problems per compiled call: on a CPU with little memory "
         "--set train.candidate_chunk=32, about 3.6 GB instead of about 23 GB at 256). "
         "Writes DIR/shine_finetuned.msgpack "
-        "(run it: shine bench --weights DIR/shine_finetuned.msgpack) and DIR/finetune.json.")
+        "(run it: shine bench --weights DIR/shine_finetuned.msgpack) and DIR/finetune.json; "
+        "with --fold SCENE, DIR/SCENE.msgpack and DIR/SCENE.finetune.json, so that the five "
+        "folds in one DIR are a Table I checkpoint directory (shine evaluate-prediction "
+        "--checkpoint-dir DIR).")
     p.add_argument("--scenario", help="scenario family (the tree's `scenario`; generated "
                    "families)")
     p.add_argument("--episodes", type=positive_int, help="episodes per round (the tree's "
@@ -38,6 +42,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed (the tree's `seed`)")
     p.add_argument("--weights", help="the imitation checkpoint to start from (default: the "
                    "shipped all-scene one)")
+    p.add_argument("--fold", choices=SCENES, metavar="SCENE", help="fine-tune the Table I fold "
+                   "that never saw SCENE: start from its shipped weights (unless --weights) and "
+                   "draw the imitation problems from the other scenes only (one of "
+                   f"{', '.join(SCENES)})")
     p.add_argument("--data-dir", metavar="D", help="ETH/UCY directory for the imitation term "
                    "(default: $SHINE_DATA)")
     p.add_argument("--quick", action="store_true", help="a tiny smoke run (2 episodes, one "
@@ -65,21 +73,25 @@ def run(args: argparse.Namespace) -> int:
     if registry.family(tree.scenario).source == "recordings":
         raise overrides.ConfigError(f"shine finetune runs the generated families; "
                                     f"{tree.scenario!r} is built from recordings")
+    start = args.fold or "all"
     params = (checkpoint.load(args.weights) if args.weights
-              else checkpoint.load_shipped("all"))[0]
+              else checkpoint.load_shipped(start))[0]
     imitation = None
     if tree.finetune.imitation_problems > 0 and tree.finetune.imitation_weight > 0:
         imitation = finetune.imitation_data(tree.finetune.imitation_problems,
                                             seed=tree.finetune.seed, data_dir=args.data_dir,
-                                            progress=sys.stderr.isatty(), config=tree.train)
+                                            progress=sys.stderr.isatty(), config=tree.train,
+                                            held_out=args.fold)
     params, report = finetune.finetune(tree, params=params, imitation=imitation,
                                        progress=sys.stderr.isatty())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"finetuned_from": args.weights or "shipped all", "scenario": tree.scenario,
-            "report": report}
-    checkpoint.save(out / "shine_finetuned.msgpack", params, tree.planner.network, meta=meta)
-    metrics.write_json({"report": report, "config": overrides.to_dict(tree)},
-                       out / "finetune.json")
-    print(f"wrote {out}/shine_finetuned.msgpack and finetune.json")
+    meta = {"finetuned_from": args.weights or f"shipped {start}", "scenario": tree.scenario,
+            "fold": args.fold, "report": report}
+    name = args.fold or "shine_finetuned"
+    checkpoint.save(out / f"{name}.msgpack", params, tree.planner.network, meta=meta)
+    json_name = f"{args.fold}.finetune.json" if args.fold else "finetune.json"
+    metrics.write_json({"report": report, "fold": args.fold, "config": overrides.to_dict(tree)},
+                       out / json_name)
+    print(f"wrote {out}/{name}.msgpack and {json_name}")
     return 0

@@ -189,9 +189,10 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
 
 
 def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: bool = False,
-                   config=None):
-    """(problems dict, candidates dict) of n_problems ETH/UCY training problems (every scene;
-    our candidates with the imitation training's labels) for the imitation term. config: the
+                   config=None, held_out: str | None = None):
+    """(problems dict, candidates dict) of n_problems ETH/UCY training problems (every scene, or
+    every scene but held_out: a Table I fold's training split; our candidates with the imitation
+    training's labels) for the imitation term. config: the
     tree's `train` section (shine_train.fit.TrainConfig; None: its defaults), whose
     candidate_chunk problems go through the guidance per compiled call (at most n_problems; on
     the CPU a chunk of 256 peaks near 23 GB, one of 32 near 3.6 GB: docs/branches.md)."""
@@ -199,7 +200,7 @@ def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: b
     from shine_train import eth_ucy, fit
 
     config = fit.TrainConfig() if config is None else config
-    split = eth_ucy.leave_one_out(None)
+    split = eth_ucy.leave_one_out(held_out)
     problems = fit.load_problems(split.train, data_dir, n_problems, seed)
     generator = cand.CandidateConfig.ours()
     c = cand.generate(jax.random.PRNGKey(seed), problems, generator.guidance(),

@@ -66,6 +66,37 @@ def test_shine_finetune_rejects_bad_flags_in_one_line(args, message, shine_fails
     assert message in shine_fails("finetune", *args)
 
 
+def test_a_fold_starts_from_its_weights_and_never_imitates_its_scene(tmp_path, monkeypatch):
+    """--fold SCENE: the shipped fold's weights, imitation problems from the other scenes, and
+    DIR/SCENE.msgpack (a Table I checkpoint directory); the fine-tune itself is stubbed."""
+    import json
+
+    import shine_cli
+    from shine_train import eth_ucy
+
+    seen = {}
+    real_load = checkpoint.load_shipped
+
+    def load_shipped(name, *a, **k):
+        seen["weights"] = name
+        return real_load(name, *a, **k)
+
+    def imitation_data(n, *, held_out=None, **kw):
+        seen["held_out"] = held_out
+        seen["train_files"] = {f[0] for f in eth_ucy.leave_one_out(held_out).train}
+        return None
+
+    monkeypatch.setattr(checkpoint, "load_shipped", load_shipped)
+    monkeypatch.setattr(ft, "imitation_data", imitation_data)
+    monkeypatch.setattr(ft, "finetune", lambda tree, *, params, **kw: (params, {"rounds": []}))
+    assert shine_cli.main(["finetune", "--fold", "hotel", "--out", str(tmp_path)]) == 0
+    assert seen["weights"] == "hotel" and seen["held_out"] == "hotel"
+    assert not seen["train_files"] & set(eth_ucy.SCENES["hotel"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hotel.finetune.json", "hotel.msgpack"]
+    assert json.loads((tmp_path / "hotel.finetune.json").read_text())["fold"] == "hotel"
+    assert checkpoint.load(tmp_path / "hotel.msgpack")[2]["fold"] == "hotel"
+
+
 @pytest.mark.slow
 def test_the_decision_input_gives_the_steps_class_costs():
     from shine_cli import config
