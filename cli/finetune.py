@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
               else checkpoint.load_shipped(start))[0]
     imitation = None
     if tree.finetune.imitation_problems > 0 and tree.finetune.imitation_weight > 0:
+        print(f"imitation term: candidates for {tree.finetune.imitation_problems} ETH/UCY "
+              f"problems{f' (without {args.fold})' if args.fold else ''}", flush=True)
         imitation = finetune.imitation_data(tree.finetune.imitation_problems,
                                             seed=tree.finetune.seed, data_dir=args.data_dir,
                                             progress=sys.stderr.isatty(), config=tree.train,

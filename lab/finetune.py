@@ -152,11 +152,15 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
                                            tree.pedestrians, layout=tree.layout)
         keys = jax.random.split(jax.random.fold_in(episode_keys(seed, 1)[0], 1),
                                 tree.episodes)
+        log(f"round {r + 1}: collecting decisions from {tree.episodes} episodes "
+            f"({time.time() - t0:.0f} s in)")
         decisions = jax.tree.map(np.asarray, br.collect(held, scenarios, tree.env, keys,
                                                         config=bcfg))
+        log(f"round {r + 1}: branching every class of them ({time.time() - t0:.0f} s in)")
         outcomes = br.run_branches(held, scenarios, tree.env, decisions, config=bcfg)
         feats, valid, target = labelled(held, scenarios, tree.env, decisions, outcomes,
                                         config=bcfg)
+        log(f"round {r + 1}: training ({time.time() - t0:.0f} s in)")
         if feats is not None:
             data.append((feats, valid, target))
         n = sum(len(v) for _, v, _ in data)
