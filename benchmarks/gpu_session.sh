@@ -66,9 +66,11 @@
 #   backend; MPC_LIMIT s, default 150).
 # wires: the straight-wire guidance (planner.straight_wires, issue 40) against the per-step
 #   tests it replaced, alone on the card after the other parts: the guidance plan at 256 /
-#   4,096 / 16,384 (`benchmarks.profile --parts guidance --no-phases`) with each setting, then
-#   `shine bench --episodes 4096 --planners shine` in the corridor with each (episodes per
-#   minute, success paired by seed). WIRES_LIMIT s per command (default 200).
+#   4,096 / 16,384, then SHINE's closed-loop period at the same batches, each row followed by its per-step
+#   twin in one table (`benchmarks.profile --against planner.straight_wires=false`;
+#   WIRES_LIMIT s, default 400). Measured on one H100 (2026-12-24, the earlier form of this
+#   part: two runs of 140 s): the straight rows take about 100 s, the per-step guidance's
+#   compile at 4,096 and 16,384 more than 110 s each.
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -202,15 +204,8 @@ if [ "$steprows" = 1 ]; then
     --quality 50 > "$out/mpc.log" 2>&1
 fi
 if [ "$wires" = 1 ]; then
-  for sw in false true; do
-    timeout "${WIRES_LIMIT:-200}" python -m benchmarks.profile --out "$out/wires/guidance_$sw" \
-      --parts guidance --batches 256,4096,16384 --repeats 5 --no-phases --no-ceilings \
-      --set planner.straight_wires=$sw > "$out/wires_guidance_$sw.log" 2>&1
-  done
-  for sw in false true; do
-    timeout "${WIRES_LIMIT:-200}" python -m shine_cli bench --scenario corridor --episodes 4096 \
-      --planners shine --set planner.straight_wires=$sw --out "$out/wires/bench_$sw" \
-      > "$out/wires_bench_$sw.log" 2>&1
-  done
+  timeout "${WIRES_LIMIT:-400}" python -m benchmarks.profile --out "$out/wires" \
+    --parts guidance,step --planners shine --batches 256,4096,16384 --no-phases \
+    --repeats 5 --no-ceilings --against planner.straight_wires=false > "$out/wires.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import platform
 import sys
 import time
@@ -103,6 +104,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-ceilings", action="store_true", help="skip the measured ceilings")
     p.add_argument("--pedestrians", type=int, default=12, help="guidance crowd size M")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--against", action="append", default=[], metavar="KEY=VALUE",
+                   help="also profile every guidance, MPC and step row with this setting "
+                   "changed (the old path a flag keeps, e.g. planner.straight_wires=false), "
+                   "each right after its row in the same run: one table, part names marked "
+                   "'(KEY=VALUE)'; repeatable: one variant with all of them")
     add_config_arguments(p)
     args = p.parse_args(argv)
     args.parts = [x for x in args.parts.split(",") if x]
@@ -343,6 +349,21 @@ def plain(report: dict) -> str:
 
 # --- the run --------------------------------------------------------------------------------
 
+def _against(args, base, values=None):
+    """The tree of --against: base, the --config files, values, --set, then --against (one
+    line on stderr and exit 2 when a key or value is bad)."""
+    from shine_cli import config
+    from shine_jax import overrides
+
+    try:
+        return config.resolve_tree(base, files=getattr(args, "config_files", ()) or (),
+                                   assignments=[*(args.set or ()), *args.against],
+                                   values=values)
+    except overrides.ConfigError as e:
+        print(f"python -m benchmarks.profile: error: --against: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 def run(args) -> dict:
     """Profile as parse_args(argv) describes; returns (and writes) the report."""
     import jax
@@ -355,6 +376,11 @@ def run(args) -> dict:
     dev = jax.devices()[0]
     peaks = peaks_for(dev.device_kind) if dev.platform == "gpu" else None
     offline = resolve(args, offline_base())
+    variants = [("", offline, lambda values: resolve(args, shipped_base(), values=values))]
+    if args.against:
+        label = f" ({', '.join(args.against)})"
+        variants.append((label, _against(args, offline_base()),
+                         lambda values: _against(args, shipped_base(), values)))
     report = {"date": date.today().isoformat(), "jax": jax.__version__,
               "python": platform.python_version(), "device": str(dev),
               "device_kind": dev.device_kind, "platform": dev.platform,
@@ -401,19 +427,22 @@ def run(args) -> dict:
         cfg = offline.planner.guidance
         big = guidance_scenes(rng, max(args.batches), args.pedestrians, cfg.horizon_steps,
                               cfg.dt)
-        prefixes = guidance_prefixes(cfg)
         for b in args.batches:
             xs = (jax.random.split(key0, b), *(jnp.asarray(a[:b]) for a in big))
-            todo = prefixes if args.phases and b in args.phase_batches else prefixes[-1:]
-            for name, f in todo:
-                record("guidance", name if len(todo) > 1 else "plan", b, jax.vmap(f), xs)
+            for label, tree, _ in variants:
+                prefixes = guidance_prefixes(tree.planner.guidance)
+                todo = prefixes if args.phases and b in args.phase_batches else prefixes[-1:]
+                for name, f in todo:
+                    record("guidance" + label, name if len(todo) > 1 else "plan", b,
+                           jax.vmap(f), xs)
 
     if "mpc" in args.parts:
         from benchmarks.mpc_problems import random_problem
 
-        for variant in args.mpc_variants:
-            config = dataclasses.replace(offline.planner.mpc, schedule=variant)
+        for variant, (label, tree, _) in itertools.product(args.mpc_variants, variants):
+            config = dataclasses.replace(tree.planner.mpc, schedule=variant)
             gen = jax.vmap(lambda k, c=config: random_problem(k, c))
+            variant = variant + label
             for b in args.batches:
                 keys = jax.random.split(jax.random.fold_in(key0, b), b)
                 phases = args.phases and b in args.phase_batches
@@ -435,7 +464,8 @@ def run(args) -> dict:
         from shine_sim.evaluation import bench
         from shine_sim.scenarios import episode_keys
 
-        tree = resolve(args, shipped_base(), values={"seed": args.seed})
+        trees = [(label, make({"seed": args.seed})) for label, _, make in variants]
+        tree = trees[0][1]
         config, pcfg = tree.env, tree.planner
         report["step_config"] = {"plant": config.plant, "perception": config.perception,
                                  "mpc_schedule": pcfg.mpc.schedule,
@@ -443,13 +473,14 @@ def run(args) -> dict:
                                  "outer_iterations": pcfg.mpc.outer_iterations,
                                  "on_failure": pcfg.mpc.on_failure,
                                  "keep_previous_path": pcfg.keep_previous_path}
-        for name in args.planners:
-            planner = bench.make_planner(name, pcfg, robot=tree.social_force_robot,
-                                         drl=tree.drl)
+        for name, (label, vtree) in itertools.product(args.planners, trees):
+            planner = bench.make_planner(name, vtree.planner, robot=vtree.social_force_robot,
+                                         drl=vtree.drl)
+            name, config = name + label, vtree.env
             seen = env.seen_by(planner, config)
             env.make_plant(config.plant, config.plant_config)
 
-            def adv(s, plant_s, crowd, pstate, t, planner=planner):
+            def adv(s, plant_s, crowd, pstate, t, planner=planner, config=config):
                 out = env.advance(planner, s, config, plant_s=plant_s, crowd=crowd,
                                   pstate=pstate, running=jnp.ones((), bool), t=t)
                 return out[0], out[1], out[2], out[3]
@@ -463,7 +494,8 @@ def run(args) -> dict:
                 keys = jax.random.split(jax.random.fold_in(episode_keys(tree.seed, 1)[0], 1),
                                         b)
                 start = jax.jit(jax.vmap(
-                    lambda s, k, planner=planner: env.episode_start(planner, s, config, k)))
+                    lambda s, k, planner=planner, config=config:
+                    env.episode_start(planner, s, config, k)))
                 plant0, crowd0, p0, _, _ = start(scen, keys)
                 t0 = jnp.zeros((b,), jnp.int32)
                 after_one = {}

@@ -45,3 +45,19 @@ def test_profile_tiny_guidance_and_mpc(tmp_path):
     assert report["peaks"] is None  # CPU: no datasheet floors
     assert profile.peaks_for("NVIDIA H100 80GB HBM3")["bytes_per_s"] == 3.35e12
     assert profile.peaks_for("NVIDIA H200")["bytes_per_s"] == 4.8e12
+
+
+def test_against_profiles_the_old_path_beside_each_row(capsys):
+    """--against KEY=VALUE: the variant's tree is the run's tree with that setting changed
+    (here the per-step guidance tests the straight wires replaced); a bad key is one line."""
+    from shine_cli.config import offline_base
+
+    args = profile.parse_args(["--out", "unused", "--set", "planner.v_max=1.2",
+                               "--against", "planner.straight_wires=false"])
+    tree = profile._against(args, offline_base())
+    assert tree.planner.guidance.straight_wires is False and tree.planner.v_max == 1.2
+    assert offline_base().planner.guidance.straight_wires is True
+    bad = profile.parse_args(["--out", "unused", "--against", "planner.nope=1"])
+    with pytest.raises(SystemExit) as e:
+        profile._against(bad, offline_base())
+    assert e.value.code == 2 and "--against: unknown config key" in capsys.readouterr().err
