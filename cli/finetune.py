@@ -74,8 +74,12 @@ def run(args: argparse.Namespace) -> int:
         raise overrides.ConfigError(f"shine finetune runs the generated families; "
                                     f"{tree.scenario!r} is built from recordings")
     start = args.fold or "all"
-    params = (checkpoint.load(args.weights) if args.weights
-              else checkpoint.load_shipped(start))[0]
+    params, _, start_meta = (checkpoint.load(args.weights) if args.weights
+                             else checkpoint.load_shipped(start))
+    if args.fold and start_meta.get("test_scene") != args.fold:
+        raise checkpoint.CheckpointError(
+            f"--fold {args.fold}: {args.weights} was trained with test scene "
+            f"{start_meta.get('test_scene')!r}, not a clean leave-one-out of {args.fold}")
     imitation = None
     if tree.finetune.imitation_problems > 0 and tree.finetune.imitation_weight > 0:
         print(f"imitation term: candidates for {tree.finetune.imitation_problems} ETH/UCY "
@@ -88,8 +92,12 @@ def run(args: argparse.Namespace) -> int:
                                        progress=sys.stderr.isatty())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"finetuned_from": args.weights or f"shipped {start}", "scenario": tree.scenario,
-            "fold": args.fold, "report": report}
+    # The data lineage of the starting weights (which scene they never saw, on which
+    # candidates), so that a fine-tuned fold is still a clean leave-one-out for Table I.
+    lineage = {k: start_meta[k] for k in ("test_scene", "train_files", "candidates",
+                                          "candidate_config") if k in start_meta}
+    meta = {**lineage, "finetuned_from": args.weights or f"shipped {start}",
+            "scenario": tree.scenario, "fold": args.fold, "report": report}
     name = args.fold or "shine_finetuned"
     checkpoint.save(out / f"{name}.msgpack", params, tree.planner.network, meta=meta)
     json_name = f"{args.fold}.finetune.json" if args.fold else "finetune.json"

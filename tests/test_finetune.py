@@ -94,7 +94,11 @@ def test_a_fold_starts_from_its_weights_and_never_imitates_its_scene(tmp_path, m
     assert not seen["train_files"] & set(eth_ucy.SCENES["hotel"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hotel.finetune.json", "hotel.msgpack"]
     assert json.loads((tmp_path / "hotel.finetune.json").read_text())["fold"] == "hotel"
-    assert checkpoint.load(tmp_path / "hotel.msgpack")[2]["fold"] == "hotel"
+    meta = checkpoint.load(tmp_path / "hotel.msgpack")[2]
+    assert meta["fold"] == "hotel" and meta["test_scene"] == "hotel"  # still a clean fold
+    assert meta["candidates"] == real_load("hotel")[2]["candidates"]
+    assert shine_cli.main(["finetune", "--fold", "eth", "--weights",
+                           str(tmp_path / "hotel.msgpack"), "--out", str(tmp_path)]) == 1
 
 
 @pytest.mark.slow
