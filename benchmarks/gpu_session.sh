@@ -8,8 +8,12 @@
 # 465-520 s. What is left, one call each: finetune (issue 37: the headroom is 2-3 points),
 # tune, attack, headroom at 4,096 (four calls per family), profile's step at 16,384. The
 # evening session of 2026-12-24 got no machine (ten failed starts, H100 and H200, 1,276 s of
-# its budget): `finetune` (FT_EPISODES=128 EVAL_EPISODES=2048 LIMIT=460 fits one call, an
-# estimate) is still the first call to make.
+# its budget). The night session (one H100, 2026-12-24): `finetune` with FT_EPISODES=128
+# EVAL_EPISODES=2048 LIMIT=540 ran its baselines (the two bench commands, about 4 minutes in
+# all) but the fine-tune was still compiling at 540 s (XLA: a very slow compile of a multiply
+# fusion; its log now names each phase with elapsed seconds): give the fine-tune a call of its
+# own first (`finetune` with EVAL_EPISODES small, or `shine finetune` alone, LIMIT=580), then
+# `finetune_eval` with FT_DIR carried in. `wires` (issue 40) took 497 s in its older form.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
