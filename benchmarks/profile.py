@@ -356,11 +356,9 @@ def _against(args, base, values=None):
     from shine_jax import overrides
 
     try:
-        return config.resolve_tree(base, files=getattr(args, "config_files", ()) or (),
-                                   assignments=[*(args.set or ()), *args.against],
-                                   values=values)
+        return config.resolve_against(args, base, values=values)
     except overrides.ConfigError as e:
-        print(f"python -m benchmarks.profile: error: --against: {e}", file=sys.stderr)
+        print(f"python -m benchmarks.profile: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

@@ -239,6 +239,19 @@ def resolve_tree(base: Config | None = None, *, files=(), assignments=(),
                              assignments=assignments, values=values, derived=DERIVED)
 
 
+def resolve_against(args: argparse.Namespace, base: Config | None = None, *,
+                    values: Mapping[str, Any] | None = None) -> Config:
+    """The other tree of an --against A/B: resolve()'s tree (base, --config files, values,
+    --set) with args.against's KEY=VALUE settings applied last. ConfigError, its message
+    prefixed '--against: ', for the caller to print in one line."""
+    try:
+        return resolve_tree(base, files=getattr(args, "config_files", ()) or (),
+                            assignments=[*(getattr(args, "set", ()) or ()), *args.against],
+                            values=values)
+    except overrides.ConfigError as e:
+        raise overrides.ConfigError(f"--against: {e}") from None
+
+
 def config_dict(config: Config) -> dict:
     """The tree as the plain dict every result file records under "config"."""
     return overrides.to_dict(config)

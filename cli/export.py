@@ -151,13 +151,10 @@ def _planner_command(handler_name: str):
         args.against_config = None
         if getattr(args, "against", None):
             try:
-                other = config.resolve_tree(base, files=args.config_files or (),
-                                            assignments=[*(args.set or ()), *args.against],
-                                            values=values)
+                args.against_config = config.resolve_against(args, base, values=values).planner
             except overrides.ConfigError as e:
-                print(f"shine latency: error: --against: {e}", file=sys.stderr)
+                print(f"shine latency: error: {e}", file=sys.stderr)
                 return 2
-            args.against_config = other.planner
         return getattr(latency, handler_name)(args)
     return handler
 
