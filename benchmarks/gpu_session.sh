@@ -75,6 +75,14 @@
 #   WIRES_LIMIT s, default 400). Measured on one H100 (2026-12-24, the earlier form of this
 #   part: two runs of 140 s): the straight rows take about 100 s, the per-step guidance's
 #   compile at 4,096 and 16,384 more than 110 s each.
+# algebra: the MPC's stage recursions in the scalar algebra (planner.mpc.stage_algebra=scalar,
+#   issue 40 Change 2) against the matrix one, alone on the card after the other parts: the
+#   fixed-schedule solve at 4,096 and 16,384 with stage unroll 5 (what `shine bench` runs on
+#   a GPU) and 1 (ALGEBRA_MPC_LIMIT s each, default 110), one closed-loop period of SHINE and
+#   LMPCC at 4,096 (ALGEBRA_STEP_LIMIT, 170), each row followed by its scalar twin
+#   (`benchmarks.profile --against`); then `shine bench --episodes 4096 --planners
+#   lmpcc,shine` of what ships (episodes per minute; ALGEBRA_BENCH_LIMIT, 150) and the scalar
+#   solve fully unrolled (stage unroll 30) at 16,384 (ALGEBRA_UNROLL_LIMIT, 60).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -100,7 +108,7 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-profile=0 steprows=0 wires=0
+profile=0 steprows=0 wires=0 algebra=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -174,6 +182,7 @@ for part in ${parts//,/ }; do
           --planners gmpcc --set planner.heuristic=H0_rule --out $out/finetune_$sc/eval_h0_rule" \
         > "$out/finetune_eval_baselines_$sc.log" 2>&1 & ;;
     wires) wires=1 ;;
+    algebra) algebra=1 ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -191,7 +200,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra)" >&2
        exit 2 ;;
   esac
 done
@@ -211,5 +220,22 @@ if [ "$wires" = 1 ]; then
   timeout "${WIRES_LIMIT:-400}" python -m benchmarks.profile --out "$out/wires" \
     --parts guidance,step --planners shine --batches 256,4096,16384 --no-phases \
     --repeats 5 --no-ceilings --against planner.straight_wires=false > "$out/wires.log" 2>&1
+fi
+if [ "$algebra" = 1 ]; then
+  for u in 5 1; do
+    timeout "${ALGEBRA_MPC_LIMIT:-110}" python -m benchmarks.profile --out "$out/algebra_mpc_u$u" \
+      --parts mpc --mpc-variants fixed --batches 4096,16384 --repeats 3 --no-phases \
+      --no-ceilings --set run.stage_unroll="$u" --against planner.mpc.stage_algebra=scalar \
+      > "$out/algebra_mpc_u$u.log" 2>&1
+  done
+  timeout "${ALGEBRA_STEP_LIMIT:-170}" python -m benchmarks.profile --out "$out/algebra_step" \
+    --parts step --planners shine,lmpcc --batches 4096 --repeats 3 --no-phases --no-ceilings \
+    --against planner.mpc.stage_algebra=scalar > "$out/algebra_step.log" 2>&1
+  timeout "${ALGEBRA_BENCH_LIMIT:-150}" python -m shine_cli bench --episodes 4096 \
+    --planners lmpcc,shine --out "$out/algebra_bench" > "$out/algebra_bench.log" 2>&1
+  timeout "${ALGEBRA_UNROLL_LIMIT:-60}" python -m benchmarks.profile \
+    --out "$out/algebra_mpc_u30" --parts mpc --mpc-variants fixed --batches 16384 --repeats 3 \
+    --no-phases --no-ceilings --set run.stage_unroll=30 \
+    --set planner.mpc.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"

@@ -2,7 +2,9 @@
 the whole fixed-schedule solve and of cumulative pieces of one Gauss-Newton step (rollout, the
 dynamics Jacobians, the stage model, the Riccati recursion) and of the merit, at batch 256.
 
-    python -m benchmarks.mpc_kernels [STAGE_UNROLL]
+    python -m benchmarks.mpc_kernels [STAGE_UNROLL] [STAGE_ALGEBRA]
+
+STAGE_ALGEBRA: MPCConfig.stage_algebra (matrix, the default, or scalar).
 
 Compiles on the default backend and analyses its optimized HLO (no timing; the CPU's fusion
 differs from a GPU's, so the counts are the structure's, docs/performance.md reads them).
@@ -27,12 +29,15 @@ from shine_jax.mpc.problem import (
     stage_model_full,
     state_cost,
 )
+from shine_jax.mpc.riccati import forward, riccati
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     unroll = int(argv[0]) if argv else 1
-    cfg = dataclasses.replace(offline_base().planner.mpc, schedule="fixed", stage_unroll=unroll)
+    algebra = argv[1] if len(argv) > 1 else "matrix"
+    cfg = dataclasses.replace(offline_base().planner.mpc, schedule="fixed", stage_unroll=unroll,
+                              stage_algebra=algebra)
     B = 256
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     probs = jax.jit(jax.vmap(lambda k: fit_obstacles(random_problem(k, cfg), cfg)))(keys)
@@ -67,7 +72,8 @@ def main(argv=None) -> int:
         q, hq = stage_model_full(states[1:], ctx.stages, ctx, lam, mu, cfg)
         if which == "stage":
             return q, hq
-        k, gain = S._riccati(a, b, u, q, hq, jnp.asarray(1.0), r_diag, hi, cfg.stage_unroll)
+        k, gain = riccati(a, b, u, q, hq, jnp.asarray(1.0), r_diag, hi,
+                          algebra=cfg.stage_algebra, unroll=cfg.stage_unroll)
         return k, gain
 
     def merit(p, u):
@@ -81,6 +87,15 @@ def main(argv=None) -> int:
     for which in ("rollout", "jac", "stage", "riccati"):
         count(f"cumulative: {which}", lambda p, u, which=which: pieces(p, u, which), probs, u)
     count("rollout + merit", merit, probs, u)
+
+    def line_search_rollouts(p, u):
+        states = rollout(p.state, u, cfg)
+        k, gain = jnp.zeros((N, 2)), jnp.zeros((N, 2, 4))
+        return jax.vmap(lambda a: forward(a, states, u, k, gain, hi, dt,
+                                          algebra=cfg.stage_algebra,
+                                          unroll=cfg.stage_unroll))(jnp.asarray(S._ALPHAS))
+
+    count("rollout + 6 forward passes", line_search_rollouts, probs, u)
     print("Gauss-Newton steps per solve:", cfg.outer_iterations * cfg.inner_iterations,
           "line-search step sizes:", len(S._ALPHAS))
     return 0

@@ -87,6 +87,64 @@ def _gradient_problem():
                             weights=mpc.CostWeights.from_config(CFG))
 
 
+def _stage_models(key, batch, dtype):
+    """Random Gauss-Newton stage models shaped like the solver's: Jacobians near the identity,
+    PSD stage Hessians, and controls of which about a quarter sit on a bound (some of those
+    with the gradient pointing outward: frozen), the rest inside."""
+    ks = jax.random.split(key, 7)
+    hi = jnp.array([CFG.a_max, CFG.w_max], dtype)
+    a = jnp.eye(4, dtype=dtype) + 0.2 * jax.random.normal(ks[0], (batch, N, 4, 4), dtype)
+    b = 0.2 * jax.random.normal(ks[1], (batch, N, 4, 2), dtype)
+    u = jax.random.uniform(ks[2], (batch, N, 2), dtype, -1.0, 1.0) * hi
+    on_bound = jax.random.bernoulli(ks[3], 0.25, u.shape)
+    u = jnp.where(on_bound, jnp.sign(u) * hi, u)
+    q = jax.random.normal(ks[4], (batch, N, 4), dtype)
+    h = jax.random.normal(ks[5], (batch, N, 4, 4), dtype)
+    hq = 0.1 * jnp.einsum("bnij,bnkj->bnik", h, h)
+    lm = jax.random.uniform(ks[6], (batch,), dtype, 1e-3, 10.0)
+    return a, b, u, q, hq, lm, jnp.array([0.2, 0.5], dtype), hi
+
+
+@pytest.mark.parametrize("dtype, rtol", [(jnp.float32, 2e-4), (jnp.float64, 1e-10)])
+def test_scalar_stage_algebra_equals_the_matrix_one(dtype, rtol):
+    """mpc.riccati's two algebras: the same Riccati gains and line-search rollouts (up to the
+    order of sums), frozen controls included (their feedforward and gains exactly zero)."""
+    from shine_jax.mpc.riccati import forward, riccati
+
+    with jax.enable_x64(dtype == jnp.float64):
+        a, b, u, q, hq, lm, r, hi = _stage_models(jax.random.PRNGKey(3), 64, dtype)
+        out = {alg: jax.jit(jax.vmap(
+            lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
+                                                        algebra=alg)))(a, b, u, q, hq, lm)
+            for alg in mpc.STAGE_ALGEBRAS}
+        (k_m, g_m), (k_s, g_s) = out["matrix"], out["scalar"]
+        assert k_s.shape == (64, N, 2) and g_s.shape == (64, N, 2, 4)
+        np.testing.assert_array_equal(k_m == 0, k_s == 0)  # the frozen controls
+        assert int(jnp.sum(k_m == 0)) > 0
+        scale_k, scale_g = float(jnp.max(jnp.abs(k_m))), float(jnp.max(jnp.abs(g_m)))
+        np.testing.assert_allclose(k_s, k_m, rtol=rtol, atol=rtol * scale_k)
+        np.testing.assert_allclose(g_s, g_m, rtol=rtol, atol=rtol * scale_g)
+        states = jax.vmap(lambda x0, uu: dynamics.rollout(x0, uu, CFG.dt))(
+            jnp.zeros((64, 4), dtype).at[:, 3].set(1.0), u)
+        roll = {alg: jax.jit(jax.vmap(lambda s, uu, k, g, alg=alg: forward(
+            jnp.asarray(0.5, dtype), s, uu, k, g, hi, CFG.dt, algebra=alg)))(states, u, k_m, g_m)
+            for alg in mpc.STAGE_ALGEBRAS}
+        for x_m, x_s in zip(roll["matrix"], roll["scalar"], strict=True):
+            np.testing.assert_allclose(x_s, x_m, rtol=rtol, atol=rtol)
+        assert bool(jnp.all(jnp.abs(roll["scalar"][1]) <= hi))  # clipped to the box
+
+
+def test_scalar_stage_algebra_solves_the_same_problems(batch):
+    """The whole solve in the scalar algebra: the same feasibility and iterations on the
+    fixture's problems, objectives within rounding."""
+    problems, sols = batch
+    scalar = mpc.MPCConfig(stage_algebra="scalar")
+    again = jax.jit(jax.vmap(lambda p: mpc.solve(p, scalar)))(problems)
+    np.testing.assert_array_equal(again.feasible, sols.feasible)
+    np.testing.assert_allclose(again.objective, sols.objective, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(again.command, sols.command, atol=1e-3)
+
+
 def test_fixed_schedule_gives_the_adaptive_solutions(batch):
     problems, sols = batch
     fixed = mpc.MPCConfig(schedule="fixed", stage_unroll=2)
@@ -247,7 +305,8 @@ def test_failure_command_least_violation():
 
 @pytest.mark.parametrize("field, valid", [("schedule", mpc.SCHEDULES),
                                           ("on_failure", mpc.ON_FAILURE),
-                                          ("penalty_update", mpc.PENALTY_UPDATES)])
+                                          ("penalty_update", mpc.PENALTY_UPDATES),
+                                          ("stage_algebra", mpc.STAGE_ALGEBRAS)])
 def test_unknown_string_options_are_rejected(field, valid):
     for value in valid:
         mpc.MPCConfig(**{field: value})

@@ -75,6 +75,7 @@ from shine_jax.mpc.config import (
     ON_FAILURE,
     PENALTY_UPDATES,
     SCHEDULES,
+    STAGE_ALGEBRAS,
     CostWeights,
     MPCConfig,
     Problem,
@@ -91,7 +92,8 @@ from shine_jax.mpc.warm_start import (
 )
 
 __all__ = [
-    "DERIVATIVES", "ON_FAILURE", "PENALTY_UPDATES", "SCHEDULES", "CostWeights", "MPCConfig",
+    "DERIVATIVES", "ON_FAILURE", "PENALTY_UPDATES", "SCHEDULES", "STAGE_ALGEBRAS", "CostWeights",
+    "MPCConfig",
     "Problem", "Solution", "brake_command", "brake_controls", "check_problem", "clip_controls",
     "constraints", "fit_obstacles", "initial_guess", "make_problem", "nearest_obstacles",
     "objective", "rollout", "shift", "solve", "straight_reference", "warm_start_from_path",

@@ -17,6 +17,7 @@ SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
 ON_FAILURE = ("brake", "least_violation")  # MPCConfig.on_failure
 PENALTY_UPDATES = ("violated", "all")  # MPCConfig.penalty_update
 DERIVATIVES = ("implicit", "unrolled")  # MPCConfig.derivative
+STAGE_ALGEBRAS = ("matrix", "scalar")  # MPCConfig.stage_algebra (mpc.riccati)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +84,10 @@ class MPCConfig:
     #: compiles.
     schedule: str = "adaptive"
     stage_unroll: int = 1
+    #: How the two stage recursions (mpc.riccati) write a stage's small matrices: "matrix"
+    #: (arrays and reductions) or "scalar" (one array per entry, elementwise only: a stage
+    #: fuses into one GPU kernel). The same arithmetic up to the order of sums.
+    stage_algebra: str = "matrix"
     #: The command when no feasible plan is found. "brake" (the reference): decelerate at
     #: brake_deceleration, omega = 0. "least_violation": follow the solver's infeasible plan
     #: when its predicted constraint violation over the first failure_stages stages (1 s) is
@@ -104,6 +109,7 @@ class MPCConfig:
 
     def __post_init__(self):
         for name, valid in (("schedule", SCHEDULES), ("on_failure", ON_FAILURE),
+                            ("stage_algebra", STAGE_ALGEBRAS),
                             ("penalty_update", PENALTY_UPDATES), ("derivative", DERIVATIVES)):
             check_choice(getattr(self, name), valid, name=f"MPCConfig.{name}")
         if not 1 <= self.failure_stages <= self.horizon_steps:

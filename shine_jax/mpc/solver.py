@@ -1,6 +1,7 @@
 """The solver: augmented Lagrangian around an iLQR inner loop (Riccati recursion with
-Levenberg-Marquardt damping, projected Newton on the input box, backtracking line searches), the
-command on failure, and ``solve`` (with envelope-theorem gradients of the objective)."""
+Levenberg-Marquardt damping, projected Newton on the input box, backtracking line searches; the
+two stage recursions in mpc.riccati), the command on failure, and ``solve`` (with
+envelope-theorem gradients of the objective)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import dynamics
+from shine_jax.mpc import riccati
 from shine_jax.mpc.building import fit_obstacles, shape_error
 from shine_jax.mpc.config import MPCConfig, Problem, Solution
 from shine_jax.mpc.implicit import differentiable_controls
@@ -41,58 +43,6 @@ def _al_penalty(c, lam, mu):
     return jnp.sum(jnp.where(on, lam * c + 0.5 * mu * c * c, -0.5 * lam * lam / mu), -1)
 
 
-def _mv(m, v):
-    return jnp.sum(m * v[..., None, :], -1)
-
-
-def _mm(a, b):
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], -2)
-
-
-def _inv2(m):
-    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    return jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])]) / det
-
-
-def _riccati(a, b, u, q, hq, lm, r_diag, hi, unroll=1):
-    """Backward Riccati recursion of the Gauss-Newton (Levenberg-Marquardt) model.
-
-    a (N, 4, 4), b (N, 4, 2): dynamics Jacobians; u (N, 2) controls; q (N, 4), hq (N, 4, 4):
-    gradient / Hessian of the stage terms at states 1..N; lm: damping added to the control Hessian.
-    Controls at a bound whose gradient points outward are frozen (projected Newton): their
-    feedforward and feedback are zero. Returns feedforward (N, 2) and gains (N, 2, 4).
-    """
-    dtype = u.dtype
-    z = jnp.concatenate([a, b], -1)  # (N, 4, 6): [A B]
-    zt = jnp.swapaxes(z, -1, -2)
-    r = r_diag * u
-    add_q = jnp.concatenate([jnp.zeros((1, 4), dtype), q[:-1]], 0)  # stage k's own terms
-    add_h = jnp.concatenate([jnp.zeros((1, 4, 4), dtype), hq[:-1]], 0)
-    reg = jnp.diag(r_diag) + lm * jnp.eye(2, dtype=dtype)
-
-    def body(carry, inp):
-        v, vv, p = carry  # value gradient and Hessian, cost adjoint, at x_{k+1}
-        zk, ztk, uk, rk, aq, ah = inp
-        m = _mm(ztk, _mm(vv, zk))  # (6, 6): [[A'VA, A'VB], [B'VA, B'VB]]
-        g = _mm(ztk, jnp.stack([v, p], -1))  # (6, 2): Z'v, Z'p
-        qu, grad_u = rk + g[4:, 0], rk + g[4:, 1]  # grad_u: exact gradient w.r.t. u_k
-        qux = m[4:, :4]
-        frozen = ((uk <= -hi + 1e-6) & (grad_u > 0)) | ((uk >= hi - 1e-6) & (grad_u < 0))
-        free = 1.0 - frozen.astype(dtype)
-        inv = _inv2((m[4:, 4:] + reg) * (free[:, None] * free[None, :]) + jnp.diag(1.0 - free))
-        inv = inv * (free[:, None] * free[None, :])
-        k = -_mv(inv, qu)
-        gain = -_mm(inv, qux)
-        v_new = g[:4, 0] + _mv(qux.T, k) + aq
-        vv_new = m[:4, :4] + _mm(qux.T, gain) + ah
-        return (v_new, 0.5 * (vv_new + vv_new.T), g[:4, 1] + aq), (k, gain)
-
-    init = (q[-1], hq[-1], q[-1])
-    _, (k, gain) = jax.lax.scan(body, init, (z, zt, u, r, add_q, add_h), reverse=True,
-                                unroll=unroll)
-    return k, gain
-
-
 def _al_solve(u0, problem: Problem, config: MPCConfig):
     """Augmented Lagrangian; inner steps: box-projected Gauss-Newton by a Riccati recursion.
 
@@ -116,15 +66,8 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         return jnp.sum(per_stage) + control_cost(u, w)
 
     def forward(alpha, states, u, k, gain):
-        def body(x, inp):
-            xb, ub, kk, gk = inp
-            un = jnp.clip(ub + alpha * kk + _mv(gk, x - xb), -hi, hi)
-            xn = dynamics.rk4_step(x, un, dt)
-            return xn, (xn, un)
-
-        _, (xs, us) = jax.lax.scan(body, states[0], (states[:-1], u, k, gain),
-                                   unroll=config.stage_unroll)
-        return jnp.concatenate([states[:1], xs], 0), us
+        return riccati.forward(alpha, states, u, k, gain, hi, dt, algebra=config.stage_algebra,
+                               unroll=config.stage_unroll)
 
     def line_search_sequential(states, u, m0, k, gain, lam, mu):
         def try_alpha(c):
@@ -156,7 +99,8 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         states, u, m0, lm = carry
         a, b = step_jac(states[:-1], u)
         q, hq = stage_model_full(states[1:], st, ctx, lam, mu, config)
-        k, gain = _riccati(a, b, u, q, hq, lm, r_diag, hi, config.stage_unroll)
+        k, gain = riccati.riccati(a, b, u, q, hq, lm, r_diag, hi, algebra=config.stage_algebra,
+                                  unroll=config.stage_unroll)
         i, ok, states_new, u_new, m_new = line_search(states, u, m0, k, gain, lam, mu)
         # Levenberg-Marquardt: relax after a full step, stiffen after a shortened or failed one.
         lm = jnp.where(ok & (i == 1), lm * config.lm_decrease,
