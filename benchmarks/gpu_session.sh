@@ -83,6 +83,12 @@
 #   (`benchmarks.profile --against`); then `shine bench --episodes 4096 --planners
 #   lmpcc,shine` of what ships (episodes per minute; ALGEBRA_BENCH_LIMIT, 150) and the scalar
 #   solve fully unrolled (stage unroll 30) at 16,384 (ALGEBRA_UNROLL_LIMIT, 60).
+# algebra_loop: the closed loop in either algebra, alone on the card: `python -m
+#   benchmarks.closed_loop --planners shine,lmpcc --episodes 4096` (one batch each, the shipped
+#   tree) with planner.mpc.stage_algebra=scalar, then =matrix (LOOP_LIMIT s each, default 260):
+#   episodes per minute and the same seeded episodes' outcomes (episodes.csv) to pair. Measured
+#   on one H100 (2026-12-24, `algebra`): the `shine bench` row of that part did not finish in
+#   150 s (its default chunk is 50 episodes), so the closed loop is timed here instead.
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -108,7 +114,7 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-profile=0 steprows=0 wires=0 algebra=0
+profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -183,6 +189,7 @@ for part in ${parts//,/ }; do
         > "$out/finetune_eval_baselines_$sc.log" 2>&1 & ;;
     wires) wires=1 ;;
     algebra) algebra=1 ;;
+    algebra_loop) algebra_loop=1 ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -200,7 +207,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop)" >&2
        exit 2 ;;
   esac
 done
@@ -237,5 +244,12 @@ if [ "$algebra" = 1 ]; then
     --out "$out/algebra_mpc_u30" --parts mpc --mpc-variants fixed --batches 16384 --repeats 3 \
     --no-phases --no-ceilings --set run.stage_unroll=30 \
     --set planner.mpc.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
+fi
+if [ "$algebra_loop" = 1 ]; then
+  for alg in scalar matrix; do
+    timeout "${LOOP_LIMIT:-260}" python -m benchmarks.closed_loop --out "$out/loop_$alg" \
+      --planners shine,lmpcc --episodes 4096 --repeats 1 \
+      --set planner.mpc.stage_algebra="$alg" > "$out/loop_$alg.log" 2>&1
+  done
 fi
 date -u >> "$out/gpu.txt"
