@@ -281,8 +281,8 @@ def build(kind: str, prediction: str = "kalman", guidance_samples: int | None = 
         return export.build_planner(kind, **{f.name: getattr(config, f.name)
                                              for f in dataclasses.fields(config)
                                              if f.name not in ("kind", "network")})
-    schedule, backup, unroll = batch_schedules()
-    overrides = {"mpc": {"schedule": schedule, "stage_unroll": unroll},
+    schedule, backup, unroll, algebra = batch_schedules()
+    overrides = {"mpc": {"schedule": schedule, "stage_unroll": unroll, "stage_algebra": algebra},
                  "backup_schedule": backup, "unguided_backup": unguided_backup}
     if guidance_samples is not None:
         overrides["guidance"] = {"n_samples": guidance_samples}

@@ -75,7 +75,7 @@
 #   WIRES_LIMIT s, default 400). Measured on one H100 (2026-12-24, the earlier form of this
 #   part: two runs of 140 s): the straight rows take about 100 s, the per-step guidance's
 #   compile at 4,096 and 16,384 more than 110 s each.
-# algebra: the MPC's stage recursions in the scalar algebra (planner.mpc.stage_algebra=scalar,
+# algebra: the MPC's stage recursions in the scalar algebra (run.stage_algebra=scalar,
 #   issue 40 Change 2) against the matrix one, alone on the card after the other parts: the
 #   fixed-schedule solve at 4,096 and 16,384 with stage unroll 5 (what `shine bench` runs on
 #   a GPU) and 1 (ALGEBRA_MPC_LIMIT s each, default 110), one closed-loop period of SHINE and
@@ -85,7 +85,7 @@
 #   solve fully unrolled (stage unroll 30) at 16,384 (ALGEBRA_UNROLL_LIMIT, 60).
 # algebra_loop: the closed loop in either algebra, alone on the card: `python -m
 #   benchmarks.closed_loop --planners shine,lmpcc --episodes 4096` (one batch each, the shipped
-#   tree) with planner.mpc.stage_algebra=scalar, then =matrix (LOOP_LIMIT s each, default 260):
+#   tree) with run.stage_algebra=scalar, then =matrix (LOOP_LIMIT s each, default 260):
 #   episodes per minute and the same seeded episodes' outcomes (episodes.csv) to pair. Measured
 #   on one H100 (2026-12-24, `algebra`): the `shine bench` row of that part did not finish in
 #   150 s (its default chunk is 50 episodes), so the closed loop is timed here instead.
@@ -232,24 +232,24 @@ if [ "$algebra" = 1 ]; then
   for u in 5 1; do
     timeout "${ALGEBRA_MPC_LIMIT:-110}" python -m benchmarks.profile --out "$out/algebra_mpc_u$u" \
       --parts mpc --mpc-variants fixed --batches 4096,16384 --repeats 3 --no-phases \
-      --no-ceilings --set run.stage_unroll="$u" --against planner.mpc.stage_algebra=scalar \
+      --no-ceilings --set run.stage_unroll="$u" --against run.stage_algebra=scalar \
       > "$out/algebra_mpc_u$u.log" 2>&1
   done
   timeout "${ALGEBRA_STEP_LIMIT:-170}" python -m benchmarks.profile --out "$out/algebra_step" \
     --parts step --planners shine,lmpcc --batches 4096 --repeats 3 --no-phases --no-ceilings \
-    --against planner.mpc.stage_algebra=scalar > "$out/algebra_step.log" 2>&1
+    --against run.stage_algebra=scalar > "$out/algebra_step.log" 2>&1
   timeout "${ALGEBRA_BENCH_LIMIT:-150}" python -m shine_cli bench --episodes 4096 \
     --planners lmpcc,shine --out "$out/algebra_bench" > "$out/algebra_bench.log" 2>&1
   timeout "${ALGEBRA_UNROLL_LIMIT:-60}" python -m benchmarks.profile \
     --out "$out/algebra_mpc_u30" --parts mpc --mpc-variants fixed --batches 16384 --repeats 3 \
     --no-phases --no-ceilings --set run.stage_unroll=30 \
-    --set planner.mpc.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
+    --set run.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
 fi
 if [ "$algebra_loop" = 1 ]; then
   for alg in scalar matrix; do
     timeout "${LOOP_LIMIT:-260}" python -m benchmarks.closed_loop --out "$out/loop_$alg" \
       --planners shine,lmpcc --episodes 4096 --repeats 1 \
-      --set planner.mpc.stage_algebra="$alg" > "$out/loop_$alg.log" 2>&1
+      --set run.stage_algebra="$alg" > "$out/loop_$alg.log" 2>&1
   done
 fi
 date -u >> "$out/gpu.txt"

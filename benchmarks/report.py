@@ -362,6 +362,30 @@ def render_finetune_eval(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_closed_loop_pair(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.closed_loop_pair` JSON: per planner, each run's episodes per minute,
+    ms per control period and success, then the paired difference of the second minus the
+    first on the same episodes (a tie when its interval holds zero)."""
+    header = ["planner", "run", "episodes", "episodes per minute", "ms per period",
+              "steps the batch ran", "first call s", "success", "paired: second minus first"]
+    first, second = data["labels"]
+    rows = []
+    for planner, v in data["planners"].items():
+        q = v["paired"]
+        verdict = "tie" if q["tie"] else ("higher" if q["difference"] > 0 else "lower")
+        paired = (f"{with_ci(q['difference'], q['ci'], 4)}: {verdict} (only {first} "
+                  f"{q['only_' + first]}, only {second} {q['only_' + second]}, McNemar p = "
+                  f"{q['mcnemar_p']:.2g})")
+        for label in (first, second):
+            r = v["runs"][label]
+            rows.append([anchor(entry["id"], planner, label), planner, label,
+                         str(r["episodes"]), fmt(r["episodes_per_minute"], 0),
+                         fmt(r["ms_per_step"], 1), str(r["steps_run"]),
+                         fmt(r["first_call_s"], 1), fmt(r["success_rate"], 4),
+                         paired if label == second else "-"])
+    return header, rows, data.get("device")
+
+
 def render_mpc(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.mpc` mpc.json: the batched throughput rows (schedule, solves per
     second, feasibility), the single-solve latency and the quality against SLSQP."""
@@ -687,6 +711,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "finetune_eval": render_finetune_eval,
     "latency": render_latency,
     "mpc": render_mpc,
+    "closed_loop_pair": render_closed_loop_pair,
     "profile": render_profile,
     "replay_floor": render_replay_floor,
     "replay_split": render_replay_split,

@@ -43,7 +43,7 @@ from typing import Any
 
 from shine_jax import overrides, owned
 from shine_jax.errors import check_choice
-from shine_jax.mpc import MPCConfig
+from shine_jax.mpc import STAGE_ALGEBRAS, MPCConfig
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
 from shine_lab.attack import AttackConfig
@@ -65,6 +65,7 @@ from shine_train.replay_scenarios import ReplayConfig
 
 MPC_SCHEDULES = ("auto", "adaptive", "fixed")  # "auto" + shine_jax.mpc.SCHEDULES
 RUN_BACKUP_SCHEDULES = ("auto", *BACKUP_SCHEDULES)
+RUN_STAGE_ALGEBRAS = ("auto", *STAGE_ALGEBRAS)
 
 __all__ = ["DERIVED", "Config", "ConfigError", "RunConfig", "add_config_arguments",
            "bench_base", "config_dict", "planner_base", "resolve", "shipped_base"]
@@ -75,18 +76,20 @@ class RunConfig:
     """How batches run (not physics; the iterates are the same either way up to rounding).
 
     mpc_schedule: MPCConfig.schedule, backup_schedule: PlannerConfig.backup_schedule,
-    stage_unroll: MPCConfig.stage_unroll; "auto" / None:
-    `shine_sim.evaluation.bench.batch_schedules()` (fixed, parallel, 5 on a GPU; adaptive, cond, 1
-    on the CPU).
+    stage_unroll: MPCConfig.stage_unroll, stage_algebra: MPCConfig.stage_algebra; "auto" / None:
+    `shine_sim.evaluation.bench.batch_schedules()` (fixed, parallel, 5, scalar on a GPU;
+    adaptive, cond, 1, matrix on the CPU).
     """
 
     mpc_schedule: str = "auto"
     backup_schedule: str = "auto"
     stage_unroll: int | None = None
+    stage_algebra: str = "auto"
 
     def __post_init__(self):
         check_choice(self.mpc_schedule, MPC_SCHEDULES, name="mpc_schedule")
         check_choice(self.backup_schedule, RUN_BACKUP_SCHEDULES, name="backup_schedule")
+        check_choice(self.stage_algebra, RUN_STAGE_ALGEBRAS, name="stage_algebra")
         if self.stage_unroll is not None and self.stage_unroll < 1:
             raise ValueError(f"stage_unroll must be >= 1 (or none: auto), got "
                              f"{self.stage_unroll}")
@@ -169,6 +172,7 @@ DERIVED: Mapping[str, Any] = {
     "planner.mpc.schedule": ("run.mpc_schedule", _auto(0)),
     "planner.backup_schedule": ("run.backup_schedule", _auto(1)),
     "planner.mpc.stage_unroll": ("run.stage_unroll", _auto(2)),
+    "planner.mpc.stage_algebra": ("run.stage_algebra", _auto(3)),
 }
 
 
@@ -206,14 +210,14 @@ def planner_base(kind: str = "shine") -> Config:
     (`robot_planner`, the one-robot schedules adaptive / cond / 1)."""
     return Config(planner=robot_planner(kind),
                   run=RunConfig(mpc_schedule="adaptive", backup_schedule="cond",
-                                stage_unroll=1))
+                                stage_unroll=1, stage_algebra="matrix"))
 
 
 def offline_base() -> Config:
     """The base tree of training and evaluation (explicit schedules: no jax backend is started
     while resolving, so jax.distributed can still initialise)."""
     return Config(run=RunConfig(mpc_schedule="adaptive", backup_schedule="cond",
-                                stage_unroll=1))
+                                stage_unroll=1, stage_algebra="matrix"))
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

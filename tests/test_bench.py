@@ -158,14 +158,15 @@ def test_sharded_equals_single_device(data_dir):
 def test_batch_schedules_per_backend():
     from shine_sim.evaluation import bench
 
-    assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5)
-    assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1)
+    assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5, "scalar")
+    assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1, "matrix")
     from shine_cli import config
 
     tree = config.resolve_tree(config.bench_base(), assignments=[
         "run.backup_schedule=parallel", "run.stage_unroll=2", "planner.mpc.outer_iterations=6"])
     planner = bench.make_planner("lmpcc", tree.planner)
     assert planner.config.backup_schedule == "parallel" and planner.config.mpc.stage_unroll == 2
+    assert planner.config.mpc.stage_algebra == bench.batch_schedules()[3]
     assert planner.config.kind == "lmpcc" and planner.config.mpc.outer_iterations == 6
     assert bench.make_planner("gmpcc").config.mpc.schedule == bench.batch_schedules()[0]
     assert bench.make_planner("lmpcc").config.mpc.outer_iterations == 16

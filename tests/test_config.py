@@ -32,12 +32,12 @@ def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
     monkeypatch.setattr(bench, "batch_schedules", lambda b=None, o=bench.batch_schedules:
                         o(backend))
     tree = config.resolve_tree(config.bench_base())
-    schedule, backup, unroll = bench.batch_schedules()
+    schedule, backup, unroll, algebra = bench.batch_schedules()
     for kind in ("lmpcc", "gmpcc", "shine"):
         old = planner.PlannerConfig(
             kind=kind, guidance=guidance.GuidanceConfig(),
             mpc=mpc.MPCConfig(schedule=schedule, stage_unroll=unroll, half_planes=False,
-                              on_failure="brake"),
+                              on_failure="brake", stage_algebra=algebra),
             backup_schedule=backup, keep_previous_path="never")
         assert dataclasses.replace(tree.planner, kind=kind) == old
     assert tree.env == EnvConfig(plant="planar", early_exit=True)

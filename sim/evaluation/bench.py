@@ -31,18 +31,19 @@ DEFAULT_PLANNERS = registry.PLANNERS  # Table II's columns
 PLANNERS = DEFAULT_PLANNERS
 
 
-def batch_schedules(backend: str | None = None) -> tuple[str, str, int]:
-    """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll) for batches
-    on this backend. On a GPU ("fixed", "parallel", 5): no data-dependent loops, half the
-    sequential depth, fewer kernel launches, each choice a faster batched step. Else ("adaptive",
-    "cond", 1): on the CPU the fixed schedule is the slower one. See
+def batch_schedules(backend: str | None = None) -> tuple[str, str, int, str]:
+    """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll,
+    MPCConfig.stage_algebra) for batches on this backend. On a GPU ("fixed", "parallel", 5,
+    "scalar"): no data-dependent loops, half the sequential depth, fewer kernel launches, each
+    choice a faster batched step. Else ("adaptive", "cond", 1, "matrix"): on the CPU the fixed
+    schedule and the scalar algebra are the slower ones. See
     docs/history/benchmarks-2026-12.md, section
-    "Closed-loop throughput" ("Where a batched step spends its time"), for the step times. The
-    iterates are the same either way (up to rounding)."""
+    "Closed-loop throughput" ("Where a batched step spends its time"), and docs/performance.md
+    ("Change 2") for the step times. The iterates are the same either way (up to rounding)."""
     import jax
 
     gpu = (backend or jax.default_backend()) == "gpu"
-    return ("fixed", "parallel", 5) if gpu else ("adaptive", "cond", 1)
+    return ("fixed", "parallel", 5, "scalar") if gpu else ("adaptive", "cond", 1, "matrix")
 
 
 def planner_config(kind: str = "shine"):
@@ -50,9 +51,10 @@ def planner_config(kind: str = "shine"):
     defaults with this backend's `batch_schedules()`."""
     from shine_jax import mpc, planner
 
-    schedule, backup, unroll = batch_schedules()
+    schedule, backup, unroll, algebra = batch_schedules()
     return planner.PlannerConfig(kind=kind, mpc=mpc.MPCConfig(schedule=schedule,
-                                                              stage_unroll=unroll),
+                                                              stage_unroll=unroll,
+                                                              stage_algebra=algebra),
                                  backup_schedule=backup)
 
 

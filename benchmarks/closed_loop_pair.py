@@ -1,0 +1,126 @@
+"""Two `benchmarks.closed_loop` runs of the same seeded episodes side by side: per planner, each
+run's throughput and success, and the paired success difference on the same episodes.
+
+    python -m benchmarks.closed_loop_pair A_DIR B_DIR --out FILE [--labels A,B]
+
+A_DIR and B_DIR each hold a closed_loop.json and its episodes.csv (one batch per planner, e.g.
+the same tree with one setting changed: `--set run.stage_algebra=scalar`). Writes FILE (JSON):
+for each planner both runs' rows (episodes per minute, ms per control period, the steps the
+batch ran, the first call's seconds) and, on the episodes both ran, the counts of episodes both
+succeed on, only A, only B and neither, McNemar's exact p, B minus A with Newcombe's paired
+interval ("tie" when it holds zero), and the mean time-to-goal difference over the episodes both
+finish. A missing or mismatched file is a one-line error (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from shine_sim.evaluation import stats
+from shine_sim.evaluation.reports import json_safe
+
+
+class PairError(Exception):
+    pass
+
+
+def read_run(folder: Path) -> tuple[dict, dict[str, dict[int, dict]]]:
+    """(closed_loop.json, {planner: {episode: episodes.csv row}}) of one run."""
+    try:
+        meta = json.loads((folder / "closed_loop.json").read_text())
+        with open(folder / "episodes.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError as e:
+        raise PairError(f"{folder}: no {Path(e.filename).name} (a benchmarks.closed_loop "
+                        f"output folder holds closed_loop.json and episodes.csv)") from None
+    except json.JSONDecodeError as e:
+        raise PairError(f"{folder}/closed_loop.json: not JSON ({e})") from None
+    episodes: dict[str, dict[int, dict]] = {}
+    for r in rows:
+        episodes.setdefault(r["planner"], {})[int(r["episode"])] = r
+    return meta, episodes
+
+
+def _row(meta: dict, planner: str) -> dict:
+    for r in meta["rows"]:
+        if r["planner"] == planner:
+            return {k: r.get(k) for k in ("episodes", "episodes_per_minute", "ms_per_step",
+                                          "steps_run", "first_call_s", "run_s",
+                                          "success_rate")}
+    raise PairError(f"closed_loop.json has no row for {planner}")
+
+
+def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
+    meta_a, ep_a = read_run(a_dir)
+    meta_b, ep_b = read_run(b_dir)
+    planners = [p for p in ep_a if p in ep_b]
+    if not planners:
+        raise PairError(f"{a_dir} and {b_dir} share no planner")
+    out = {"labels": list(labels), "runs": [a_dir.name, b_dir.name],
+           "device": meta_a.get("device"), "jax": meta_a.get("jax"),
+           "date": meta_a.get("date"), "planners": {}}
+    for p in planners:
+        common = sorted(set(ep_a[p]) & set(ep_b[p]))
+        sa = np.array([ep_a[p][e]["outcome"] == "success" for e in common])
+        sb = np.array([ep_b[p][e]["outcome"] == "success" for e in common])
+        both, only_a = int(np.sum(sa & sb)), int(np.sum(sa & ~sb))
+        only_b, neither = int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))
+        d, (lo, hi) = stats.paired_difference_interval(both, only_b, only_a, neither)
+        finished = [e for e, x, y in zip(common, sa, sb, strict=True) if x and y]
+        dt = np.array([float(ep_b[p][e]["time_to_goal"]) - float(ep_a[p][e]["time_to_goal"])
+                       for e in finished])
+        same = sum(ep_a[p][e]["outcome"] == ep_b[p][e]["outcome"] for e in common)
+        out["planners"][p] = {
+            "runs": {labels[0]: _row(meta_a, p), labels[1]: _row(meta_b, p)},
+            "episodes": len(common), "same_outcome": int(same),
+            "paired": {"both": both, f"only_{labels[0]}": only_a, f"only_{labels[1]}": only_b,
+                       "neither": neither, "mcnemar_p": stats.mcnemar_p(only_a, only_b),
+                       "difference": d, "ci": [lo, hi], "tie": bool(lo <= 0.0 <= hi)},
+            "time_to_goal_difference_s": (stats.mean_interval(dt)[0] if dt.size else None)}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.closed_loop_pair",
+                                description="Pair two benchmarks.closed_loop runs episode by "
+                                            "episode (throughput, paired success).")
+    p.add_argument("a", type=Path, help="the first run's folder (closed_loop.json, episodes.csv)")
+    p.add_argument("b", type=Path, help="the second run's folder")
+    p.add_argument("--out", type=Path, required=True, help="output JSON file")
+    p.add_argument("--labels", default="a,b", help="names of the two runs (default: a,b)")
+    args = p.parse_args(argv)
+    labels = tuple(x.strip() for x in args.labels.split(","))
+    if len(labels) != 2 or not all(labels) or labels[0] == labels[1]:
+        print("closed_loop_pair: --labels needs two distinct names, e.g. matrix,scalar",
+              file=sys.stderr)
+        return 2
+    try:
+        result = pair(args.a, args.b, labels)
+    except PairError as e:
+        print(f"closed_loop_pair: {e}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
+    tmp.write_text(json.dumps(json_safe(result), indent=1) + "\n")
+    tmp.replace(args.out)
+    for name, v in result["planners"].items():
+        ra, rb = (v["runs"][k] for k in labels)
+        q = v["paired"]
+        print(f"{name}: {labels[0]} {ra['episodes_per_minute']:.0f} episodes/min "
+              f"({ra['ms_per_step']:.1f} ms/period), {labels[1]} "
+              f"{rb['episodes_per_minute']:.0f} ({rb['ms_per_step']:.1f}); success "
+              f"{ra['success_rate']:.4f} / {rb['success_rate']:.4f}, {labels[1]} minus "
+              f"{labels[0]} {q['difference']:+.4f} [{q['ci'][0]:+.4f}, {q['ci'][1]:+.4f}] "
+              f"(McNemar p = {q['mcnemar_p']:.2g}{', a tie' if q['tie'] else ''})")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

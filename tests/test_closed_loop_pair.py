@@ -1,0 +1,48 @@
+"""benchmarks.closed_loop_pair on hand-made runs: the paired counts, McNemar, the tie rule, the
+renderer's rows, and one-line errors for a folder that is not a closed-loop run."""
+
+import json
+
+from benchmarks import closed_loop_pair, report
+
+FIELDS = "planner,episode,outcome,time_to_goal"
+
+
+def _run(folder, outcomes, rate):
+    folder.mkdir()
+    rows = [FIELDS] + [f"shine,{e},{o},{10.0 + e}" for e, o in enumerate(outcomes)]
+    (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
+    row = {"planner": "shine", "episodes": len(outcomes), "episodes_per_minute": rate,
+           "ms_per_step": 60.0, "steps_run": 400, "first_call_s": 90.0, "run_s": 20.0,
+           "success_rate": outcomes.count("success") / len(outcomes)}
+    (folder / "closed_loop.json").write_text(json.dumps({"rows": [row], "device": "cpu"}))
+    return folder
+
+
+def test_pairs_episode_by_episode_and_renders(tmp_path, capsys):
+    a = _run(tmp_path / "a", ["success"] * 8 + ["collision", "success"], 100.0)
+    b = _run(tmp_path / "b", ["success"] * 8 + ["success", "collision"], 150.0)
+    out = tmp_path / "pair.json"
+    assert closed_loop_pair.main([str(a), str(b), "--labels", "matrix,scalar",
+                                  "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    q = data["planners"]["shine"]["paired"]
+    assert (q["both"], q["only_matrix"], q["only_scalar"], q["neither"]) == (8, 1, 1, 0)
+    assert q["mcnemar_p"] == 1.0 and q["difference"] == 0.0 and q["tie"]
+    assert data["planners"]["shine"]["same_outcome"] == 8
+    assert data["planners"]["shine"]["time_to_goal_difference_s"] == 0.0
+    header, rows, _ = report.render_closed_loop_pair(data, {"id": "x"})
+    assert [r[2] for r in rows] == ["matrix", "scalar"] and len(rows[0]) == len(header) + 1
+    assert rows[1][-1].startswith("0.0000") and "tie" in rows[1][-1] and rows[0][-1] == "-"
+    assert "a tie" in capsys.readouterr().out
+
+
+def test_not_a_run_is_one_line(tmp_path, capsys):
+    a = _run(tmp_path / "a", ["success"], 1.0)
+    assert closed_loop_pair.main([str(a), str(tmp_path / "nope"), "--out",
+                                  str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert "no closed_loop.json" in err and err.count("\n") == 1
+    assert not (tmp_path / "p.json").exists()
+    assert closed_loop_pair.main([str(a), str(a), "--labels", "x,x", "--out",
+                                  str(tmp_path / "p.json")]) == 2
