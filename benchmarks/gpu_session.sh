@@ -88,7 +88,8 @@
 #   tree) with run.stage_algebra=scalar, then =matrix (LOOP_LIMIT s each, default 260):
 #   episodes per minute and the same seeded episodes' outcomes (episodes.csv) to pair. Measured
 #   on one H100 (2026-12-24, `algebra`): the `shine bench` row of that part did not finish in
-#   150 s (its default chunk is 50 episodes), so the closed loop is timed here instead.
+#   150 s (its default chunk was 50 episodes; a GPU's is 4,096 since), so the closed loop is
+#   timed here instead.
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for

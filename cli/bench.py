@@ -84,7 +84,7 @@ def add_parser(sub) -> None:
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "
                     "(default: %(default)s)")
     be.add_argument("--chunk", type=_positive_int, metavar="E", help="episodes per compiled "
-                    "batch (default: min(episodes, 50))")
+                    "batch (default: min(episodes, 50) on the CPU, min(episodes, 4096) on a GPU)")
     be.add_argument("--devices", type=_positive_int, metavar="N", help="split episodes over "
                     "the first N local devices (default: one device)")
     be.add_argument("--distributed", action="store_true", help="multi-host: call "

@@ -158,6 +158,8 @@ def test_sharded_equals_single_device(data_dir):
 def test_batch_schedules_per_backend():
     from shine_sim.evaluation import bench
 
+    assert bench.default_chunk(10_000, "gpu") == 4096 and bench.default_chunk(300, "gpu") == 300
+    assert bench.default_chunk(10_000, "cpu") == 50 and bench.default_chunk(8, "cpu") == 8
     assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5, "scalar")
     assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1, "matrix")
     from shine_cli import config

@@ -46,6 +46,22 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int, str]:
     return ("fixed", "parallel", 5, "scalar") if gpu else ("adaptive", "cond", 1, "matrix")
 
 
+#: Episodes per compiled batch of `shine bench` when --chunk is not given: on a CPU small
+#: batches (its two threads gain little from more, and a chunk's compile is reused), on a GPU
+#: one batch up to the size a card runs at its best rate (docs/performance.md; 4,096 SHINE
+#: episodes fit one H100).
+DEFAULT_CHUNK = {"cpu": 50, "gpu": 4096}
+
+
+def default_chunk(episodes: int, backend: str | None = None) -> int:
+    """`shine bench`'s episodes per compiled batch on this backend: min(episodes, 50) on the
+    CPU, min(episodes, 4096) on a GPU (DEFAULT_CHUNK)."""
+    import jax
+
+    gpu = (backend or jax.default_backend()) == "gpu"
+    return min(episodes, DEFAULT_CHUNK["gpu" if gpu else "cpu"])
+
+
 def planner_config(kind: str = "shine"):
     """The PlannerConfig `shine bench` gives a planner kind by default: PlannerConfig's
     defaults with this backend's `batch_schedules()`."""
@@ -228,7 +244,7 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     out = Path(out)
     device_list = sharding.devices(devices) if devices else None
     n_dev = len(device_list) if device_list else 1
-    chunk = chunk or min(episodes, 50)
+    chunk = chunk or default_chunk(episodes)
     chunk = -(-chunk // n_dev) * n_dev
     env_config = config.env
     objects = {name: make_planner(name, config.planner, weights=weights,
