@@ -518,15 +518,23 @@ def render_latency(data: dict, entry: dict) -> Rendered:
     """`shine latency` latency.json: one scene's full step, in process and through the exported
     artifact (p50 / p99 ms after compilation; how the paths were timed), and with --against
     the in-process step with that setting, timed in the same blocks."""
-    header = ["path", "planner", "threads", "p50 ms", "p99 ms", "repeats", "timing"]
+    header = ["path", "planner", "threads", "p50 ms", "p99 ms", "repeats", "timing",
+              "p50 / in-process p50 [95% CI, paired blocks]"]
     threads = "one XLA thread" if data["single_thread"] else "XLA's default"
+
+    def ratio(key):
+        r = data.get(f"{key}_over_in_process")
+        if r is None:
+            return "-"
+        return f"{with_ci(r['ratio'], r['ci'])}{': tie' if r['tie'] else ''}"
+
     keys = [k for k in ("in_process", "exported", "against") if k in data]
     name = lambda k: ("in-process with " + data[k]["label"] if k == "against"  # noqa: E731
                       else k.replace("_", "-"))
     rows = [[anchor(entry["id"], key.replace("_", "-")), name(key),
              data["planner"], threads, fmt(data[key]["p50_ms"], 2),
              fmt(data[key]["p99_ms"], 2), str(data["repeats"]),
-             data.get("timing", "one path after the other")]
+             data.get("timing", "one path after the other"), ratio(key)]
             for key in keys]
     return header, rows, None
 

@@ -64,6 +64,28 @@ def _stats(seconds: Sequence[float]) -> dict[str, float]:
             "mean_ms": float(ms.mean()), "min_ms": float(ms.min()), "max_ms": float(ms.max())}
 
 
+def paired_p50_ratio(a: Sequence[float], b: Sequence[float], *, block: int = 10,
+                     resamples: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
+    """p50(a) / p50(b) of two paths timed in alternating blocks of `block` calls, with a paired
+    block-bootstrap interval: blocks are resampled with replacement, the same block indices for
+    both paths (block k of a and of b ran next to each other, so a slow minute of the machine
+    falls on both). {"ratio", "ci": [lo, hi], "tie": lo <= 1 <= hi, "blocks"}. Deterministic
+    (seed)."""
+    import numpy as np
+
+    n = min(len(a), len(b)) // block * block
+    if n < 2 * block:
+        raise ValueError(f"paired_p50_ratio needs at least two blocks of {block} calls, got {n}")
+    xa = np.asarray(a[:n]).reshape(-1, block)
+    xb = np.asarray(b[:n]).reshape(-1, block)
+    idx = np.random.default_rng(seed).integers(0, xa.shape[0], (resamples, xa.shape[0]))
+    ratios = (np.median(xa[idx].reshape(resamples, -1), 1)
+              / np.median(xb[idx].reshape(resamples, -1), 1))
+    lo, hi = np.quantile(ratios, [(1 - level) / 2, (1 + level) / 2])
+    return {"ratio": float(np.median(xa) / np.median(xb)), "ci": [float(lo), float(hi)],
+            "tie": bool(lo <= 1.0 <= hi), "blocks": int(xa.shape[0])}
+
+
 def _time_interleaved(calls: Sequence[tuple], repeats: int, warmup: int,
                       block: int = 10) -> list[list[float]]:
     """Seconds per call of each (fn, args) in calls, `repeats` timed calls each, after `warmup`
@@ -160,10 +182,14 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
               "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,
               "timing": "interleaved blocks of 10 steps",
               "in_process": in_process, "exported": exported}
+    if repeats >= 20:
+        result["exported_over_in_process"] = paired_p50_ratio(times[1], times[0])
     if against_overrides is not None:
         result["against"] = {"label": against_label, "compile_s": against_compile_s,
                              **_stats(times[2])}
         result["ratio_p50"] = in_process["p50_ms"] / result["against"]["p50_ms"]
+        if repeats >= 20:
+            result["against_over_in_process"] = paired_p50_ratio(times[2], times[0])
     return result
 
 
@@ -182,4 +208,11 @@ def table(result: dict) -> str:
     if "against" in result:
         lines.append(f"against: in process with {result['against']['label']}; in-process p50 / "
                      f"against p50 = {result['ratio_p50']:.3f}")
+    for key, what in (("exported_over_in_process", "exported"),
+                      ("against_over_in_process", "against")):
+        if key in result:
+            r = result[key]
+            lines.append(f"{what} p50 / in-process p50 = {r['ratio']:.3f} [{r['ci'][0]:.3f}, "
+                         f"{r['ci'][1]:.3f}] (paired over {r['blocks']} blocks"
+                         f"{'; a tie' if r['tie'] else ''})")
     return "\n".join(lines)

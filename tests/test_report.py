@@ -367,9 +367,13 @@ def test_latency_rows_name_how_the_paths_were_timed():
     header, rows, _ = report.render_latency(data, {"id": "lat"})
     assert [r[1] for r in rows] == ["in-process", "exported"]
     assert all(len(r) == len(header) + 1 for r in rows)
-    assert rows[0][-1] == "one path after the other"  # files written before the interleaving
+    timing = header.index("timing") + 1  # rows lead with their anchor
+    assert rows[0][timing] == "one path after the other"  # files written before the interleaving
     data["timing"] = "interleaved blocks of 10 steps"
-    assert report.render_latency(data, {"id": "lat"})[1][1][-1] == data["timing"]
+    assert report.render_latency(data, {"id": "lat"})[1][1][timing] == data["timing"]
     data["against"] = {"label": "planner.straight_wires=false", "p50_ms": 2.9, "p99_ms": 3.4}
     rows = report.render_latency(data, {"id": "lat"})[1]
     assert rows[2][1] == "in-process with planner.straight_wires=false" and rows[2][4] == "2.90"
+    assert rows[1][-1] == "-"  # files written before the paired ratio
+    data["exported_over_in_process"] = {"ratio": 1.012, "ci": [0.99, 1.03], "tie": True}
+    assert report.render_latency(data, {"id": "lat"})[1][1][-1] == "1.012 [0.990, 1.030]: tie"

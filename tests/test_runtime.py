@@ -393,3 +393,19 @@ def test_latency_times_the_paths_in_alternating_blocks():
     timed = [name for name, _ in order[4:]]
     assert order[:4] == [("a", 0), ("a", 0), ("b", 1), ("b", 1)]
     assert timed == ["a"] * 10 + ["b"] * 10 + ["a"] * 10 + ["b"] * 10 + ["a"] * 5 + ["b"] * 5
+
+
+def test_paired_p50_ratio_sees_a_real_difference_and_calls_noise_a_tie():
+    """The paired block bootstrap: a path 10 % slower in every block is not a tie even when
+    the machine's speed moves 2x between blocks; two draws of the same path are."""
+    rng = np.random.default_rng(1)
+    speed = np.repeat(rng.uniform(1.0, 2.0, 30), 10)  # the machine, block by block
+    base = speed * rng.uniform(0.95, 1.05, 300)
+    slower = 1.1 * speed * rng.uniform(0.95, 1.05, 300)
+    r = latency.paired_p50_ratio(slower, base)
+    assert not r["tie"] and 1.05 < r["ci"][0] <= r["ratio"] <= r["ci"][1] < 1.15
+    assert r["blocks"] == 30
+    same = latency.paired_p50_ratio(speed * rng.uniform(0.95, 1.05, 300), base)
+    assert same["tie"]
+    with pytest.raises(ValueError, match="two blocks"):
+        latency.paired_p50_ratio(base[:15], base[:15])
