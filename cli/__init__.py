@@ -25,6 +25,8 @@ repeatable), --config FILE (JSON or TOML, a partial tree or a result file with t
 
 User errors print one line `shine: error: ...` to stderr and exit non-zero, without a traceback.
 Heavy imports (jax, the planner) happen inside the subcommands, so `--help` is instant.
+Every command but `shine data` keeps compiled programs in the persistent cache
+(shine_cli.compile_cache; SHINE_COMPILE_CACHE=off turns it off).
 """
 
 from __future__ import annotations
@@ -63,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command != "data":
+        from shine_cli import compile_cache
+
+        compile_cache.enable()
     try:
         return int(args.func(args) or 0)
     except (ShineError, ValueError) as e:

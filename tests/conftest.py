@@ -18,6 +18,10 @@ _FAST_COMPILE = "--xla_llvm_disable_expensive_passes=true"
 if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 
+# The `shine` commands' persistent compilation cache (shine_cli.compile_cache) stays off in
+# the tests: no files in the user's cache, and every test's compile is its own.
+os.environ.setdefault("SHINE_COMPILE_CACHE", "off")
+
 REPO = Path(__file__).resolve().parents[1]
 
 
