@@ -14,6 +14,11 @@
 # fusion; its log now names each phase with elapsed seconds): give the fine-tune a call of its
 # own first (`finetune` with EVAL_EPISODES small, or `shine finetune` alone, LIMIT=580), then
 # `finetune_eval` with FT_DIR carried in. `wires` (issue 40) took 497 s in its older form.
+# The late-night session (one H100, 22:38-23:02 UTC): `algebra` 515 s (its `shine bench` row
+# and the unroll-30 row did not finish: the bench's chunk was 50 then), `algebra_loop` 456 s,
+# then `benchmarks.mpc` in either algebra (82 s); two more starts failed (one "no machine",
+# one taken back mid-run), 336 s of the budget. Next, one call each: `bench4096` (LIMIT=540),
+# `mpc_step`, then finetune / tune / attack as above.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
@@ -90,6 +95,13 @@
 #   on one H100 (2026-12-24, `algebra`): the `shine bench` row of that part did not finish in
 #   150 s (its default chunk was 50 episodes; a GPU's is 4,096 since), so the closed loop is
 #   timed here instead.
+# mpc_step: where one Gauss-Newton step of the solve a GPU runs (stage unroll 5, scalar
+#   algebra) spends its time: `benchmarks.profile --parts mpc_step,mpc` at 4,096 and 16,384,
+#   the step's cumulative pieces at 16,384 (benchmarks.mpc_pieces: rollout, jac, stage,
+#   riccati, forward, merit) and the whole solve, each row beside the matrix algebra's
+#   (MPC_STEP_LIMIT s, default 200; issue 40: what the next change should target).
+# bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
+#   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
 #   desired speed (400 points x 100 crowds, objective max(KS all, KS head-on, KS walking
 #   speed)), then `shine bench` (LMPCC, Guidance-MPCC, SHINE; 256 paired corridor episodes) for
@@ -115,7 +127,7 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0
+profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -191,6 +203,8 @@ for part in ${parts//,/ }; do
     wires) wires=1 ;;
     algebra) algebra=1 ;;
     algebra_loop) algebra_loop=1 ;;
+    mpc_step) mpc_step=1 ;;
+    bench4096) bench4096=1 ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -208,7 +222,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096)" >&2
        exit 2 ;;
   esac
 done
@@ -252,5 +266,15 @@ if [ "$algebra_loop" = 1 ]; then
       --planners shine,lmpcc --episodes 4096 --repeats 1 \
       --set run.stage_algebra="$alg" > "$out/loop_$alg.log" 2>&1
   done
+fi
+if [ "$mpc_step" = 1 ]; then
+  timeout "${MPC_STEP_LIMIT:-200}" python -m benchmarks.profile --out "$out/mpc_step" \
+    --parts mpc_step,mpc --mpc-variants fixed --batches 4096,16384 --phase-batches 16384 \
+    --repeats 3 --no-ceilings --set run.stage_unroll=5 --set run.stage_algebra=scalar \
+    --against run.stage_algebra=matrix > "$out/mpc_step.log" 2>&1
+fi
+if [ "$bench4096" = 1 ]; then
+  timeout "${BENCH_LIMIT:-$limit}" python -m shine_cli bench --episodes 4096 \
+    --out "$out/bench4096" > "$out/bench4096.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"

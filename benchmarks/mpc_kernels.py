@@ -1,6 +1,8 @@
 """Where the MPC's kernels are: the static kernel count (trip-weighted, benchmarks.hlo_stats) of
-the whole fixed-schedule solve and of cumulative pieces of one Gauss-Newton step (rollout, the
-dynamics Jacobians, the stage model, the Riccati recursion) and of the merit, at batch 256.
+the whole fixed-schedule solve and of cumulative pieces of one Gauss-Newton step
+(benchmarks.mpc_pieces: rollout, the dynamics Jacobians, the stage model, the Riccati
+recursion, the line search's six rollouts, their merits), at batch 256. Timed on a device:
+`python -m benchmarks.profile --parts mpc_step`.
 
     python -m benchmarks.mpc_kernels [STAGE_UNROLL] [STAGE_ALGEBRA]
 
@@ -16,20 +18,12 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.hlo_stats import hlo_stats
+from benchmarks.mpc_pieces import gn_step_prefixes
 from benchmarks.mpc_problems import random_problem
 from shine_cli.config import offline_base
-from shine_jax import dynamics, mpc
+from shine_jax import mpc
 from shine_jax.mpc import solver as S
 from shine_jax.mpc.building import fit_obstacles
-from shine_jax.mpc.problem import (
-    constraint_values,
-    control_cost,
-    rollout,
-    solver_context,
-    stage_model_full,
-    state_cost,
-)
-from shine_jax.mpc.riccati import forward, riccati
 
 
 def main(argv=None) -> int:
@@ -51,51 +45,9 @@ def main(argv=None) -> int:
         return st
 
     count("solve (whole, fixed)", lambda p: mpc.solve(p, cfg).command, probs)
-    N = cfg.horizon_steps
-    u = jnp.zeros((B, N, 2))
-    dt = cfg.dt
-    hi = jnp.array([cfg.a_max, cfg.w_max])
-
-    def pieces(p, u, which):
-        ctx = solver_context(p, cfg, cfg.safety_margin)
-        w = ctx.weights
-        r_diag = jnp.stack([2.0 * w.w_a, 2.0 * w.w_omega])
-        states = rollout(p.state, u, cfg)
-        if which == "rollout":
-            return states
-        lam = jnp.zeros((N, cfg.n_constraints_per_stage))
-        mu = jnp.full(lam.shape, cfg.mu_init)
-        step_jac = jax.vmap(jax.jacfwd(lambda x, uu: dynamics.rk4_step(x, uu, dt), (0, 1)))
-        a, b = step_jac(states[:-1], u)
-        if which == "jac":
-            return a, b
-        q, hq = stage_model_full(states[1:], ctx.stages, ctx, lam, mu, cfg)
-        if which == "stage":
-            return q, hq
-        k, gain = riccati(a, b, u, q, hq, jnp.asarray(1.0), r_diag, hi,
-                          algebra=cfg.stage_algebra, unroll=cfg.stage_unroll)
-        return k, gain
-
-    def merit(p, u):
-        ctx = solver_context(p, cfg, cfg.safety_margin)
-        x = pieces(p, u, "rollout")[1:]
-        lam = jnp.zeros((N, cfg.n_constraints_per_stage))
-        penalty = S._al_penalty(constraint_values(x, ctx.stages, ctx, cfg), lam,
-                                jnp.full(lam.shape, cfg.mu_init))
-        return jnp.sum(state_cost(x, ctx.stages, ctx) + penalty) + control_cost(u, ctx.weights)
-
-    for which in ("rollout", "jac", "stage", "riccati"):
-        count(f"cumulative: {which}", lambda p, u, which=which: pieces(p, u, which), probs, u)
-    count("rollout + merit", merit, probs, u)
-
-    def line_search_rollouts(p, u):
-        states = rollout(p.state, u, cfg)
-        k, gain = jnp.zeros((N, 2)), jnp.zeros((N, 2, 4))
-        return jax.vmap(lambda a: forward(a, states, u, k, gain, hi, dt,
-                                          algebra=cfg.stage_algebra,
-                                          unroll=cfg.stage_unroll))(jnp.asarray(S._ALPHAS))
-
-    count("rollout + 6 forward passes", line_search_rollouts, probs, u)
+    u = jnp.zeros((B, cfg.horizon_steps, 2))
+    for name, fn in gn_step_prefixes(cfg):
+        count(f"cumulative: {name}", fn, probs, u)
     print("Gauss-Newton steps per solve:", cfg.outer_iterations * cfg.inner_iterations,
           "line-search step sizes:", len(S._ALPHAS))
     return 0

@@ -1,7 +1,8 @@
 """Profile of the batched planner at the GPU's limits (issue 40): one run, one table.
 
     python -m benchmarks.profile --out DIR [--batches 256,4096,16384] [--repeats 3]
-        [--parts guidance,mpc,step] [--planners shine,lmpcc] [--mpc-variants adaptive,fixed]
+        [--parts guidance,mpc,mpc_step,step] [--planners shine,lmpcc]
+        [--mpc-variants adaptive,fixed]
         [--phases | --no-phases] [--phase-batches B,...] [--no-time] [--no-ceilings]
         [--set KEY=VALUE ...] [--config FILE] [--print-config]
 
@@ -10,6 +11,10 @@ For each part and batch size B, a jit(vmap(...)) of
   planner.guidance: 64 samples; random crowds as in benchmarks.guidance, one goal);
 - mpc:VARIANT: ``mpc.solve`` of random problems (benchmarks.mpc_problems.random_problem; the
   offline tree's planner.mpc, schedule "adaptive" = while_loops, "fixed" = the whole budget);
+- mpc_step: one Gauss-Newton step of the fixed-schedule solver (benchmarks.mpc_pieces: the
+  tree's planner.mpc, e.g. --set run.stage_unroll=5 --set run.stage_algebra=scalar) from the
+  warm start of random problems; its phases are the step's pieces (rollout, jac, stage,
+  riccati, forward, merit; one step is about 1/48 of a solve);
 - step:PLANNER: one closed-loop control period ``shine_sim.env.advance`` (planner step behind
   the tracker, MJX plant, crowd) of the shipped tree (`shine bench`'s: corridor, seed 0), from
   the state after one period (warm starts in place);
@@ -49,7 +54,7 @@ from pathlib import Path
 
 from benchmarks.common import add_config_arguments, config_dict, write_report
 
-PARTS = ("guidance", "mpc", "step")
+PARTS = ("guidance", "mpc", "mpc_step", "step")
 
 #: Datasheet peaks: FP32 (non-tensor) FLOP/s and memory bytes/s, by jax device_kind prefix.
 #: The planner's arithmetic is float32 elementwise, so the FP32 CUDA-core rate is the relevant
@@ -263,6 +268,62 @@ def analyse(fn, args, *, repeats: int, time_it: bool, time_args=None) -> dict:
     return row
 
 
+def mpc_rows(args, variants, key0, record) -> None:
+    """The mpc part: mpc.solve of random problems per --mpc-variants schedule, variant and
+    batch (phases: warm_start, solve; the problems' generation timed alone)."""
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.mpc_problems import random_problem
+
+    for variant, (label, tree, _) in itertools.product(args.mpc_variants, variants):
+        config = dataclasses.replace(tree.planner.mpc, schedule=variant)
+        gen = jax.vmap(lambda k, c=config: random_problem(k, c))
+        variant = variant + label
+        for b in args.batches:
+            keys = jax.random.split(jax.random.fold_in(key0, b), b)
+            phases = args.phases and b in args.phase_batches
+            if phases:
+                record(f"mpc:{variant}", "problem", b, gen, (keys,))
+            problems = jax.block_until_ready(jax.jit(gen)(keys))
+            todo = mpc_prefixes(config) if phases else mpc_prefixes(config)[-1:]
+            for name, f in todo:
+                extra = None
+                if name == "solve" and not args.no_time:
+                    sol = jax.jit(jax.vmap(f))(problems)
+                    extra = {"feasible_rate": float(jnp.mean(sol.feasible)),
+                             "iterations_mean": float(jnp.mean(sol.iterations)),
+                             "iterations_max": int(jnp.max(sol.iterations))}
+                record(f"mpc:{variant}", name, b, jax.vmap(f), (problems,), extra)
+
+
+def mpc_step_rows(args, variants, key0, record) -> None:
+    """The mpc_step part: one Gauss-Newton step's cumulative pieces (benchmarks.mpc_pieces) of
+    each variant's planner.mpc at each batch, from the warm start of random problems."""
+    import jax
+
+    from benchmarks.mpc_pieces import gn_step_prefixes
+    from benchmarks.mpc_problems import random_problem
+    from shine_jax import mpc
+    from shine_jax.mpc.building import fit_obstacles
+
+    for label, tree, _ in variants:
+        config = dataclasses.replace(tree.planner.mpc, schedule="fixed")
+
+        def gen(k, c=config):
+            p = fit_obstacles(random_problem(k, c), c)
+            return p, mpc.clip_controls(mpc.warm_start_from_path(p.state, p.reference, c), c)
+
+        for b in args.batches:
+            keys = jax.random.split(jax.random.fold_in(key0, b), b)
+            problems, controls = jax.block_until_ready(jax.jit(jax.vmap(gen))(keys))
+            prefixes = gn_step_prefixes(config)
+            todo = prefixes if args.phases and b in args.phase_batches else prefixes[-1:]
+            for name, f in todo:
+                record("mpc_step" + label, name if len(todo) > 1 else "gn_step", b,
+                       jax.vmap(f), (problems, controls))
+
+
 def ceilings(small: bool) -> dict:
     """Measured ceilings on the default device: copy bandwidth (x + 1 over a large array:
     bytes read + written) and an FP32 FMA chain (64 dependent FMAs per element, 128 FLOPs)."""
@@ -435,27 +496,10 @@ def run(args) -> dict:
                            jax.vmap(f), xs)
 
     if "mpc" in args.parts:
-        from benchmarks.mpc_problems import random_problem
+        mpc_rows(args, variants, key0, record)
 
-        for variant, (label, tree, _) in itertools.product(args.mpc_variants, variants):
-            config = dataclasses.replace(tree.planner.mpc, schedule=variant)
-            gen = jax.vmap(lambda k, c=config: random_problem(k, c))
-            variant = variant + label
-            for b in args.batches:
-                keys = jax.random.split(jax.random.fold_in(key0, b), b)
-                phases = args.phases and b in args.phase_batches
-                if phases:
-                    record(f"mpc:{variant}", "problem", b, gen, (keys,))
-                problems = jax.block_until_ready(jax.jit(gen)(keys))
-                todo = mpc_prefixes(config) if phases else mpc_prefixes(config)[-1:]
-                for name, f in todo:
-                    extra = None
-                    if name == "solve" and not args.no_time:
-                        sol = jax.jit(jax.vmap(f))(problems)
-                        extra = {"feasible_rate": float(jnp.mean(sol.feasible)),
-                                 "iterations_mean": float(jnp.mean(sol.iterations)),
-                                 "iterations_max": int(jnp.max(sol.iterations))}
-                    record(f"mpc:{variant}", name, b, jax.vmap(f), (problems,), extra)
+    if "mpc_step" in args.parts:
+        mpc_step_rows(args, variants, key0, record)
 
     if "step" in args.parts:
         from shine_sim import env

@@ -83,6 +83,11 @@ class LoadedStep:
         self.info_names = [s[0] for s in self._info]
         self._dtypes = {s[2]: np.dtype(s[2]) for s in self._state + self._obs}
         self._step = jax.jit(step_fn.call)
+        #: planner-state leaves known to be right: the last call's checked inputs and its
+        #: outputs. Passed again unchanged (the robot's loop feeds the outputs back), they skip
+        #: the per-leaf checks and placement (about 25 us of a 2 ms step on one CPU thread);
+        #: observations, new every step, are always checked.
+        self._trusted_state: tuple = ((), ())
         self._init = None if init_fn is None else jax.jit(init_fn.call)
 
     def __repr__(self) -> str:
@@ -102,6 +107,11 @@ class LoadedStep:
             leaves, form = [value[n] for n in names], ("dict", None)
         elif isinstance(value, list | tuple):
             leaves, form = list(value), (type(value), None)
+            if specs is self._state and any(
+                    len(leaves) == len(known)
+                    and all(a is b for a, b in zip(leaves, known, strict=True))
+                    for known in self._trusted_state):
+                return leaves, form
         else:
             leaves, treedef = jax.tree_util.tree_flatten(value)
             form = ("tree", treedef)
@@ -143,7 +153,9 @@ class LoadedStep:
         state, form = self._leaves(planner_state, self._state, "planner_state")
         obs, _ = self._leaves(observation, self._obs, "observation")
         command, new_state, info = self._step(state, obs)
-        return (command, self._rebuild(list(new_state), self.state_names, form),
+        new_state = list(new_state)
+        self._trusted_state = (tuple(state), tuple(new_state))
+        return (command, self._rebuild(new_state, self.state_names, form),
                 dict(zip(self.info_names, info, strict=True)))
 
     def init(self, observation: Any, seed: int = 0, form: str = "list") -> Any:

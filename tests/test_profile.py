@@ -28,14 +28,15 @@ def test_hlo_stats_weights_while_bodies_by_trip_count():
 @pytest.mark.slow  # ~27 s on the 2-core CPU (compiles of guidance and the MPC)
 def test_profile_tiny_guidance_and_mpc(tmp_path):
     args = profile.parse_args(["--out", str(tmp_path), "--batches", "2", "--repeats", "1",
-                               "--parts", "guidance,mpc", "--mpc-variants", "fixed",
+                               "--parts", "guidance,mpc,mpc_step", "--mpc-variants", "fixed",
                                "--no-phases", "--no-ceilings",
                                "--set", "planner.mpc.outer_iterations=2"])
     profile.run(args)
     report = json.loads((tmp_path / "profile.json").read_text())
     assert (tmp_path / "profile.md").read_text().startswith("| part |")
     parts = {r["part"] for r in report["rows"]}
-    assert parts == {"guidance", "mpc:fixed"}
+    assert parts == {"guidance", "mpc:fixed", "mpc_step"}
+    assert [r["phase"] for r in report["rows"] if r["part"] == "mpc_step"] == ["gn_step"]
     for row in report["rows"]:
         assert row["batch"] == 2 and row["seconds"] > 0 and row["compile_s"] > 0
         assert row["cost"]["flops"] > 0 and row["cost"]["bytes_accessed"] > 0

@@ -139,6 +139,25 @@ def test_wrong_shape_and_dtype(loaded, scene):
         loaded(state, obs[:-1])
 
 
+def test_fed_back_state_skips_the_checks_and_a_changed_leaf_does_not(loaded, scene):
+    """The robot's loop: the state the step returned, passed back as it is, is trusted (the
+    same commands as after the full checks); any other leaf in its place is checked again."""
+    state, obs = runtime.flatten_inputs(*scene)
+    cmd1, new_state, _ = loaded(state, obs)
+    cmd2, again, _ = loaded(new_state, obs)  # fed back: the fast path
+    fresh = [np.asarray(x) for x in new_state]  # the same values, host copies: checked
+    cmd3, _, _ = loaded(fresh, obs)
+    np.testing.assert_array_equal(np.asarray(cmd2), np.asarray(cmd3))
+    bad = list(again)
+    bad[1] = np.zeros((), np.float32)  # steps is int32
+    with pytest.raises(UserError, match="'steps'"):
+        loaded(bad, obs)
+    bad_obs = list(obs)
+    bad_obs[0] = np.zeros(2, np.float32)
+    with pytest.raises(UserError, match="'robot_pose'"):
+        loaded(again, bad_obs)  # observations are always checked
+
+
 def test_corrupt_truncated_foreign_and_missing_files(artifact, tmp_path):
     data = artifact.read_bytes()
     cases = {
