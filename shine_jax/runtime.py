@@ -107,14 +107,14 @@ class LoadedStep:
             leaves, form = [value[n] for n in names], ("dict", None)
         elif isinstance(value, list | tuple):
             leaves, form = list(value), (type(value), None)
-            if specs is self._state and any(
-                    len(leaves) == len(known)
-                    and all(a is b for a, b in zip(leaves, known, strict=True))
-                    for known in self._trusted_state):
-                return leaves, form
         else:
             leaves, treedef = jax.tree_util.tree_flatten(value)
             form = ("tree", treedef)
+        if specs is self._state and any(
+                len(leaves) == len(known) and all(a is b for a, b in zip(leaves, known,
+                                                                           strict=True))
+                for known in self._trusted_state):
+            return leaves, form
         if len(leaves) != len(specs):
             raise UserError(f"{group}: expected {len(specs)} leaves ({', '.join(names)}), "
                             f"got {len(leaves)}")

@@ -156,6 +156,12 @@ def test_fed_back_state_skips_the_checks_and_a_changed_leaf_does_not(loaded, sce
     bad_obs[0] = np.zeros(2, np.float32)
     with pytest.raises(UserError, match="'robot_pose'"):
         loaded(again, bad_obs)  # observations are always checked
+    as_dict = dict(zip(loaded.state_names, again, strict=True))  # README's form="dict" loop
+    _, out, _ = loaded(as_dict, obs)
+    cmd5, _, _ = loaded(out, obs)
+    assert isinstance(out, dict) and np.all(np.isfinite(np.asarray(cmd5)))
+    with pytest.raises(UserError, match="missing leaf"):
+        loaded({k: v for k, v in out.items() if k != "steps"}, obs)
 
 
 def test_corrupt_truncated_foreign_and_missing_files(artifact, tmp_path):
