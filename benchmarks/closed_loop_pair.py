@@ -9,7 +9,9 @@ for each planner both runs' rows (episodes per minute, ms per control period, th
 batch ran, the first call's seconds) and, on the episodes both ran, the counts of episodes both
 succeed on, only A, only B and neither, McNemar's exact p, B minus A with Newcombe's paired
 interval ("tie" when it holds zero), and the mean time-to-goal difference over the episodes both
-finish. A missing or mismatched file is a one-line error (exit 2).
+finish. A missing or malformed file, runs of other episodes (scenario, seed, episode count or
+pedestrians differ), of other devices, or with no episode in common are one-line errors
+(exit 2).
 """
 
 from __future__ import annotations
@@ -56,9 +58,24 @@ def _row(meta: dict, planner: str) -> dict:
     raise PairError(f"closed_loop.json has no row for {planner}")
 
 
+SAME_EPISODES = ("scenario", "seed", "n_peds")  # config keys two paired runs must share
+
+
+def _check_same_episodes(meta_a: dict, meta_b: dict, a_dir: Path, b_dir: Path) -> None:
+    ca, cb = meta_a.get("config") or {}, meta_b.get("config") or {}
+    for key in SAME_EPISODES:
+        if ca.get(key) != cb.get(key):
+            raise PairError(f"{a_dir} and {b_dir} ran other episodes: config {key} "
+                            f"{ca.get(key)!r} against {cb.get(key)!r}")
+    if meta_a.get("device") != meta_b.get("device"):
+        raise PairError(f"{a_dir} ran on {meta_a.get('device')}, {b_dir} on "
+                        f"{meta_b.get('device')}: pair runs of one device")
+
+
 def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
     meta_a, ep_a = read_run(a_dir)
     meta_b, ep_b = read_run(b_dir)
+    _check_same_episodes(meta_a, meta_b, a_dir, b_dir)
     planners = [p for p in ep_a if p in ep_b]
     if not planners:
         raise PairError(f"{a_dir} and {b_dir} share no planner")
@@ -67,6 +84,11 @@ def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
            "date": meta_a.get("date"), "planners": {}}
     for p in planners:
         common = sorted(set(ep_a[p]) & set(ep_b[p]))
+        if not common:
+            raise PairError(f"{p}: {a_dir} and {b_dir} have no episode in common")
+        if len(common) != len(ep_a[p]) or len(common) != len(ep_b[p]):
+            raise PairError(f"{p}: {a_dir} has {len(ep_a[p])} episodes, {b_dir} "
+                            f"{len(ep_b[p])}: pair runs of the same episodes")
         sa = np.array([ep_a[p][e]["outcome"] == "success" for e in common])
         sb = np.array([ep_b[p][e]["outcome"] == "success" for e in common])
         both, only_a = int(np.sum(sa & sb)), int(np.sum(sa & ~sb))
@@ -102,6 +124,10 @@ def main(argv=None) -> int:
         return 2
     try:
         result = pair(args.a, args.b, labels)
+    except KeyError as e:
+        print(f"closed_loop_pair: {args.a} or {args.b}: not a benchmarks.closed_loop run "
+              f"(no field {e})", file=sys.stderr)
+        return 2
     except PairError as e:
         print(f"closed_loop_pair: {e}", file=sys.stderr)
         return 2

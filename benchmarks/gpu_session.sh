@@ -127,6 +127,8 @@ mkdir -p "$out"
   python -c "import jax; print(jax.__version__, jax.devices())"
   git log -1 --format=%H 2>/dev/null; date -u; } > "$out/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+# compile seconds in the results are compiles, not loads from the `shine` commands' cache
+export SHINE_COMPILE_CACHE=off
 profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0
 for part in ${parts//,/ }; do
   case "$part" in

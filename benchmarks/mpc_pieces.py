@@ -8,7 +8,8 @@ stage model: gradients and Gauss-Newton Hessians of costs and penalties), + ricc
 backward recursion: feedforward and gains), + forward (the line search's six rollouts, one per
 step size), + merit (their merits and the first step size that lowers the merit: the whole step
 but for the Levenberg-Marquardt update). Multipliers are zero and penalties at mu_init, as at a
-solve's first step.
+solve's first step. The pieces call the solver's own functions (mpc.riccati, solver.merit,
+its step sizes); only their order is written here, as in solver._al_solve's gn_step.
 """
 
 from __future__ import annotations
@@ -19,14 +20,7 @@ import jax.numpy as jnp
 from shine_jax import dynamics
 from shine_jax.mpc import solver as S
 from shine_jax.mpc.config import MPCConfig
-from shine_jax.mpc.problem import (
-    constraint_values,
-    control_cost,
-    rollout,
-    solver_context,
-    stage_model_full,
-    state_cost,
-)
+from shine_jax.mpc.problem import rollout, solver_context, stage_model_full
 from shine_jax.mpc.riccati import forward, riccati
 
 PIECES = ("rollout", "jac", "stage", "riccati", "forward", "merit")
@@ -64,15 +58,8 @@ def gn_step_prefixes(config: MPCConfig) -> list[tuple[str, object]]:
                                                  unroll=config.stage_unroll))(alphas)
             if last == "forward":
                 return xs, us
-
-            def merit(x, uu):
-                x = x[1:]
-                return (jnp.sum(state_cost(x, ctx.stages, ctx) + S._al_penalty(
-                    constraint_values(x, ctx.stages, ctx, config), lam, mu))
-                        + control_cost(uu, w))
-
-            m_all = jax.vmap(merit)(xs, us)
-            accepted = m_all < merit(states, u)
+            m_all = jax.vmap(lambda x, uu: S.merit(x, uu, lam, mu, ctx, config))(xs, us)
+            accepted = m_all < S.merit(states, u, lam, mu, ctx, config)
             first = jnp.argmax(accepted)
             return xs[first], us[first], jnp.any(accepted)
         return fn

@@ -8,6 +8,7 @@ import sys
 from shine_cli.options import positive_int as _positive_int
 from shine_jax import overrides
 from shine_sim import registry
+from shine_sim.evaluation.bench import DEFAULT_CHUNK
 
 
 def _planner_list(text: str) -> list[str]:
@@ -84,7 +85,8 @@ def add_parser(sub) -> None:
     be.add_argument("--out", metavar="DIR", default="out/bench", help="output directory "
                     "(default: %(default)s)")
     be.add_argument("--chunk", type=_positive_int, metavar="E", help="episodes per compiled "
-                    "batch (default: min(episodes, 50) on the CPU, min(episodes, 4096) on a GPU)")
+                    f"batch (default: min(episodes, {DEFAULT_CHUNK['cpu']}) on the CPU, "
+                    f"min(episodes, {DEFAULT_CHUNK['gpu']} per device) on GPUs)")
     be.add_argument("--devices", type=_positive_int, metavar="N", help="split episodes over "
                     "the first N local devices (default: one device)")
     be.add_argument("--distributed", action="store_true", help="multi-host: call "

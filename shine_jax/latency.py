@@ -64,7 +64,12 @@ def _stats(seconds: Sequence[float]) -> dict[str, float]:
             "mean_ms": float(ms.mean()), "min_ms": float(ms.min()), "max_ms": float(ms.max())}
 
 
-def paired_p50_ratio(a: Sequence[float], b: Sequence[float], *, block: int = 10,
+#: Calls per block of the interleaved timing; the paired ratio needs MIN_BLOCKS blocks.
+BLOCK = 10
+MIN_BLOCKS = 10
+
+
+def paired_p50_ratio(a: Sequence[float], b: Sequence[float], *, block: int = BLOCK,
                      resamples: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
     """p50(a) / p50(b) of two paths timed in alternating blocks of `block` calls, with a paired
     block-bootstrap interval: blocks are resampled with replacement, the same block indices for
@@ -74,8 +79,9 @@ def paired_p50_ratio(a: Sequence[float], b: Sequence[float], *, block: int = 10,
     import numpy as np
 
     n = min(len(a), len(b)) // block * block
-    if n < 2 * block:
-        raise ValueError(f"paired_p50_ratio needs at least two blocks of {block} calls, got {n}")
+    if n < MIN_BLOCKS * block:
+        raise ValueError(f"paired_p50_ratio needs at least {MIN_BLOCKS} blocks of {block} "
+                         f"calls, got {n}")
     xa = np.asarray(a[:n]).reshape(-1, block)
     xb = np.asarray(b[:n]).reshape(-1, block)
     idx = np.random.default_rng(seed).integers(0, xa.shape[0], (resamples, xa.shape[0]))
@@ -87,7 +93,7 @@ def paired_p50_ratio(a: Sequence[float], b: Sequence[float], *, block: int = 10,
 
 
 def _time_interleaved(calls: Sequence[tuple], repeats: int, warmup: int,
-                      block: int = 10) -> list[list[float]]:
+                      block: int = BLOCK) -> list[list[float]]:
     """Seconds per call of each (fn, args) in calls, `repeats` timed calls each, after `warmup`
     untimed ones: in alternating blocks of `block` calls, so that a change of the machine's
     speed during the run (other jobs, clocks) falls on every path alike rather than on the one
@@ -114,20 +120,26 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     """Latency of one full step (ms) on the example scene (export.example_inputs), after
     compilation, in process (jax.jit) and through an exported artifact loaded by the runtime.
 
-    The same inputs every repeat (one scene); the exported path includes the runtime's input
-    checks. The two paths are timed in alternating blocks of 10 steps (``_time_interleaved``):
+    The same inputs every repeat (one scene); the exported path pays the runtime's input checks
+    as a robot's loop does (the observation checked every call; the planner state, which the
+    loop feeds back from the step's outputs, trusted after its first check: runtime.LoadedStep).
+    The paths are timed in alternating blocks of BLOCK steps (``_time_interleaved``):
     timed one after the other, the second path took 1-2 ms more on the shared 2-core machine
     (2026-12-24) though both run the same compiled program. params: as export.build_planner
     (None: the shipped weights for shine, random with a note while they are missing; the
     timing does not depend on the values). device: "cpu",
     "gpu" or None (jax's default). Returns {"planner", "device", "device_kind",
     "single_thread", "repeats", "warmup", "pedestrians", "weights", "jax_version", "timing",
-    "in_process": {"compile_s", "p50_ms", "p99_ms", "mean_ms", "min_ms", "max_ms"},
-    "exported": {"export_s", "compile_s", ...the same}}. against_overrides: a second planner
-    config (build_planner keywords, e.g. the same tree with one setting changed), timed in
-    process in the same interleaved blocks on the same inputs: the result gains "against"
-    {"label": against_label, "compile_s", ...} and "ratio_p50" (in-process p50 / against p50),
-    so that an A/B of one setting is measured on the same machine in the same minutes.
+    "compile_cache" (the persistent cache's directory, None: off; with it on, "compile_s" of a
+    hit is its load time), "in_process": {"compile_s", "p50_ms", "p99_ms", "mean_ms",
+    "min_ms", "max_ms"}, "exported": {"export_s", "compile_s", ...the same},
+    "exported_over_in_process" (paired_p50_ratio, from MIN_BLOCKS blocks on)}.
+    against_overrides: a second planner config (build_planner keywords, e.g. the same tree
+    with one setting changed), timed in process in the same interleaved blocks on the same
+    inputs: the result gains "against"
+    {"label": against_label, "compile_s", ...}, "ratio_p50" (in-process p50 / against p50) and
+    "against_over_in_process" (paired), so that an A/B of one setting is measured on the same
+    machine in the same minutes.
     """
     if kind not in KINDS:
         raise ShineError(f"unknown planner kind {kind!r}; expected one of {', '.join(KINDS)}")
@@ -180,15 +192,17 @@ def measure(kind: str = "shine", *, repeats: int = 200, warmup: int = 5,
     result = {"planner": kind, "device": dev.platform, "device_kind": dev.device_kind,
               "single_thread": bool(threaded), "repeats": repeats, "warmup": warmup,
               "pedestrians": n_pedestrians, "weights": weights, "jax_version": jax.__version__,
-              "timing": "interleaved blocks of 10 steps",
+              "timing": f"interleaved blocks of {BLOCK} steps",
+              "compile_cache": jax.config.jax_compilation_cache_dir or None,
               "in_process": in_process, "exported": exported}
-    if repeats >= 20:
+    paired = repeats >= MIN_BLOCKS * BLOCK
+    if paired:
         result["exported_over_in_process"] = paired_p50_ratio(times[1], times[0])
     if against_overrides is not None:
         result["against"] = {"label": against_label, "compile_s": against_compile_s,
                              **_stats(times[2])}
         result["ratio_p50"] = in_process["p50_ms"] / result["against"]["p50_ms"]
-        if repeats >= 20:
+        if paired:
             result["against_over_in_process"] = paired_p50_ratio(times[2], times[0])
     return result
 
@@ -206,8 +220,7 @@ def table(result: dict) -> str:
         lines.append(f"{name.replace('_', '-'):<12}{r['compile_s']:>10.1f}{r['p50_ms']:>9.2f}"
                      f"{r['p99_ms']:>9.2f}{r['mean_ms']:>9.2f}")
     if "against" in result:
-        lines.append(f"against: in process with {result['against']['label']}; in-process p50 / "
-                     f"against p50 = {result['ratio_p50']:.3f}")
+        lines.append(f"against: in process with {result['against']['label']}")
     for key, what in (("exported_over_in_process", "exported"),
                       ("against_over_in_process", "against")):
         if key in result:

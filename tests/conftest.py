@@ -20,7 +20,7 @@ if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
 
 # The `shine` commands' persistent compilation cache (shine_cli.compile_cache) stays off in
 # the tests: no files in the user's cache, and every test's compile is its own.
-os.environ.setdefault("SHINE_COMPILE_CACHE", "off")
+os.environ["SHINE_COMPILE_CACHE"] = "off"
 
 REPO = Path(__file__).resolve().parents[1]
 

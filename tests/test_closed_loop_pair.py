@@ -8,14 +8,15 @@ from benchmarks import closed_loop_pair, report
 FIELDS = "planner,episode,outcome,time_to_goal"
 
 
-def _run(folder, outcomes, rate):
+def _run(folder, outcomes, rate, seed=0):
     folder.mkdir()
     rows = [FIELDS] + [f"shine,{e},{o},{10.0 + e}" for e, o in enumerate(outcomes)]
     (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
     row = {"planner": "shine", "episodes": len(outcomes), "episodes_per_minute": rate,
            "ms_per_step": 60.0, "steps_run": 400, "first_call_s": 90.0, "run_s": 20.0,
            "success_rate": outcomes.count("success") / len(outcomes)}
-    (folder / "closed_loop.json").write_text(json.dumps({"rows": [row], "device": "cpu"}))
+    (folder / "closed_loop.json").write_text(json.dumps(
+        {"rows": [row], "device": "cpu", "config": {"scenario": "corridor", "seed": seed}}))
     return folder
 
 
@@ -46,3 +47,11 @@ def test_not_a_run_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "p.json").exists()
     assert closed_loop_pair.main([str(a), str(a), "--labels", "x,x", "--out",
                                   str(tmp_path / "p.json")]) == 2
+    other_seed = _run(tmp_path / "s1", ["success"], 1.0, seed=1)
+    assert closed_loop_pair.main([str(a), str(other_seed), "--out",
+                                  str(tmp_path / "p.json")]) == 2
+    assert "ran other episodes: config seed" in capsys.readouterr().err
+    longer = _run(tmp_path / "long", ["success", "success"], 1.0)
+    assert closed_loop_pair.main([str(a), str(longer), "--out", str(tmp_path / "p.json")]) == 2
+    assert "pair runs of the same episodes" in capsys.readouterr().err
+    assert not (tmp_path / "p.json").exists()

@@ -432,5 +432,5 @@ def test_paired_p50_ratio_sees_a_real_difference_and_calls_noise_a_tie():
     assert r["blocks"] == 30
     same = latency.paired_p50_ratio(speed * rng.uniform(0.95, 1.05, 300), base)
     assert same["tie"]
-    with pytest.raises(ValueError, match="two blocks"):
-        latency.paired_p50_ratio(base[:15], base[:15])
+    with pytest.raises(ValueError, match="at least 10 blocks"):
+        latency.paired_p50_ratio(base[:95], base[:95])

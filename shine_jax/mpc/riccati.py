@@ -4,10 +4,10 @@ feedback gains) and the forward rollout under them, each in two algebras of the 
 
 "matrix": a stage's small matrices as arrays ((4, 6), (6, 6), ...) and their products as
 broadcast-multiply-and-sum reductions. "scalar": every entry of every small matrix is its own
-array, so a stage is written in elementwise operations only (no reduction, no stacking); under
-vmap a stage is one elementwise program over the batch, which a GPU compiler can fuse into one
-kernel (docs/performance.md, "Change 2"). The two differ only in the order of floating-point
-sums (the scalar one sums in index order).
+array, so a stage is written in elementwise operations only (no reductions; its carry and its
+outputs are stacked into one array each); under vmap a stage is one elementwise program over
+the batch, which a GPU compiler can fuse into a few kernels (docs/performance.md, "Change 2").
+The two differ only in the order of floating-point sums (the scalar one sums in index order).
 
 Shapes: N stages, state x = [px, py, psi, v] (4), control u = [a, omega] (2).
 """

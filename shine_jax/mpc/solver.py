@@ -43,6 +43,16 @@ def _al_penalty(c, lam, mu):
     return jnp.sum(jnp.where(on, lam * c + 0.5 * mu * c * c, -0.5 * lam * lam / mu), -1)
 
 
+def merit(states, u, lam, mu, ctx, config: MPCConfig):
+    """The augmented-Lagrangian merit of states (N+1, 4) and controls (N, 2): stage costs and
+    PHR penalties of stages 1..N (multipliers lam, penalties mu: (N, C)) plus the control
+    cost; ctx: problem.solver_context with the solver's margin."""
+    x = states[1:]
+    per_stage = state_cost(x, ctx.stages, ctx) + _al_penalty(
+        constraint_values(x, ctx.stages, ctx, config), lam, mu)
+    return jnp.sum(per_stage) + control_cost(u, ctx.weights)
+
+
 def _al_solve(u0, problem: Problem, config: MPCConfig):
     """Augmented Lagrangian; inner steps: box-projected Gauss-Newton by a Riccati recursion.
 
@@ -59,11 +69,8 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
     margins = margins.at[-2].set(0.0)  # v_min carries no margin
     step_jac = jax.vmap(jax.jacfwd(lambda x, u: dynamics.rk4_step(x, u, dt), (0, 1)))
 
-    def merit(states, u, lam, mu):
-        x = states[1:]
-        per_stage = state_cost(x, st, ctx) + _al_penalty(
-            constraint_values(x, st, ctx, config), lam, mu)
-        return jnp.sum(per_stage) + control_cost(u, w)
+    def merit_of(states, u, lam, mu):
+        return merit(states, u, lam, mu, ctx, config)
 
     def forward(alpha, states, u, k, gain):
         return riccati.forward(alpha, states, u, k, gain, hi, dt, algebra=config.stage_algebra,
@@ -73,7 +80,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         def try_alpha(c):
             i, _, xs, us, m = c
             xs_new, us_new = forward(alphas[i], states, u, k, gain)
-            m_new = merit(xs_new, us_new, lam, mu)
+            m_new = merit_of(xs_new, us_new, lam, mu)
             ok = m_new < m0
             return (i + 1, ok, jnp.where(ok, xs_new, xs), jnp.where(ok, us_new, us),
                     jnp.where(ok, m_new, m))
@@ -85,7 +92,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         # Every step size at once; the first that lowers the merit wins (as in the sequential
         # search, which would have stopped there).
         xs_all, us_all = jax.vmap(lambda a: forward(a, states, u, k, gain))(alphas)
-        m_all = jax.vmap(lambda xs, us: merit(xs, us, lam, mu))(xs_all, us_all)
+        m_all = jax.vmap(lambda xs, us: merit_of(xs, us, lam, mu))(xs_all, us_all)
         accepted = m_all < m0
         ok = jnp.any(accepted)
         first = jnp.argmax(accepted)
@@ -110,7 +117,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
 
     def outer(carry):
         states, u, lm, lam, mu, it, _, prev = carry
-        m0 = merit(states, u, lam, mu)
+        m0 = merit_of(states, u, lam, mu)
 
         def inner(c, _):
             return gn_step(c, lam, mu), None

@@ -40,10 +40,14 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int, str]:
     docs/history/benchmarks-2026-12.md, section
     "Closed-loop throughput" ("Where a batched step spends its time"), and docs/performance.md
     ("Change 2") for the step times. The iterates are the same either way (up to rounding)."""
+    return (("fixed", "parallel", 5, "scalar") if _on_gpu(backend)
+            else ("adaptive", "cond", 1, "matrix"))
+
+
+def _on_gpu(backend: str | None) -> bool:
     import jax
 
-    gpu = (backend or jax.default_backend()) == "gpu"
-    return ("fixed", "parallel", 5, "scalar") if gpu else ("adaptive", "cond", 1, "matrix")
+    return (backend or jax.default_backend()) == "gpu"
 
 
 #: Episodes per compiled batch of `shine bench` when --chunk is not given: on a CPU small
@@ -53,13 +57,11 @@ def batch_schedules(backend: str | None = None) -> tuple[str, str, int, str]:
 DEFAULT_CHUNK = {"cpu": 50, "gpu": 4096}
 
 
-def default_chunk(episodes: int, backend: str | None = None) -> int:
+def default_chunk(episodes: int, backend: str | None = None, devices: int = 1) -> int:
     """`shine bench`'s episodes per compiled batch on this backend: min(episodes, 50) on the
-    CPU, min(episodes, 4096) on a GPU (DEFAULT_CHUNK)."""
-    import jax
-
-    gpu = (backend or jax.default_backend()) == "gpu"
-    return min(episodes, DEFAULT_CHUNK["gpu" if gpu else "cpu"])
+    CPU, min(episodes, 4096 per device) on GPUs (DEFAULT_CHUNK; a chunk is split over the
+    devices)."""
+    return min(episodes, DEFAULT_CHUNK["gpu" if _on_gpu(backend) else "cpu"] * devices)
 
 
 def planner_config(kind: str = "shine"):
@@ -244,7 +246,7 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
     out = Path(out)
     device_list = sharding.devices(devices) if devices else None
     n_dev = len(device_list) if device_list else 1
-    chunk = chunk or default_chunk(episodes)
+    chunk = chunk or default_chunk(episodes, devices=n_dev)
     chunk = -(-chunk // n_dev) * n_dev
     env_config = config.env
     objects = {name: make_planner(name, config.planner, weights=weights,
@@ -301,6 +303,7 @@ def run(config, *, planners=DEFAULT_PLANNERS, out: str | Path = "out/bench",
                      "commit": provenance.commit(),
                      "device": jax.devices()[0].device_kind, "devices": n_dev, "chunk": chunk,
                      "weights": weights, "batch_schedules": list(batch_schedules()),
+                     "compile_cache": jax.config.jax_compilation_cache_dir or None,
                      "scenarios_file": None if replay is None else str(replay[0])}
     if scenarios.reference_time is not None:
         result["run"]["n_pedestrian_slots"] = int(scenarios.n_slots)
