@@ -105,7 +105,10 @@ def _stage_models(key, batch, dtype):
     return a, b, u, q, hq, lm, jnp.array([0.2, 0.5], dtype), hi
 
 
-@pytest.mark.parametrize("dtype, rtol", [(jnp.float32, 2e-4), (jnp.float64, 1e-10)])
+@pytest.mark.parametrize("dtype, rtol", [
+    (jnp.float32, 2e-4),
+    # float64: slow, out of CI (6 s); the float32 case is its CI stand-in
+    pytest.param(jnp.float64, 1e-10, marks=pytest.mark.slow)])
 def test_scalar_stage_algebra_equals_the_matrix_one(dtype, rtol):
     """mpc.riccati's two algebras: the same Riccati gains and line-search rollouts (up to the
     order of sums), frozen controls included (their feedforward and gains exactly zero)."""
