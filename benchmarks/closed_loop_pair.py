@@ -91,9 +91,7 @@ def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
                             f"{len(ep_b[p])}: pair runs of the same episodes")
         sa = np.array([ep_a[p][e]["outcome"] == "success" for e in common])
         sb = np.array([ep_b[p][e]["outcome"] == "success" for e in common])
-        both, only_a = int(np.sum(sa & sb)), int(np.sum(sa & ~sb))
-        only_b, neither = int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))
-        d, (lo, hi) = stats.paired_difference_interval(both, only_b, only_a, neither)
+        q = stats.paired_comparison(sb, sa)  # B minus A
         finished = [e for e, x, y in zip(common, sa, sb, strict=True) if x and y]
         dt = np.array([float(ep_b[p][e]["time_to_goal"]) - float(ep_a[p][e]["time_to_goal"])
                        for e in finished])
@@ -101,9 +99,10 @@ def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
         out["planners"][p] = {
             "runs": {labels[0]: _row(meta_a, p), labels[1]: _row(meta_b, p)},
             "episodes": len(common), "same_outcome": int(same),
-            "paired": {"both": both, f"only_{labels[0]}": only_a, f"only_{labels[1]}": only_b,
-                       "neither": neither, "mcnemar_p": stats.mcnemar_p(only_a, only_b),
-                       "difference": d, "ci": [lo, hi], "tie": bool(lo <= 0.0 <= hi)},
+            "paired": {"both": q["both"], f"only_{labels[0]}": q["only_b"],
+                       f"only_{labels[1]}": q["only_a"], "neither": q["neither"],
+                       "mcnemar_p": q["mcnemar_p"], "difference": q["difference"],
+                       "ci": q["ci"], "tie": q["tie"]},
             "time_to_goal_difference_s": (stats.mean_interval(dt)[0] if dt.size else None)}
     return out
 

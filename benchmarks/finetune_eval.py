@@ -80,12 +80,10 @@ def _mean(x: np.ndarray) -> dict:
 
 
 def _paired(a: np.ndarray, b: np.ndarray) -> dict:
-    both, only_a = int(np.sum(a & b)), int(np.sum(a & ~b))
-    only_b, neither = int(np.sum(~a & b)), int(np.sum(~a & ~b))
-    d, (lo, hi) = stats.paired_difference_interval(both, only_a, only_b, neither)
-    p = stats.mcnemar_p(only_a, only_b)
-    return {"difference": d, "ci": [lo, hi], "only_a": only_a, "only_b": only_b,
-            "mcnemar_p": p, "tie": p >= 0.05}
+    pair = stats.paired_comparison(a, b)
+    return {"difference": pair["difference"], "ci": pair["ci"], "only_a": pair["only_a"],
+            "only_b": pair["only_b"], "mcnemar_p": pair["mcnemar_p"],
+            "tie": pair["mcnemar_p"] >= 0.05}
 
 
 def evaluate(folder: Path, headroom: dict | None = None) -> dict:

@@ -124,15 +124,13 @@ def headroom(oracle: OracleOutcome, own_success, *, name: str) -> dict:
 
     a = np.asarray(oracle.reached, bool)
     b = np.asarray(own_success, bool)
-    both, only_a, only_b, neither = (int(np.sum(a & b)), int(np.sum(a & ~b)),
-                                     int(np.sum(~a & b)), int(np.sum(~a & ~b)))
-    diff, interval = stats.paired_difference_interval(both, only_a, only_b, neither)
+    pair = stats.paired_comparison(a, b)
     rate = lambda x: {"rate": float(np.mean(x)), "k": int(np.sum(x)), "n": int(x.size),
                       "ci95": list(stats.wilson_interval(int(np.sum(x)), int(x.size)))}
     replans = int(np.sum(oracle.replans))
-    return {"oracle": rate(a), name: rate(b), "difference": diff, "ci95": list(interval),
-            "only_oracle": only_a, f"only_{name}": only_b,
-            "mcnemar_p": stats.mcnemar_p(only_a, only_b),
+    return {"oracle": rate(a), name: rate(b), "difference": pair["difference"],
+            "ci95": pair["ci"], "only_oracle": pair["only_a"], f"only_{name}": pair["only_b"],
+            "mcnemar_p": pair["mcnemar_p"],
             "oracle_collisions": rate(np.asarray(oracle.collided, bool)),
             "oracle_replans": replans,
             "oracle_switched": (int(np.sum(oracle.switched)) / replans) if replans else None}

@@ -126,6 +126,26 @@ def paired_difference_interval(both: int, only_a: int, only_b: int, neither: int
     return d, (max(-1.0, lo), min(1.0, hi))
 
 
+def paired_counts(a, b) -> tuple[int, int, int, int]:
+    """(both, only a, only b, neither) of two boolean outcome arrays over the same items."""
+    a, b = np.asarray(a, bool).reshape(-1), np.asarray(b, bool).reshape(-1)
+    if a.shape != b.shape:
+        raise ValueError(f"paired counts need the same items: {a.size} against {b.size}")
+    return (int(np.sum(a & b)), int(np.sum(a & ~b)), int(np.sum(~a & b)),
+            int(np.sum(~a & ~b)))
+
+
+def paired_comparison(a, b, level: float = 0.95) -> dict[str, Any]:
+    """Rate a minus rate b on the same items: {"both", "only_a", "only_b", "neither",
+    "difference", "ci" (Newcombe's paired interval, paired_difference_interval), "mcnemar_p"
+    (exact, two-sided), "tie" (the interval holds 0)}."""
+    both, only_a, only_b, neither = paired_counts(a, b)
+    d, (lo, hi) = paired_difference_interval(both, only_a, only_b, neither, level)
+    return {"both": both, "only_a": only_a, "only_b": only_b, "neither": neither,
+            "difference": d, "ci": [lo, hi], "mcnemar_p": mcnemar_p(only_a, only_b),
+            "tie": bool(lo <= 0.0 <= hi)}
+
+
 def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],
                     target: str) -> dict[str, dict[str, Any]]:
     """Success of `target` against each other planner on the same episodes (paired).
@@ -147,9 +167,9 @@ def paired_outcomes(per_episode: Mapping[str, Mapping[str, Any]],
         if b.shape != a.shape:
             raise ValueError(f"paired outcomes need the same episodes: {target} has {a.size}, "
                              f"{name} has {b.size}")
-        only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
-        out[name] = {"both": int(np.sum(a & b)), f"only_{target}": only_a, "only_other": only_b,
-                     "neither": int(np.sum(~a & ~b)), "mcnemar_p": mcnemar_p(only_a, only_b)}
+        both, only_a, only_b, neither = paired_counts(a, b)
+        out[name] = {"both": both, f"only_{target}": only_a, "only_other": only_b,
+                     "neither": neither, "mcnemar_p": mcnemar_p(only_a, only_b)}
     return out
 
 
