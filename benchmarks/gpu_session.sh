@@ -17,8 +17,10 @@
 # The late-night session (one H100, 22:38-23:02 UTC): `algebra` 515 s (its `shine bench` row
 # and the unroll-30 row did not finish: the bench's chunk was 50 then), `algebra_loop` 456 s,
 # then `benchmarks.mpc` in either algebra (82 s); two more starts failed (one "no machine",
-# one taken back mid-run), 336 s of the budget. Next, one call each: `bench4096` (LIMIT=540),
-# `mpc_step`, then finetune / tune / attack as above.
+# one taken back mid-run), 336 s of the budget; `mpc_step`'s profile at 4,096 alone ran in a last
+# 75 s call (the two recursions are about 0.3 ms each per Gauss-Newton step: docs/performance.md).
+# Next, one call each: `bench4096` (LIMIT=540), `mpc_step` (16,384), then finetune / tune /
+# attack as above.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
