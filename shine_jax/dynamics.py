@@ -10,11 +10,16 @@ import jax
 import jax.numpy as jnp
 
 
+def _derivative(psi, v, a, omega) -> list:
+    """The model's right-hand side on components: [x', y', psi', v']."""
+    return [v * jnp.cos(psi), v * jnp.sin(psi), omega, a]
+
+
 def unicycle(state: jax.Array, control: jax.Array) -> jax.Array:
     """Time derivative of state (..., 4) under control (..., 2)."""
     _, _, psi, v = jnp.moveaxis(state, -1, 0)
     a, omega = jnp.moveaxis(control, -1, 0)
-    return jnp.stack([v * jnp.cos(psi), v * jnp.sin(psi), omega, a], axis=-1)
+    return jnp.stack(_derivative(psi, v, a, omega), axis=-1)
 
 
 def rk4_step(state: jax.Array, control: jax.Array, dt: float) -> jax.Array:
@@ -24,6 +29,23 @@ def rk4_step(state: jax.Array, control: jax.Array, dt: float) -> jax.Array:
     k3 = unicycle(state + 0.5 * dt * k2, control)
     k4 = unicycle(state + dt * k3, control)
     return state + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rk4_step_entries(state: list, control: list, dt: float) -> list:
+    """rk4_step on component lists (state [x, y, psi, v], control [a, omega], each entry an
+    array of any shape): the same arithmetic, for code that keeps every entry its own array
+    (mpc.riccati's scalar algebra)."""
+    a, omega = control
+
+    def f(s):
+        return _derivative(s[2], s[3], a, omega)
+
+    k1 = f(state)
+    k2 = f([state[i] + 0.5 * dt * k1[i] for i in range(4)])
+    k3 = f([state[i] + 0.5 * dt * k2[i] for i in range(4)])
+    k4 = f([state[i] + dt * k3[i] for i in range(4)])
+    return [state[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for i in range(4)]
 
 
 def rollout(state: jax.Array, controls: jax.Array, dt: float, *, unroll: int | bool = 1

@@ -157,20 +157,6 @@ def riccati(a, b, u, q, hq, lm, r_diag, hi, *, algebra: str = "matrix", unroll: 
     return _riccati_matrix(a, b, u, q, hq, lm, r_diag, hi, unroll)
 
 
-def _rk4_scalar(x, u, dt):
-    """dynamics.rk4_step on entry lists: x [px, py, psi, v], u [a, omega]."""
-    a, omega = u
-
-    def f(s):
-        return [s[3] * jnp.cos(s[2]), s[3] * jnp.sin(s[2]), omega, a]
-
-    k1 = f(x)
-    k2 = f([x[i] + 0.5 * dt * k1[i] for i in range(4)])
-    k3 = f([x[i] + 0.5 * dt * k2[i] for i in range(4)])
-    k4 = f([x[i] + dt * k3[i] for i in range(4)])
-    return [x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(4)]
-
-
 def forward(alpha, states, u, k, gain, hi, dt, *, algebra: str = "matrix", unroll: int = 1):
     """The rollout of the step alpha (): controls clip(u + alpha k + K (x - x_old), -hi, hi)
     from states[0]; states (N+1, 4) and u (N, 2) the current iterate, k (N, 2), gain (N, 2, 4).
@@ -179,9 +165,10 @@ def forward(alpha, states, u, k, gain, hi, dt, *, algebra: str = "matrix", unrol
         def body(x, inp):
             xb, ub, kk, gk = inp
             dx = [x[i] - xb[..., i] for i in range(4)]
-            un = [jnp.clip(ub[..., j] + alpha * kk[..., j] + _dot(_entries(gk, (2, 4))[j], dx),
+            gain_rows = _entries(gk, (2, 4))
+            un = [jnp.clip(ub[..., j] + alpha * kk[..., j] + _dot(gain_rows[j], dx),
                            -hi[j], hi[j]) for j in range(2)]
-            xn = _rk4_scalar(x, un, dt)
+            xn = dynamics.rk4_step_entries(x, un, dt)
             return xn, (xn, un)
 
         _, (xs, us) = jax.lax.scan(body, _entries(states[0], (4,)),
