@@ -92,7 +92,8 @@
 #   solve fully unrolled (stage unroll 30) at 16,384 (ALGEBRA_UNROLL_LIMIT, 60).
 # algebra_loop: the closed loop in either algebra, alone on the card: `python -m
 #   benchmarks.closed_loop --planners shine,lmpcc --episodes 4096` (one batch each, the shipped
-#   tree) with run.stage_algebra=scalar, then =matrix (LOOP_LIMIT s each, default 260):
+#   tree) with run.stage_algebra=scalar, then =matrix (LOOP_ALGEBRAS, default "scalar matrix";
+#   LOOP_LIMIT s each, default 260):
 #   episodes per minute and the same seeded episodes' outcomes (episodes.csv) to pair. Measured
 #   on one H100 (2026-12-24, `algebra`): the `shine bench` row of that part did not finish in
 #   150 s (its default chunk was 50 episodes; a GPU's is 4,096 since), so the closed loop is
@@ -102,6 +103,15 @@
 #   the step's cumulative pieces at 16,384 (benchmarks.mpc_pieces: rollout, jac, stage,
 #   riccati, forward, merit) and the whole solve, each row beside the matrix algebra's
 #   (MPC_STEP_LIMIT s, default 200; issue 40: what the next change should target).
+# kernels: the MPC's stage recursions as one kernel each (run.stage_algebra=kernel,
+#   mpc.stage_kernels; issue 40 Change 3) against the scalar algebra a GPU runs now, alone on
+#   the card: `python -m benchmarks.stage_kernels` (each recursion alone at 4,096 and 16,384
+#   and its difference from the scalar one; KERNELS_CHECK_LIMIT s, default 70), the solve and
+#   one Gauss-Newton step's pieces at 4,096 (`benchmarks.profile --parts mpc_step,mpc`;
+#   KERNELS_MPC_LIMIT, 150), one closed-loop period of SHINE and LMPCC at 4,096 (`--parts
+#   step`; KERNELS_STEP_LIMIT, 170), each row beside its twin, then `python -m benchmarks.mpc
+#   --problems 50 --quality 0` (1,000 and 16,000) with the kernels (KERNELS_BENCH_LIMIT, 110).
+#   The closed loop's outcomes: `LOOP_ALGEBRAS="kernel scalar"` with algebra_loop.
 # bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
 #   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
@@ -131,7 +141,7 @@ mkdir -p "$out"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # compile seconds in the results are compiles, not loads from the `shine` commands' cache
 export SHINE_COMPILE_CACHE=off
-profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0
+profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0 kernels=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -209,6 +219,7 @@ for part in ${parts//,/ }; do
     algebra_loop) algebra_loop=1 ;;
     mpc_step) mpc_step=1 ;;
     bench4096) bench4096=1 ;;
+    kernels) kernels=1 ;;
     crowd)
       timeout "$limit" python -m benchmarks.crowd_realism --out "$out/crowd" --search \
         --search-episodes 100 --robot-outcomes 3 --robot-episodes 256 \
@@ -226,7 +237,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
        exit 2 ;;
   esac
 done
@@ -265,7 +276,7 @@ if [ "$algebra" = 1 ]; then
     --set run.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
 fi
 if [ "$algebra_loop" = 1 ]; then
-  for alg in scalar matrix; do
+  for alg in ${LOOP_ALGEBRAS:-scalar matrix}; do
     timeout "${LOOP_LIMIT:-260}" python -m benchmarks.closed_loop --out "$out/loop_$alg" \
       --planners shine,lmpcc --episodes 4096 --repeats 1 \
       --set run.stage_algebra="$alg" > "$out/loop_$alg.log" 2>&1
@@ -280,5 +291,19 @@ fi
 if [ "$bench4096" = 1 ]; then
   timeout "${BENCH_LIMIT:-$limit}" python -m shine_cli bench --episodes 4096 \
     --out "$out/bench4096" > "$out/bench4096.log" 2>&1
+fi
+if [ "$kernels" = 1 ]; then
+  timeout "${KERNELS_CHECK_LIMIT:-70}" python -m benchmarks.stage_kernels \
+    --out "$out/stage_kernels" --batches 4096 16384 --algebras scalar,kernel \
+    > "$out/stage_kernels.log" 2>&1
+  timeout "${KERNELS_MPC_LIMIT:-150}" python -m benchmarks.profile --out "$out/kernels_mpc" \
+    --parts mpc_step,mpc --mpc-variants fixed --batches 4096 --repeats 3 --no-ceilings \
+    --set run.stage_unroll=5 --set run.stage_algebra=scalar --against run.stage_algebra=kernel \
+    > "$out/kernels_mpc.log" 2>&1
+  timeout "${KERNELS_STEP_LIMIT:-170}" python -m benchmarks.profile --out "$out/kernels_step" \
+    --parts step --planners shine,lmpcc --batches 4096 --repeats 3 --no-phases --no-ceilings \
+    --against run.stage_algebra=kernel > "$out/kernels_step.log" 2>&1
+  timeout "${KERNELS_BENCH_LIMIT:-110}" python -m benchmarks.mpc --out "$out/kernels_bench" \
+    --problems 50 --quality 0 --set run.stage_algebra=kernel > "$out/kernels_bench.log" 2>&1
 fi
 date -u >> "$out/gpu.txt"

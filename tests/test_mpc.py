@@ -88,21 +88,10 @@ def _gradient_problem():
 
 
 def _stage_models(key, batch, dtype):
-    """Random Gauss-Newton stage models shaped like the solver's: Jacobians near the identity,
-    PSD stage Hessians, and controls of which about a quarter sit on a bound (some of those
-    with the gradient pointing outward: frozen), the rest inside."""
-    ks = jax.random.split(key, 7)
-    hi = jnp.array([CFG.a_max, CFG.w_max], dtype)
-    a = jnp.eye(4, dtype=dtype) + 0.2 * jax.random.normal(ks[0], (batch, N, 4, 4), dtype)
-    b = 0.2 * jax.random.normal(ks[1], (batch, N, 4, 2), dtype)
-    u = jax.random.uniform(ks[2], (batch, N, 2), dtype, -1.0, 1.0) * hi
-    on_bound = jax.random.bernoulli(ks[3], 0.25, u.shape)
-    u = jnp.where(on_bound, jnp.sign(u) * hi, u)
-    q = jax.random.normal(ks[4], (batch, N, 4), dtype)
-    h = jax.random.normal(ks[5], (batch, N, 4, 4), dtype)
-    hq = 0.1 * jnp.einsum("bnij,bnkj->bnik", h, h)
-    lm = jax.random.uniform(ks[6], (batch,), dtype, 1e-3, 10.0)
-    return a, b, u, q, hq, lm, jnp.array([0.2, 0.5], dtype), hi
+    """Random Gauss-Newton stage models shaped like the solver's (frozen controls included)."""
+    from benchmarks.stage_kernels import random_stage_models
+
+    return random_stage_models(key, batch, dtype, CFG)
 
 
 @pytest.mark.parametrize("dtype, rtol", [
@@ -119,7 +108,7 @@ def test_scalar_stage_algebra_equals_the_matrix_one(dtype, rtol):
         out = {alg: jax.jit(jax.vmap(
             lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
                                                         algebra=alg)))(a, b, u, q, hq, lm)
-            for alg in mpc.STAGE_ALGEBRAS}
+            for alg in ("matrix", "scalar")}
         (k_m, g_m), (k_s, g_s) = out["matrix"], out["scalar"]
         assert k_s.shape == (64, N, 2) and g_s.shape == (64, N, 2, 4)
         np.testing.assert_array_equal(k_m == 0, k_s == 0)  # the frozen controls
@@ -131,7 +120,7 @@ def test_scalar_stage_algebra_equals_the_matrix_one(dtype, rtol):
             jnp.zeros((64, 4), dtype).at[:, 3].set(1.0), u)
         roll = {alg: jax.jit(jax.vmap(lambda s, uu, k, g, alg=alg: forward(
             jnp.asarray(0.5, dtype), s, uu, k, g, hi, CFG.dt, algebra=alg)))(states, u, k_m, g_m)
-            for alg in mpc.STAGE_ALGEBRAS}
+            for alg in ("matrix", "scalar")}
         for x_m, x_s in zip(roll["matrix"], roll["scalar"], strict=True):
             np.testing.assert_allclose(x_s, x_m, rtol=rtol, atol=rtol)
         assert bool(jnp.all(jnp.abs(roll["scalar"][1]) <= hi))  # clipped to the box
@@ -145,6 +134,47 @@ def test_scalar_stage_algebra_solves_the_same_problems(batch):
     again = jax.jit(jax.vmap(lambda p: mpc.solve(p, scalar)))(problems)
     np.testing.assert_array_equal(again.feasible, sols.feasible)
     np.testing.assert_allclose(again.objective, sols.objective, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(again.command, sols.command, atol=1e-3)
+
+
+def test_stage_kernels_equal_the_scalar_algebra():
+    """mpc.stage_kernels (here in Pallas's interpreter): the scalar algebra's gains and
+    rollouts, frozen controls included, for a batch that is not a multiple of the kernel's
+    lanes, nested vmaps (problems x step sizes, what the line search runs) and one problem."""
+    from shine_jax.mpc.riccati import forward, riccati
+
+    a, b, u, q, hq, lm, r, hi = _stage_models(jax.random.PRNGKey(5), 37, jnp.float32)
+    out = {alg: jax.jit(jax.vmap(
+        lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
+                                                    algebra=alg)))(a, b, u, q, hq, lm)
+        for alg in ("scalar", "kernel")}
+    (k_s, g_s), (k_k, g_k) = out["scalar"], out["kernel"]
+    assert k_k.shape == (37, N, 2) and g_k.shape == (37, N, 2, 4)
+    np.testing.assert_array_equal(k_k == 0, k_s == 0)
+    np.testing.assert_allclose(k_k, k_s, rtol=1e-5, atol=1e-5 * float(jnp.max(jnp.abs(k_s))))
+    np.testing.assert_allclose(g_k, g_s, rtol=1e-5, atol=1e-5 * float(jnp.max(jnp.abs(g_s))))
+    one = riccati(a[3], b[3], u[3], q[3], hq[3], lm[3], r, hi, algebra="kernel")
+    np.testing.assert_allclose(one[0], k_s[3], rtol=1e-5, atol=1e-6)
+    states = jax.vmap(lambda x0, uu: dynamics.rollout(x0, uu, CFG.dt))(
+        jnp.zeros((37, 4)).at[:, 3].set(1.0), u)
+    alphas = jnp.array([1.0, 0.25, 0.01])
+    roll = {alg: jax.jit(jax.vmap(lambda s, uu, k, g, alg=alg: jax.vmap(
+        lambda al: forward(al, s, uu, k, g, hi, CFG.dt, algebra=alg))(alphas)))(
+            states, u, k_s, g_s) for alg in ("scalar", "kernel")}
+    for x_s, x_k in zip(roll["scalar"], roll["kernel"], strict=True):
+        assert x_k.shape == x_s.shape and x_k.shape[:2] == (37, 3)
+        np.testing.assert_allclose(x_k, x_s, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="kernel"):
+        mpc.MPCConfig(stage_algebra="kernel", derivative="unrolled")
+
+
+def test_stage_kernels_solve_the_same_problems(batch):
+    """The whole solve with the kernels (interpreted here): the fixture's feasibility and
+    commands."""
+    problems, sols = batch
+    kernel = mpc.MPCConfig(stage_algebra="kernel", schedule="fixed")
+    again = jax.jit(jax.vmap(lambda p: mpc.solve(p, kernel)))(problems)
+    np.testing.assert_array_equal(again.feasible, sols.feasible)
     np.testing.assert_allclose(again.command, sols.command, atol=1e-3)
 
 

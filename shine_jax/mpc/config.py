@@ -17,7 +17,7 @@ SCHEDULES = ("adaptive", "fixed")  # MPCConfig.schedule
 ON_FAILURE = ("brake", "least_violation")  # MPCConfig.on_failure
 PENALTY_UPDATES = ("violated", "all")  # MPCConfig.penalty_update
 DERIVATIVES = ("implicit", "unrolled")  # MPCConfig.derivative
-STAGE_ALGEBRAS = ("matrix", "scalar")  # MPCConfig.stage_algebra (mpc.riccati)
+STAGE_ALGEBRAS = ("matrix", "scalar", "kernel")  # MPCConfig.stage_algebra (mpc.riccati)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +86,10 @@ class MPCConfig:
     stage_unroll: int = 1
     #: How the two stage recursions (mpc.riccati) write a stage's small matrices: "matrix"
     #: (arrays and reductions) or "scalar" (one array per entry, elementwise only: a stage
-    #: fuses into one GPU kernel). The same arithmetic up to the order of sums.
+    #: fuses into one GPU kernel). The same arithmetic up to the order of sums. "kernel": the
+    #: scalar algebra's stages inside one kernel per recursion (mpc.stage_kernels: Pallas,
+    #: Triton on a GPU, its interpreter elsewhere; no derivative through it, so not with
+    #: derivative="unrolled").
     stage_algebra: str = "matrix"
     #: The command when no feasible plan is found. "brake" (the reference): decelerate at
     #: brake_deceleration, omega = 0. "least_violation": follow the solver's infeasible plan
@@ -116,6 +119,9 @@ class MPCConfig:
             raise ValueError("failure_stages must be in 1..horizon_steps")
         if self.stage_unroll < 1:
             raise ValueError("stage_unroll must be at least 1")
+        if self.stage_algebra == "kernel" and self.derivative == "unrolled":
+            raise ValueError('MPCConfig.stage_algebra="kernel" has no derivative: use "scalar" '
+                             'with derivative="unrolled"')
 
     @property
     def n_constraints_per_stage(self) -> int:
