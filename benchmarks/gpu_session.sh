@@ -105,12 +105,14 @@
 #   (MPC_STEP_LIMIT s, default 200; issue 40: what the next change should target).
 # kernels: the MPC's stage recursions as one kernel each (run.stage_algebra=kernel,
 #   mpc.stage_kernels; issue 40 Change 3) against the scalar algebra a GPU runs now, alone on
-#   the card: `python -m benchmarks.stage_kernels` (each recursion alone at 4,096 and 16,384
-#   and its difference from the scalar one; KERNELS_CHECK_LIMIT s, default 70), the solve and
-#   one Gauss-Newton step's pieces at 4,096 (`benchmarks.profile --parts mpc_step,mpc`;
-#   KERNELS_MPC_LIMIT, 150), one closed-loop period of SHINE and LMPCC at 4,096 (`--parts
-#   step`; KERNELS_STEP_LIMIT, 170), each row beside its twin, then `python -m benchmarks.mpc
-#   --problems 50 --quality 0` (1,000 and 16,000) with the kernels (KERNELS_BENCH_LIMIT, 110).
+#   the card: `python -m benchmarks.stage_kernels` (each recursion alone at 4,096 and 16,384,
+#   the kernel variants KERNEL_VARIANTS, default "128,128:noprefetch,32,64", and the
+#   difference from the scalar one; KERNELS_CHECK_LIMIT s, default 80), the solve at 4,096
+#   (`benchmarks.profile --parts mpc`; KERNELS_MPC_LIMIT, 80), one closed-loop period of LMPCC
+#   and SHINE at 4,096 (`--parts step`; KERNELS_STEP_LIMIT, 220), each row beside its twin,
+#   then `python -m benchmarks.mpc --problems 50 --quality 0` (1,000 and 16,000) with the
+#   kernels (KERNELS_BENCH_LIMIT, 110). The first call (2026-12-25 01:09 UTC, before the
+#   prefetch) measured a recursion's kernel at about 0.5 ms per program whatever the batch.
 #   The closed loop's outcomes: `LOOP_ALGEBRAS="kernel scalar"` with algebra_loop.
 # bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
 #   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
@@ -293,15 +295,16 @@ if [ "$bench4096" = 1 ]; then
     --out "$out/bench4096" > "$out/bench4096.log" 2>&1
 fi
 if [ "$kernels" = 1 ]; then
-  timeout "${KERNELS_CHECK_LIMIT:-70}" python -m benchmarks.stage_kernels \
+  timeout "${KERNELS_CHECK_LIMIT:-80}" python -m benchmarks.stage_kernels \
     --out "$out/stage_kernels" --batches 4096 16384 --algebras scalar,kernel \
+    --kernel-variants "${KERNEL_VARIANTS:-128,128:noprefetch,32,64}" \
     > "$out/stage_kernels.log" 2>&1
-  timeout "${KERNELS_MPC_LIMIT:-150}" python -m benchmarks.profile --out "$out/kernels_mpc" \
-    --parts mpc_step,mpc --mpc-variants fixed --batches 4096 --repeats 3 --no-ceilings \
+  timeout "${KERNELS_MPC_LIMIT:-80}" python -m benchmarks.profile --out "$out/kernels_mpc" \
+    --parts mpc --mpc-variants fixed --batches 4096 --repeats 3 --no-ceilings \
     --set run.stage_unroll=5 --set run.stage_algebra=scalar --against run.stage_algebra=kernel \
     > "$out/kernels_mpc.log" 2>&1
-  timeout "${KERNELS_STEP_LIMIT:-170}" python -m benchmarks.profile --out "$out/kernels_step" \
-    --parts step --planners shine,lmpcc --batches 4096 --repeats 3 --no-phases --no-ceilings \
+  timeout "${KERNELS_STEP_LIMIT:-220}" python -m benchmarks.profile --out "$out/kernels_step" \
+    --parts step --planners lmpcc,shine --batches 4096 --repeats 3 --no-phases --no-ceilings \
     --against run.stage_algebra=kernel > "$out/kernels_step.log" 2>&1
   timeout "${KERNELS_BENCH_LIMIT:-110}" python -m benchmarks.mpc --out "$out/kernels_bench" \
     --problems 50 --quality 0 --set run.stage_algebra=kernel > "$out/kernels_bench.log" 2>&1

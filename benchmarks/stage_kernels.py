@@ -74,29 +74,63 @@ def _rel(x, ref) -> float:
     return float(jnp.max(jnp.abs(x - ref)) / jnp.maximum(jnp.max(jnp.abs(ref)), 1e-30))
 
 
-def measure(batch: int, repeats: int, algebras=STAGE_ALGEBRAS, seed: int = 0) -> list[dict]:
-    """One row per algebra at this batch (see the module docstring)."""
+def _kernel_settings(variant: str) -> dict:
+    """A kernel variant "LANES" or "LANES:noprefetch" as stage_kernels' settings."""
+    lanes, _, flag = variant.partition(":")
+    if not lanes.isdigit() or int(lanes) % 32 or flag not in ("", "noprefetch"):
+        raise ValueError(f"kernel variant {variant!r}: LANES (a multiple of 32) or "
+                         "LANES:noprefetch")
+    return {"LANES": int(lanes), "PREFETCH": flag != "noprefetch"}
+
+
+def measure(batch: int, repeats: int, algebras=STAGE_ALGEBRAS, seed: int = 0,
+            kernel_variants=("128",)) -> list[dict]:
+    """One row per algebra (and kernel variant) at this batch (see the module docstring)."""
+    from shine_jax.mpc import stage_kernels
+
     config = MPCConfig()
     a, b, u, q, hq, lm, r_diag, hi = random_stage_models(jax.random.PRNGKey(seed), batch)
     states = jax.vmap(lambda x0, uu: dynamics.rollout(x0, uu, config.dt))(
         jnp.zeros((batch, 4)).at[:, 3].set(1.0), u)
     ref = None
     rows = []
-    for alg in ("scalar", *[x for x in algebras if x != "scalar"]):
-        ric, fwd = _programs(alg, r_diag, hi, config.dt)
-        k, g = ric(a, b, u, q, hq, lm)
-        xs, us = fwd(states, u, k, g)
-        if ref is None:
-            ref = (k, g, xs, us)
-        row = {"batch": batch, "algebra": alg,
-               "riccati_ms": _median_ms(ric, (a, b, u, q, hq, lm), repeats),
-               "forward_ms": _median_ms(fwd, (states, u, ref[0], ref[1]), repeats),
-               "max_rel_diff_gains": max(_rel(k, ref[0]), _rel(g, ref[1])),
-               "max_rel_diff_rollouts": max(_rel(xs, ref[2]), _rel(us, ref[3]))}
+    runs = [("scalar", None)] + [(x, None) for x in algebras if x not in ("scalar", "kernel")]
+    if "kernel" in algebras:
+        runs += [("kernel", v) for v in kernel_variants]
+    defaults = {"LANES": stage_kernels.LANES, "PREFETCH": stage_kernels.PREFETCH}
+    for alg, variant in runs:
+        settings = _kernel_settings(variant) if variant else defaults
+        for key, value in settings.items():
+            setattr(stage_kernels, key, value)
+        try:
+            ric, fwd = _programs(alg, r_diag, hi, config.dt)
+            k, g = ric(a, b, u, q, hq, lm)
+            xs, us = fwd(states, u, k, g)
+            if ref is None:
+                ref = (k, g, xs, us)
+            row = {"batch": batch, "algebra": alg, "variant": variant,
+                   "riccati_ms": _median_ms(ric, (a, b, u, q, hq, lm), repeats),
+                   "forward_ms": _median_ms(fwd, (states, u, ref[0], ref[1]), repeats),
+                   "max_rel_diff_gains": max(_rel(k, ref[0]), _rel(g, ref[1])),
+                   "max_rel_diff_rollouts": max(_rel(xs, ref[2]), _rel(us, ref[3]))}
+            if alg == "kernel":  # the Riccati kernel alone, and its input layout alone
+                wide = [jnp.broadcast_to(x, (batch, 2)) for x in (r_diag, hi)]
+                layout = jax.jit(stage_kernels.riccati_layout)
+                laid = layout(a, b, u, q, hq, lm, *wide)
+                row["riccati_layout_ms"] = _median_ms(layout, (a, b, u, q, hq, lm, *wide),
+                                                      repeats)
+                row["riccati_kernel_ms"] = _median_ms(jax.jit(stage_kernels.riccati_call),
+                                                      laid, repeats)
+        finally:
+            for key, value in defaults.items():
+                setattr(stage_kernels, key, value)
         rows.append(row)
-        print(f"batch {batch:>6} {alg:>7}: riccati {row['riccati_ms']:.3f} ms, forward x6 "
-              f"{row['forward_ms']:.3f} ms, rel. diff gains {row['max_rel_diff_gains']:.1e}, "
-              f"rollouts {row['max_rel_diff_rollouts']:.1e}", flush=True)
+        extra = (f", of which layout {row['riccati_layout_ms']:.3f} / kernel "
+                 f"{row['riccati_kernel_ms']:.3f} ms" if "riccati_kernel_ms" in row else "")
+        print(f"batch {batch:>6} {alg:>7} {variant or '':>14}: riccati {row['riccati_ms']:.3f} "
+              f"ms{extra}, forward x6 {row['forward_ms']:.3f} ms, rel. diff gains "
+              f"{row['max_rel_diff_gains']:.1e}, rollouts {row['max_rel_diff_rollouts']:.1e}",
+              flush=True)
     return rows
 
 
@@ -108,14 +142,24 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=20, help="timed calls per row")
     p.add_argument("--algebras", default=",".join(STAGE_ALGEBRAS),
                    help="comma-separated stage algebras (scalar is always the reference)")
+    p.add_argument("--kernel-variants", default="128",
+                   help="comma-separated kernel settings, each LANES (problems per program, a "
+                        "multiple of 32) or LANES:noprefetch, e.g. 128,128:noprefetch,32")
     args = p.parse_args(argv)
     algebras = [x for x in args.algebras.split(",") if x]
+    variants = [x for x in args.kernel_variants.split(",") if x]
     bad = [x for x in algebras if x not in STAGE_ALGEBRAS]
-    if bad or min(args.batches) < 1 or args.repeats < 1:
-        print(f"benchmarks.stage_kernels: unknown algebra {bad} (one of {STAGE_ALGEBRAS}), or "
-              "batches / repeats below 1", file=sys.stderr)
+    try:
+        [_kernel_settings(v) for v in variants]
+    except ValueError as e:
+        print(f"benchmarks.stage_kernels: {e}", file=sys.stderr)
         return 2
-    rows = [r for batch in args.batches for r in measure(batch, args.repeats, algebras)]
+    if bad or min(args.batches) < 1 or args.repeats < 1 or not variants:
+        print(f"benchmarks.stage_kernels: unknown algebra {bad} (one of {STAGE_ALGEBRAS}), "
+              "batches / repeats below 1, or no kernel variant", file=sys.stderr)
+        return 2
+    rows = [r for batch in args.batches
+            for r in measure(batch, args.repeats, algebras, kernel_variants=variants)]
     write_report(Path(args.out), "stage_kernels.json", {
         "kind": KIND, "device": str(jax.devices()[0].device_kind), "backend":
         jax.default_backend(), "jax": jax.__version__, "repeats": args.repeats, "rows": rows})
