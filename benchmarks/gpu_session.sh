@@ -106,13 +106,15 @@
 # kernels: the MPC's stage recursions as one kernel each (run.stage_algebra=kernel,
 #   mpc.stage_kernels; issue 40 Change 3) against the scalar algebra a GPU runs now, alone on
 #   the card: `python -m benchmarks.stage_kernels` (each recursion alone at 4,096 and 16,384,
-#   the kernel variants KERNEL_VARIANTS, default "128,128:noprefetch,32,64", and the
+#   KERNELS_CHECK_BATCHES; the kernel variants KERNEL_VARIANTS, default "128,64"; and the
 #   difference from the scalar one; KERNELS_CHECK_LIMIT s, default 80), the solve at 4,096
 #   (`benchmarks.profile --parts mpc`; KERNELS_MPC_LIMIT, 80), one closed-loop period of LMPCC
 #   and SHINE at 4,096 (`--parts step`; KERNELS_STEP_LIMIT, 220), each row beside its twin,
 #   then `python -m benchmarks.mpc --problems 50 --quality 0` (1,000 and 16,000) with the
-#   kernels (KERNELS_BENCH_LIMIT, 110). The first call (2026-12-25 01:09 UTC, before the
-#   prefetch) measured a recursion's kernel at about 0.5 ms per program whatever the batch.
+#   kernels (KERNELS_BENCH_LIMIT, 110). Measured on one H100 (2026-12-25, docs/performance.md
+#   "Change 3"): 01:09 UTC the first kernels (inputs transposed to batch-last around them),
+#   01:20 with the prefetch and variants (the transposes cost more than the kernel), then the
+#   kernels on the solver's own layout.
 #   The closed loop's outcomes: `LOOP_ALGEBRAS="kernel scalar"` with algebra_loop.
 # bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
 #   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
@@ -296,8 +298,8 @@ if [ "$bench4096" = 1 ]; then
 fi
 if [ "$kernels" = 1 ]; then
   timeout "${KERNELS_CHECK_LIMIT:-80}" python -m benchmarks.stage_kernels \
-    --out "$out/stage_kernels" --batches 4096 16384 --algebras scalar,kernel \
-    --kernel-variants "${KERNEL_VARIANTS:-128,128:noprefetch,32,64}" \
+    --out "$out/stage_kernels" --batches ${KERNELS_CHECK_BATCHES:-4096 16384} \
+    --algebras scalar,kernel --kernel-variants "${KERNEL_VARIANTS:-128,64}" \
     > "$out/stage_kernels.log" 2>&1
   timeout "${KERNELS_MPC_LIMIT:-80}" python -m benchmarks.profile --out "$out/kernels_mpc" \
     --parts mpc --mpc-variants fixed --batches 4096 --repeats 3 --no-ceilings \

@@ -710,6 +710,23 @@ def render_tune_window(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_stage_kernels(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.stage_kernels` stage_kernels.json: per batch, algebra and kernel
+    variant the median ms per call of the Riccati pass and of the six rollouts, the Riccati
+    kernel's layout and kernel apart, and the largest difference from the scalar algebra."""
+    header = ["batch", "algebra", "kernel variant", "Riccati ms (layout / kernel)",
+              "six rollouts ms", "largest relative difference from scalar (gains / rollouts)"]
+    rows = []
+    for r in data["rows"]:
+        parts = (f" ({r['riccati_layout_ms']:.3f} / {r['riccati_kernel_ms']:.3f})"
+                 if "riccati_kernel_ms" in r else "")
+        rows.append([anchor(entry["id"], str(r["batch"]), r["algebra"], r.get("variant") or ""),
+                     str(r["batch"]), r["algebra"], r.get("variant") or "-",
+                     f"{r['riccati_ms']:.3f}{parts}", f"{r['forward_ms']:.3f}",
+                     f"{r['max_rel_diff_gains']:.1e} / {r['max_rel_diff_rollouts']:.1e}"])
+    return header, rows, data.get("device")
+
+
 RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "metrics": render_metrics,
     "table1": render_table1,
@@ -732,6 +749,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "attack": render_attack,
     "tune": render_tune,
     "tune_window": render_tune_window,
+    "stage_kernels": render_stage_kernels,
 }
 
 

@@ -377,3 +377,16 @@ def test_latency_rows_name_how_the_paths_were_timed():
     assert rows[1][-1] == "-"  # files written before the paired ratio
     data["exported_over_in_process"] = {"ratio": 1.012, "ci": [0.99, 1.03], "tie": True}
     assert report.render_latency(data, {"id": "lat"})[1][1][-1] == "1.012 [0.990, 1.030]: tie"
+
+
+def test_stage_kernels_renderer_splits_the_kernel_row():
+    data = {"device": "cpu", "rows": [
+        {"batch": 64, "algebra": "scalar", "variant": None, "riccati_ms": 1.5,
+         "forward_ms": 2.0, "max_rel_diff_gains": 0.0, "max_rel_diff_rollouts": 0.0},
+        {"batch": 64, "algebra": "kernel", "variant": "128:noprefetch", "riccati_ms": 0.5,
+         "forward_ms": 0.25, "riccati_layout_ms": 0.125, "riccati_kernel_ms": 0.375,
+         "max_rel_diff_gains": 1e-7, "max_rel_diff_rollouts": 2e-7}]}
+    header, rows, device = report.render_stage_kernels(data, {"id": "sk"})
+    assert device == "cpu" and len(rows) == 2 and all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][3] == "-" and rows[1][3] == "128:noprefetch"
+    assert rows[1][4] == "0.500 (0.125 / 0.375)" and rows[1][6] == "1.0e-07 / 2.0e-07"
