@@ -113,12 +113,22 @@ def measure(batch: int, repeats: int, algebras=STAGE_ALGEBRAS, seed: int = 0,
                    "forward_ms": _median_ms(fwd, (states, u, ref[0], ref[1]), repeats),
                    "max_rel_diff_gains": max(_rel(k, ref[0]), _rel(g, ref[1])),
                    "max_rel_diff_rollouts": max(_rel(xs, ref[2]), _rel(us, ref[3]))}
+            if alg == "kernel":  # the Riccati kernel alone, and its input layout alone
+                wide = [jnp.broadcast_to(x, (batch, 2)) for x in (r_diag, hi)]
+                layout = jax.jit(stage_kernels.riccati_layout)
+                laid = layout(a, b, u, q, hq, lm, *wide)
+                row["riccati_layout_ms"] = _median_ms(layout, (a, b, u, q, hq, lm, *wide),
+                                                      repeats)
+                row["riccati_kernel_ms"] = _median_ms(jax.jit(stage_kernels.riccati_call),
+                                                      laid, repeats)
         finally:
             for key, value in defaults.items():
                 setattr(stage_kernels, key, value)
         rows.append(row)
+        extra = (f", of which layout {row['riccati_layout_ms']:.3f} / kernel "
+                 f"{row['riccati_kernel_ms']:.3f} ms" if "riccati_kernel_ms" in row else "")
         print(f"batch {batch:>6} {alg:>7} {variant or '':>14}: riccati {row['riccati_ms']:.3f} "
-              f"ms, forward x6 {row['forward_ms']:.3f} ms, rel. diff gains "
+              f"ms{extra}, forward x6 {row['forward_ms']:.3f} ms, rel. diff gains "
               f"{row['max_rel_diff_gains']:.1e}, rollouts {row['max_rel_diff_rollouts']:.1e}",
               flush=True)
     return rows
@@ -148,11 +158,13 @@ def main(argv=None) -> int:
         print(f"benchmarks.stage_kernels: unknown algebra {bad} (one of {STAGE_ALGEBRAS}), "
               "batches / repeats below 1, or no kernel variant", file=sys.stderr)
         return 2
-    rows = [r for batch in args.batches
-            for r in measure(batch, args.repeats, algebras, kernel_variants=variants)]
-    write_report(Path(args.out), "stage_kernels.json", {
-        "kind": KIND, "device": str(jax.devices()[0].device_kind), "backend":
-        jax.default_backend(), "jax": jax.__version__, "repeats": args.repeats, "rows": rows})
+    rows = []
+    for batch in args.batches:  # the file rewritten after each batch: a time limit keeps rows
+        rows += measure(batch, args.repeats, algebras, kernel_variants=variants)
+        write_report(Path(args.out), "stage_kernels.json", {
+            "kind": KIND, "device": str(jax.devices()[0].device_kind),
+            "backend": jax.default_backend(), "jax": jax.__version__, "repeats": args.repeats,
+            "rows": rows})
     return 0
 
 

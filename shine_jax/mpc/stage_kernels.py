@@ -4,11 +4,8 @@
 ``riccati.forward_stage``: the same arithmetic, written once) run inside one Pallas kernel per
 recursion, each thread one problem and the N stages a loop inside it, instead of one XLA loop
 trip (a few kernels) per stage: on a GPU the recursion's depth was about 64 launches of ~4 us
-each (docs/performance.md, "Change 3"). A kernel reads the solver's arrays where they are
-(batch first: thread j reads problem j's entries of stage t, which share cache lines) and writes
-its results in the same layout, so no transpose runs around it; the next stage's entries are
-loaded before this stage's arithmetic (PREFETCH). Off a GPU the kernels run in Pallas's
-interpreter (for tests).
+each (docs/performance.md, "Change 3"). Off a GPU the kernels run in Pallas's interpreter (for
+tests).
 
 The functions here take one problem's arrays, like mpc.riccati's, and are batched by
 ``jax.custom_batching.custom_vmap``: however many vmaps wrap a call (problems, line-search step
@@ -68,32 +65,35 @@ def _batched_rule(batched_fn):
     return one
 
 
-def _padded(x, b_pad):
-    """x (B, ...) padded to b_pad problems by repeating the last one (its lanes compute finite
-    numbers that are thrown away); x itself when B is already a multiple of LANES."""
-    pad = b_pad - x.shape[0]
-    return jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode="edge") if pad else x
+def _lanes_last(x, b_pad):
+    """(B, ...) -> (..., B_pad): the batch on the last axis, padded by repeating the last
+    problem (so padded lanes compute finite numbers that are thrown away)."""
+    x = jnp.moveaxis(x, 0, -1)
+    pad = b_pad - x.shape[-1]
+    return jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, pad)], mode="edge") if pad else x
 
 
-def _call(kernel, ins, out_shapes):
-    """pallas_call over B_pad // LANES programs on (B_pad, ...) arrays, a program's block LANES
-    problems with all their entries: thread j of a program reads problem j's own entries
-    (strided across a warp; a stage's entries share cache lines). Triton where the call is
-    lowered for a GPU, Pallas's interpreter elsewhere (the platform is the lowering's, not the
-    default backend's: a program placed on the CPU of a GPU machine interprets)."""
-    b_pad = ins[0].shape[0]
+def _padded(b: int) -> int:
+    return -(-b // LANES) * LANES
+
+
+def _call(kernel, ins, out_shapes, b_pad):
+    """pallas_call over b_pad // LANES programs; ins and outs are (..., b_pad) arrays whose
+    program block is every leading entry x LANES lanes. Triton where the call is lowered for a
+    GPU, Pallas's interpreter elsewhere (the platform is the lowering's, not the default
+    backend's: a program placed on the CPU of a GPU machine interprets)."""
 
     def spec(shape):
-        rest = shape[1:]
-        return pl.BlockSpec((LANES, *rest), lambda i, n=len(rest): (i, *([0] * n)))
+        lead = shape[:-1]
+        return pl.BlockSpec((*lead, LANES), lambda i, n=len(lead): (*([0] * n), i))
 
     def call(interpret):
         return pl.pallas_call(
             kernel, grid=(b_pad // LANES,), in_specs=[spec(x.shape) for x in ins],
-            out_specs=[spec(o.shape) for o in out_shapes], out_shape=out_shapes,
+            out_specs=[spec(s.shape) for s in out_shapes], out_shape=out_shapes,
             interpret=interpret, name=kernel.__name__,
             # Triton (not Mosaic GPU, which stages whole blocks through shared memory): one
-            # warp per 32 problems, loads straight from global memory
+            # warp per 32 lanes, loads straight from global memory
             compiler_params=pl_triton.CompilerParams(num_warps=max(1, LANES // 32),
                                                      num_stages=1))
 
@@ -117,86 +117,84 @@ def _stage_loop(n, reverse, load, body, carry):
     return jax.lax.fori_loop(0, n, step, (carry, load(order(0))))[0]
 
 
-def _row(ref, t, width):
-    """Stage t's first width entries of a (LANES, N, F) block, one (LANES,) vector each."""
-    return tuple(ref[:, t, f] for f in range(width))
+def riccati_layout(a, b, u, q, hq, lm, r_diag, hi):
+    """The Riccati kernel's inputs from a batch of riccati's arguments (every one with a
+    leading axis B): the stages (48, N, B_pad), the initial carry (24, B_pad) and the
+    parameters (4, B_pad) [regularised control Hessian diagonal, bounds]."""
+    z, r, add_q, add_h, init, r_lm = jax.vmap(riccati.stage_inputs)(a, b, u, q, hq, lm, r_diag)
+    n_batch, n = u.shape[:2]
+    b_pad = _padded(n_batch)
+    # per stage 48 entries: [A B] row-major (24), u (2), r (2), own gradient (4), Hessian (16)
+    stages = jnp.concatenate([z.reshape(n_batch, n, 24), u, r, add_q,
+                              add_h.reshape(n_batch, n, 16)], -1)
+    stages = _lanes_last(jnp.moveaxis(stages, 2, 1), b_pad)  # (48, N, B_pad)
+    params = _lanes_last(jnp.concatenate([r_lm, hi], -1), b_pad)  # (4, B_pad)
+    return stages, _lanes_last(init, b_pad), params  # init: (24, B_pad)
 
 
 def _riccati_many(a, b, u, q, hq, lm, r_diag, hi):
     """riccati.riccati on a batch (every argument with a leading axis B)."""
+    stages, init, params = riccati_layout(a, b, u, q, hq, lm, r_diag, hi)
     n_batch, n = u.shape[:2]
-    b_pad = -(-n_batch // LANES) * LANES
-    params = jnp.concatenate([lm[:, None], r_diag, hi], -1)  # (B, 5)
-    ins = [_padded(x, b_pad) for x in (a.reshape(n_batch, n, 16), b.reshape(n_batch, n, 8), u,
-                                       q, hq.reshape(n_batch, n, 16), params)]
+    out = riccati_call(stages, init, params)
+    out = jnp.moveaxis(out[..., :n_batch], -1, 0)  # (B, 10, N)
+    return jnp.swapaxes(out[:, :2], 1, 2), jnp.moveaxis(out[:, 2:], 1, -1).reshape(
+        n_batch, n, 2, 4)
 
-    def riccati_kernel(a_ref, b_ref, u_ref, q_ref, hq_ref, p_ref, k_ref, g_ref):
-        lm_e = p_ref[:, 0]
-        r_e = [p_ref[:, 1], p_ref[:, 2]]
-        r_lm_e, hi_e = [r_e[0] + lm_e, r_e[1] + lm_e], [p_ref[:, 3], p_ref[:, 4]]
 
-        def load(t):  # stage t's entries: A (16), B (8), u (2), q and hq of stage t - 1 (20)
-            own = jnp.maximum(t - 1, 0)
-            return (_row(a_ref, t, 16) + _row(b_ref, t, 8) + _row(u_ref, t, 2)
-                    + _row(q_ref, own, 4) + _row(hq_ref, own, 16))
+def riccati_call(stages, init, params):
+    """The Riccati kernel on riccati_layout's arrays: (10, N, B_pad) [k (2), gain (8)]."""
+    n, b_pad = stages.shape[1:]
+
+    def riccati_kernel(s_ref, init_ref, p_ref, o_ref):
+        r_lm_e, hi_e = [p_ref[0], p_ref[1]], [p_ref[2], p_ref[3]]
 
         def stage(t, carry, e):
-            first = t == 0  # stage 0 has no own terms (riccati.stage_inputs)
-            zk = [[*e[4 * r_: 4 * r_ + 4], *e[16 + 2 * r_: 18 + 2 * r_]] for r_ in range(4)]
-            uk = list(e[24:26])
-            rk = [r_e[0] * uk[0], r_e[1] * uk[1]]
-            own = [jnp.where(first, jnp.zeros_like(x), x) for x in e[26:46]]
-            ah = [own[4 + 4 * r_: 8 + 4 * r_] for r_ in range(4)]
+            zk = [list(e[6 * r_: 6 * r_ + 6]) for r_ in range(4)]
+            ah = [list(e[32 + 4 * r_: 32 + 4 * r_ + 4]) for r_ in range(4)]
             (v, vv, p), (k, gain) = riccati.riccati_stage(
-                riccati.carry_lists(carry), zk, uk, rk, own[0:4], ah, r_lm_e, hi_e)
-            for j in range(2):
-                k_ref[:, t, j] = k[j]
-            for j, x in enumerate([*gain[0], *gain[1]]):
-                g_ref[:, t, j] = x
+                riccati.carry_lists(carry), zk, list(e[24:26]), list(e[26:28]), list(e[28:32]),
+                ah, r_lm_e, hi_e)
+            for j, x in enumerate([*k, *gain[0], *gain[1]]):
+                o_ref[j, t] = x
             return tuple([*v, *(x for row in vv for x in row), *p])
 
-        q_n = _row(q_ref, n - 1, 4)
-        init = q_n + _row(hq_ref, n - 1, 16) + q_n  # v, V, p at x_N
-        _stage_loop(n, True, load, stage, init)
+        _stage_loop(n, True, lambda t: tuple(s_ref[f, t] for f in range(48)), stage,
+                    tuple(init_ref[f] for f in range(24)))
 
-    dtype = u.dtype
-    k, gain = _call(riccati_kernel, ins, [jax.ShapeDtypeStruct((b_pad, n, 2), dtype),
-                                          jax.ShapeDtypeStruct((b_pad, n, 8), dtype)])
-    return k[:n_batch], gain[:n_batch].reshape(n_batch, n, 2, 4)
+    (out,) = _call(riccati_kernel, [stages, init, params],
+                   [jax.ShapeDtypeStruct((10, n, b_pad), stages.dtype)], b_pad)
+    return out
 
 
 def _forward_many(alpha, states, u, k, gain, hi, dt):
     """riccati.forward on a batch (every array argument with a leading axis B; dt static)."""
     n_batch, n = u.shape[:2]
-    b_pad = -(-n_batch // LANES) * LANES
-    params = jnp.concatenate([alpha[:, None], hi], -1)  # (B, 3)
-    ins = [_padded(x, b_pad) for x in (states, u, k, gain.reshape(n_batch, n, 8), params)]
+    b_pad = _padded(n_batch)
+    dtype = u.dtype
+    # per stage 16 entries: the old state (4), control (2), feedforward (2), gain row-major (8)
+    stages = jnp.concatenate([states[:, :-1], u, k, gain.reshape(n_batch, n, 8)], -1)
+    stages = _lanes_last(jnp.moveaxis(stages, 2, 1), b_pad)  # (16, N, B_pad)
+    params = _lanes_last(jnp.concatenate([alpha[:, None], hi, states[:, 0]], -1), b_pad)
 
-    def forward_kernel(x_ref, u_ref, k_ref, g_ref, p_ref, xo_ref, uo_ref):
-        alpha_e, hi_e = p_ref[:, 0], [p_ref[:, 1], p_ref[:, 2]]
-
-        def load(t):  # stage t's old state (4), control (2), feedforward (2), gain (8)
-            return (_row(x_ref, t, 4) + _row(u_ref, t, 2) + _row(k_ref, t, 2)
-                    + _row(g_ref, t, 8))
+    def forward_kernel(s_ref, p_ref, o_ref):
+        alpha_e, hi_e = p_ref[0], [p_ref[1], p_ref[2]]
 
         def stage(t, x, e):
             xn, un = riccati.forward_stage(list(x), list(e[0:4]), list(e[4:6]), list(e[6:8]),
                                            [list(e[8:12]), list(e[12:16])], alpha_e, hi_e, dt)
-            for j in range(4):
-                xo_ref[:, t + 1, j] = xn[j]
-            for j in range(2):
-                uo_ref[:, t, j] = un[j]
+            for j, y in enumerate([*xn, *un]):
+                o_ref[j, t] = y
             return tuple(xn)
 
-        x0 = _row(x_ref, 0, 4)
-        for j in range(4):
-            xo_ref[:, 0, j] = x0[j]
-        _stage_loop(n, False, load, stage, x0)
+        _stage_loop(n, False, lambda t: tuple(s_ref[f, t] for f in range(16)), stage,
+                    tuple(p_ref[3 + i] for i in range(4)))
 
-    dtype = u.dtype
-    xs, us = _call(forward_kernel, ins, [jax.ShapeDtypeStruct((b_pad, n + 1, 4), dtype),
-                                         jax.ShapeDtypeStruct((b_pad, n, 2), dtype)])
-    return xs[:n_batch], us[:n_batch]
+    (out,) = _call(forward_kernel, [stages, params],
+                   [jax.ShapeDtypeStruct((6, n, b_pad), dtype)], b_pad)
+    out = jnp.moveaxis(out[..., :n_batch], -1, 0)  # (B, 6, N)
+    xs = jnp.concatenate([states[:, :1], jnp.swapaxes(out[:, :4], 1, 2)], 1)
+    return xs, jnp.swapaxes(out[:, 4:], 1, 2)
 
 
 _riccati_one = _batched_rule(_riccati_many)
