@@ -1,10 +1,13 @@
-"""Two `benchmarks.closed_loop` runs of the same seeded episodes side by side: per planner, each
-run's throughput and success, and the paired success difference on the same episodes.
+"""Two `benchmarks.closed_loop` runs (or two `shine bench` runs) of the same seeded episodes
+side by side: per planner, each run's throughput and success, and the paired success
+difference on the same episodes.
 
     python -m benchmarks.closed_loop_pair A_DIR B_DIR --out FILE [--labels A,B]
 
 A_DIR and B_DIR each hold a closed_loop.json and its episodes.csv (one batch per planner, e.g.
-the same tree with one setting changed: `--set run.stage_algebra=scalar`). Writes FILE (JSON):
+the same tree with one setting changed: `--set run.stage_algebra=scalar`), or each a `shine
+bench` output folder (metrics.json and episodes.csv: its first chunk's seconds, compile
+included, stand for the first call; no per-period times). Writes FILE (JSON):
 for each planner both runs' rows (episodes per minute, ms per control period, the steps the
 batch ran, the first call's seconds) and, on the episodes both ran, the counts of episodes both
 succeed on, only A, only B and neither, McNemar's exact p, B minus A with Newcombe's paired
@@ -33,20 +36,41 @@ class PairError(Exception):
 
 
 def read_run(folder: Path) -> tuple[dict, dict[str, dict[int, dict]]]:
-    """(closed_loop.json, {planner: {episode: episodes.csv row}}) of one run."""
+    """(closed_loop.json or a `shine bench` metrics.json as one, {planner: {episode:
+    episodes.csv row}}) of one run."""
+    name = "closed_loop.json" if (folder / "closed_loop.json").exists() or not (
+        folder / "metrics.json").exists() else "metrics.json"
     try:
-        meta = json.loads((folder / "closed_loop.json").read_text())
+        meta = json.loads((folder / name).read_text())
         with open(folder / "episodes.csv", newline="") as f:
             rows = list(csv.DictReader(f))
     except FileNotFoundError as e:
         raise PairError(f"{folder}: no {Path(e.filename).name} (a benchmarks.closed_loop "
-                        f"output folder holds closed_loop.json and episodes.csv)") from None
+                        f"output folder holds closed_loop.json and episodes.csv, a shine bench "
+                        f"one metrics.json and episodes.csv)") from None
     except json.JSONDecodeError as e:
-        raise PairError(f"{folder}/closed_loop.json: not JSON ({e})") from None
+        raise PairError(f"{folder}/{name}: not JSON ({e})") from None
+    if name == "metrics.json":
+        meta = _bench_meta(meta)
     episodes: dict[str, dict[int, dict]] = {}
     for r in rows:
         episodes.setdefault(r["planner"], {})[int(r["episode"])] = r
     return meta, episodes
+
+
+def _bench_meta(metrics: dict) -> dict:
+    """A `shine bench` metrics.json in closed_loop.json's terms."""
+    rows = []
+    for planner, entry in metrics["planners"].items():
+        timing = (metrics.get("timing") or {}).get(planner, {})
+        rows.append({"planner": planner, "episodes": entry["n_episodes"],
+                     "episodes_per_minute": timing.get("episodes_per_minute"),
+                     "ms_per_step": None, "steps_run": None,
+                     "first_call_s": timing.get("first_chunk_s"), "run_s": timing.get("rest_s"),
+                     "success_rate": entry["success_rate"]})
+    run = metrics.get("run") or {}
+    return {"config": metrics.get("config"), "device": run.get("device"), "jax": None,
+            "date": None, "rows": rows}
 
 
 def _row(meta: dict, planner: str) -> dict:
@@ -107,6 +131,13 @@ def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
     return out
 
 
+def _rate(row: dict) -> str:
+    if row["episodes_per_minute"] is None:  # a shine bench run: its first chunk
+        return f"first chunk {row['first_call_s']:.1f} s (compile included)"
+    return (f"{row['episodes_per_minute']:.0f} episodes/min ({row['ms_per_step']:.1f} "
+            "ms/period)")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.closed_loop_pair",
                                 description="Pair two benchmarks.closed_loop runs episode by "
@@ -137,9 +168,7 @@ def main(argv=None) -> int:
     for name, v in result["planners"].items():
         ra, rb = (v["runs"][k] for k in labels)
         q = v["paired"]
-        print(f"{name}: {labels[0]} {ra['episodes_per_minute']:.0f} episodes/min "
-              f"({ra['ms_per_step']:.1f} ms/period), {labels[1]} "
-              f"{rb['episodes_per_minute']:.0f} ({rb['ms_per_step']:.1f}); success "
+        print(f"{name}: {labels[0]} {_rate(ra)}, {labels[1]} {_rate(rb)}; success "
               f"{ra['success_rate']:.4f} / {rb['success_rate']:.4f}, {labels[1]} minus "
               f"{labels[0]} {q['difference']:+.4f} [{q['ci'][0]:+.4f}, {q['ci'][1]:+.4f}] "
               f"(McNemar p = {q['mcnemar_p']:.2g}{', a tie' if q['tie'] else ''})")

@@ -202,7 +202,9 @@ def check(*, problems: int = 64, pedestrians: int = 12, directions: int = 3,
 
     config = robot_planner().mpc if config is None else config
     converged = converged_config(config)
-    unrolled = dataclasses.replace(config, derivative="unrolled")
+    unrolled = dataclasses.replace(  # the stage kernels have no derivative: their arithmetic
+        config, derivative="unrolled",
+        stage_algebra="scalar" if config.stage_algebra == "kernel" else config.stage_algebra)
     key_problems, key_directions = jax.random.split(jax.random.PRNGKey(seed))
     with jax.enable_x64(True):
         batch = make_problems(key_problems, config, problems, pedestrians)

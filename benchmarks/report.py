@@ -380,7 +380,8 @@ def render_closed_loop_pair(data: dict, entry: dict) -> Rendered:
             r = v["runs"][label]
             rows.append([anchor(entry["id"], planner, label), planner, label,
                          str(r["episodes"]), fmt(r["episodes_per_minute"], 0),
-                         fmt(r["ms_per_step"], 1), str(r["steps_run"]),
+                         fmt(r["ms_per_step"], 1),
+                         "-" if r["steps_run"] is None else str(r["steps_run"]),
                          fmt(r["first_call_s"], 1), fmt(r["success_rate"], 4),
                          paired if label == second else "-"])
     return header, rows, data.get("device")

@@ -77,8 +77,9 @@ class RunConfig:
 
     mpc_schedule: MPCConfig.schedule, backup_schedule: PlannerConfig.backup_schedule,
     stage_unroll: MPCConfig.stage_unroll, stage_algebra: MPCConfig.stage_algebra; "auto" / None:
-    `shine_sim.evaluation.bench.batch_schedules()` (fixed, parallel, 5, scalar on a GPU;
-    adaptive, cond, 1, matrix on the CPU).
+    `shine_sim.evaluation.bench.batch_schedules()` (fixed, parallel, 5, kernel on a GPU, the
+    scalar algebra where the MPC's derivative is "unrolled"; adaptive, cond, 1, matrix on the
+    CPU).
     """
 
     mpc_schedule: str = "auto"
@@ -155,6 +156,16 @@ def _auto(index: int):
     return pick
 
 
+def _stage_algebra(value: str | None, derivative: str) -> str:
+    """run.stage_algebra -> MPCConfig.stage_algebra: "auto" is the backend's batch_schedules()
+    pick, except that the stage kernels (no derivative rule) give way to the scalar algebra (the
+    same arithmetic) when the MPC's derivative is "unrolled"."""
+    picked = _auto(3)(value)
+    if value in ("auto", None) and picked == "kernel" and derivative == "unrolled":
+        return "scalar"
+    return picked
+
+
 def _history_dt(stride: int, control_dt: float) -> float:
     return round(stride * control_dt, 12)
 
@@ -172,7 +183,8 @@ DERIVED: Mapping[str, Any] = {
     "planner.mpc.schedule": ("run.mpc_schedule", _auto(0)),
     "planner.backup_schedule": ("run.backup_schedule", _auto(1)),
     "planner.mpc.stage_unroll": ("run.stage_unroll", _auto(2)),
-    "planner.mpc.stage_algebra": ("run.stage_algebra", _auto(3)),
+    "planner.mpc.stage_algebra": (("run.stage_algebra", "planner.mpc.derivative"),
+                                  lambda value, derivative: _stage_algebra(value, derivative)),
 }
 
 

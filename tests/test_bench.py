@@ -160,7 +160,7 @@ def test_batch_schedules_per_backend():
 
     assert bench.default_chunk(10_000, "gpu") == 4096 and bench.default_chunk(300, "gpu") == 300
     assert bench.default_chunk(10_000, "cpu") == 50 and bench.default_chunk(8, "cpu") == 8
-    assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5, "scalar")
+    assert bench.batch_schedules("gpu") == ("fixed", "parallel", 5, "kernel")
     assert bench.batch_schedules("cpu") == ("adaptive", "cond", 1, "matrix")
     from shine_cli import config
 
@@ -367,3 +367,19 @@ def test_passing_data_intervals_cluster_by_the_ego_pedestrian():
     none = pd.clustered_intervals(pd.clustered(
         {"human": {"all": (np.zeros(2, int), np.zeros(2, int))}}, ["A", "B"]))["human"]["all"]
     assert none["after"] is None and none["clusters"] == 0
+
+
+def test_gpu_auto_algebra_gives_way_to_the_unrolled_derivative(monkeypatch):
+    """On a GPU "auto" picks the stage kernels, except where the MPC's derivative is "unrolled"
+    (the kernels have no derivative rule): there the scalar algebra, the same arithmetic."""
+    from shine_cli import config
+    from shine_sim.evaluation import bench
+
+    monkeypatch.setattr(bench, "batch_schedules", lambda b=None, o=bench.batch_schedules:
+                        o("gpu"))
+    assert config.resolve_tree(config.bench_base()).planner.mpc.stage_algebra == "kernel"
+    tree = config.resolve_tree(config.bench_base(),
+                               assignments=["planner.mpc.derivative=unrolled"])
+    assert tree.planner.mpc.stage_algebra == "scalar"
+    tree = config.resolve_tree(config.bench_base(), assignments=["run.stage_algebra=matrix"])
+    assert tree.planner.mpc.stage_algebra == "matrix"

@@ -55,3 +55,33 @@ def test_not_a_run_is_one_line(tmp_path, capsys):
     assert closed_loop_pair.main([str(a), str(longer), "--out", str(tmp_path / "p.json")]) == 2
     assert "pair runs of the same episodes" in capsys.readouterr().err
     assert not (tmp_path / "p.json").exists()
+
+
+def _bench_run(folder, outcomes, first_chunk_s):
+    """A `shine bench` folder: metrics.json and episodes.csv."""
+    folder.mkdir()
+    rows = [FIELDS] + [f"shine,{e},{o},{10.0 + e}" for e, o in enumerate(outcomes)]
+    (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
+    (folder / "metrics.json").write_text(json.dumps({
+        "planners": {"shine": {"n_episodes": len(outcomes),
+                               "success_rate": outcomes.count("success") / len(outcomes)}},
+        "timing": {"shine": {"first_chunk_s": first_chunk_s, "rest_s": 0.0,
+                             "episodes_per_minute": None, "chunk": len(outcomes)}},
+        "run": {"device": "cpu"}, "config": {"scenario": "corridor", "seed": 0}}))
+    return folder
+
+
+def test_pairs_two_shine_bench_runs(tmp_path, capsys):
+    a = _bench_run(tmp_path / "a", ["success", "collision", "success"], 100.0)
+    b = _bench_run(tmp_path / "b", ["success", "success", "success"], 75.0)
+    out = tmp_path / "pair.json"
+    assert closed_loop_pair.main([str(a), str(b), "--labels", "scalar,kernel",
+                                  "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    v = data["planners"]["shine"]
+    kernel = v["runs"]["kernel"]
+    assert kernel["first_call_s"] == 75.0 and kernel["ms_per_step"] is None
+    assert (v["paired"]["only_scalar"], v["paired"]["only_kernel"]) == (0, 1)
+    header, rows, _ = report.render_closed_loop_pair(data, {"id": "x"})
+    assert rows[0][4] == "-" and rows[1][6] == "-" and rows[1][7] == "75.0"
+    assert "first chunk 75.0 s" in capsys.readouterr().out

@@ -34,13 +34,13 @@ PLANNERS = DEFAULT_PLANNERS
 def batch_schedules(backend: str | None = None) -> tuple[str, str, int, str]:
     """(MPCConfig.schedule, PlannerConfig.backup_schedule, MPCConfig.stage_unroll,
     MPCConfig.stage_algebra) for batches on this backend. On a GPU ("fixed", "parallel", 5,
-    "scalar"): no data-dependent loops, half the sequential depth, fewer kernel launches, each
-    choice a faster batched step. Else ("adaptive", "cond", 1, "matrix"): on the CPU the fixed
-    schedule and the scalar algebra are the slower ones. See
-    docs/history/benchmarks-2026-12.md, section
-    "Closed-loop throughput" ("Where a batched step spends its time"), and docs/performance.md
-    ("Change 2") for the step times. The iterates are the same either way (up to rounding)."""
-    return (("fixed", "parallel", 5, "scalar") if _on_gpu(backend)
+    "kernel"): no data-dependent loops, half the sequential depth, fewer kernel launches, the
+    stage recursions one kernel each, each choice a faster batched step. Else ("adaptive",
+    "cond", 1, "matrix"): on the CPU the fixed schedule and the other algebras are the slower
+    ones. See docs/history/benchmarks-2026-12.md, section "Closed-loop throughput" ("Where a
+    batched step spends its time"), and docs/performance.md ("Change 2", "Change 3") for the
+    step times. The iterates are the same either way (up to rounding)."""
+    return (("fixed", "parallel", 5, "kernel") if _on_gpu(backend)
             else ("adaptive", "cond", 1, "matrix"))
 
 
