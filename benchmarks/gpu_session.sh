@@ -19,8 +19,13 @@
 # then `benchmarks.mpc` in either algebra (82 s); two more starts failed (one "no machine",
 # one taken back mid-run), 336 s of the budget; `mpc_step`'s profile at 4,096 alone ran in a last
 # 75 s call (the two recursions are about 0.3 ms each per Gauss-Newton step: docs/performance.md).
-# Next, one call each: `bench4096` (LIMIT=540), `mpc_step` (16,384), then finetune / tune /
-# attack as above.
+# The session of 2026-12-25 (one H100, 00:56-01:40 UTC, five calls, no failed start):
+# `bench4096` (369 s; the five planners' batches 322 s compile included), `kernels` three times
+# (409 / 343 / 310 s; the batch-first kernels of the third call are not shipped), then `shine
+# bench --episodes 4096 --planners lmpcc,shine --set run.stage_algebra=kernel` alone (142 s).
+# Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
+# per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
+# finetune / tune / attack as above.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
