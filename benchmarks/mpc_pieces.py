@@ -21,7 +21,7 @@ from shine_jax import dynamics
 from shine_jax.mpc import solver as S
 from shine_jax.mpc.config import MPCConfig
 from shine_jax.mpc.problem import rollout, solver_context, stage_model_full
-from shine_jax.mpc.riccati import forward, riccati
+from shine_jax.mpc.recursions import forward, riccati
 
 PIECES = ("rollout", "jac", "stage", "riccati", "forward", "merit")
 

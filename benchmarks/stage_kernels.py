@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from benchmarks.common import write_report
 from shine_jax import dynamics
 from shine_jax.mpc import STAGE_ALGEBRAS, MPCConfig
-from shine_jax.mpc.riccati import forward, riccati
+from shine_jax.mpc.recursions import forward, riccati
 from shine_jax.mpc.solver import _ALPHAS
 
 KIND = "stage_kernels"

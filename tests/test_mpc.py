@@ -141,7 +141,7 @@ def test_stage_kernels_equal_the_scalar_algebra():
     """mpc.stage_kernels (here in Pallas's interpreter): the scalar algebra's gains and
     rollouts, frozen controls included, for a batch that is not a multiple of the kernel's
     lanes, nested vmaps (problems x step sizes, what the line search runs) and one problem."""
-    from shine_jax.mpc.riccati import forward, riccati
+    from shine_jax.mpc.recursions import forward, riccati
 
     a, b, u, q, hq, lm, r, hi = _stage_models(jax.random.PRNGKey(5), 37, jnp.float32)
     out = {alg: jax.jit(jax.vmap(

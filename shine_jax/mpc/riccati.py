@@ -9,8 +9,8 @@ outputs are stacked into one array each); under vmap a stage is one elementwise 
 the batch, which a GPU compiler can fuse into a few kernels (docs/performance.md, "Change 2").
 The two differ only in the order of floating-point sums (the scalar one sums in index order).
 
-"kernel": the scalar algebra's stages (riccati_stage, forward_stage) inside one kernel per
-recursion (mpc.stage_kernels).
+"kernel" (mpc.stage_kernels, chosen in mpc.recursions): the scalar algebra's stages
+(riccati_stage, forward_stage) inside one kernel per recursion.
 
 Shapes: N stages, state x = [px, py, psi, v] (4), control u = [a, omega] (2).
 """
@@ -181,10 +181,6 @@ def riccati(a, b, u, q, hq, lm, r_diag, hi, *, algebra: str = "matrix", unroll: 
     Controls at a bound whose gradient points outward are frozen (projected Newton): their
     feedforward and feedback are zero. Returns feedforward (N, 2) and gains (N, 2, 4).
     """
-    if algebra == "kernel":
-        from shine_jax.mpc import stage_kernels  # it builds on this module's stages
-
-        return stage_kernels.riccati_kernel(a, b, u, q, hq, lm, r_diag, hi)
     if algebra == "scalar":
         return _riccati_scalar(a, b, u, q, hq, lm, r_diag, hi, unroll)
     return _riccati_matrix(a, b, u, q, hq, lm, r_diag, hi, unroll)
@@ -202,10 +198,6 @@ def forward(alpha, states, u, k, gain, hi, dt, *, algebra: str = "matrix", unrol
     """The rollout of the step alpha (): controls clip(u + alpha k + K (x - x_old), -hi, hi)
     from states[0]; states (N+1, 4) and u (N, 2) the current iterate, k (N, 2), gain (N, 2, 4).
     Returns the new states (N+1, 4) and controls (N, 2)."""
-    if algebra == "kernel":
-        from shine_jax.mpc import stage_kernels  # it builds on this module's stages
-
-        return stage_kernels.forward_kernel(alpha, states, u, k, gain, hi, dt)
     if algebra == "scalar":
         hi_e = _entries(hi, (2,))
 

@@ -1,6 +1,6 @@
 """The solver: augmented Lagrangian around an iLQR inner loop (Riccati recursion with
 Levenberg-Marquardt damping, projected Newton on the input box, backtracking line searches; the
-two stage recursions in mpc.riccati), the command on failure, and ``solve`` (with
+two stage recursions in mpc.recursions), the command on failure, and ``solve`` (with
 envelope-theorem gradients of the objective)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from shine_jax import dynamics
-from shine_jax.mpc import riccati
+from shine_jax.mpc import recursions
 from shine_jax.mpc.building import fit_obstacles, shape_error
 from shine_jax.mpc.config import MPCConfig, Problem, Solution
 from shine_jax.mpc.implicit import differentiable_controls
@@ -73,7 +73,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         return merit(states, u, lam, mu, ctx, config)
 
     def forward(alpha, states, u, k, gain):
-        return riccati.forward(alpha, states, u, k, gain, hi, dt, algebra=config.stage_algebra,
+        return recursions.forward(alpha, states, u, k, gain, hi, dt, algebra=config.stage_algebra,
                                unroll=config.stage_unroll)
 
     def line_search_sequential(states, u, m0, k, gain, lam, mu):
@@ -106,7 +106,7 @@ def _al_solve(u0, problem: Problem, config: MPCConfig):
         states, u, m0, lm = carry
         a, b = step_jac(states[:-1], u)
         q, hq = stage_model_full(states[1:], st, ctx, lam, mu, config)
-        k, gain = riccati.riccati(a, b, u, q, hq, lm, r_diag, hi, algebra=config.stage_algebra,
+        k, gain = recursions.riccati(a, b, u, q, hq, lm, r_diag, hi, algebra=config.stage_algebra,
                                   unroll=config.stage_unroll)
         i, ok, states_new, u_new, m_new = line_search(states, u, m0, k, gain, lam, mu)
         # Levenberg-Marquardt: relax after a full step, stiffen after a shortened or failed one.
