@@ -94,6 +94,17 @@ def _stage_models(key, batch, dtype):
     return random_stage_models(key, batch, dtype, CFG)
 
 
+def _gains(models, algebras):
+    """{algebra: (feedforward, gains)} of mpc.recursions.riccati on a batch of stage models."""
+    from shine_jax.mpc.recursions import riccati
+
+    a, b, u, q, hq, lm, r, hi = models
+    return {alg: jax.jit(jax.vmap(
+        lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
+                                                    algebra=alg)))(a, b, u, q, hq, lm)
+        for alg in algebras}
+
+
 @pytest.mark.parametrize("dtype, rtol", [
     (jnp.float32, 2e-4),
     # float64: slow, out of CI (6 s); the float32 case is its CI stand-in
@@ -101,14 +112,12 @@ def _stage_models(key, batch, dtype):
 def test_scalar_stage_algebra_equals_the_matrix_one(dtype, rtol):
     """mpc.riccati's two algebras: the same Riccati gains and line-search rollouts (up to the
     order of sums), frozen controls included (their feedforward and gains exactly zero)."""
-    from shine_jax.mpc.riccati import forward, riccati
+    from shine_jax.mpc.riccati import forward
 
     with jax.enable_x64(dtype == jnp.float64):
-        a, b, u, q, hq, lm, r, hi = _stage_models(jax.random.PRNGKey(3), 64, dtype)
-        out = {alg: jax.jit(jax.vmap(
-            lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
-                                                        algebra=alg)))(a, b, u, q, hq, lm)
-            for alg in ("matrix", "scalar")}
+        models = _stage_models(jax.random.PRNGKey(3), 64, dtype)
+        a, b, u, q, hq, lm, r, hi = models
+        out = _gains(models, ("matrix", "scalar"))
         (k_m, g_m), (k_s, g_s) = out["matrix"], out["scalar"]
         assert k_s.shape == (64, N, 2) and g_s.shape == (64, N, 2, 4)
         np.testing.assert_array_equal(k_m == 0, k_s == 0)  # the frozen controls
@@ -143,11 +152,9 @@ def test_stage_kernels_equal_the_scalar_algebra():
     lanes, nested vmaps (problems x step sizes, what the line search runs) and one problem."""
     from shine_jax.mpc.recursions import forward, riccati
 
-    a, b, u, q, hq, lm, r, hi = _stage_models(jax.random.PRNGKey(5), 37, jnp.float32)
-    out = {alg: jax.jit(jax.vmap(
-        lambda a, b, u, q, hq, lm, alg=alg: riccati(a, b, u, q, hq, lm, r, hi,
-                                                    algebra=alg)))(a, b, u, q, hq, lm)
-        for alg in ("scalar", "kernel")}
+    models = _stage_models(jax.random.PRNGKey(5), 37, jnp.float32)
+    a, b, u, q, hq, lm, r, hi = models
+    out = _gains(models, ("scalar", "kernel"))
     (k_s, g_s), (k_k, g_k) = out["scalar"], out["kernel"]
     assert k_k.shape == (37, N, 2) and g_k.shape == (37, N, 2, 4)
     np.testing.assert_array_equal(k_k == 0, k_s == 0)
