@@ -43,8 +43,9 @@ of a seed independently of how many episodes are drawn.
   from everyone placed before and >= 2 m from the robot (else the best of them).
 - `circle_crossing` (CrowdNav's default, 10 humans by default): open space; each human starts on
   the 4 m circle at a uniform angle, jittered by U(-0.5, 0.5) m per coordinate, drawn again (64
-  candidates, fixed shapes) while closer than 0.3 + 0.3 m to a placed human's start or goal or
-  to the robot's start or goal (shine_sim.circle_crossing.reset with no extra margin), and
+  candidates, fixed shapes) while closer than 0.3 + 0.3 + 0.2 m (the radii and CrowdNav's
+  discomfort distance) to a placed human's start or goal or to the robot's start or goal
+  (shine_sim.circle_crossing.reset, the DRL training world's placement), and
   walks from rest to its antipode at 1 m/s. The robot starts at (0, -4) facing +y, goal
   (0, 4), success within 0.3 m of it (CrowdNav: the robot's radius).
 - `head_on_switch` (paper Fig. 3): one pedestrian walks head-on toward the robot, 0.3 m to its
@@ -413,7 +414,9 @@ class CircleCrossingLayout:
     placement_noise: float = 0.5  # per coordinate, uniform
     human_radius: float = 0.3
     robot_radius: float = 0.3
-    placement_margin: float = 0.0  # beyond the sum of radii (CrowdNav's discomfort_dist: 0.2)
+    #: beyond the sum of radii: CrowdNav's generator rejects a start within the two radii plus
+    #: its discomfort distance (0.2 m) of anyone's start or goal, the robot's included
+    placement_margin: float = 0.2
     human_speed: float = 1.0
     start_at_rest: bool = True  # as CrowdNav's humans; False: at their desired velocity
     n_candidates: int = 64  # start candidates per human (fixed-iteration rejection)

@@ -323,16 +323,17 @@ def test_circle_crossing_layout():
     assert r.min() < 3.6 and r.max() > 4.4  # the noise is there
     np.testing.assert_array_equal(c.goals, -c.positions)
     assert (c.desired_speed == 1.0).all() and (c.velocities == 0.0).all()
-    # no start within 0.3 + 0.3 m of another's start or goal, or of the robot's start and goal
+    # no start within 0.3 + 0.3 + 0.2 m of another's start or goal, or of the robot's start and
+    # goal (CrowdNav's rule; 64 candidates leave a crowded draw its best one: rare at 10 humans)
     p = c.positions
     eye = 1e3 * np.eye(10)
-    assert (np.linalg.norm(p[:, :, None] - p[:, None], axis=-1) + eye).min() >= 0.6
-    assert (np.linalg.norm(p[:, :, None] + p[:, None], axis=-1) + eye).min() >= 0.6
+    assert (np.linalg.norm(p[:, :, None] - p[:, None], axis=-1) + eye).min() >= 0.8
+    assert (np.linalg.norm(p[:, :, None] + p[:, None], axis=-1) + eye).min() >= 0.8
     robot = np.array([[0.0, -4.0], [0.0, 4.0]])
-    assert np.linalg.norm(p[:, :, None] - robot, axis=-1).min() >= 0.6
-    # the DRL training world's placement, without its 0.2 m margin
+    assert np.linalg.norm(p[:, :, None] - robot, axis=-1).min() >= 0.8
+    # the DRL training world's placement
     key = sc.episode_keys(0, 1)[0]
-    ref = world.reset(key, world.CircleCrossingConfig(placement_margin=0.0)).crowd
+    ref = world.reset(key, world.CircleCrossingConfig()).crowd
     np.testing.assert_array_equal(c.positions[0], np.asarray(ref.positions))
 
 
