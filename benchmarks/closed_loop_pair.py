@@ -38,8 +38,8 @@ class PairError(Exception):
 def read_run(folder: Path) -> tuple[dict, dict[str, dict[int, dict]]]:
     """(closed_loop.json or a `shine bench` metrics.json as one, {planner: {episode:
     episodes.csv row}}) of one run."""
-    name = "closed_loop.json" if (folder / "closed_loop.json").exists() or not (
-        folder / "metrics.json").exists() else "metrics.json"
+    bench = not (folder / "closed_loop.json").exists() and (folder / "metrics.json").exists()
+    name = "metrics.json" if bench else "closed_loop.json"
     try:
         meta = json.loads((folder / name).read_text())
         with open(folder / "episodes.csv", newline="") as f:
@@ -50,7 +50,7 @@ def read_run(folder: Path) -> tuple[dict, dict[str, dict[int, dict]]]:
                         f"one metrics.json and episodes.csv)") from None
     except json.JSONDecodeError as e:
         raise PairError(f"{folder}/{name}: not JSON ({e})") from None
-    if name == "metrics.json":
+    if bench:
         meta = _bench_meta(meta)
     episodes: dict[str, dict[int, dict]] = {}
     for r in rows:

@@ -184,7 +184,7 @@ DERIVED: Mapping[str, Any] = {
     "planner.backup_schedule": ("run.backup_schedule", _auto(1)),
     "planner.mpc.stage_unroll": ("run.stage_unroll", _auto(2)),
     "planner.mpc.stage_algebra": (("run.stage_algebra", "planner.mpc.derivative"),
-                                  lambda value, derivative: _stage_algebra(value, derivative)),
+                                  _stage_algebra),
 }
 
 

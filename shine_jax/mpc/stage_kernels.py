@@ -4,8 +4,10 @@
 ``riccati.forward_stage``: the same arithmetic, written once) run inside one Pallas kernel per
 recursion, each thread one problem and the N stages a loop inside it, instead of one XLA loop
 trip (a few kernels) per stage: on a GPU the recursion's depth was about 64 launches of ~4 us
-each (docs/performance.md, "Change 3"). Off a GPU the kernels run in Pallas's interpreter (for
-tests).
+each (docs/performance.md, "Change 3"). Around a kernel the batch is laid out last (one XLA
+transpose in, one out), so that a warp's 32 loads of one entry are one contiguous read, and the
+next stage's entries are loaded before this stage's arithmetic (PREFETCH). Off a GPU the kernels
+run in Pallas's interpreter (for tests).
 
 The functions here take one problem's arrays, like mpc.riccati's, and are batched by
 ``jax.custom_batching.custom_vmap``: however many vmaps wrap a call (problems, line-search step
@@ -73,6 +75,11 @@ def _lanes_last(x, b_pad):
     return jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, pad)], mode="edge") if pad else x
 
 
+def _lanes_first(out, n_batch):
+    """A kernel's (..., B_pad) output -> (B, ...) without the padded lanes."""
+    return jnp.moveaxis(out[..., :n_batch], -1, 0)
+
+
 def _padded(b: int) -> int:
     return -(-b // LANES) * LANES
 
@@ -137,7 +144,7 @@ def _riccati_many(a, b, u, q, hq, lm, r_diag, hi):
     stages, init, params = riccati_layout(a, b, u, q, hq, lm, r_diag, hi)
     n_batch, n = u.shape[:2]
     out = riccati_call(stages, init, params)
-    out = jnp.moveaxis(out[..., :n_batch], -1, 0)  # (B, 10, N)
+    out = _lanes_first(out, n_batch)  # (B, 10, N)
     return jnp.swapaxes(out[:, :2], 1, 2), jnp.moveaxis(out[:, 2:], 1, -1).reshape(
         n_batch, n, 2, 4)
 
@@ -192,7 +199,7 @@ def _forward_many(alpha, states, u, k, gain, hi, dt):
 
     (out,) = _call(forward_kernel, [stages, params],
                    [jax.ShapeDtypeStruct((6, n, b_pad), dtype)], b_pad)
-    out = jnp.moveaxis(out[..., :n_batch], -1, 0)  # (B, 6, N)
+    out = _lanes_first(out, n_batch)  # (B, 6, N)
     xs = jnp.concatenate([states[:, :1], jnp.swapaxes(out[:, :4], 1, 2)], 1)
     return xs, jnp.swapaxes(out[:, 4:], 1, 2)
 
