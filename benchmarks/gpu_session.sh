@@ -23,9 +23,13 @@
 # `bench4096` (369 s; the five planners' batches 322 s compile included), `kernels` three times
 # (409 / 343 / 310 s; the batch-first kernels of the third call are not shipped), then `shine
 # bench --episodes 4096 --planners lmpcc,shine --set run.stage_algebra=kernel` alone (142 s).
+# The session of 2026-12-25 03:27 UTC: `attack` alone on one H100 (179 s: one round, its budget
+# stops a second; docs/attack.md), `ab_worlds` with planner.v_max=2.0 (282 s on one H100; its
+# per-world folders did not come back: more files than a call returns, so write them as one
+# tarball), two failed H100 starts, then `ab_worlds` with two arms on an H200.
 # Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
 # per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
-# finetune / tune / attack as above.
+# finetune / tune as above, `ATTACK_BUDGET=14000` attack alone.
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
@@ -121,6 +125,14 @@
 #   01:20 with the prefetch and variants (the transposes cost more than the kernel), then the
 #   kernels on the solver's own layout.
 #   The closed loop's outcomes: `LOOP_ALGEBRAS="kernel scalar"` with algebra_loop.
+# ab_worlds: `python -m benchmarks.worlds` side by side on the same seeded episodes, once per
+#   arm: the shipped tree (DIR/ab_a) and each AB_ARMS entry NAME:KEY=VALUE[,KEY=VALUE...]
+#   (space-separated entries; DIR/ab_NAME, each KEY=VALUE one --set), in AB_WORLDS (default
+#   circle_crossing,groups,corridor,replay) for AB_PLANNERS (default lmpcc,gmpcc,shine),
+#   AB_EPISODES (default 1024), AB_SEED (default 0), AB_PARALLEL worlds at a time per arm
+#   (default 4); pair two
+#   arms' folders of a world with `python -m benchmarks.closed_loop_pair` (issue 36).
+#   Measured on one H100 (2026-12-25): two arms x four worlds x LMPCC and SHINE, 282 s.
 # bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
 #   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
 # crowd: `python -m benchmarks.crowd_realism --search` over Social Force A, B, lambda and the
@@ -162,6 +174,20 @@ for part in ${parts//,/ }; do
         --parallel 4 --worlds corridor,circle_crossing,groups,replay \
         --planners lmpcc,gmpcc,shine --set planner.inflation_confidence=0.95 \
         > "$out/inflated.log" 2>&1 & ;;
+    ab_worlds)
+      # the same seeded episodes in every arm: the shipped tree (a) and one arm per AB_ARMS
+      # entry NAME:KEY=VALUE[,KEY=VALUE...]; pair two arms' world folders with
+      # `python -m benchmarks.closed_loop_pair`
+      arms="a: ${AB_ARMS:?ab_worlds needs AB_ARMS=\"NAME:KEY=VALUE[,KEY=VALUE] ...\"}"
+      for arm in $arms; do
+        name=${arm%%:*} sets=${arm#*:} extra=()
+        for kv in ${sets//,/ }; do extra+=(--set "$kv"); done
+        timeout "$limit" python -m benchmarks.worlds --out "$out/ab_$name" \
+          --episodes "${AB_EPISODES:-1024}" --seed "${AB_SEED:-0}" --parallel "${AB_PARALLEL:-4}" \
+          --worlds "${AB_WORLDS:-circle_crossing,groups,corridor,replay}" \
+          --planners "${AB_PLANNERS:-lmpcc,gmpcc,shine}" "${extra[@]}" \
+          > "$out/ab_$name.log" 2>&1 &
+      done ;;
     branches)
       for sc in corridor crossflow crossing; do
         timeout "$limit" python -m shine_cli branches --scenario "$sc" --episodes 256 \
@@ -246,7 +272,7 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, ab_worlds, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
        exit 2 ;;
   esac
 done
