@@ -365,9 +365,11 @@ def render_finetune_eval(data: dict, entry: dict) -> Rendered:
 def render_closed_loop_pair(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.closed_loop_pair` JSON: per planner, each run's episodes per minute,
     ms per control period and success, then the paired difference of the second minus the
-    first on the same episodes (a tie when its interval holds zero)."""
+    first on the same episodes (a tie when its interval holds zero) and the mean time-to-goal
+    difference over the episodes both finish."""
     header = ["planner", "run", "episodes", "episodes per minute", "ms per period",
-              "steps the batch ran", "first call s", "success", "paired: second minus first"]
+              "steps the batch ran", "first call s", "success", "paired: second minus first",
+              "time to goal: second minus first, s"]
     first, second = data["labels"]
     rows = []
     for planner, v in data["planners"].items():
@@ -383,7 +385,9 @@ def render_closed_loop_pair(data: dict, entry: dict) -> Rendered:
                          fmt(r["ms_per_step"], 1),
                          "-" if r["steps_run"] is None else str(r["steps_run"]),
                          fmt(r["first_call_s"], 1), fmt(r["success_rate"], 4),
-                         paired if label == second else "-"])
+                         paired if label == second else "-",
+                         fmt(v.get("time_to_goal_difference_s"), 2) if label == second
+                         else "-"])
     return header, rows, data.get("device")
 
 

@@ -34,7 +34,8 @@ def test_pairs_episode_by_episode_and_renders(tmp_path, capsys):
     assert data["planners"]["shine"]["time_to_goal_difference_s"] == 0.0
     header, rows, _ = report.render_closed_loop_pair(data, {"id": "x"})
     assert [r[2] for r in rows] == ["matrix", "scalar"] and len(rows[0]) == len(header) + 1
-    assert rows[1][-1].startswith("0.0000") and "tie" in rows[1][-1] and rows[0][-1] == "-"
+    assert rows[1][-2].startswith("0.0000") and "tie" in rows[1][-2] and rows[0][-2] == "-"
+    assert rows[1][-1] == "0.00" and rows[0][-1] == "-"  # time to goal, both finish alike
     assert "a tie" in capsys.readouterr().out
 
 
