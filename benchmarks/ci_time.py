@@ -32,7 +32,7 @@ def parse_pytest(log: str) -> dict:
            "pytest_s": None}
     found = SUMMARY.findall(log)
     if not found:
-        found = re.findall(r"^(\d+ passed.*?) in ([\d.]+)s", log, re.M)
+        found = re.findall(r"^(\d+ (?:passed|failed|errors?)\b.*?) in ([\d.]+)s", log, re.M)
     if found:
         counts, seconds = found[-1]
         out["pytest_s"] = float(seconds)
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         proc = subprocess.run(["bash", ".ci/run"], cwd=clone, env=env, capture_output=True,
                               text=True)
         wall = time.time() - t0
-    log = proc.stdout + proc.stderr
+    log = proc.stderr + proc.stdout  # the tail kept: pytest's summary and the linter's
     result = {"commit": commit, "wall_s": round(wall, 1), **parse_pytest(log),
               "returncode": proc.returncode, "budget_s": args.budget,
               "within_budget": wall <= args.budget, "cpus": os.cpu_count(),

@@ -49,7 +49,8 @@ def loop64_jit(loop64):
 
 def test_closed_loop_derivative_matches_central_differences(loop64, loop64_jit):
     """Forward mode along a direction of all four parameters against a central difference;
-    the same call twice gives the same numbers, bit for bit."""
+    the same call twice gives the same numbers, bit for bit, and the jvp's primal is the
+    objective's value (another compiled program: equal up to float64 rounding)."""
     f, theta, sc, keys = loop64
     with jax.enable_x64(True):
         value = lambda th: loop64_jit(th, sc, keys)[0]  # noqa: E731
@@ -64,7 +65,7 @@ def test_closed_loop_derivative_matches_central_differences(loop64, loop64_jit):
         assert abs(float(fd)) > 1e-3  # the encounter makes the objective move
         v1, t1 = jvp(theta, direction)
         assert (float(v0), float(tangent)) == (float(v1), float(t1))
-        assert float(value(theta)) == float(v0)
+        assert float(value(theta)) == pytest.approx(float(v0), rel=1e-12, abs=1e-15)
 
 
 def test_terms_are_finite_and_sensible(loop64, loop64_jit):

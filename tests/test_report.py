@@ -283,6 +283,9 @@ def test_ci_time_parses_pytest_summaries():
     log = "==== 3 failed, 550 passed, 2 skipped in 600.5s ====\n"
     got = ci_time.parse_pytest(log)
     assert (got["failed"], got["passed"], got["skipped"], got["pytest_s"]) == (3, 550, 2, 600.5)
+    log = "F...\n1 failed, 594 passed in 751.58s (0:12:31)\n"  # -q: no '=' around it
+    got = ci_time.parse_pytest(log)
+    assert (got["failed"], got["passed"], got["pytest_s"]) == (1, 594, 751.58)
     assert ci_time.parse_pytest("no summary")["pytest_s"] is None
 
 
