@@ -26,7 +26,8 @@
 # The session of 2026-12-25 03:27 UTC: `attack` alone on one H100 (179 s: one round, its budget
 # stops a second; docs/attack.md), `ab_worlds` with planner.v_max=2.0 (282 s on one H100; its
 # per-world folders did not come back: more files than a call returns, so write them as one
-# tarball), two failed H100 starts, then `ab_worlds` with two arms on an H200.
+# tarball), two failed H100 starts, then on one H200 `ab_worlds` with three arms (1.5 / 2.0 /
+# 1.75 m/s, 414 s) and on held-out episodes (AB_SEED=1, 512 episodes, 240 s).
 # Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
 # per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
 # finetune / tune as above, `ATTACK_BUDGET=14000` attack alone.
@@ -130,8 +131,8 @@
 #   (space-separated entries; DIR/ab_NAME, each KEY=VALUE one --set), in AB_WORLDS (default
 #   circle_crossing,groups,corridor,replay) for AB_PLANNERS (default lmpcc,gmpcc,shine),
 #   AB_EPISODES (default 1024), AB_SEED (default 0), AB_PARALLEL worlds at a time per arm
-#   (default 4); pair two
-#   arms' folders of a world with `python -m benchmarks.closed_loop_pair` (issue 36).
+#   (default 4); pair two arms' folders of a world with `python -m benchmarks.closed_loop_pair`
+#   (issue 36). A call returns a few dozen files at most: tar DIR into $OUT.
 #   Measured on one H100 (2026-12-25): two arms x four worlds x LMPCC and SHINE, 282 s.
 # bench4096: `shine bench --episodes 4096`, all five planners in one call, one batch each
 #   (a GPU's default chunk), with its wall time (issue 40 item 4; BENCH_LIMIT, default LIMIT).
