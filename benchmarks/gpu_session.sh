@@ -66,16 +66,17 @@
 #   slot (one CEM iteration per round); attack.json rewritten after every round, so the
 #   time limit leaves the last round's counts (issue 39 item 4). Sized to ~7 minutes on one
 #   H100 (docs/attack.md, "Until N failures").
-# tune: `shine tune` of what decides outcomes (mpc.weights, consistency, pedestrian_margin,
-#   v_max) on the success-time Pareto objective over whole episodes (diff.objective=pareto,
-#   diff.steps=0: env.timeout_steps, diff.window=TUNE_WINDOW, default 0), two runs side by
-#   side: the pathwise estimator with the (1+1)-ES at equal cost, and the smoothed one (2 pairs
-#   a step, no ES), lambda = TUNE_TIME_WEIGHT (default 0.005 per second: the CPU run of
-#   2026-12-24 found 0.05 trades safety for speed); TUNE_EPISODES (default 64) training
-#   episodes per step, TUNE_STEPS (default
-#   4; smoothed: one fewer) Adam steps, 4,096 held-out paired episodes each in one batch
-#   (issue 39 item 3). Sized for about 7 minutes each sharing one card: see
-#   docs/differentiable.md, "Sizes of the GPU tune".
+# tune: `shine tune` of TUNE_PARAMS (default what decides outcomes: mpc.weights, consistency,
+#   pedestrian_margin, v_max) in TUNE_SCENARIO (default corridor) on the success-time Pareto
+#   objective over whole episodes (diff.objective=pareto, diff.steps=TUNE_DIFF_STEPS, default
+#   0: env.timeout_steps; diff.window=TUNE_WINDOW, default 0), one run per TUNE_ESTIMATORS
+#   entry (default "pathwise smoothed", side by side): the pathwise estimator with the
+#   (1+1)-ES at equal cost, and the smoothed one (2 pairs a step, no ES), lambda =
+#   TUNE_TIME_WEIGHT (default 0.005 per second: the CPU run of 2026-12-24 found 0.05 trades
+#   safety for speed); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS
+#   (default 4; smoothed: one fewer) Adam steps, TUNE_EVAL (default 4,096) held-out paired
+#   episodes each in one batch (issue 39 item 3). Sized for about 7 minutes each sharing one
+#   card: see docs/differentiable.md, "Sizes of the GPU tune".
 # tune_window: `python -m benchmarks.tune_window`, the whole-episode gradient at windows 0, 50
 #   and 100 against the smoothed one on 8 episodes (issue 39 item 3: which window the tune
 #   needs), beside the tune runs.
@@ -205,17 +206,23 @@ for part in ${parts//,/ }; do
         --out "$out/attack" > "$out/attack.log" 2>&1 & ;;
     tune)
       te=${TUNE_EPISODES:-64} ts=${TUNE_STEPS:-4} tw=${TUNE_WINDOW:-0}
-      pareto="--set diff.objective=pareto --set diff.steps=0 --set diff.window=$tw"
-      pareto="$pareto --set diff.time_weight=${TUNE_TIME_WEIGHT:-0.005}"
-      what="--params mpc.weights,consistency,pedestrian_margin,v_max --eval-episodes 4096"
-      timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
-        --steps "$ts" $pareto --set tune.eval_chunk=4096 --set tune.estimator=pathwise \
-        --out "$out/tune_pathwise" > "$out/tune_pathwise.log" 2>&1 &
-      timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
-        --steps "$(( ts > 1 ? ts - 1 : 1 ))" $pareto --set tune.eval_chunk=4096 \
-        --set tune.estimator=smoothed --set tune.smoothing_samples=2 \
-        --set tune.compare_random=false \
-        --out "$out/tune_smoothed" > "$out/tune_smoothed.log" 2>&1 & ;;
+      pareto="--set diff.objective=pareto --set diff.steps=${TUNE_DIFF_STEPS:-0}"
+      pareto="$pareto --set diff.window=$tw --set diff.time_weight=${TUNE_TIME_WEIGHT:-0.005}"
+      pareto="$pareto --set scenario=${TUNE_SCENARIO:-corridor}"
+      what="--params ${TUNE_PARAMS:-mpc.weights,consistency,pedestrian_margin,v_max}"
+      what="$what --eval-episodes ${TUNE_EVAL:-4096} --set tune.eval_chunk=${TUNE_EVAL:-4096}"
+      for est in ${TUNE_ESTIMATORS:-pathwise smoothed}; do
+        if [ "$est" = pathwise ]; then
+          timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
+            --steps "$ts" $pareto --set tune.estimator=pathwise \
+            --out "$out/tune_pathwise" > "$out/tune_pathwise.log" 2>&1 &
+        else
+          timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
+            --steps "$(( ts > 1 ? ts - 1 : 1 ))" $pareto --set tune.estimator=smoothed \
+            --set tune.smoothing_samples=2 --set tune.compare_random=false \
+            --out "$out/tune_smoothed" > "$out/tune_smoothed.log" 2>&1 &
+        fi
+      done ;;
     tune_window)
       timeout "$limit" python -m benchmarks.tune_window --planner shine --episodes 8 \
         --windows 0,50,100 --steps 0 --samples 8 --out "$out/tune_window" \

@@ -184,6 +184,19 @@ def initial_theta(names, planner_config: PlannerConfig, env_config: env_lib.EnvC
             for n in names}
 
 
+def upper_bounds(names, env_config: env_lib.EnvConfig) -> dict[str, float]:
+    """Natural upper bounds of the parameters that have one: the speed limit v_max (m/s) at
+    most the plant's top speed (env_config.plant_config.v_max: the plant clips faster
+    commands, so a higher limit would plan motion the robot cannot make)."""
+    return {"v_max": float(env_config.plant_config.v_max)} if "v_max" in names else {}
+
+
+def project(theta: dict[str, jax.Array], bounds: dict[str, float]) -> dict[str, jax.Array]:
+    """theta (log values) with each bounded parameter at most log(bound) (upper_bounds)."""
+    return {n: jnp.minimum(v, jnp.log(jnp.asarray(bounds[n], jnp.result_type(v))))
+            if n in bounds else v for n, v in theta.items()}
+
+
 def natural(theta: dict[str, jax.Array]) -> dict[str, float]:
     """{name: exp(theta)} as Python floats."""
     return {n: float(jnp.exp(v)) for n, v in theta.items()}

@@ -151,6 +151,7 @@ class _Problem:
 
         self.tree = tree
         self.names = check_params(tree.tune.params, tree.planner)
+        self.bounds = diff.upper_bounds(self.names, tree.env)
         f = diff.make_objective(planner_config=tree.planner, params=params,
                                 env_config=tree.env, diff=tree.diff)
         self.f = jax.jit(f)
@@ -228,10 +229,13 @@ class _Problem:
 
 
 def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=None) -> dict:
-    """Adam on theta; returns the history and the final theta."""
+    """Adam on theta, projected onto the parameters' bounds (diff.upper_bounds) after each
+    step; returns the history and the final theta."""
     import jax
     import jax.numpy as jnp
     import optax
+
+    from shine_lab import diff
 
     opt = optax.adam(cfg.learning_rate)
     theta = dict(theta0)
@@ -246,7 +250,7 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
         ok = bool(jnp.isfinite(value)) and all(bool(jnp.isfinite(g)) for g in grads.values())
         if ok:
             updates, state = opt.update(grads, state, theta)
-            theta = optax.apply_updates(theta, updates)
+            theta = diff.project(optax.apply_updates(theta, updates), problem.bounds)
         else:
             rejected += 1
         history.append({"step": step, "objective": float(value), "accepted": ok,
@@ -267,15 +271,19 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
 
 def run_random(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: int = 0,
                progress=None) -> dict:
-    """(1+1)-ES with the 1/5 success rule until `budget` forward-equivalents are spent."""
+    """(1+1)-ES with the 1/5 success rule until `budget` forward-equivalents are spent
+    (candidates projected onto diff.upper_bounds)."""
     import jax.numpy as jnp
+
+    from shine_lab import diff
 
     rng = np.random.default_rng(seed)
     theta, scale = dict(theta0), cfg.random_scale
     history, cost, step = [], 0.0, 0
     while cost + 2.0 <= budget + 1e-9:
         scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
-        cand = {n: v + jnp.float32(scale * rng.standard_normal()) for n, v in theta.items()}
+        cand = diff.project({n: v + jnp.float32(scale * rng.standard_normal())
+                             for n, v in theta.items()}, problem.bounds)
         j_inc = float(problem.f(theta, scenarios, keys)[0])
         j_cand = float(problem.f(cand, scenarios, keys)[0])
         cost += 2.0

@@ -105,6 +105,19 @@ def test_new_parameters_resolve_and_round_trip_into_the_fields_the_planner_reads
     assert "pedestrian_margin" not in tune.NON_SMOOTH and "v_max" not in tune.NON_SMOOTH
 
 
+def test_speed_limit_is_projected_onto_the_plants_top_speed():
+    cfg = env.EnvConfig()
+    bounds = diff.upper_bounds(("v_max", "pedestrian_margin"), cfg)
+    assert bounds == {"v_max": cfg.plant_config.v_max}
+    assert diff.upper_bounds(("pedestrian_margin",), cfg) == {}
+    theta = {"v_max": jnp.log(jnp.float32(3.0)), "pedestrian_margin": jnp.log(jnp.float32(5.0))}
+    out = diff.natural(diff.project(theta, bounds))
+    assert out["v_max"] == pytest.approx(cfg.plant_config.v_max)
+    assert out["pedestrian_margin"] == pytest.approx(5.0)  # unbounded: unchanged
+    below = {"v_max": jnp.log(jnp.float32(1.2))}
+    assert diff.natural(diff.project(below, bounds))["v_max"] == pytest.approx(1.2)
+
+
 def test_problem_speed_limit_is_the_configured_one():
     """mpc.solve with Problem.v_max = 1.1 is the solve of an MPCConfig with v_max = 1.1 (the
     constraints, the command's clip, the warm starts and the straight reference follow it)."""
