@@ -656,7 +656,7 @@ def render_attack(data: dict, entry: dict) -> Rendered:
 
 def render_tune(data: dict, entry: dict) -> Rendered:
     """`shine tune` tune.json: the held-out closed loop before and after each run (Adam with its
-    estimator, the (1+1)-ES at equal cost): the tuned planning allowance and speed limit,
+    estimator, the (1+1)-ES and CMA-ES at equal cost): the tuned planning allowance and speed limit,
     success and collisions [95% Wilson], time to goal and jerk; the paired change of success
     [95%] with McNemar's p, of time to goal (episodes that succeed both times) and the verdict
     against issue 39's target."""
@@ -671,7 +671,7 @@ def render_tune(data: dict, entry: dict) -> Rendered:
         pr = paired.get(run) or {}
         tc = pr.get("time_change") or {}
         label = run if run == "before" else f"{run} ({data['estimator']})" if run == "adam" \
-            else "(1+1)-ES"
+            else {"cma": "CMA-ES"}.get(run, "(1+1)-ES")
         rows.append([
             anchor(entry["id"], run), label, fmt(theta.get("pedestrian_margin")),
             fmt(theta.get("v_max"), 2), str(h["episodes"]),

@@ -17,10 +17,11 @@ compiled, on the same batch), a smoothing pair as 2.
 
 Comparison (compare_random): a gradient-free (1+1) evolution strategy with the 1/5 success rule
 at the same cost in forward-equivalents: each iteration evaluates the incumbent and one
-Gaussian perturbation (scale random_scale in log space) on the same fresh episodes.
+Gaussian perturbation (scale random_scale in log space) on the same fresh episodes; and
+(compare_cma) CMA-ES (pycma) at the same cost, each generation's population on one fresh batch.
 
 Held-out: the full closed loop (``tree.env``: the planar MJX plant by default, whole episodes)
-on eval_episodes episodes of eval_seed, before and after (and with the random search's theta),
+on eval_episodes episodes of eval_seed, before and after (and with the gradient-free runs' thetas),
 paired by seed: success, collision, time to goal and jerk with 95 % intervals, success changes
 by McNemar, time to goal (on the episodes that succeed both times, and censored: a failure
 counted at the episode's length) and jerk as paired mean differences with t intervals, and a
@@ -74,6 +75,9 @@ class TuneConfig:
     eval_chunk: int = 1024  # held-out episodes per compiled batch (GPU: one batch is one pass)
     method: str = "adam"  # "adam" | "random" (the (1+1)-ES alone)
     compare_random: bool = True  # also the (1+1)-ES at equal cost
+    #: also CMA-ES (pycma's ask/tell in log space, step size random_scale, its default
+    #: population 4 + 3 ln n) at equal cost, each generation on one fresh batch of episodes
+    compare_cma: bool = False
     random_scale: float = 0.2  # initial perturbation scale of the (1+1)-ES, log space
     #: Adam's gradient (shine_lab.estimators): "pathwise" (jax.grad; central differences for
     #: NON_SMOOTH parameters), "smoothed" (antithetic Gaussian smoothing of every parameter,
@@ -300,6 +304,47 @@ def run_random(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, see
     return {"theta": theta, "history": history, "cost_forward_equivalents": cost}
 
 
+def run_cma(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: int = 0,
+            progress=None) -> dict:
+    """CMA-ES (pycma) from theta0 with step size cfg.random_scale (log space) and the
+    parameters' upper bounds (diff.upper_bounds), until `budget` forward-equivalents are
+    spent: generation g evaluates its population (one forward-equivalent each) on the
+    episodes of seed train_seed + g (common random numbers within a generation). Returns the
+    distribution's mean (pycma's xfavorite: on a noisy objective a better estimate than the
+    best single evaluation) as theta, and the history per generation."""
+    import cma
+    import jax.numpy as jnp
+
+    names = list(theta0)
+    x0 = np.array([float(theta0[n]) for n in names])
+    upper = [math.log(problem.bounds[n]) if n in problem.bounds else np.inf for n in names]
+    es = cma.CMAEvolutionStrategy(x0, cfg.random_scale,
+                                  {"seed": seed + 1, "verbose": -9, "bounds": [None, upper]})
+
+    def as_theta(x):
+        return {n: jnp.float32(v) for n, v in zip(names, np.asarray(x, float), strict=True)}
+
+    history, cost, generation = [], 0.0, 0
+    while cost + es.popsize <= budget + 1e-9:
+        scenarios, keys = _batch(problem.tree, cfg.train_seed + generation, cfg.episodes)
+        population = es.ask()
+        values = [float(problem.f(as_theta(x), scenarios, keys)[0]) for x in population]
+        es.tell(population, [v if math.isfinite(v) else 1e30 for v in values])
+        cost += es.popsize
+        history.append({"step": generation, "objective": min(values), "accepted": True,
+                        "cost": round(cost, 2), "scale": float(es.sigma),
+                        "theta": {n: float(math.exp(v))
+                                  for n, v in zip(names, es.result.xfavorite, strict=True)}})
+        generation += 1
+        if progress is not None:
+            progress.update(1)
+    from shine_lab import diff
+
+    theta = diff.project(as_theta(es.result.xfavorite), problem.bounds)
+    return {"theta": theta, "history": history, "cost_forward_equivalents": cost,
+            "population": int(es.popsize)}
+
+
 def tuned_tree(tree, theta, derived=None):
     """tree with theta's values in place of the configured ones (the same keys as --set;
     derived: the tree's derived keys, shine_cli.config.DERIVED)."""
@@ -506,6 +551,18 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
         log(f"(1+1)-ES: {len(runs['random']['history'])} iterations, "
             f"{runs['random']['cost_forward_equivalents']:.1f} forward-equivalents "
             f"({time.time() - t_es:.0f} s)")
+    if cfg.compare_cma:
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(unit="generation", desc="tune CMA-ES")
+        t_cma = time.time()
+        runs["cma"] = run_cma(problem, theta0, cfg, budget, progress=bar)
+        if bar is not None:
+            bar.close()
+        log(f"CMA-ES: {len(runs['cma']['history'])} generations of {runs['cma']['population']}, "
+            f"{runs['cma']['cost_forward_equivalents']:.1f} forward-equivalents "
+            f"({time.time() - t_cma:.0f} s)")
     t_train = time.time() - t_start
     # The final thetas on one common batch of held-out-seed episodes (the training objective).
     scenarios, keys = _batch(tree, cfg.eval_seed, cfg.episodes)

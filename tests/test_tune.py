@@ -119,3 +119,33 @@ def test_tune_estimator_is_a_config_choice_and_mixed_falls_back_at_a_jump():
     assert info["pathwise_kept"] and float(g["x"]) == pytest.approx(-2.2)
     _, _, g, cost, _ = smooth.gradient(theta, None, None, 0.1, estimator="smoothed", key=key)
     assert float(g["x"]) == pytest.approx(-2.2, rel=0.2) and cost == 1.0 + 512
+
+
+def test_gradient_free_arms_spend_at_most_the_budget_and_keep_the_bound(monkeypatch):
+    """The (1+1)-ES and CMA-ES on a toy objective whose optimum lies beyond the speed limit's
+    bound (log 2.0): both spend at most the budget in forward-equivalents, improve on the
+    start, and return a speed limit at most the bound."""
+    import jax.numpy as jnp
+
+    from shine_lab import tune
+
+    monkeypatch.setattr(tune, "_batch", lambda tree, seed, n: (None, None))
+    target = {"v_max": np.log(3.0), "pedestrian_margin": np.log(0.2)}
+
+    class Toy:
+        tree = None
+        bounds = {"v_max": 2.0}
+
+        @staticmethod
+        def f(theta, scenarios, keys):
+            return sum((theta[n] - target[n]) ** 2 for n in theta), {}
+
+    theta0 = {"v_max": jnp.log(jnp.float32(1.5)), "pedestrian_margin": jnp.log(jnp.float32(0.1))}
+    cfg = tune.TuneConfig(random_scale=0.2)
+    start = float(Toy.f(theta0, None, None)[0])
+    for run in (tune.run_random, tune.run_cma):
+        out = run(Toy, theta0, cfg, 60.0)
+        assert 0 < out["cost_forward_equivalents"] <= 60.0
+        assert float(Toy.f(out["theta"], None, None)[0]) < start
+        assert float(jnp.exp(out["theta"]["v_max"])) <= 2.0 + 1e-5
+        assert all(h["theta"]["v_max"] <= 2.0 + 1e-5 for h in out["history"])
