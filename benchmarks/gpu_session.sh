@@ -28,9 +28,16 @@
 # per-world folders did not come back: more files than a call returns, so write them as one
 # tarball), two failed H100 starts, then on one H200 `ab_worlds` with three arms (1.5 / 2.0 /
 # 1.75 m/s, 414 s) and on held-out episodes (AB_SEED=1, 512 episodes, 240 s).
+# The session of 2026-12-25 06:15 UTC: `ab_worlds` with AB_ARMS="c:planner.v_max=1.75"
+# AB_PLANNERS=shine AB_EPISODES=2048 AB_SEED=2 on one H200 (314 s), `tune` in the circle
+# crossing alone on one H100 (381 s), then five failed starts (H100 and H200, about 90 s each).
 # Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
 # per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
-# finetune / tune as above, `ATTACK_BUDGET=14000` attack alone.
+# finetune / tune as above, `ATTACK_BUDGET=14000` attack alone, and `ab_worlds` in the circle
+# crossing with AB_ARMS="exactobs:env.perception=exact,planner.prediction=observed
+# accel:planner.kalman.acceleration_std=2.0 infl:planner.inflation_max=0.5
+# cpusched:run.mpc_schedule=adaptive,run.backup_schedule=cond,run.stage_unroll=1,run.stage_algebra=matrix"
+# (what the tracker costs there, and whether the GPU's schedules change outcomes; issue 36).
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
@@ -75,8 +82,11 @@
 #   TUNE_TIME_WEIGHT (default 0.005 per second: the CPU run of 2026-12-24 found 0.05 trades
 #   safety for speed); TUNE_EPISODES (default 64) training episodes per step, TUNE_STEPS
 #   (default 4; smoothed: one fewer) Adam steps, TUNE_EVAL (default 4,096) held-out paired
-#   episodes each in one batch (issue 39 item 3). Sized for about 7 minutes each sharing one
-#   card: see docs/differentiable.md, "Sizes of the GPU tune".
+#   episodes each in one batch (issue 39 item 3); TUNE_CMA=true adds CMA-ES to the pathwise
+#   run (needs the `cma` wheel in .whl/). Sized for about 7 minutes each sharing one
+#   card: see docs/differentiable.md, "Sizes of the GPU tune". Measured alone on one H100
+#   (2026-12-25): circle crossing, v_max and pedestrian_margin, 10 steps of 128 episodes of
+#   200 periods, 4,096 held-out: 363 s.
 # tune_window: `python -m benchmarks.tune_window`, the whole-episode gradient at windows 0, 50
 #   and 100 against the smoothed one on 8 episodes (issue 39 item 3: which window the tune
 #   needs), beside the tune runs.
@@ -215,6 +225,7 @@ for part in ${parts//,/ }; do
         if [ "$est" = pathwise ]; then
           timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
             --steps "$ts" $pareto --set tune.estimator=pathwise \
+            --set tune.compare_cma="${TUNE_CMA:-false}" \
             --out "$out/tune_pathwise" > "$out/tune_pathwise.log" 2>&1 &
         else
           timeout "$limit" python -m shine_cli tune --planner shine $what --episodes "$te" \
