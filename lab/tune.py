@@ -345,6 +345,21 @@ def run_cma(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: 
             "population": int(es.popsize)}
 
 
+def _gradient_free(run, problem: _Problem, theta0, cfg: TuneConfig, budget: float, *,
+                   progress: bool, desc: str, unit: str, total: int | None = None):
+    """(result, seconds) of a gradient-free run (run_random, run_cma) at `budget`
+    forward-equivalents, with a progress bar when asked."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total, unit=unit, desc=desc)
+    t0 = time.time()
+    out = run(problem, theta0, cfg, budget, progress=bar)
+    if bar is not None:
+        bar.close()
+    return out, time.time() - t0
+
+
 def tuned_tree(tree, theta, derived=None):
     """tree with theta's values in place of the configured ones (the same keys as --set;
     derived: the tree's derived keys, shine_cli.config.DERIVED)."""
@@ -540,29 +555,19 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     if bar is not None:
         bar.close()
     if cfg.method == "random" or cfg.compare_random:
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=int(budget // 2), unit="iter", desc="tune (1+1)-ES")
-        t_es = time.time()
-        runs["random"] = run_random(problem, theta0, cfg, budget, progress=bar)
-        if bar is not None:
-            bar.close()
+        runs["random"], seconds = _gradient_free(run_random, problem, theta0, cfg, budget,
+                                                 progress=progress, desc="tune (1+1)-ES",
+                                                 unit="iter", total=int(budget // 2))
         log(f"(1+1)-ES: {len(runs['random']['history'])} iterations, "
             f"{runs['random']['cost_forward_equivalents']:.1f} forward-equivalents "
-            f"({time.time() - t_es:.0f} s)")
+            f"({seconds:.0f} s)")
     if cfg.compare_cma:
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(unit="generation", desc="tune CMA-ES")
-        t_cma = time.time()
-        runs["cma"] = run_cma(problem, theta0, cfg, budget, progress=bar)
-        if bar is not None:
-            bar.close()
+        runs["cma"], seconds = _gradient_free(run_cma, problem, theta0, cfg, budget,
+                                              progress=progress, desc="tune CMA-ES",
+                                              unit="generation")
         log(f"CMA-ES: {len(runs['cma']['history'])} generations of {runs['cma']['population']}, "
             f"{runs['cma']['cost_forward_equivalents']:.1f} forward-equivalents "
-            f"({time.time() - t_cma:.0f} s)")
+            f"({seconds:.0f} s)")
     t_train = time.time() - t_start
     # The final thetas on one common batch of held-out-seed episodes (the training objective).
     scenarios, keys = _batch(tree, cfg.eval_seed, cfg.episodes)
@@ -578,8 +583,7 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
         "runs": {name: {"theta_after": diff.natural(run["theta"]),
                         "history": run["history"],
                         "cost_forward_equivalents": run["cost_forward_equivalents"],
-                        **({"rejected_steps": run["rejected_steps"]}
-                           if "rejected_steps" in run else {})}
+                        **{k: run[k] for k in ("rejected_steps", "population") if k in run}}
                  for name, run in runs.items()},
         "train_seconds": round(t_train, 1),
     }
