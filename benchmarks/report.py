@@ -656,17 +656,21 @@ def render_attack(data: dict, entry: dict) -> Rendered:
 
 def render_tune(data: dict, entry: dict) -> Rendered:
     """`shine tune` tune.json: the held-out closed loop before and after each run (Adam with its
-    estimator, the (1+1)-ES and CMA-ES at equal cost): the tuned planning allowance and speed limit,
-    success and collisions [95% Wilson], time to goal and jerk; the paired change of success
-    [95%] with McNemar's p, of time to goal (episodes that succeed both times) and the verdict
-    against issue 39's target."""
+    estimator, the (1+1)-ES and CMA-ES at equal cost): the tuned planning allowance and speed
+    limit, success and collisions [95% Wilson], time to goal and jerk; the paired change of
+    success [95%] with McNemar's p, of time to goal (episodes that succeed both times) and the
+    verdict against issue 39's target; the training objective on one batch of the held-out
+    seed's episodes. A run without the held-out loop (`--no-eval`) has "-" in its columns."""
     header = ["run", "pedestrian_margin m", "v_max m/s", "n", "success [95% CI]",
               "collisions [95% CI]", "time to goal s", "jerk", "success change [95%]",
-              "McNemar p", "time to goal change [95%]", "cost (forward-eq.)", "verdict"]
-    held, paired = data["held_out"], data.get("paired") or {}
+              "McNemar p", "time to goal change [95%]", "cost (forward-eq.)",
+              "objective (eval seed)", "verdict"]
+    held = data.get("held_out") if isinstance(data.get("held_out"), dict) else {}
+    paired = data.get("paired") or {}
+    objective = data.get("objective_on_eval_seed") or {}
     rows = []
     for run in ("before", *data["runs"]):
-        h = held[run]
+        h = held.get(run)
         theta = data["theta_before"] if run == "before" else data["runs"][run]["theta_after"]
         pr = paired.get(run) or {}
         tc = pr.get("time_change") or {}
@@ -674,15 +678,16 @@ def render_tune(data: dict, entry: dict) -> Rendered:
             else {"cma": "CMA-ES"}.get(run, "(1+1)-ES")
         rows.append([
             anchor(entry["id"], run), label, fmt(theta.get("pedestrian_margin")),
-            fmt(theta.get("v_max"), 2), str(h["episodes"]),
-            with_ci(h["success"]["rate"], h["success"]["interval"]),
-            with_ci(h["collision"]["rate"], h["collision"]["interval"]),
-            fmt(h["time_to_goal"]["mean"], 2), fmt(h["jerk"]["mean"]),
+            fmt(theta.get("v_max"), 2), str(h["episodes"]) if h else "-",
+            with_ci(h["success"]["rate"], h["success"]["interval"]) if h else "-",
+            with_ci(h["collision"]["rate"], h["collision"]["interval"]) if h else "-",
+            fmt(h["time_to_goal"]["mean"], 2) if h else "-", fmt(h["jerk"]["mean"]) if h else "-",
             with_ci(pr["success_change"]["mean"], pr["success_change"]["interval"])
             if pr else "-", fmt(pr.get("mcnemar_p")),
             with_ci(100 * tc["relative"], [100 * x for x in tc["relative_interval"]], 1) + " %"
             if tc else "-",
             fmt(data["runs"][run]["cost_forward_equivalents"], 1) if run != "before" else "-",
+            fmt(objective.get(run), 4),
             (data.get("verdict") or {}).get(run, {}).get("line", "-").split(":")[0]])
     return header, rows, data.get("device")
 

@@ -184,6 +184,12 @@ def test_tune_renderer_rows_before_and_after_each_run():
     assert rows[0][2] == "0.100" and rows[1][3] == "1.70"
     assert rows[1][-1] == "NOT MET (neither target)"
     assert rows[1][11] == "-9.6 [-9.8, -9.4] %" and rows[0][9] == "-"
+    # A run without the held-out loop: its objective on the eval seed, "-" for the rest.
+    data = dict(data, held_out="not yet run", paired=None, verdict=None,
+                objective_on_eval_seed={"before": 0.6672, "adam": 0.5418})
+    header, rows, _ = report.render_tune(data, {"id": "t"})
+    assert rows[1][4] == rows[1][5] == rows[1][9] == rows[1][-1] == "-"
+    assert rows[1][-2] == "0.5418" and rows[0][-2] == "0.6672"
 
 
 def test_attack_renderer_one_row_per_arm():
