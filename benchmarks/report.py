@@ -692,6 +692,24 @@ def render_tune(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_tune_compare(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.tune_compare` output: per tuned theta (each tune run's, beside the
+    configured "before") its cost in forward-equivalents, the speed limit and planning
+    allowance, the tune objective on the same held-out episodes and its paired difference
+    from before [95% t]."""
+    header = ["run", "cost (forward-eq.)", "pedestrian_margin m", "v_max m/s",
+              f"objective ({data['episodes']} held-out episodes)", "minus before [95%]"]
+    rows = []
+    for i, r in enumerate(data["rows"]):
+        rows.append([anchor(entry["id"], f"{i}-{r['run']}"), r["label"],
+                     fmt(r["cost"], 1) if r["run"] != "before" else "-",
+                     fmt(r["theta"].get("pedestrian_margin")), fmt(r["theta"].get("v_max"), 2),
+                     fmt(r["objective"], 4),
+                     with_ci(r["difference"], r["interval"], 4) if r["run"] != "before"
+                     else "-"])
+    return header, rows, data.get("device")
+
+
 def render_tune_window(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.tune_window` tune_window.json: per truncation window, the batch
     gradient's norm, its finite episodes, its cosine and relative error against the untruncated
@@ -759,6 +777,7 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "attack": render_attack,
     "tune": render_tune,
     "tune_window": render_tune_window,
+    "tune_compare": render_tune_compare,
     "stage_kernels": render_stage_kernels,
 }
 

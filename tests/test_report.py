@@ -192,6 +192,21 @@ def test_tune_renderer_rows_before_and_after_each_run():
     assert rows[1][-2] == "0.5418" and rows[0][-2] == "0.6672"
 
 
+def test_tune_compare_renderer_one_row_per_theta():
+    row = lambda run, label, cost, d: {  # noqa: E731
+        "run": run, "label": label, "cost": cost, "theta": {"v_max": 1.5 + cost / 10,
+                                                             "pedestrian_margin": 0.1},
+        "objective": 0.6 + d, "difference": d, "interval": [d - 0.05, d + 0.05]}
+    data = {"episodes": 64, "device": "cpu",
+            "rows": [row("before", "before", 0.0, 0.0), row("adam", "adam (pathwise)", 12.8, -0.1),
+                     row("cma", "CMA-ES", 12.0, -0.2)]}
+    header, rows, device = report.render_tune_compare(data, {"id": "c"})
+    assert device == "cpu" and [r[0] for r in rows] == ["c-0-before", "c-1-adam", "c-2-cma"]
+    assert all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][-1] == "-" and rows[2][2] == "12.0" and rows[2][4] == "2.70"
+    assert rows[2][-1].startswith("-0.2000 [-0.2500, -0.1500]")
+
+
 def test_attack_renderer_one_row_per_arm():
     arm = lambda f, n: {"failures": f, "evaluations": n, "per_1000": 1000 * f / n,  # noqa: E731
                         "per_1000_exact_interval": [0.0, 9.0],

@@ -149,3 +149,14 @@ def test_gradient_free_arms_spend_at_most_the_budget_and_keep_the_bound(monkeypa
         assert float(Toy.f(out["theta"], None, None)[0]) < start
         assert float(jnp.exp(out["theta"]["v_max"])) <= 2.0 + 1e-5
         assert all(h["theta"]["v_max"] <= 2.0 + 1e-5 for h in out["history"])
+
+
+def test_tune_compare_bad_input_is_one_line(tmp_path, capsys):
+    from benchmarks import tune_compare
+
+    assert tune_compare.main([str(tmp_path / "none.json"), "--out", str(tmp_path / "o.json")]) == 2
+    (tmp_path / "bad.json").write_text("{")
+    assert tune_compare.main([str(tmp_path / "bad.json"), "--out", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("tune_compare: ") for line in err)
+    assert not (tmp_path / "o.json").exists()
