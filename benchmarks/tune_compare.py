@@ -10,8 +10,8 @@ This evaluates every theta (each file's "before" once, then each run) with the t
 objective (`shine_lab.diff`, the file's tree: scenario, objective, lambda, episode length) on
 `--episodes` episodes of the tune's eval seed, one batch and one compilation, and writes per
 theta the mean objective and its paired difference from "before" (episode by episode, a t
-interval), with the run's cost in forward-equivalents. The files must share their tree apart
-from the tune's own settings (estimator, steps, comparisons).
+interval), with the run's cost in forward-equivalents. The files must share what defines the
+objective and the episodes (scenario, layout, environment, diff.*, planner kind, eval seed).
 """
 
 from __future__ import annotations
@@ -27,16 +27,29 @@ import numpy as np
 LABELS = {"random": "(1+1)-ES", "cma": "CMA-ES"}
 
 
-def _tree(config_before: dict):
-    """The tune's tree before tuning, read as `--config` reads a result file's tree."""
+def _tree(data: dict):
+    """The tune's tree, read as `--config` reads a result file's tree: the file's
+    "config_before", or (a file written before its held-out loop) its tuned "config". Either
+    serves: every theta is applied over it (shine_lab.diff.apply_theta: the step reads the
+    tuned parameters from theta, not from the tree)."""
     import tempfile
 
     from shine_cli import config
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "before.json"
-        path.write_text(json.dumps({"config": config_before}))
+        path = Path(tmp) / "tree.json"
+        path.write_text(json.dumps({"config": data.get("config_before", data["config"])}))
         return config.resolve_tree(config.bench_base(), files=[path])
+
+
+def _objective_defining(tree) -> dict:
+    """What fixes the objective and the held-out episodes: scenario, layout, environment,
+    the objective's settings, the planner kind and the eval seed."""
+    from shine_jax import overrides
+
+    d = overrides.to_dict(tree)
+    return {"scenario": d["scenario"], "layout": d["layout"], "env": d["env"],
+            "diff": d["diff"], "kind": d["planner"]["kind"], "eval_seed": d["tune"]["eval_seed"]}
 
 
 def paired(objective: np.ndarray, before: np.ndarray) -> dict:
@@ -58,11 +71,11 @@ def compare(files: list[Path], *, episodes: int) -> dict:
     from shine_sim.evaluation import bench
 
     data = [json.loads(Path(f).read_text()) for f in files]
-    tree = _tree(data[0]["config_before"])
-    for f, d in zip(files[1:], data[1:], strict=True):
-        if {k: v for k, v in d["config_before"].items() if k != "tune"} != \
-                {k: v for k, v in data[0]["config_before"].items() if k != "tune"}:
-            raise ValueError(f"{f}: another tree than {files[0]}'s (only tune.* may differ)")
+    trees = [_tree(d) for d in data]
+    tree = trees[0]
+    for f, t in zip(files[1:], trees[1:], strict=True):
+        if _objective_defining(t) != _objective_defining(tree):
+            raise ValueError(f"{f}: another objective or other episodes than {files[0]}'s")
     params = (bench.make_planner(tree.planner.kind, tree.planner).params
               if tree.planner.kind in kinds.LEARNED else None)
     problem = tune._Problem(tree, params)
