@@ -15,10 +15,11 @@ Cost accounting: every step is counted in forward-equivalents, the backward pass
 measured cost (the wall time of value-and-gradient over that of the objective alone, both
 compiled, on the same batch), a smoothing pair as 2.
 
-Comparison (compare_random): a gradient-free (1+1) evolution strategy with the 1/5 success rule
-at the same cost in forward-equivalents: each iteration evaluates the incumbent and one
-Gaussian perturbation (scale random_scale in log space) on the same fresh episodes; and
-(compare_cma) CMA-ES (pycma) at the same cost, each generation's population on one fresh batch.
+Comparison (compare_random; shine_lab.gradient_free): a (1+1) evolution strategy with the
+1/5 success rule at the same cost in forward-equivalents: each iteration evaluates the
+incumbent and one Gaussian perturbation (scale random_scale in log space) on the same fresh
+episodes; and (compare_cma) CMA-ES (pycma) at the same cost, each generation's population on
+one fresh batch.
 
 Held-out: the full closed loop (``tree.env``: the planar MJX plant by default, whole episodes)
 on eval_episodes episodes of eval_seed, before and after (and with the gradient-free runs' thetas),
@@ -51,6 +52,7 @@ import numpy as np
 
 from shine_jax import kinds
 from shine_jax.errors import check_choice
+from shine_lab import gradient_free
 
 METHODS = ("adam", "random")
 #: Adam's gradient (shine_lab.estimators.ESTIMATORS; here so that the config needs no jax).
@@ -155,6 +157,7 @@ class _Problem:
 
         self.tree = tree
         self.names = check_params(tree.tune.params, tree.planner)
+        self.batch = lambda seed, n: _batch(tree, seed, n)  # (scenarios, keys) of a seed
         self.bounds = diff.upper_bounds(self.names, tree.env)
         f = diff.make_objective(planner_config=tree.planner, params=params,
                                 env_config=tree.env, diff=tree.diff)
@@ -273,81 +276,9 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
             "cost_forward_equivalents": cost}
 
 
-def run_random(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: int = 0,
-               progress=None) -> dict:
-    """(1+1)-ES with the 1/5 success rule until `budget` forward-equivalents are spent
-    (candidates projected onto diff.upper_bounds)."""
-    import jax.numpy as jnp
-
-    from shine_lab import diff
-
-    rng = np.random.default_rng(seed)
-    theta, scale = dict(theta0), cfg.random_scale
-    history, cost, step = [], 0.0, 0
-    while cost + 2.0 <= budget + 1e-9:
-        scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
-        cand = diff.project({n: v + jnp.float32(scale * rng.standard_normal())
-                             for n, v in theta.items()}, problem.bounds)
-        j_inc = float(problem.f(theta, scenarios, keys)[0])
-        j_cand = float(problem.f(cand, scenarios, keys)[0])
-        cost += 2.0
-        better = math.isfinite(j_cand) and j_cand < j_inc
-        if better:
-            theta = cand
-        scale *= math.exp((1.0 if better else -0.25) / 3.0)  # 1/5 rule: stationary at p = 0.2
-        history.append({"step": step, "objective": min(j_inc, j_cand) if better else j_inc,
-                        "accepted": better, "cost": round(cost, 2), "scale": scale,
-                        "theta": {n: float(jnp.exp(v)) for n, v in theta.items()}})
-        step += 1
-        if progress is not None:
-            progress.update(1)
-    return {"theta": theta, "history": history, "cost_forward_equivalents": cost}
-
-
-def run_cma(problem: _Problem, theta0, cfg: TuneConfig, budget: float, *, seed: int = 0,
-            progress=None) -> dict:
-    """CMA-ES (pycma) from theta0 with step size cfg.random_scale (log space) and the
-    parameters' upper bounds (diff.upper_bounds), until `budget` forward-equivalents are
-    spent: generation g evaluates its population (one forward-equivalent each) on the
-    episodes of seed train_seed + g (common random numbers within a generation). Returns the
-    distribution's mean (pycma's xfavorite: on a noisy objective a better estimate than the
-    best single evaluation) as theta, and the history per generation."""
-    import cma
-    import jax.numpy as jnp
-
-    names = list(theta0)
-    x0 = np.array([float(theta0[n]) for n in names])
-    upper = [math.log(problem.bounds[n]) if n in problem.bounds else np.inf for n in names]
-    es = cma.CMAEvolutionStrategy(x0, cfg.random_scale,
-                                  {"seed": seed + 1, "verbose": -9, "bounds": [None, upper]})
-
-    def as_theta(x):
-        return {n: jnp.float32(v) for n, v in zip(names, np.asarray(x, float), strict=True)}
-
-    history, cost, generation = [], 0.0, 0
-    while cost + es.popsize <= budget + 1e-9:
-        scenarios, keys = _batch(problem.tree, cfg.train_seed + generation, cfg.episodes)
-        population = es.ask()
-        values = [float(problem.f(as_theta(x), scenarios, keys)[0]) for x in population]
-        es.tell(population, [v if math.isfinite(v) else 1e30 for v in values])
-        cost += es.popsize
-        history.append({"step": generation, "objective": min(values), "accepted": True,
-                        "cost": round(cost, 2), "scale": float(es.sigma),
-                        "theta": {n: float(math.exp(v))
-                                  for n, v in zip(names, es.result.xfavorite, strict=True)}})
-        generation += 1
-        if progress is not None:
-            progress.update(1)
-    from shine_lab import diff
-
-    theta = diff.project(as_theta(es.result.xfavorite), problem.bounds)
-    return {"theta": theta, "history": history, "cost_forward_equivalents": cost,
-            "population": int(es.popsize)}
-
-
 def _gradient_free(run, problem: _Problem, theta0, cfg: TuneConfig, budget: float, *,
                    progress: bool, desc: str, unit: str, total: int | None = None):
-    """(result, seconds) of a gradient-free run (run_random, run_cma) at `budget`
+    """(result, seconds) of a gradient-free run (gradient_free.run_es, run_cma) at `budget`
     forward-equivalents, with a progress bar when asked."""
     bar = None
     if progress:
@@ -555,14 +486,14 @@ def tune(tree, *, out: str | Path, weights: str | None = None, derived=None,
     if bar is not None:
         bar.close()
     if cfg.method == "random" or cfg.compare_random:
-        runs["random"], seconds = _gradient_free(run_random, problem, theta0, cfg, budget,
+        runs["random"], seconds = _gradient_free(gradient_free.run_es, problem, theta0, cfg, budget,
                                                  progress=progress, desc="tune (1+1)-ES",
                                                  unit="iter", total=int(budget // 2))
         log(f"(1+1)-ES: {len(runs['random']['history'])} iterations, "
             f"{runs['random']['cost_forward_equivalents']:.1f} forward-equivalents "
             f"({seconds:.0f} s)")
     if cfg.compare_cma:
-        runs["cma"], seconds = _gradient_free(run_cma, problem, theta0, cfg, budget,
+        runs["cma"], seconds = _gradient_free(gradient_free.run_cma, problem, theta0, cfg, budget,
                                               progress=progress, desc="tune CMA-ES",
                                               unit="generation")
         log(f"CMA-ES: {len(runs['cma']['history'])} generations of {runs['cma']['population']}, "

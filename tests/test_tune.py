@@ -121,20 +121,22 @@ def test_tune_estimator_is_a_config_choice_and_mixed_falls_back_at_a_jump():
     assert float(g["x"]) == pytest.approx(-2.2, rel=0.2) and cost == 1.0 + 512
 
 
-def test_gradient_free_arms_spend_at_most_the_budget_and_keep_the_bound(monkeypatch):
+def test_gradient_free_arms_spend_at_most_the_budget_and_keep_the_bound():
     """The (1+1)-ES and CMA-ES on a toy objective whose optimum lies beyond the speed limit's
     bound (log 2.0): both spend at most the budget in forward-equivalents, improve on the
     start, and return a speed limit at most the bound."""
     import jax.numpy as jnp
 
-    from shine_lab import tune
+    from shine_lab import gradient_free, tune
 
-    monkeypatch.setattr(tune, "_batch", lambda tree, seed, n: (None, None))
     target = {"v_max": np.log(3.0), "pedestrian_margin": np.log(0.2)}
 
     class Toy:
-        tree = None
         bounds = {"v_max": 2.0}
+
+        @staticmethod
+        def batch(seed, n):
+            return None, None
 
         @staticmethod
         def f(theta, scenarios, keys):
@@ -143,7 +145,7 @@ def test_gradient_free_arms_spend_at_most_the_budget_and_keep_the_bound(monkeypa
     theta0 = {"v_max": jnp.log(jnp.float32(1.5)), "pedestrian_margin": jnp.log(jnp.float32(0.1))}
     cfg = tune.TuneConfig(random_scale=0.2)
     start = float(Toy.f(theta0, None, None)[0])
-    for run in (tune.run_random, tune.run_cma):
+    for run in (gradient_free.run_es, gradient_free.run_cma):
         out = run(Toy, theta0, cfg, 60.0)
         assert 0 < out["cost_forward_equivalents"] <= 60.0
         assert float(Toy.f(out["theta"], None, None)[0]) < start
