@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -54,13 +53,11 @@ def _objective_defining(tree) -> dict:
 
 def paired(objective: np.ndarray, before: np.ndarray) -> dict:
     """Mean objective, and its mean difference from before with a 95 % t interval."""
-    from scipy import stats
+    from shine_sim.evaluation import stats
 
-    d = objective - before
-    n = len(d)
-    half = (stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
-    return {"objective": float(objective.mean()), "difference": float(d.mean()),
-            "interval": [float(d.mean() - half), float(d.mean() + half)]}
+    mean, interval = stats.mean_interval(objective - before)
+    return {"objective": float(objective.mean()), "difference": mean,
+            "interval": list(interval)}
 
 
 def compare(files: list[Path], *, episodes: int) -> dict:
@@ -80,7 +77,7 @@ def compare(files: list[Path], *, episodes: int) -> dict:
               if tree.planner.kind in kinds.LEARNED else None)
     problem = tune._Problem(tree, params)
     names = tuple(data[0]["params"])
-    scenarios, keys = tune._batch(tree, tree.tune.eval_seed, episodes)
+    scenarios, keys = problem.batch(tree.tune.eval_seed, episodes)
 
     def per_episode(natural: dict) -> np.ndarray:
         theta = {n: jnp.log(jnp.float32(natural[n])) for n in names}
@@ -97,7 +94,7 @@ def compare(files: list[Path], *, episodes: int) -> dict:
                          **paired(per_episode(r["theta_after"]), before)})
     return {"episodes": episodes, "eval_seed": tree.tune.eval_seed, "params": list(names),
             "scenario": tree.scenario, "time_weight": tree.diff.time_weight,
-            "rows": rows, "device": data[0].get("device")}
+            "rows": rows}
 
 
 def main(argv=None) -> int:

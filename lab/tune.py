@@ -249,7 +249,7 @@ def run_adam(problem: _Problem, theta0, cfg: TuneConfig, *, progress=None, log=N
     state = opt.init(theta)
     history, rejected, cost = [], 0, 0.0
     for step in range(cfg.steps):
-        scenarios, keys = _batch(problem.tree, cfg.train_seed + step, cfg.episodes)
+        scenarios, keys = problem.batch(cfg.train_seed + step, cfg.episodes)
         value, terms, grads, c, info = problem.gradient(
             theta, scenarios, keys, cfg.fd_step, estimator=cfg.estimator,
             key=jax.random.fold_in(jax.random.PRNGKey(cfg.train_seed), step))
