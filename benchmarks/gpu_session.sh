@@ -61,7 +61,11 @@
 #   2048) in FT_EVAL_SCENARIO (default crossflow); beside it on the card, the same episodes
 #   for Guidance-MPCC and the shipped SHINE, then Guidance-MPCC with the H = 0 rule as its
 #   selector (planner.heuristic=H0_rule) (issue 37 items 4-5). `python -m
-#   benchmarks.finetune_eval DIR/finetune` pairs them.
+#   benchmarks.finetune_eval DIR/finetune` pairs them. FT_ONLY=1: the fine-tune alone (no
+#   evaluation, no baselines); FT_IMITATION=FILE: the imitation term's problems and candidates
+#   from FILE (`shine finetune --imitation`; build it on a CPU: every `shine finetune` writes
+#   DIR/imitation.npz); the weights are written after every round, so a time limit leaves the
+#   last finished one (finetune.json: "finished": false).
 # finetune_eval: the same three evaluations of FT_DIR's shine_finetuned.msgpack (default
 #   DIR/finetune, e.g. an earlier call's, carried in) in FT_EVAL_SCENARIO, into
 #   DIR/finetune_SCENARIO/.
@@ -248,16 +252,20 @@ for part in ${parts//,/ }; do
     finetune)
       ft="$out/finetune" sc=${FT_EVAL_SCENARIO:-crossflow}
       ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"
-      timeout "$limit" bash -c "python -m shine_cli finetune --scenario crossflow \
+      ftcmd="python -m shine_cli finetune --scenario crossflow \
           --episodes ${FT_EPISODES:-256} --rounds ${FT_ROUNDS:-2} --steps 200 \
-          --set branches.decisions=4 --out $ft \
-        && python -m shine_cli bench $ev --planners shine \
-          --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
-        > "$out/finetune.log" 2>&1 &
-      timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
-          --out $ft/eval_shipped && python -m shine_cli bench $ev --planners gmpcc \
-          --set planner.heuristic=H0_rule --out $ft/eval_h0_rule" \
-        > "$out/finetune_baselines.log" 2>&1 & ;;
+          --set branches.decisions=4 ${FT_IMITATION:+--imitation $FT_IMITATION} --out $ft"
+      if [ "${FT_ONLY:-0}" = 1 ]; then
+        timeout "$limit" bash -c "$ftcmd" > "$out/finetune.log" 2>&1 &
+      else
+        timeout "$limit" bash -c "$ftcmd && python -m shine_cli bench $ev --planners shine \
+            --weights $ft/shine_finetuned.msgpack --out $ft/eval_finetuned" \
+          > "$out/finetune.log" 2>&1 &
+        timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
+            --out $ft/eval_shipped && python -m shine_cli bench $ev --planners gmpcc \
+            --set planner.heuristic=H0_rule --out $ft/eval_h0_rule" \
+          > "$out/finetune_baselines.log" 2>&1 &
+      fi ;;
     finetune_eval)
       ft="${FT_DIR:-$out/finetune}" sc=${FT_EVAL_SCENARIO:-crossflow}
       ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"

@@ -19,6 +19,8 @@ decisions that do not matter carry no label (every class is as good) and are lef
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import time
 
 import jax
@@ -26,8 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from shine_jax import network
+from shine_jax import atomic, network
 from shine_jax import planner as pl
+from shine_jax.errors import UserError
 from shine_lab import branches as br
 from shine_sim import env as env_lib
 from shine_sim.perception import Perceived, PerceivedState
@@ -114,10 +117,13 @@ def _concat(parts):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
 
 
-def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) -> tuple:
+def finetune(tree, *, params, progress: bool = True, log=print, imitation=None,
+             on_round=None) -> tuple:
     """DAgger rounds on the tree's scenario (episodes, seed, env, planner, branches,
     finetune sections) from `params`. imitation: (problems dict, candidates dict) of ETH/UCY
     training problems for the imitation term (shine_train.fit's batch dicts; None: none).
+    on_round(params, report): called after every round with the weights and the report so far
+    (e.g. to write them, so that a time limit leaves the last finished round).
     Returns (params, report)."""
     from shine_sim.scenarios import episode_keys
     from shine_train import fit
@@ -164,9 +170,13 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
         if feats is not None:
             data.append((feats, valid, target))
         n = sum(len(v) for _, v, _ in data)
+        report = lambda: {"rounds": rounds, "seconds": round(time.time() - t0, 1),
+                          "imitation": imitation is not None}
         if n == 0:
             rounds.append({"round": r + 1, "labelled": 0, "loss": None})
             log(f"round {r + 1}: no decision that matters yet")
+            if on_round is not None:
+                on_round(params, report())
             continue
         all_feats, all_valid, all_target = _concat(data)
         before = float(closed_loop_loss(params, all_feats, all_valid, all_target, net_config))
@@ -187,7 +197,9 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None) 
                        "closed_loop_loss_before": before, "closed_loop_loss_after": after,
                        "mean_step_loss": float(np.mean(losses))})
         log(f"round {r + 1}: {n} labelled decisions ({len(valid)} new); closed-loop loss "
-            f"{before:.4f} -> {after:.4f}")
+            f"{before:.4f} -> {after:.4f} ({time.time() - t0:.0f} s in)")
+        if on_round is not None:
+            on_round(params, report())
     return params, {"rounds": rounds, "seconds": round(time.time() - t0, 1),
                     "imitation": imitation is not None}
 
@@ -213,3 +225,53 @@ def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: b
     usable = np.flatnonzero(np.asarray(c.valid).any(-1))
     pd, cd = fit.as_dicts(problems, c, usable)
     return ({k: np.asarray(v) for k, v in pd.items()}, {k: np.asarray(v) for k, v in cd.items()})
+
+
+def imitation_meta(n_problems: int, *, seed: int, config=None, held_out: str | None) -> dict:
+    """What determines imitation_data's output (its arguments, the train section's label kind):
+    a saved file is reused only where these match."""
+    from shine_train import fit
+
+    config = fit.TrainConfig() if config is None else config
+    return {"problems": int(n_problems), "seed": int(seed), "held_out": held_out,
+            "label_kind": config.label_kind, "candidates": "ours"}
+
+
+def save_imitation(path, imitation, *, meta: dict):
+    """Write imitation_data's (problems dict, candidates dict) and its meta as one .npz
+    (atomically: a temporary file, then a rename)."""
+    problems, candidates = imitation
+    arrays = {**{f"problems/{k}": np.asarray(v) for k, v in problems.items()},
+              **{f"candidates/{k}": np.asarray(v) for k, v in candidates.items()}}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+    return atomic.write_bytes(path, buf.getvalue())
+
+
+def load_imitation(path, *, expect: dict):
+    """The (problems dict, candidates dict) save_imitation wrote. UserError (one line) when the
+    file is missing or not one, or when its meta differ from expect (another problem count,
+    seed, fold or label kind than the run asks for)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            parts = ({}, {})
+            for name in z.files:
+                part, _, key = name.partition("/")
+                if part in ("problems", "candidates"):
+                    parts[part == "candidates"][key] = z[name]
+    except FileNotFoundError:
+        raise UserError(f"--imitation {path}: no such file") from None
+    except (OSError, ValueError, KeyError) as e:
+        raise UserError(f"--imitation {path}: not an imitation file written by shine finetune "
+                        f"({type(e).__name__})") from None
+    differ = {k: (meta.get(k), v) for k, v in expect.items() if meta.get(k) != v}
+    if differ:
+        said = ", ".join(f"{k} {a!r} where this run asks for {b!r}" for k, (a, b) in
+                         differ.items())
+        raise UserError(f"--imitation {path}: made for another run ({said})")
+    need = ({"robot_history", "neighbour_history", "neighbour_present"},
+            {"h", "valid", "labels"})
+    if any(set(d) != n for d, n in zip(parts, need, strict=True)):
+        raise UserError(f"--imitation {path}: its arrays are not the imitation term's")
+    return parts

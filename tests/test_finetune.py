@@ -57,6 +57,37 @@ def test_bad_finetune_settings_are_one_error():
         ft.FinetuneConfig(learning_rate=0.0)
 
 
+def _imitation(n=3):
+    """A stand-in for imitation_data's (problems dict, candidates dict)."""
+    rng = np.random.default_rng(0)
+    return ({"robot_history": rng.normal(size=(n, 8, 2)), "neighbour_history":
+             rng.normal(size=(n, 4, 8, 2)), "neighbour_present": np.ones((n, 4, 8), bool)},
+            {"h": rng.integers(-1, 2, (n, 4, 4)).astype(np.float32),
+             "valid": np.ones((n, 4), bool), "labels": rng.random((n, 4)).astype(np.float32)})
+
+
+def test_the_imitation_file_round_trips_and_refuses_another_runs(tmp_path, shine_fails):
+    meta = ft.imitation_meta(3, seed=0, held_out=None)
+    path = ft.save_imitation(tmp_path / "imitation.npz", _imitation(), meta=meta)
+    got = ft.load_imitation(path, expect=meta)
+    for a, b in zip(got, _imitation(), strict=True):
+        assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    assert [p.name for p in tmp_path.iterdir()] == ["imitation.npz"]  # no temporary left
+    with pytest.raises(ft.UserError, match="problems 3 where this run asks for 2048"):
+        ft.load_imitation(path, expect=ft.imitation_meta(2048, seed=0, held_out=None))
+    # through the command, before anything is written: another fold, a missing file, a foreign
+    # file, and a run without an imitation term
+    assert "held_out None where this run asks for 'eth'" in shine_fails(
+        "finetune", "--fold", "eth", "--imitation", str(path),
+        "--set", "finetune.imitation_problems=3")
+    assert "no such file" in shine_fails("finetune", "--imitation", str(tmp_path / "nope.npz"))
+    (tmp_path / "foreign.npz").write_bytes(b"not a zip")
+    assert "not an imitation file" in shine_fails("finetune", "--imitation",
+                                                  str(tmp_path / "foreign.npz"))
+    assert "no imitation term" in shine_fails("finetune", "--imitation", str(path), "--set",
+                                              "finetune.imitation_problems=0")
+
+
 @pytest.mark.parametrize("args, message", [
     (["--set", "finetune.rounds=0"], "finetune.rounds"),
     (["--scenario", "replay"], "built from recordings"),
@@ -84,7 +115,7 @@ def test_a_fold_starts_from_its_weights_and_never_imitates_its_scene(tmp_path, m
     def imitation_data(n, *, held_out=None, **kw):
         seen["held_out"] = held_out
         seen["train_files"] = {f[0] for f in eth_ucy.leave_one_out(held_out).train}
-        return None
+        return _imitation()
 
     monkeypatch.setattr(checkpoint, "load_shipped", load_shipped)
     monkeypatch.setattr(ft, "imitation_data", imitation_data)
@@ -92,13 +123,36 @@ def test_a_fold_starts_from_its_weights_and_never_imitates_its_scene(tmp_path, m
     assert shine_cli.main(["finetune", "--fold", "hotel", "--out", str(tmp_path)]) == 0
     assert seen["weights"] == "hotel" and seen["held_out"] == "hotel"
     assert not seen["train_files"] & set(eth_ucy.SCENES["hotel"])
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["hotel.finetune.json", "hotel.msgpack"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "hotel.finetune.json", "hotel.imitation.npz", "hotel.msgpack"]
     assert json.loads((tmp_path / "hotel.finetune.json").read_text())["fold"] == "hotel"
     meta = checkpoint.load(tmp_path / "hotel.msgpack")[2]
     assert meta["fold"] == "hotel" and meta["test_scene"] == "hotel"  # still a clean fold
     assert meta["candidates"] == real_load("hotel")[2]["candidates"]
     assert shine_cli.main(["finetune", "--fold", "eth", "--weights",
                            str(tmp_path / "hotel.msgpack"), "--out", str(tmp_path)]) == 1
+
+
+def test_a_cut_run_leaves_its_last_finished_round(tmp_path, monkeypatch):
+    """The weights are written as each round ends: a run stopped in round 2 (here a stub that
+    raises there) leaves round 1's weights, marked unfinished."""
+    import json
+
+    import shine_cli
+
+    def rounds(tree, *, params, on_round, **kw):
+        on_round(jax.tree.map(lambda x: x + 1.0, params), {"rounds": [{"round": 1}]})
+        raise KeyboardInterrupt  # the time limit, in round 2
+
+    monkeypatch.setattr(ft, "finetune", rounds)
+    assert shine_cli.main(["finetune", "--set", "finetune.imitation_problems=0",
+                           "--out", str(tmp_path)]) == 130
+    params, _, meta = checkpoint.load(tmp_path / "shine_finetuned.msgpack")
+    shipped = checkpoint.load_shipped("all")[0]
+    assert meta["finished"] is False and meta["report"]["rounds"] == [{"round": 1}]
+    assert all(np.allclose(a, b + 1.0) for a, b in zip(jax.tree.leaves(params),
+                                                       jax.tree.leaves(shipped), strict=True))
+    assert json.loads((tmp_path / "finetune.json").read_text())["finished"] is False
 
 
 @pytest.mark.slow
