@@ -31,13 +31,15 @@
 # The session of 2026-12-25 06:15 UTC: `ab_worlds` with AB_ARMS="c:planner.v_max=1.75"
 # AB_PLANNERS=shine AB_EPISODES=2048 AB_SEED=2 on one H200 (314 s), `tune` in the circle
 # crossing alone on one H100 (381 s), then five failed starts (H100 and H200, about 90 s each).
+# The session of 2026-12-25 09:01 UTC: three failed starts, then `finetune` with FT_ONLY=1 and
+# FT_IMITATION (the imitation file built on the CPU) alone on one H200 (476 s: 2 rounds of 256
+# episodes, 457 s; no slow compile), then `ab_worlds,finetune_eval` on one H100 (438 s). That
+# call's tarball did not come back: with eight logs copied beside it, $OUT held more
+# files than a call returns, so copy only the tarball (and at most a log or two) into $OUT.
 # Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
 # per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
-# finetune / tune as above, `ATTACK_BUDGET=14000` attack alone, and `ab_worlds` in the circle
-# crossing with AB_ARMS="exactobs:env.perception=exact,planner.prediction=observed
-# accel:planner.kalman.acceleration_std=2.0 infl:planner.inflation_max=0.5
-# cpusched:run.mpc_schedule=adaptive,run.backup_schedule=cond,run.stage_unroll=1,run.stage_algebra=matrix"
-# (what the tracker costs there, and whether the GPU's schedules change outcomes; issue 36).
+# `ATTACK_BUDGET=14000` attack alone, and `ab_worlds` in the circle crossing with the
+# tracker's parts one at a time (the exact-observation arm gained 8.8 points there; issue 36).
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR

@@ -508,6 +508,43 @@ def render_candidate_ablation(data: dict, entry: dict) -> Rendered:
     return header, rows, data.get("device")
 
 
+def render_finetune(data: dict, entry: dict) -> Rendered:
+    """`shine finetune` finetune.json: per DAgger round, the labelled decisions so far (new this
+    round) and the closed-loop loss on them before and after the round's Adam steps."""
+    header = ["round", "labelled decisions (new)", "closed-loop loss before -> after",
+              "mean step loss (with the imitation term)", "finished", "run s"]
+    report_ = data["report"]
+    rows = []
+    for r in report_["rounds"]:
+        loss = (f"{r['closed_loop_loss_before']:.4f} -> {r['closed_loop_loss_after']:.4f}"
+                if r.get("closed_loop_loss_before") is not None else "-")
+        rows.append([anchor(entry["id"], str(r["round"])), str(r["round"]),
+                     f"{r['labelled']} ({r.get('new', 0)})", loss,
+                     fmt(r.get("mean_step_loss"), 4),
+                     "yes" if data.get("finished", True) else "no", fmt(report_["seconds"], 0)])
+    return header, rows, None
+
+
+def render_bench_logs(data: dict, entry: dict) -> Rendered:
+    """`python -m benchmarks.bench_logs` rows: outcomes read back from run logs whose own files
+    were lost; each row's success minus the first row's (unpaired: Newcombe's interval for two
+    independent rates; a tie where it holds 0)."""
+    header = ["row", "world", "planner", "settings (--set)", "n", "success [95% Wilson]",
+              "collisions", "active", "passive", "minus the first row, unpaired [95% CI]"]
+    rows = []
+    for i, r in enumerate(data["rows"]):
+        diff = r.get("minus_first")
+        cell = "-"
+        if diff:
+            cell = (f"{diff['difference']:+.3f} [{diff['ci'][0]:+.3f}, {diff['ci'][1]:+.3f}]"
+                    f"{'' if diff['excludes_zero'] else ': tie'}")
+        rows.append([anchor(entry["id"], str(i)), r["label"], r["world"] or "-", r["planner"],
+                     ", ".join(r["sets"]) or "-", str(r["n"]),
+                     with_ci(r["success"], r["success_ci"]), fmt(r["collision"]),
+                     fmt(r["active"]), fmt(r["passive"]), cell])
+    return header, rows, data.get("device")
+
+
 def render_ci_time(data: dict, entry: dict) -> Rendered:
     """`python -m benchmarks.ci_time` ci_time.json: CI's run on a clean clone, timed."""
     header = ["commit", "exit", "tests passed", "failed", "pytest s", "whole run s",
@@ -771,6 +808,8 @@ RENDERERS: dict[str, Callable[[dict, dict], Rendered]] = {
     "derivative_check": render_derivative_check,
     "candidate_ablation": render_candidate_ablation,
     "ci_time": render_ci_time,
+    "bench_logs": render_bench_logs,
+    "finetune": render_finetune,
     "crowd_search": render_crowd_search,
     "drl_seeds": render_drl_seeds,
     "drl_train": render_drl_train,
