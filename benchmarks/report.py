@@ -510,9 +510,11 @@ def render_candidate_ablation(data: dict, entry: dict) -> Rendered:
 
 def render_finetune(data: dict, entry: dict) -> Rendered:
     """`shine finetune` finetune.json: per DAgger round, the labelled decisions so far (new this
-    round) and the closed-loop loss on them before and after the round's Adam steps."""
+    round), the closed-loop loss on them before and after the round's Adam steps, and a uniform
+    pick's loss on them (runs since 2026-12-25 10:15 UTC; '-' before)."""
     header = ["round", "labelled decisions (new)", "closed-loop loss before -> after",
-              "mean step loss (with the imitation term)", "finished", "run s"]
+              "a uniform pick's loss", "mean step loss (with the imitation term)", "finished",
+              "run s"]
     report_ = data["report"]
     rows = []
     for r in report_["rounds"]:
@@ -520,7 +522,7 @@ def render_finetune(data: dict, entry: dict) -> Rendered:
                 if r.get("closed_loop_loss_before") is not None else "-")
         rows.append([anchor(entry["id"], str(r["round"])), str(r["round"]),
                      f"{r['labelled']} ({r.get('new', 0)})", loss,
-                     fmt(r.get("mean_step_loss"), 4),
+                     fmt(r.get("closed_loop_loss_uniform"), 4), fmt(r.get("mean_step_loss"), 4),
                      "yes" if data.get("finished", True) else "no", fmt(report_["seconds"], 0)])
     return header, rows, None
 

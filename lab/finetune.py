@@ -113,6 +113,13 @@ def closed_loop_loss(params, feats, valid, target, net_config) -> jax.Array:
     return -jnp.mean(hit)
 
 
+def uniform_loss(valid, target) -> float:
+    """closed_loop_loss of a selector that picks uniformly among the valid classes: the mean of
+    -log(|target & valid| / |valid|), the figure a trained network must go below."""
+    valid, target = np.asarray(valid, bool), np.asarray(target, bool)
+    return float(np.mean(-np.log((target & valid).sum(-1) / valid.sum(-1))))
+
+
 def _concat(parts):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
 
@@ -195,9 +202,11 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None,
         after = float(closed_loop_loss(params, all_feats, all_valid, all_target, net_config))
         rounds.append({"round": r + 1, "labelled": int(n), "new": int(len(valid)),
                        "closed_loop_loss_before": before, "closed_loop_loss_after": after,
+                       "closed_loop_loss_uniform": uniform_loss(all_valid, all_target),
                        "mean_step_loss": float(np.mean(losses))})
         log(f"round {r + 1}: {n} labelled decisions ({len(valid)} new); closed-loop loss "
-            f"{before:.4f} -> {after:.4f} ({time.time() - t0:.0f} s in)")
+            f"{before:.4f} -> {after:.4f} (a uniform pick among the valid classes: "
+            f"{rounds[-1]['closed_loop_loss_uniform']:.4f}; {time.time() - t0:.0f} s in)")
         if on_round is not None:
             on_round(params, report())
     return params, {"rounds": rounds, "seconds": round(time.time() - t0, 1),

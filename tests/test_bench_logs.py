@@ -82,4 +82,5 @@ def test_finetune_renderer_one_row_per_round():
         {"round": 2, "labelled": 0, "loss": None}]}}
     header, rows, _ = report.render_finetune(data, {"id": "f"})
     assert [r[1:4] for r in rows] == [["1", "344 (344)", "0.7850 -> 0.7160"], ["2", "0 (0)", "-"]]
-    assert rows[0][5] == "no" and all(len(r) == len(header) + 1 for r in rows)
+    assert rows[0][4] == "-" and rows[0][6] == "no"  # no uniform loss recorded in this run
+    assert all(len(r) == len(header) + 1 for r in rows)

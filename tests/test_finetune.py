@@ -42,6 +42,18 @@ def test_the_closed_loop_term_falls_under_its_gradient_steps():
     assert np.isfinite(before)
 
 
+def test_the_uniform_loss_is_the_loss_of_equal_costs():
+    """uniform_loss is closed_loop_loss with every valid class at the same cost."""
+    valid = np.array([[1, 1, 0, 0], [1, 1, 1, 1], [0, 0, 1, 0]], bool)
+    target = np.array([[1, 0, 0, 0], [1, 1, 0, 0], [0, 0, 1, 0]], bool)
+    want = np.mean([np.log(2), np.log(2), 0.0])
+    assert ft.uniform_loss(valid, target) == pytest.approx(want)
+    logits = np.where(valid, 0.0, -np.inf)
+    logp = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
+    got = -np.mean(np.log(np.where(target & valid, np.exp(logp), 0.0).sum(-1)))
+    assert got == pytest.approx(want)
+
+
 def test_the_loss_is_zero_when_every_valid_class_is_a_target():
     params = checkpoint.load_shipped("all")[0]
     feats = _features(jax.random.PRNGKey(1), n=4)
