@@ -134,6 +134,8 @@ def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
 def _rate(row: dict) -> str:
     if row["episodes_per_minute"] is None:  # a shine bench run: its first chunk
         return f"first chunk {row['first_call_s']:.1f} s (compile included)"
+    if row.get("ms_per_step") is None:  # a shine bench run of several chunks
+        return f"{row['episodes_per_minute']:.0f} episodes/min"
     return (f"{row['episodes_per_minute']:.0f} episodes/min ({row['ms_per_step']:.1f} "
             "ms/period)")
 

@@ -58,8 +58,9 @@ def test_not_a_run_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "p.json").exists()
 
 
-def _bench_run(folder, outcomes, first_chunk_s):
-    """A `shine bench` folder: metrics.json and episodes.csv."""
+def _bench_run(folder, outcomes, first_chunk_s, episodes_per_minute=None):
+    """A `shine bench` folder: metrics.json and episodes.csv (episodes_per_minute: a run of
+    several chunks)."""
     folder.mkdir()
     rows = [FIELDS] + [f"shine,{e},{o},{10.0 + e}" for e, o in enumerate(outcomes)]
     (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
@@ -67,7 +68,8 @@ def _bench_run(folder, outcomes, first_chunk_s):
         "planners": {"shine": {"n_episodes": len(outcomes),
                                "success_rate": outcomes.count("success") / len(outcomes)}},
         "timing": {"shine": {"first_chunk_s": first_chunk_s, "rest_s": 0.0,
-                             "episodes_per_minute": None, "chunk": len(outcomes)}},
+                             "episodes_per_minute": episodes_per_minute,
+                             "chunk": len(outcomes)}},
         "run": {"device": "cpu"}, "config": {"scenario": "corridor", "seed": 0}}))
     return folder
 
@@ -86,3 +88,6 @@ def test_pairs_two_shine_bench_runs(tmp_path, capsys):
     header, rows, _ = report.render_closed_loop_pair(data, {"id": "x"})
     assert rows[0][4] == "-" and rows[1][6] == "-" and rows[1][7] == "75.0"
     assert "first chunk 75.0 s" in capsys.readouterr().out
+    chunked = _bench_run(tmp_path / "c", ["success", "success", "collision"], 50.0, 12.0)
+    assert closed_loop_pair.main([str(a), str(chunked), "--out", str(out)]) == 0
+    assert "12 episodes/min" in capsys.readouterr().out
