@@ -38,8 +38,10 @@
 # files than a call returns, so copy only the tarball (and at most a log or two) into $OUT.
 # Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
 # per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
-# `ATTACK_BUDGET=14000` attack alone, and `ab_worlds` in the circle crossing with the
-# tracker's parts one at a time (the exact-observation arm gained 8.8 points there; issue 36).
+# `ATTACK_BUDGET=14000` attack alone, `ab_worlds` in the circle crossing with the tracker
+# without noise (env.tracker.position_std=0,env.tracker.velocity_std=0; the exact-observation
+# arm gained 8.8 points there; issue 36), and `finetune_eval` in the corridor and the crossing
+# (FT_EVAL_SCENARIO) with the kept weights (results/2026-12-25/finetune_gpu/; issue 37).
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
