@@ -158,6 +158,8 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None,
 
     data, rounds = [], []
     t0 = time.time()
+    report = lambda: {"rounds": rounds, "seconds": round(time.time() - t0, 1),
+                      "imitation": imitation is not None}
     for r in range(cfg.rounds):
         held = br.Held(pl.Planner(dataclasses.replace(tree.planner, kind="shine"), params))
         seed = tree.seed + 1000 * r  # fresh episodes each round
@@ -177,8 +179,6 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None,
         if feats is not None:
             data.append((feats, valid, target))
         n = sum(len(v) for _, v, _ in data)
-        report = lambda: {"rounds": rounds, "seconds": round(time.time() - t0, 1),
-                          "imitation": imitation is not None}
         if n == 0:
             rounds.append({"round": r + 1, "labelled": 0, "loss": None})
             log(f"round {r + 1}: no decision that matters yet")
@@ -209,8 +209,7 @@ def finetune(tree, *, params, progress: bool = True, log=print, imitation=None,
             f"{rounds[-1]['closed_loop_loss_uniform']:.4f}; {time.time() - t0:.0f} s in)")
         if on_round is not None:
             on_round(params, report())
-    return params, {"rounds": rounds, "seconds": round(time.time() - t0, 1),
-                    "imitation": imitation is not None}
+    return params, report()
 
 
 def imitation_data(n_problems: int, *, seed: int = 0, data_dir=None, progress: bool = False,
@@ -279,8 +278,8 @@ def load_imitation(path, *, expect: dict):
         said = ", ".join(f"{k} {a!r} where this run asks for {b!r}" for k, (a, b) in
                          differ.items())
         raise UserError(f"--imitation {path}: made for another run ({said})")
-    need = ({"robot_history", "neighbour_history", "neighbour_present"},
-            {"h", "valid", "labels"})
-    if any(set(d) != n for d, n in zip(parts, need, strict=True)):
+    from shine_train import fit
+
+    if any(set(d) != set(keys) for d, keys in zip(parts, fit.BATCH_KEYS, strict=True)):
         raise UserError(f"--imitation {path}: its arrays are not the imitation term's")
     return parts

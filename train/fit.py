@@ -130,11 +130,15 @@ def accuracy(costs, labels, valid) -> tuple[np.ndarray, np.ndarray]:
     return correct, valid.sum(-1) > 1
 
 
+#: The keys of as_dicts' two batch dicts (problems, candidates).
+BATCH_KEYS = (("robot_history", "neighbour_history", "neighbour_present"),
+              ("h", "valid", "labels"))
+
+
 def as_dicts(p: problems.Problems, c: cand.Candidates, index):
     """The batch dicts (problems, candidates) of the problems at index, as jnp arrays."""
-    pd = {k: jnp.asarray(getattr(p, k)[index]) for k in
-          ("robot_history", "neighbour_history", "neighbour_present")}
-    cd = {k: jnp.asarray(getattr(c, k)[index]) for k in ("h", "valid", "labels")}
+    pd = {k: jnp.asarray(getattr(p, k)[index]) for k in BATCH_KEYS[0]}
+    cd = {k: jnp.asarray(getattr(c, k)[index]) for k in BATCH_KEYS[1]}
     return pd, cd
 
 
