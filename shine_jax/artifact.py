@@ -3,7 +3,9 @@ shine_jax.runtime (reader). Imports jax and numpy only: no flax, no planner code
 
 File: one line of compact UTF-8 JSON, the header, then a newline, then the payloads of
 header["functions"] back to back (each a jax.export serialization; their sizes and SHA256 are
-in the header). The header starts with ``{"format":"shine-jax-step","version":1`` and also
+in the header). The header starts with ``{"format":"shine-jax-step","version":2`` and ends
+with ``"header_sha256":"..."}``, the SHA256 of the line as it would read without that field
+(version 1 had no header checksum: a flipped bit in a config value loaded silently). It also
 holds the planner kind and config, the platforms, the jax version, and the flat leaves (name,
 shape, dtype) of the inputs and outputs:
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,9 +31,10 @@ import numpy as np
 from shine_jax.errors import CheckpointError
 
 FORMAT = "shine-jax-step"
-VERSION = 1
+VERSION = 2
 MAGIC = b'{"format":"shine-jax-step"'  #: how every artifact file begins
 _MAX_HEADER = 1 << 20  # bytes searched for the end of the header line
+_HEADER_SUM = re.compile(rb',"header_sha256":"([0-9a-f]{64})"\}$')  # how the header line ends
 
 
 # -- file format -----------------------------------------------------------------------------------
@@ -47,7 +51,8 @@ def pack(header: Mapping[str, Any], payloads: Sequence[tuple[str, bytes]]) -> by
     body = {k: v for k, v in header.items() if k not in ("format", "version", "functions")}
     full = {"format": FORMAT, "version": VERSION, **body, "functions": functions}
     line = json.dumps(full, separators=(",", ":"), allow_nan=False).encode()
-    assert b"\n" not in line and line.startswith(MAGIC)
+    assert b"\n" not in line and line.startswith(MAGIC) and line.endswith(b"}")
+    line = line[:-1] + b',"header_sha256":"' + hashlib.sha256(line).hexdigest().encode() + b'"}'
     return line + b"\n" + b"".join(data for _, data in payloads)
 
 
@@ -65,9 +70,14 @@ def unpack(data: bytes, where: str) -> tuple[dict, dict[str, bytes]]:
         header = json.loads(data[:end].decode())
     except ValueError:
         raise CheckpointError(f"{where}: corrupt artifact header") from None
-    if header.get("version") != VERSION:
-        raise CheckpointError(f"{where}: artifact version {header.get('version')!r} is not "
+    if not isinstance(header, dict) or header.get("version") != VERSION:
+        version = header.get("version") if isinstance(header, dict) else None
+        raise CheckpointError(f"{where}: artifact version {version!r} is not "
                               f"supported (expected {VERSION}; re-export with `shine export`)")
+    summed = _HEADER_SUM.search(data[:end])
+    if summed is None or header.pop("header_sha256", None) != summed.group(1).decode() or (
+            hashlib.sha256(data[:summed.start()] + b"}").hexdigest() != summed.group(1).decode()):
+        raise CheckpointError(f"{where}: corrupt artifact header (checksum mismatch)")
     try:
         functions = [(str(f["name"]), int(f["bytes"]), str(f["sha256"]))
                      for f in header["functions"]]

@@ -99,7 +99,7 @@ def test_loaded_step_matches_reference(planner, scene, loaded, artifact):
 def test_header(artifact, planner):
     head = runtime.read_header(artifact)
     assert artifact.read_bytes().startswith(runtime.MAGIC)
-    assert head["format"] == "shine-jax-step" and head["version"] == 1
+    assert head["format"] == "shine-jax-step" and head["version"] == 2
     assert head["planner"]["kind"] == "shine" and head["planner"]["pedestrian_slots"] == 12
     assert head["planner"]["weights_sha256"] == export.weights_fingerprint(planner.params)
     assert head["platforms"] == ["cpu"] and head["jax_version"] == jax.__version__
@@ -170,7 +170,10 @@ def test_corrupt_truncated_foreign_and_missing_files(artifact, tmp_path):
         "truncated": data[: len(data) - 100],
         "checksum": data[:-10] + bytes(b ^ 0xFF for b in data[-10:]),
         "not a shine-jax-step": b"PK\x03\x04" + data[4:],
-        "version 2": data.replace(b'"version":1', b'"version":2', 1),
+        "version 3": data.replace(b'"version":2', b'"version":3', 1),
+        # an edited (or bit-flipped) value in the header, still valid JSON
+        "corrupt artifact header (checksum mismatch)": data.replace(b'"n_samples":16',
+                                                                    b'"n_samples":17', 1),
         "corrupt artifact header": data.replace(b'"inputs"', b'"inputz"', 1),
         "no end of header": data[:200],
     }
@@ -279,7 +282,8 @@ def test_artifact_pack_unpack_round_trip():
             "outputs": {"command": leaf, "state": [leaf], "info": []}}
     payloads = [("step", b"\x00step\n"), ("init", b"")]
     data = file_format.pack(head, payloads)
-    assert data.startswith(file_format.MAGIC + b',"version":1,"platforms"')
+    assert data.startswith(file_format.MAGIC + b',"version":2,"platforms"')
+    assert data.split(b"\n", 1)[0].endswith(b'"}') and b'"header_sha256":"' in data
     got, out = file_format.unpack(data, "memory")
     assert out == dict(payloads) and got["functions"][0]["bytes"] == 6
     assert runtime.read_header is file_format.read_header and runtime.MAGIC is file_format.MAGIC
