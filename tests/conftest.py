@@ -13,10 +13,14 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 # The suite compiles hundreds of small programs and runs each a few times: LLVM's expensive
 # passes cost more compile time than they save (tests/test_planner.py, test_mpc.py,
 # test_any_pedestrians.py and test_guidance.py together: 175 s -> 160 s on 2 cores, 2026-12-24).
+# The backend's optimisation level 0 does the same for the rest of the LLVM pipeline (the six
+# heaviest files, tests/test_planner.py, test_any_pedestrians.py, test_runtime.py, test_fuzz.py,
+# test_diff.py and test_bench.py on 2 cores: 223 s -> 157 s, 2026-12-25; the suite's programs
+# run for milliseconds, so slower code costs less than the compile saves).
 # Tests only: the shipped step and every command compile with XLA's defaults.
-_FAST_COMPILE = "--xla_llvm_disable_expensive_passes=true"
-if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
+for _flag in ("--xla_llvm_disable_expensive_passes=true", "--xla_backend_optimization_level=0"):
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 # The `shine` commands' persistent compilation cache (shine_cli.compile_cache) stays off in
 # the tests: no files in the user's cache, and every test's compile is its own.
