@@ -73,3 +73,20 @@ def test_bad_settings_are_one_error():
         pl.PlannerConfig(inflation_confidence=1.0)
     with pytest.raises(ValueError, match="inflation_max"):
         pl.PlannerConfig(inflation_max=0.05)
+
+
+def test_a_lookahead_reads_the_circle_later_and_keeps_the_dropout_rule():
+    """inflation_lookahead: the allowance is the circle that far ahead (never smaller than
+    now's, never above inflation_max); which dropped tracks stay planned does not change."""
+    later = pl.PlannerConfig(kind="lmpcc", prediction="kalman", inflation_confidence=0.95,
+                             inflation_max=0.3, inflation_lookahead=1.0)
+    assert later.inflation_lookahead_steps == 5  # 1 s of 0.2 s steps
+    now, ahead = _run(CFG, lambda k: k < 40), _run(later, lambda k: k < 40)
+    cap = CFG.pedestrian_radius + CFG.inflation_max + 1e-6
+    for (n0, n1, _), (a0, a1, _) in zip(now, ahead):
+        assert n0 - 1e-6 <= a0 <= cap and n1 - 1e-6 <= a1 <= cap
+    assert ahead[39][0] > now[39][0] + 0.01  # the steady walker: its velocity error, 1 s on
+    assert [n[2] for n in now] == [a[2] for a in ahead]
+    for bad in (-0.1, 6.5):  # the horizon is 30 x 0.2 s
+        with pytest.raises(ValueError, match="inflation_lookahead"):
+            pl.PlannerConfig(inflation_lookahead=bad)

@@ -96,6 +96,11 @@ class PlannerConfig:
     #: further away. docs/config.md gives the numbers.
     inflation_confidence: float = 0.0
     inflation_max: float = 0.3
+    #: s ahead at which that confidence circle is read (rounded to whole MPC steps of dt; 0:
+    #: the filtered estimate, column 0). Later columns add the filtered velocity's error times
+    #: the lookahead and the process noise; whether a dropped track is still planned is decided
+    #: on column 0 whatever the lookahead.
+    inflation_lookahead: float = 0.0
     history_steps: int = 8
     history_stride: int = 8
     neighbour_range: float = 10.0
@@ -157,6 +162,9 @@ class PlannerConfig:
         if not 0.0 <= self.inflation_confidence < 1.0:
             raise ValueError(f"inflation_confidence must be in [0, 1), got "
                              f"{self.inflation_confidence}")
+        if not 0.0 <= self.inflation_lookahead <= self.horizon_steps * self.dt:
+            raise ValueError(f"inflation_lookahead must be in [0, {self.horizon_steps * self.dt:g}]"
+                             f" s (the horizon), got {self.inflation_lookahead}")
         if self.inflation_max < self.pedestrian_margin:
             raise ValueError(f"inflation_max ({self.inflation_max} m) must be at least "
                              f"pedestrian_margin ({self.pedestrian_margin} m)")
@@ -171,6 +179,11 @@ class PlannerConfig:
     def inflates(self) -> bool:
         """Whether the pedestrians' radii grow with the filter's position uncertainty."""
         return self.prediction == "kalman" and self.inflation_confidence > 0.0
+
+    @property
+    def inflation_lookahead_steps(self) -> int:
+        """MPC steps (of dt) ahead at which the inflation reads the uncertainty."""
+        return int(round(self.inflation_lookahead / self.dt))
 
     @property
     def buffer_length(self) -> int:

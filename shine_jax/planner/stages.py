@@ -121,8 +121,9 @@ def planning_radii(config: PlannerConfig, kalman: prediction.KalmanState, *, see
     """Radii (P,) m kept around the pedestrians (plus the robot radius) and the planned ones
     (P,) bool. Without inflation (PlannerConfig.inflates): the planning radius around the seen
     ones. With it: the body plus the larger of pedestrian_margin and the filtered position's
-    confidence radius u, at most inflation_max, around the seen ones and around tracks missed
-    this step (a dropout: the filter predicts them on) while u <= inflation_max. margin: the
+    confidence radius u (read inflation_lookahead s ahead), at most inflation_max, around the
+    seen ones and around tracks missed this step (a dropout: the filter predicts them on) while
+    u now <= inflation_max. margin: the
     pedestrian margin as an array (m; None: config.pedestrian_margin, Tunable.pedestrian_margin)
     in both."""
     if margin is None:
@@ -133,11 +134,12 @@ def planning_radii(config: PlannerConfig, kalman: prediction.KalmanState, *, see
                                 seen.shape)
     if not config.inflates:
         return base, seen
-    spread = prediction.position_uncertainty(kalman, 0, config.mpc.dt, config.kalman,
-                                             confidence=config.inflation_confidence)[:, 0]
-    spread = spread.astype(dtype)
+    ahead = config.inflation_lookahead_steps
+    spreads = prediction.position_uncertainty(kalman, ahead, config.mpc.dt, config.kalman,
+                                              confidence=config.inflation_confidence)
+    spread, later = spreads[:, 0].astype(dtype), spreads[:, ahead].astype(dtype)
     planned = tracked & (seen | (spread <= config.inflation_max))
-    allowance = jnp.clip(spread, margin, jnp.maximum(margin, config.inflation_max))
+    allowance = jnp.clip(later, margin, jnp.maximum(margin, config.inflation_max))
     return jnp.where(planned, config.pedestrian_radius + allowance, base), planned
 
 
