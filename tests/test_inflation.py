@@ -83,7 +83,7 @@ def test_a_lookahead_reads_the_circle_later_and_keeps_the_dropout_rule():
     assert later.inflation_lookahead_steps == 5  # 1 s of 0.2 s steps
     now, ahead = _run(CFG, lambda k: k < 40), _run(later, lambda k: k < 40)
     cap = CFG.pedestrian_radius + CFG.inflation_max + 1e-6
-    for (n0, n1, _), (a0, a1, _) in zip(now, ahead):
+    for (n0, n1, _), (a0, a1, _) in zip(now, ahead, strict=True):
         assert n0 - 1e-6 <= a0 <= cap and n1 - 1e-6 <= a1 <= cap
     assert ahead[39][0] > now[39][0] + 0.01  # the steady walker: its velocity error, 1 s on
     assert [n[2] for n in now] == [a[2] for a in ahead]
