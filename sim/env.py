@@ -137,7 +137,8 @@ class Trajectory:
     robot_pose (T+1, 3); robot_velocity (T+1, 2) [v, omega]; command (T, 2);
     pedestrian_positions, pedestrian_velocities (T+1, P, 2); pedestrian_mask (P,); goal (2,);
     active (T+1,) bool, rows 0..end_step; reached_goal, collided, timed_out () bool;
-    end_step () int32; selected_h (T, P) info.h; has_class, class_changed, fallback (T,) bool;
+    end_step () int32; selected_h (T, P) info.h; has_class, class_changed, class_lost, fallback
+    (T,) bool;
     n_classes (T,) int32; differs_from_len (T,) bool: the followed class is not J_len's choice
     (`len_choice_differs`). Inactive rows hold frozen poses and zero velocities/commands/info.
     """
@@ -157,6 +158,7 @@ class Trajectory:
     selected_h: jax.Array
     has_class: jax.Array
     class_changed: jax.Array
+    class_lost: jax.Array
     fallback: jax.Array
     n_classes: jax.Array
     differs_from_len: jax.Array
@@ -317,6 +319,7 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
             selected_h=_zeros_unless(running, jnp.asarray(info.h, pose.dtype)),
             has_class=running & info.has_class,
             class_changed=running & info.class_changed,
+            class_lost=running & info.class_lost,
             fallback=running & info.fallback,
             n_classes=_zeros_unless(running, jnp.asarray(info.n_classes, jnp.int32)),
             differs_from_len=running & len_choice_differs(info))
@@ -342,7 +345,8 @@ def run_episode(planner: PlannerLike, scenario: Scenario, config: EnvConfig = En
         reached_goal=reached, collided=collided, timed_out=~(collided | reached),
         end_step=end_step,
         selected_h=rows["selected_h"], has_class=rows["has_class"],
-        class_changed=rows["class_changed"], fallback=rows["fallback"],
+        class_changed=rows["class_changed"], class_lost=rows["class_lost"],
+        fallback=rows["fallback"],
         n_classes=rows["n_classes"], differs_from_len=rows["differs_from_len"])
 
 

@@ -17,7 +17,7 @@ KEYS = {"success_rate", "collision_rate", "timeout_rate", "path_length", "time_t
 
 
 GUIDANCE_KEYS = {"classes_per_replan", "multi_class_share", "differs_from_len_share",
-                 "differs_from_straight_share", "class_changes_per_episode"}
+                 "differs_from_straight_share", "class_changes_per_episode", "class_lost_share"}
 
 
 def test_bench_writes_tables_and_figures(tmp_path, capsys):

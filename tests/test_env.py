@@ -60,7 +60,8 @@ class ConstantPlanner:
             invalid_input=jnp.zeros((), bool), objective=f, plan=jnp.zeros((31, 2)),
             reference=jnp.zeros((31, 2)), guidance_paths=jnp.zeros((1, 31, 2)),
             guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.zeros((1,)),
-            class_changed=jnp.zeros((), bool), class_lengths=jnp.zeros((1,)))
+            class_changed=jnp.zeros((), bool), class_lost=jnp.zeros((), bool),
+            class_lengths=jnp.zeros((1,)))
         return jnp.asarray(self.command, jnp.float32), state + 1, info
 
 

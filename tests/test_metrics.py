@@ -62,7 +62,7 @@ def make_traj(xy, psi, vel, peds=None, ped_vel=None, mask=None, end_step=None, r
         collided=jnp.asarray(collided), timed_out=jnp.asarray(timed_out),
         end_step=jnp.asarray(end, jnp.int32), selected_h=jnp.zeros((t1 - 1, p)),
         has_class=jnp.zeros(t1 - 1, bool), class_changed=jnp.zeros(t1 - 1, bool),
-        fallback=jnp.zeros(t1 - 1, bool),
+        class_lost=jnp.zeros(t1 - 1, bool), fallback=jnp.zeros(t1 - 1, bool),
         n_classes=jnp.zeros(t1 - 1, jnp.int32), differs_from_len=jnp.zeros(t1 - 1, bool))
 
 
@@ -346,7 +346,7 @@ def fake_guidance(n, rng):
     return {"n_replans": replans, "n_classes_total": replans * rng.integers(1, 4, n),
             "n_multi_class": replans // 2, "n_with_class": with_class,
             "n_differs_from_len": with_class // 4, "n_differs_from_straight": with_class // 3,
-            "n_class_changes": rng.integers(0, 4, n)}
+            "n_class_changes": rng.integers(0, 4, n), "n_class_lost": replans // 10}
 
 
 def test_results_json_structure(tmp_path):
@@ -444,16 +444,19 @@ def test_guidance_counts_ignore_steps_after_the_end():
         has_class=np.array([1, 1, 1, 0, 1, 1, 1, 1], bool),
         differs_from_len=np.array([0, 1, 0, 1, 1, 1, 1, 1], bool),  # step 3: no class
         differs_from_straight=np.array([1, 1, 0, 0, 0, 1, 1, 1], bool),
-        class_changed=np.array([0, 1, 0, 0, 1, 1, 1, 1], bool))
+        class_changed=np.array([0, 1, 0, 0, 1, 1, 1, 1], bool),
+        class_lost=np.array([0, 0, 1, 0, 0, 1, 1, 1], bool))
     assert {k: int(v) for k, v in out.items()} == {
         "n_replans": 5, "n_classes_total": 8, "n_multi_class": 3, "n_with_class": 4,
-        "n_differs_from_len": 2, "n_differs_from_straight": 2, "n_class_changes": 2}
+        "n_differs_from_len": 2, "n_differs_from_straight": 2, "n_class_changes": 2,
+        "n_class_lost": 1}
     s = R.summarize_guidance({k: np.asarray(v)[None] for k, v in out.items()})
     assert s["classes_per_replan"] == pytest.approx(8 / 5)
     assert s["multi_class_share"] == pytest.approx(3 / 5)
     assert s["differs_from_len_share"] == pytest.approx(2 / 4)
     assert s["differs_from_straight_share"] == pytest.approx(2 / 4)
     assert s["class_changes_per_episode"] == 2.0
+    assert s["class_lost_share"] == pytest.approx(1 / 5)
     assert (s["n_episodes"], s["n_replans"], s["n_replans_with_class"]) == (1, 5, 4)
     assert all(math.isnan(lo) and math.isnan(hi) for lo, hi in s["ci95"].values())  # E = 1
 
@@ -468,9 +471,11 @@ def test_episode_guidance_from_a_trajectory_and_batch():
     h[5:] = 1.0  # after the end
     traj = base.replace(n_classes=jnp.full(t, 2, jnp.int32), has_class=jnp.ones(t, bool),
                         selected_h=jnp.asarray(h), class_changed=jnp.ones(t, bool),
+                        class_lost=jnp.asarray(np.arange(t) == 1),
                         differs_from_len=jnp.asarray(np.arange(t) % 2 == 0))
     want = {"n_replans": 3, "n_classes_total": 6, "n_multi_class": 3, "n_with_class": 3,
-            "n_differs_from_len": 2, "n_differs_from_straight": 1, "n_class_changes": 3}
+            "n_differs_from_len": 2, "n_differs_from_straight": 1, "n_class_changes": 3,
+            "n_class_lost": 1}
     assert {k: int(v) for k, v in EM.episode_guidance(traj).items()} == want
     batch = EM.batch_guidance(jax.tree.map(lambda *x: jnp.stack(x), traj, straight()))
     assert {k: int(v[0]) for k, v in batch.items()} == want

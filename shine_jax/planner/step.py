@@ -116,7 +116,7 @@ class Planner:
             status = jnp.full((), -1, jnp.int32)
             class_h = class_acc = None
             followed_path = solution.reference
-            changed = jnp.zeros((), bool)
+            changed = lost = jnp.zeros((), bool)
         else:
             discrete = jax.lax.stop_gradient(predicted)  # guidance and choice: no gradient
             # ... from the carried state either (its previous path, class and dwell): under
@@ -138,6 +138,7 @@ class Planner:
             has_class, index = chosen.has_class, solution.index
             followed_path = g.paths[index]
             changed = has_class & guided.known & ~guided.continues[index]
+            lost = guided.known & ~jnp.any(guided.continues)
             h = jnp.where(has_class, g.h[index], 0.0)
             paths, g_valid = g.paths, g.valid
             class_costs = jnp.where(g.valid, class_costs, jnp.inf)
@@ -167,6 +168,7 @@ class Planner:
             invalid_input=~robot_ok, objective=sol.objective, plan=sol.states[:, :2],
             reference=solution.reference, guidance_paths=paths, guidance_valid=g_valid,
             class_costs=class_costs, class_changed=changed & robot_ok,
+            class_lost=lost & robot_ok,
             class_lengths=class_lengths, class_h=class_h, class_accelerations=class_acc,
             active_set=sol.multipliers > 0, max_violation=sol.max_violation)
         return solution.command, new_state, info

@@ -46,6 +46,8 @@ class StepInfo:
     (K, N+1, 2) and guidance_valid (K,) (K = 1 and all invalid without guidance); class_costs
     (K,) selection costs (inf where invalid);
     class_changed () bool: a class is followed, the previous one was known, and they differ;
+    class_lost () bool: the previous class was known and no valid candidate continues it (the
+    consistency factor and the dwell then have nothing to hold; False without guidance);
     class_lengths (K,) J_len of each candidate (GuidanceResult.length, m; inf where invalid; (1,)
     inf without guidance): J_len's choice, without the consistency factor or the dwell, is its
     argmin. With guidance only (None otherwise): class_h (K, P) every candidate's H_ref (zeros
@@ -74,6 +76,7 @@ class StepInfo:
     guidance_valid: jax.Array
     class_costs: jax.Array
     class_changed: jax.Array
+    class_lost: jax.Array
     class_lengths: jax.Array
     class_h: jax.Array | None = None
     class_accelerations: jax.Array | None = None

@@ -41,4 +41,5 @@ def straight_command_info(pose: jax.Array, command: jax.Array, *, robot_ok: jax.
         objective=jnp.zeros((), dtype), plan=plan, reference=plan,
         guidance_paths=jnp.zeros((1, horizon_steps + 1, 2), dtype),
         guidance_valid=jnp.zeros((1,), bool), class_costs=jnp.full((1,), jnp.inf, dtype),
-        class_changed=jnp.zeros((), bool), class_lengths=jnp.full((1,), jnp.inf, dtype))
+        class_changed=jnp.zeros((), bool), class_lost=jnp.zeros((), bool),
+        class_lengths=jnp.full((1,), jnp.inf, dtype))

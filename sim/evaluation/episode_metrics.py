@@ -54,7 +54,8 @@ robot - pedestrian) > 0 on the pedestrian's left.
 Guidance counts (`episode_guidance`, `batch_guidance`; their statistics:
 shine_sim.evaluation.reports), for planners that choose among guidance classes (Guidance-MPCC,
 SHINE). A replan is a control step taken while the episode ran (transition k above, k = 0..n-1);
-per-step fields of the Trajectory: n_classes, has_class, class_changed, differs_from_len (the
+per-step fields of the Trajectory: n_classes, has_class, class_changed, class_lost (the class
+followed before is known but no candidate continues it), differs_from_len (the
 followed class is not J_len's choice: the valid candidate of least guidance length, no consistency
 factor or dwell) and selected_h (the followed class differs from the straight line when some H !=
 0).
@@ -77,9 +78,10 @@ EPISODE_KEYS = ("success", "collision", "timeout", "path_length", "time_to_goal"
                 "n_encounters", "n_left", "n_right", "n_before", "n_after",
                 "active_collision", "passive_collision")
 GUIDANCE_EPISODE_KEYS = ("n_replans", "n_classes_total", "n_multi_class", "n_with_class",
-                         "n_differs_from_len", "n_differs_from_straight", "n_class_changes")
-GUIDANCE_FIELDS = ("active", "end_step", "selected_h", "has_class", "class_changed", "n_classes",
-                   "differs_from_len")
+                         "n_differs_from_len", "n_differs_from_straight", "n_class_changes",
+                         "n_class_lost")
+GUIDANCE_FIELDS = ("active", "end_step", "selected_h", "has_class", "class_changed", "class_lost",
+                   "n_classes", "differs_from_len")
 TRAJECTORY_FIELDS = ("robot_pose", "robot_velocity", "command", "pedestrian_positions",
                      "pedestrian_velocities", "pedestrian_mask", "goal", "active",
                      "reached_goal", "collided", "timed_out", "end_step")
@@ -294,12 +296,14 @@ def batch_metrics(trajs: Any, dt: float = 0.05,
 
 def guidance_counts(*, replan: jax.Array, n_classes: jax.Array, has_class: jax.Array,
                     differs_from_len: jax.Array, differs_from_straight: jax.Array,
-                    class_changed: jax.Array) -> dict[str, jax.Array]:
+                    class_changed: jax.Array, class_lost: jax.Array | None = None
+                    ) -> dict[str, jax.Array]:
     """Guidance counts of one episode from per-step arrays (..., T) (leading axes kept).
 
     replan bool: the steps taken while the episode ran (the only ones counted); n_classes int
     valid guidance classes; has_class, differs_from_len, differs_from_straight, class_changed
-    bool (the two "differs" counted where has_class). Returns int32 (...) arrays, keys
+    bool (the two "differs" counted where has_class); class_lost bool (None: never). Returns
+    int32 (...) arrays, keys
     GUIDANCE_EPISODE_KEYS.
     """
     replan = jnp.asarray(replan, bool)
@@ -312,7 +316,9 @@ def guidance_counts(*, replan: jax.Array, n_classes: jax.Array, has_class: jax.A
             "n_differs_from_len": count(with_class & jnp.asarray(differs_from_len, bool)),
             "n_differs_from_straight": count(with_class
                                              & jnp.asarray(differs_from_straight, bool)),
-            "n_class_changes": count(replan & jnp.asarray(class_changed, bool))}
+            "n_class_changes": count(replan & jnp.asarray(class_changed, bool)),
+            "n_class_lost": count(replan & (False if class_lost is None
+                                            else jnp.asarray(class_lost, bool)))}
 
 
 def episode_guidance(traj: Any) -> dict[str, jax.Array]:
@@ -323,7 +329,7 @@ def episode_guidance(traj: Any) -> dict[str, jax.Array]:
     return guidance_counts(replan=rows[1:] & rows[:-1], n_classes=traj.n_classes,
                            has_class=traj.has_class, differs_from_len=traj.differs_from_len,
                            differs_from_straight=jnp.any((h != 0) & jnp.isfinite(h), -1),
-                           class_changed=traj.class_changed)
+                           class_changed=traj.class_changed, class_lost=traj.class_lost)
 
 
 @jax.jit

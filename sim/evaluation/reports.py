@@ -7,7 +7,9 @@ Guidance statistics (`summarize_guidance`) of the per-episode guidance counts:
 - classes_per_replan = sum n_classes / replans; multi_class_share = replans with > 1 class /
   replans; differs_from_len_share, differs_from_straight_share = such replans / replans that
   follow a class (has_class), all pooled over the episodes' replans;
-  class_changes_per_episode = mean over episodes of the class_changed steps.
+  class_changes_per_episode = mean over episodes of the class_changed steps; class_lost_share =
+  replans on which the class followed before was known but no candidate continued it / replans
+  (pooled; the consistency factor and the dwell then have nothing to hold on to).
 - 95% intervals are clustered by episode (replans of one episode are not independent): the
   pooled ratios get the ratio estimator's linearised (cluster-robust) standard error over
   episodes, se = sqrt(sum_e (y_e - R x_e)^2 / (E (E - 1))) / mean_e x_e, with the Student t
@@ -55,12 +57,13 @@ MOTION_METRICS = ("path_length", "time_to_goal", "avg_speed", "path_irregularity
                   "avg_angular_velocity", "avg_acceleration", "avg_jerk")
 TABLE_METRICS = RATE_METRICS + MOTION_METRICS
 GUIDANCE_KEYS = ("classes_per_replan", "multi_class_share", "differs_from_len_share",
-                 "differs_from_straight_share", "class_changes_per_episode")
+                 "differs_from_straight_share", "class_changes_per_episode", "class_lost_share")
 GUIDANCE_LABELS = {"classes_per_replan": "classes per replan",
                    "multi_class_share": "replans with > 1 class",
                    "differs_from_len_share": "differs from J_len",
                    "differs_from_straight_share": "differs from straight",
-                   "class_changes_per_episode": "class changes per episode"}
+                   "class_changes_per_episode": "class changes per episode",
+                   "class_lost_share": "replans that lost the class"}
 
 # Our planner names -> the paper's column names.
 PLANNER_LABELS = {"social_force": "Social Force", "drl": "DRL", "lmpcc": "LMPCC",
@@ -107,6 +110,7 @@ def summarize_guidance(per_episode: Mapping[str, Any], level: float = 0.95) -> d
     ep = {k: np.asarray(per_episode[k], np.float64).reshape(-1) for k in GUIDANCE_EPISODE_KEYS}
     ratios = {"classes_per_replan": ("n_classes_total", "n_replans", math.inf),
               "multi_class_share": ("n_multi_class", "n_replans", 1.0),
+              "class_lost_share": ("n_class_lost", "n_replans", 1.0),
               "differs_from_len_share": ("n_differs_from_len", "n_with_class", 1.0),
               "differs_from_straight_share": ("n_differs_from_straight", "n_with_class", 1.0)}
     clip = lambda x, hi: x if not math.isfinite(x) else min(max(x, 0.0), hi)  # noqa: E731
