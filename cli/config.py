@@ -46,6 +46,7 @@ from shine_jax.errors import check_choice
 from shine_jax.mpc import STAGE_ALGEBRAS, MPCConfig
 from shine_jax.overrides import ConfigError
 from shine_jax.planner import BACKUP_SCHEDULES, PlannerConfig
+from shine_jax.prediction import KalmanConfig
 from shine_lab.attack import AttackConfig
 from shine_lab.branches import BranchConfig
 from shine_lab.diff import DiffConfig
@@ -203,10 +204,15 @@ def robot_planner(kind: str = "shine") -> PlannerConfig:
     instead of braking (mpc.on_failure = "least_violation"), keep a fresh class's path as a
     candidate during the dwell (keep_previous_path = "dwell"), and keep a pedestrian whose
     filtered position is uncertain further away (inflation_confidence = 0.95: new, coasting and
-    barely seen tracks; docs/config.md has the GPU measurement in four worlds);
-    docs/history/benchmarks-2026-12.md has what the first two buy."""
+    barely seen tracks; docs/config.md has the GPU measurement in four worlds), and filter
+    the tracks with a white-acceleration process noise of 0.25 m/s^2 instead of
+    KalmanConfig's 1.0 (kalman.acceleration_std: a smoother velocity estimate; the circle
+    crossing +3.7 and +4.2 points on two GPU runs of 1,024 paired episodes, the corridor,
+    groups and replays tied; docs/config.md); docs/history/benchmarks-2026-12.md has what the
+    first two buy."""
     return PlannerConfig(kind=kind, prediction="kalman", keep_previous_path="dwell",
                          inflation_confidence=0.95,
+                         kalman=KalmanConfig(acceleration_std=0.25),
                          mpc=MPCConfig(on_failure="least_violation"))
 
 

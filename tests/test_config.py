@@ -49,6 +49,7 @@ def test_bench_defaults_equal_the_old_construction(monkeypatch, backend):
 def test_other_bases_equal_the_old_defaults():
     from shine_jax.mpc import MPCConfig
     from shine_jax.planner import PlannerConfig
+    from shine_jax.prediction import KalmanConfig
     from shine_sim.evaluation.metrics import MetricsConfig
     from shine_train.candidates import CandidateConfig
     from shine_train.fit import TrainConfig
@@ -58,6 +59,7 @@ def test_other_bases_equal_the_old_defaults():
         assert tree.planner == PlannerConfig(kind=kind, prediction="kalman",
                                              keep_previous_path="dwell",
                                              inflation_confidence=0.95,
+                                             kalman=KalmanConfig(acceleration_std=0.25),
                                              mpc=MPCConfig(on_failure="least_violation"))
         assert tree.planner == config.robot_planner(kind)
     tree = config.resolve_tree(config.offline_base())
