@@ -36,12 +36,14 @@
 # episodes, 457 s; no slow compile), then `ab_worlds,finetune_eval` on one H100 (438 s). That
 # call's tarball did not come back: with eight logs copied beside it, $OUT held more
 # files than a call returns, so copy only the tarball (and at most a log or two) into $OUT.
-# Next, one call each: `LOOP_ALGEBRAS="kernel scalar"` algebra_loop (the closed loop's episodes
-# per minute with the kernels), `mpc_step` with `--against run.stage_algebra=kernel`, then
-# `ATTACK_BUDGET=14000` attack alone, `ab_worlds` in the circle crossing with the tracker
-# without noise (env.tracker.position_std=0,env.tracker.velocity_std=0; the exact-observation
-# arm gained 8.8 points there; issue 36), and `finetune_eval` in the corridor and the crossing
-# (FT_EVAL_SCENARIO) with the kept weights (results/2026-12-25/finetune_gpu/; issue 37).
+# The session of 2026-12-25 12:07 UTC: `ab_worlds,finetune_eval` (circle crossing arms at
+# seed 4, the fine-tune in the corridor) on one H100 (357 s), two failed starts, the same with
+# the filter arms at seed 5 and the crossing on one H200 (341 s), then `ab_worlds` of the
+# smoother filter in four worlds at seed 6 on one H100 (198 s; it shipped).
+# Next, one call each: the new shipped filter for LMPCC and Guidance-MPCC in the four worlds
+# (`worlds` part; the README's rows of those planners predate it), `LOOP_ALGEBRAS="kernel
+# scalar"` algebra_loop (the closed loop's episodes per minute with the kernels), `mpc_step`
+# with `--against run.stage_algebra=kernel`, and the headroom at 4,096 (four calls per family).
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
