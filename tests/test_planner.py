@@ -231,6 +231,29 @@ def test_head_on_switch_changes_class_exactly_once(kind):
     assert np.percentile(np.abs(jerk), 99) <= 40.0
 
 
+def test_class_lost_when_no_candidate_continues_the_known_class(planners):
+    """StepInfo.class_lost: the previous class is known and no candidate continues it. A ring of
+    people around the robot leaves guidance no path: lost once a class was followed, not from
+    the first step; far-off people leave the straight class found; never without guidance."""
+    ring = np.stack([np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)], -1)
+    for offset, want in ((0.0, True), (20.0, False)):
+        obs = observation().replace(
+            pedestrian_positions=jnp.asarray(0.5 * ring + [0.0, offset], jnp.float32),
+            pedestrian_velocities=jnp.zeros((6, 2)))
+        for kind in ("gmpcc", "lmpcc"):
+            planner, step = planners[kind]
+            state = planner.init(obs)
+            n = planner.config.mpc.horizon_steps
+            followed = state.replace(
+                previous_path=jnp.linspace(jnp.zeros(2), jnp.array([n * 0.2, 0.0]), n + 1),
+                previous_valid=jnp.array(True), previous_age=jnp.zeros((), jnp.int32))
+            first, later = step(state, obs)[2], step(followed, obs)[2]
+            assert not bool(first.class_lost), (kind, offset)  # nothing followed yet
+            assert bool(later.class_lost) == (want and kind == "gmpcc"), (kind, offset)
+            if kind == "gmpcc" and want:
+                assert int(later.n_classes) == 0 and not bool(later.class_changed)
+
+
 def test_keep_previous_path_dwell_re_adds_the_path_only_within_the_dwell():
     """keep_previous_path="dwell": when no candidate continues the class followed last, its
     clear previous path is re-added (and continues) only within min_dwell_steps of a class
