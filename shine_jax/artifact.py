@@ -74,9 +74,10 @@ def unpack(data: bytes, where: str) -> tuple[dict, dict[str, bytes]]:
         version = header.get("version") if isinstance(header, dict) else None
         raise CheckpointError(f"{where}: artifact version {version!r} is not "
                               f"supported (expected {VERSION}; re-export with `shine export`)")
-    summed = _HEADER_SUM.search(data[:end])
-    if summed is None or header.pop("header_sha256", None) != summed.group(1).decode() or (
-            hashlib.sha256(data[:summed.start()] + b"}").hexdigest() != summed.group(1).decode()):
+    summed = _HEADER_SUM.search(data[:end])  # the field parsed is this one: the line's last
+    header.pop("header_sha256", None)
+    if summed is None or (hashlib.sha256(data[:summed.start()] + b"}").hexdigest()
+                          != summed.group(1).decode()):
         raise CheckpointError(f"{where}: corrupt artifact header (checksum mismatch)")
     try:
         functions = [(str(f["name"]), int(f["bytes"]), str(f["sha256"]))

@@ -296,14 +296,13 @@ def batch_metrics(trajs: Any, dt: float = 0.05,
 
 def guidance_counts(*, replan: jax.Array, n_classes: jax.Array, has_class: jax.Array,
                     differs_from_len: jax.Array, differs_from_straight: jax.Array,
-                    class_changed: jax.Array, class_lost: jax.Array | None = None
-                    ) -> dict[str, jax.Array]:
+                    class_changed: jax.Array, class_lost: jax.Array) -> dict[str, jax.Array]:
     """Guidance counts of one episode from per-step arrays (..., T) (leading axes kept).
 
     replan bool: the steps taken while the episode ran (the only ones counted); n_classes int
     valid guidance classes; has_class, differs_from_len, differs_from_straight, class_changed
-    bool (the two "differs" counted where has_class); class_lost bool (None: never). Returns
-    int32 (...) arrays, keys
+    bool (the two "differs" counted where has_class); class_lost bool. Returns int32 (...)
+    arrays, keys
     GUIDANCE_EPISODE_KEYS.
     """
     replan = jnp.asarray(replan, bool)
@@ -317,8 +316,7 @@ def guidance_counts(*, replan: jax.Array, n_classes: jax.Array, has_class: jax.A
             "n_differs_from_straight": count(with_class
                                              & jnp.asarray(differs_from_straight, bool)),
             "n_class_changes": count(replan & jnp.asarray(class_changed, bool)),
-            "n_class_lost": count(replan & (False if class_lost is None
-                                            else jnp.asarray(class_lost, bool)))}
+            "n_class_lost": count(replan & jnp.asarray(class_lost, bool))}
 
 
 def episode_guidance(traj: Any) -> dict[str, jax.Array]:
