@@ -55,6 +55,12 @@
 #   (default 1024: the worlds part's size, so each row pairs with its row; issue 36 item 2).
 # branches: `shine branches` in corridor, crossflow and crossing, 256 episodes x 12 decisions
 #   x 4 classes each (issue 37).
+# branch_rate: `shine branches` alone on the card, one family after the other
+#   (BRANCH_RATE_SCENARIOS, default "crossflow corridor"), BRANCH_RATE_EPISODES episodes
+#   (default 1024) x BRANCH_RATE_DECISIONS decisions (default 4) x 4 classes: the branch
+#   program's rate after its compile (branches.json run.timing: every slot and the valid
+#   ones) and a family's table wall time against the issue's 100,000 per minute and 5 minutes
+#   (issue 37; BRANCH_RATE_LIMIT per family, default 240).
 # headroom: `shine branches --oracle` in HEADROOM_SCENARIOS (default "corridor crossflow"),
 #   HEADROOM_EPISODES episodes
 #   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
@@ -184,7 +190,7 @@ mkdir -p "$out"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # compile seconds in the results are compiles, not loads from the `shine` commands' cache
 export SHINE_COMPILE_CACHE=off
-profile=0 steprows=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0 kernels=0
+profile=0 steprows=0 branch_rate=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0 kernels=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -304,8 +310,9 @@ for part in ${parts//,/ }; do
       timeout "${DRL_BENCH_LIMIT:-$limit}" python -m benchmarks.drl_seeds --dir "$ds" \
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
+    branch_rate) branch_rate=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, ab_worlds, branches, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, ab_worlds, branches, branch_rate, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
        exit 2 ;;
   esac
 done
@@ -342,6 +349,16 @@ if [ "$algebra" = 1 ]; then
     --out "$out/algebra_mpc_u30" --parts mpc --mpc-variants fixed --batches 16384 --repeats 3 \
     --no-phases --no-ceilings --set run.stage_unroll=30 \
     --set run.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
+fi
+if [ "$branch_rate" = 1 ]; then
+  for sc in ${BRANCH_RATE_SCENARIOS:-crossflow corridor}; do
+    start=$(date +%s)
+    timeout "${BRANCH_RATE_LIMIT:-240}" python -m shine_cli branches --scenario "$sc" \
+      --episodes "${BRANCH_RATE_EPISODES:-1024}" \
+      --set branches.decisions="${BRANCH_RATE_DECISIONS:-4}" \
+      --out "$out/branch_rate/$sc" > "$out/branch_rate_$sc.log" 2>&1
+    echo "rc $? wall_s $(( $(date +%s) - start ))" >> "$out/branch_rate_$sc.log"
+  done
 fi
 if [ "$algebra_loop" = 1 ]; then
   for alg in ${LOOP_ALGEBRAS:-scalar matrix}; do

@@ -159,19 +159,22 @@ def run(tree, *, out, weights: str | None = None, progress: bool = True, log=pri
     t_run = max(t_branches - timing["compile_s"], 1e-9)
     if bar is not None:
         bar.close()
-    n_branches = int(np.prod(decisions.valid.shape))
+    n_branches = int(np.prod(decisions.valid.shape))  # every slot runs, a masked one too
+    n_valid = int(np.sum(decisions.valid & decisions.running[..., None]))  # feasible, running
     table = summarize(decisions, outcomes, config=cfg, kind=kind, seed=tree.seed)
     result = {"table": table, "config": overrides.to_dict(tree),
               "run": {"planner": kind, "episodes": tree.episodes,
                       "commit": provenance.commit(),
                       "device": jax.devices()[0].device_kind, "weights": weights,
-                      "branches": n_branches,
+                      "branches": n_branches, "valid_branches": n_valid,
                       "timing": {"collect_s": round(t_collect, 2),
                                  "branches_s": round(t_branches, 2),
                                  "branches_compile_s": round(timing["compile_s"], 2),
                                  "branches_per_minute": round(60 * n_branches / t_branches, 1),
                                  "branches_per_minute_compiled": round(
-                                     60 * n_branches / t_run, 1)}}}
+                                     60 * n_branches / t_run, 1),
+                                 "valid_branches_per_minute_compiled": round(
+                                     60 * n_valid / t_run, 1)}}}
     out.mkdir(parents=True, exist_ok=True)
     metrics.write_json(result, out / "branches.json")  # the table, before the oracle's hours
     if oracle:
