@@ -137,15 +137,62 @@ def same_class(h_a: jax.Array, h_b: jax.Array, mask: jax.Array | None = None) ->
     return jnp.all(equal, axis=-1)
 
 
+#: class_keys packs KEY_DIGITS rounded H entries of KEY_BITS bits each into one int32 key
+KEY_BITS = 5
+KEY_DIGITS = 6
+#: the largest |round(h_i)| a key holds exactly (a path passes a person once: h_i is 0 or +-1)
+KEY_RANGE = 2 ** (KEY_BITS - 1) - 1
+
+
+def class_keys(h: jax.Array, mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Integer keys of H vectors: two keys are equal iff same_class says the vectors are.
+
+    h: (..., K, M) H vectors; mask: (..., M) bool obstacles that count (one mask for the K
+    vectors). Returns (keys (..., K, ceil(M / KEY_DIGITS)) int32, exact (..., K) bool): each
+    counted entry rounded, offset by KEY_RANGE and packed KEY_BITS bits a digit, masked entries
+    as 0. exact is False where a counted entry is not finite or rounds beyond +-KEY_RANGE; the
+    key of such a vector is not its class (callers treat it as matching nothing). Comparing
+    ceil(M / 6) integers instead of M rounded floats is what makes first_of_class cheap.
+    """
+    r = jnp.round(h)
+    counted = jnp.ones(r.shape, bool) if mask is None else jnp.broadcast_to(
+        mask[..., None, :], r.shape)
+    fits = jnp.isfinite(r) & (jnp.abs(r) <= KEY_RANGE)
+    exact = jnp.all(fits | ~counted, axis=-1)
+    digits = jnp.where(counted & fits, r, 0.0).astype(jnp.int32) + KEY_RANGE
+    m = r.shape[-1]
+    n_keys = -(-m // KEY_DIGITS)
+    pad = n_keys * KEY_DIGITS - m
+    digits = jnp.concatenate(
+        [digits, jnp.full(digits.shape[:-1] + (pad,), KEY_RANGE, jnp.int32)], axis=-1)
+    digits = digits.reshape(digits.shape[:-1] + (n_keys, KEY_DIGITS))
+    weights = (2 ** (KEY_BITS * jnp.arange(KEY_DIGITS))).astype(jnp.int32)
+    return jnp.sum(digits * weights, axis=-1), exact
+
+
+def first_of_class_pairwise(h: jax.Array, valid: jax.Array,
+                            mask: jax.Array | None = None) -> jax.Array:
+    """first_of_class by its definition: same_class on every pair, entry by entry (K x K x M
+    rounded comparisons). The planner uses first_of_class, which must equal this; kept for
+    tests and for timing the two (benchmarks/dedup.py)."""
+    k = h.shape[-2]
+    m = None if mask is None else mask[..., None, None, :]
+    eq = same_class(h[..., :, None, :], h[..., None, :, :], m)  # (K, K): eq[i, j] class i == j
+    earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
+    return valid & ~jnp.any(eq & earlier & valid[..., None, :], axis=-1)
+
+
 def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     """Fixed-size deduplication: marks the first valid member of each class.
 
     h: (K, M) H vectors; valid: (K,) bool; mask: (M,) bool obstacles that count.
-    Returns (K,) bool, True for valid entries with no earlier valid entry of the same class.
+    Returns (K,) bool, True for valid entries with no earlier valid entry of the same class
+    (same_class; compared through class_keys: a vector whose key is not exact matches nothing).
     """
     k = h.shape[-2]
-    m = None if mask is None else mask[..., None, None, :]
-    eq = same_class(h[..., :, None, :], h[..., None, :, :], m)  # (K, K): eq[i, j] class i == j
+    keys, exact = class_keys(h, mask)
+    eq = jnp.all(keys[..., :, None, :] == keys[..., None, :, :], axis=-1)  # (K, K): i == j
+    eq = eq & exact[..., :, None] & exact[..., None, :]
     earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
     duplicate = jnp.any(eq & earlier & valid[..., None, :], axis=-1)
     return valid & ~duplicate

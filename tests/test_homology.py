@@ -8,7 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shine_jax.homology import (
+    class_keys,
     first_of_class,
+    first_of_class_pairwise,
     h_signature,
     reference_path,
     relative_h,
@@ -222,6 +224,46 @@ def test_first_of_class_marks_one_per_class_among_valid():
     np.testing.assert_array_equal(first, [False, True, True, True, False])
     batched = jax.vmap(first_of_class)(jnp.stack([h, h]), jnp.stack([valid, valid]))
     np.testing.assert_array_equal(batched[1], first)
+
+
+@pytest.mark.parametrize("k,m", [(1, 0), (7, 5), (40, 6), (33, 13)])
+@pytest.mark.parametrize("masked", [False, True])
+def test_first_of_class_keys_match_the_pairwise_test(k, m, masked):
+    """Packed integer keys give the pairwise same_class answer on 64 random cases a shape: H
+    entries in -2..2 with rounding noise, duplicated rows, masked pedestrians (masked entries
+    far out of range or NaN, which must not count), M from none to more than two keys."""
+    rng = np.random.default_rng(1000 * k + 10 * m + masked)
+    h = rng.integers(-2, 3, (64, k, m)).astype(np.float32)
+    for b in range(64):
+        h[b, rng.random(k) < 0.5] = h[b, rng.integers(0, k)]  # duplicates
+    h += rng.uniform(-0.3, 0.3, h.shape).astype(np.float32)
+    valid = rng.random((64, k)) < 0.8
+    mask = rng.random((64, m)) < 0.7 if masked else np.ones((64, m), bool)
+    far = np.where(rng.random(h.shape) < 0.5, np.nan, 40.0).astype(np.float32)
+    h = np.where(mask[:, None, :], h, far)
+    args = (jnp.asarray(h), jnp.asarray(valid), jnp.asarray(mask))
+    got = jax.jit(jax.vmap(first_of_class))(*args)
+    want = jax.jit(jax.vmap(first_of_class_pairwise))(*args)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    if not masked:  # without a mask: the same
+        np.testing.assert_array_equal(np.asarray(jax.vmap(first_of_class)(*args[:2])),
+                                      np.asarray(want))
+
+
+def test_class_keys_are_equal_iff_same_class_and_flag_what_they_cannot_hold():
+    h = jnp.array([[1.0, 0.0, -1.0] * 3, [1.0, 0.0, -1.0] * 3, [1.0, 0.0, 1.0] * 3,
+                   [20.0, 0.0, 0.0] * 3])
+    keys, exact = class_keys(h)
+    assert keys.shape == (4, 2) and keys.dtype == jnp.int32
+    assert bool(jnp.all(keys[0] == keys[1])) and not bool(jnp.all(keys[0] == keys[2]))
+    np.testing.assert_array_equal(exact, [True, True, True, False])  # 20 is beyond KEY_RANGE
+    # a masked-out entry does not count, whatever it holds
+    mask = jnp.array([True, True, False] * 3)
+    keys, exact = class_keys(h[:3], mask)
+    assert bool(jnp.all(keys[0] == keys[2])) and bool(jnp.all(exact))
+    # the out-of-range vector matches nothing, not even its copy
+    first = first_of_class(jnp.stack([h[3], h[3]]), jnp.array([True, True]))
+    np.testing.assert_array_equal(first, [True, True])
 
 
 # --- classes across replans: relative_h and shift_path -------------------------------------------

@@ -1,0 +1,104 @@
+"""The guidance's class deduplication, packed integer keys against the pairwise test (issue 40).
+
+    python -m benchmarks.dedup --out DIR [--repeats N] [--single-thread] [--batch B]
+
+`shine_jax.homology.first_of_class` (what ships: each H vector packed into ceil(M / 6) int32
+keys, K x K key comparisons) against `first_of_class_pairwise` (its definition and the version
+before: K x K x M rounded comparisons), in the shipped SHINE step on the example scene
+(export.example_inputs, 12 pedestrians, shipped weights). The pairwise version is patched into
+the guidance modules for the second compiled step, so the two programs differ in that one
+function. Checks that every output of the step is the same, times the two in alternating blocks
+(shine_jax.latency's method, paired p50 ratio) and records XLA's cost analysis (FLOPs, bytes)
+per step at batch 1 and per item at --batch. Writes DIR/latency.json in `shine latency
+--against`'s schema ("in_process": keys, "against": pairwise) plus "identical" and "cost".
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.dedup", description=__doc__.split(
+        "\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="output directory (created)")
+    p.add_argument("--repeats", type=int, default=400, help="timed steps per version")
+    p.add_argument("--warmup", type=int, default=5, help="untimed steps per version")
+    p.add_argument("--batch", type=int, default=256, help="batch of the per-item cost analysis")
+    p.add_argument("--single-thread", action="store_true",
+                   help="one XLA CPU thread (set before jax starts)")
+    args = p.parse_args(argv)
+    if args.repeats < 100 or args.warmup < 0 or args.batch < 1:
+        p.error("need --repeats >= 100 (the paired ratio's blocks), --warmup >= 0, --batch >= 1")
+    return args
+
+
+def _cost(fn, *args) -> dict:
+    import jax
+
+    compiled = jax.jit(fn).lower(*args).compile()
+    ca = compiled.cost_analysis()
+    ca = ca[0] if isinstance(ca, list) else ca
+    return {"flops": float(ca.get("flops", 0.0)), "bytes": float(ca.get("bytes accessed", 0.0))}
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from shine_jax import latency
+
+    threaded = latency.limit_to_one_thread() if args.single_thread else False
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from benchmarks.common import write_report
+    from shine_jax import export, homology
+    from shine_jax.guidance import classes, smoothing
+
+    planner = export.build_planner("shine", params=None)
+    state, obs = export.example_inputs(seed=0, planner=planner)
+    batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.batch,) + x.shape), (state, obs))
+    step = lambda s, o: planner.step(s, o)  # noqa: E731  (a fresh function: a fresh trace)
+    shipped = jax.jit(step).lower(state, obs).compile()
+    cost = {"keys": {"batch_1": _cost(step, state, obs),
+                     f"batch_{args.batch}": _cost(jax.vmap(step), *batched)}}
+    saved = classes.first_of_class, smoothing.first_of_class
+    classes.first_of_class = smoothing.first_of_class = homology.first_of_class_pairwise
+    try:
+        step_b = lambda s, o: planner.step(s, o)  # noqa: E731
+        pairwise = jax.jit(step_b).lower(state, obs).compile()
+        cost["pairwise"] = {"batch_1": _cost(step_b, state, obs),
+                            f"batch_{args.batch}": _cost(jax.vmap(step_b), *batched)}
+    finally:
+        classes.first_of_class, smoothing.first_of_class = saved
+    same = [bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
+            for a, b in zip(jax.tree.leaves(shipped(state, obs)),
+                            jax.tree.leaves(pairwise(state, obs)), strict=True)]
+    times = latency._time_interleaved([(shipped, (state, obs)), (pairwise, (state, obs))],
+                                      args.repeats, args.warmup)
+    dev = jax.devices()[0]
+    result = {"planner": "shine", "device": dev.platform, "device_kind": dev.device_kind,
+              "single_thread": bool(threaded), "repeats": args.repeats, "warmup": args.warmup,
+              "pedestrians": 12, "weights": "shipped all", "jax_version": jax.__version__,
+              "timing": f"interleaved blocks of {latency.BLOCK} steps",
+              "in_process": latency._stats(times[0]),
+              "against": {"label": "the pairwise class test (before)",
+                          **latency._stats(times[1])},
+              "against_over_in_process": latency.paired_p50_ratio(times[1], times[0]),
+              "identical": all(same), "outputs": len(same), "cost": cost}
+    for name, key in (("keys (shipped)", "in_process"), ("pairwise (before)", "against")):
+        c = cost["keys" if key == "in_process" else "pairwise"]
+        print(f"{name:18s} p50 {result[key]['p50_ms']:.3f} ms  "
+              f"{c['batch_1']['flops'] / 1e6:.2f} MFLOP, {c['batch_1']['bytes'] / 1e6:.2f} MB "
+              f"per step")
+    r = result["against_over_in_process"]
+    print(f"pairwise p50 / keys p50 = {r['ratio']:.3f} [{r['ci'][0]:.3f}, {r['ci'][1]:.3f}]; "
+          f"identical outputs: {result['identical']} ({len(same)} leaves)")
+    write_report(args.out, "latency.json", result)
+    return 0 if result["identical"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
