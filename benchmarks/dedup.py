@@ -1,6 +1,7 @@
 """The guidance's class deduplication, packed integer keys against the pairwise test (issue 40).
 
     python -m benchmarks.dedup --out DIR [--repeats N] [--single-thread] [--batch B]
+                               [--guidance-batches B,B,...]
 
 `shine_jax.homology.first_of_class` (what ships: each H vector packed into ceil(M / 6) int32
 keys, K x K key comparisons) against `first_of_class_pairwise` (its definition and the version
@@ -11,6 +12,9 @@ function. Checks that every output of the step is the same, times the two in alt
 (shine_jax.latency's method, paired p50 ratio) and records XLA's cost analysis (FLOPs, bytes)
 per step at batch 1 and per item at --batch. Writes DIR/latency.json in `shine latency
 --against`'s schema ("in_process": keys, "against": pairwise) plus "identical" and "cost".
+--guidance-batches: also the guidance plan alone, vmapped over that many random crowds
+(benchmarks.profile's scenes, M = 12), both versions interleaved: "guidance" in the JSON, ms per
+batch and plans per second (a GPU's figure for issue 40's guidance row).
 """
 
 from __future__ import annotations
@@ -27,12 +31,62 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=400, help="timed steps per version")
     p.add_argument("--warmup", type=int, default=5, help="untimed steps per version")
     p.add_argument("--batch", type=int, default=256, help="batch of the per-item cost analysis")
+    p.add_argument("--guidance-batches", default="",
+                   help="comma-separated batches of the guidance-alone timing (default: none)")
     p.add_argument("--single-thread", action="store_true",
                    help="one XLA CPU thread (set before jax starts)")
     args = p.parse_args(argv)
     if args.repeats < 100 or args.warmup < 0 or args.batch < 1:
         p.error("need --repeats >= 100 (the paired ratio's blocks), --warmup >= 0, --batch >= 1")
+    try:
+        args.guidance_batches = [int(b) for b in args.guidance_batches.split(",") if b]
+    except ValueError:
+        p.error(f"--guidance-batches: comma-separated integers, got {args.guidance_batches!r}")
+    if any(b < 1 for b in args.guidance_batches):
+        p.error("--guidance-batches must be >= 1")
     return args
+
+
+def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
+    """The guidance plan alone at each batch, keys against pairwise, interleaved."""
+    import jax
+    import numpy as np
+
+    from benchmarks.profile import guidance_scenes
+    from shine_jax import guidance, homology, latency
+    from shine_jax.guidance import classes, smoothing
+    from shine_jax.guidance.config import GuidanceConfig
+
+    cfg = GuidanceConfig()
+    plan = lambda key, s, v, g, c, o, r: guidance.plan(  # noqa: E731
+        key, start=s, start_velocity=v, goals=g, goal_costs=c, obstacles=o, obstacle_radii=r,
+        config=cfg)
+    rows = []
+    for b in batches:
+        args = jax.device_put(guidance_scenes(np.random.default_rng(b), b, 12, cfg.horizon_steps,
+                                              cfg.dt))
+        keys = jax.random.split(jax.random.PRNGKey(0), b)
+        shipped = jax.jit(jax.vmap(plan)).lower(keys, *args).compile()
+        saved = classes.first_of_class, smoothing.first_of_class
+        classes.first_of_class = smoothing.first_of_class = homology.first_of_class_pairwise
+        try:
+            pairwise = jax.jit(jax.vmap(lambda *a: plan(*a))).lower(keys, *args).compile()
+        finally:
+            classes.first_of_class, smoothing.first_of_class = saved
+        same = all(bool(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
+                   for x, y in zip(jax.tree.leaves(shipped(keys, *args)),
+                                   jax.tree.leaves(pairwise(keys, *args)), strict=True))
+        t = latency._time_interleaved([(shipped, (keys, *args)), (pairwise, (keys, *args))],
+                                      repeats, warmup)
+        row = {"batch": b, "identical": same,
+               "keys_ms": float(np.median(t[0]) * 1e3), "pairwise_ms": float(np.median(t[1]) * 1e3),
+               "pairwise_over_keys": latency.paired_p50_ratio(t[1], t[0])}
+        row["keys_plans_per_s"] = b / row["keys_ms"] * 1e3
+        row["pairwise_plans_per_s"] = b / row["pairwise_ms"] * 1e3
+        print(f"guidance x{b}: keys {row['keys_ms']:.3f} ms ({row['keys_plans_per_s']:,.0f} "
+              f"plans/s), pairwise {row['pairwise_ms']:.3f} ms; identical: {same}")
+        rows.append(row)
+    return rows
 
 
 def _cost(fn, *args) -> dict:
@@ -88,6 +142,10 @@ def main(argv=None) -> int:
                           **latency._stats(times[1])},
               "against_over_in_process": latency.paired_p50_ratio(times[1], times[0]),
               "identical": all(same), "outputs": len(same), "cost": cost}
+    if args.guidance_batches:
+        result["guidance"] = _guidance_rows(args.guidance_batches, args.repeats, args.warmup)
+        result["identical"] = result["identical"] and all(r["identical"]
+                                                          for r in result["guidance"])
     for name, key in (("keys (shipped)", "in_process"), ("pairwise (before)", "against")):
         c = cost["keys" if key == "in_process" else "pairwise"]
         print(f"{name:18s} p50 {result[key]['p50_ms']:.3f} ms  "

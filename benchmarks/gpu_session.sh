@@ -61,6 +61,9 @@
 #   program's rate after its compile (branches.json run.timing: every slot and the valid
 #   ones) and a family's table wall time against the issue's 100,000 per minute and 5 minutes
 #   (issue 37; BRANCH_RATE_LIMIT per family, default 240).
+# dedup: `python -m benchmarks.dedup` alone on the card: the shipped step and the guidance
+#   plan at batch 256 / 4,096 / 16,384 with the packed-key class deduplication against the
+#   pairwise test it replaced, interleaved, outputs compared (issue 40; DEDUP_LIMIT, default 150).
 # headroom: `shine branches --oracle` in HEADROOM_SCENARIOS (default "corridor crossflow"),
 #   HEADROOM_EPISODES episodes
 #   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
@@ -79,7 +82,8 @@
 #   DIR/imitation.npz); the weights are written after every round, so a time limit leaves the
 #   last finished one (finetune.json: "finished": false).
 # finetune_eval: the same three evaluations of FT_DIR's shine_finetuned.msgpack (default
-#   DIR/finetune, e.g. an earlier call's, carried in) in FT_EVAL_SCENARIO, into
+#   DIR/finetune, e.g. an earlier call's, carried in) in each of FT_EVAL_SCENARIO (one
+#   scenario or several, space-separated, side by side on the card), into
 #   DIR/finetune_SCENARIO/.
 # replay: the replays (558 screened tracks) for LMPCC, Guidance-MPCC and SHINE, with the
 #   success on the episodes whose recorded human kept clear of everyone (issue 36).
@@ -190,7 +194,7 @@ mkdir -p "$out"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # compile seconds in the results are compiles, not loads from the `shine` commands' cache
 export SHINE_COMPILE_CACHE=off
-profile=0 steprows=0 branch_rate=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0 kernels=0
+profile=0 steprows=0 branch_rate=0 dedup=0 wires=0 algebra=0 algebra_loop=0 mpc_step=0 bench4096=0 kernels=0
 for part in ${parts//,/ }; do
   case "$part" in
     worlds)
@@ -279,15 +283,17 @@ for part in ${parts//,/ }; do
           > "$out/finetune_baselines.log" 2>&1 &
       fi ;;
     finetune_eval)
-      ft="${FT_DIR:-$out/finetune}" sc=${FT_EVAL_SCENARIO:-crossflow}
-      ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"
-      timeout "$limit" python -m shine_cli bench $ev --planners shine \
-        --weights "$ft/shine_finetuned.msgpack" --out "$out/finetune_$sc/eval_finetuned" \
-        > "$out/finetune_eval_$sc.log" 2>&1 &
-      timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
-          --out $out/finetune_$sc/eval_shipped && python -m shine_cli bench $ev \
-          --planners gmpcc --set planner.heuristic=H0_rule --out $out/finetune_$sc/eval_h0_rule" \
-        > "$out/finetune_eval_baselines_$sc.log" 2>&1 & ;;
+      ft="${FT_DIR:-$out/finetune}"
+      for sc in ${FT_EVAL_SCENARIO:-crossflow}; do
+        ev="--scenario $sc --seed 101 --episodes ${EVAL_EPISODES:-4096} --chunk ${EVAL_CHUNK:-2048}"
+        timeout "$limit" python -m shine_cli bench $ev --planners shine \
+          --weights "$ft/shine_finetuned.msgpack" --out "$out/finetune_$sc/eval_finetuned" \
+          > "$out/finetune_eval_$sc.log" 2>&1 &
+        timeout "$limit" bash -c "python -m shine_cli bench $ev --planners gmpcc,shine \
+            --out $out/finetune_$sc/eval_shipped && python -m shine_cli bench $ev \
+            --planners gmpcc --set planner.heuristic=H0_rule --out $out/finetune_$sc/eval_h0_rule" \
+          > "$out/finetune_eval_baselines_$sc.log" 2>&1 &
+      done ;;
     wires) wires=1 ;;
     algebra) algebra=1 ;;
     algebra_loop) algebra_loop=1 ;;
@@ -311,8 +317,9 @@ for part in ${parts//,/ }; do
         --out "$ds" --episodes "${DRL_EPISODES:-1000}" > "$out/drl_seeds_bench.log" 2>&1 & ;;
     profile) profile=1 ;;
     branch_rate) branch_rate=1 ;;
+    dedup) dedup=1 ;;
     steprows) steprows=1 ;;
-    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, ab_worlds, branches, branch_rate, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
+    *) echo "gpu_session.sh: unknown part $part (worlds, inflated, ab_worlds, branches, branch_rate, dedup, replay, headroom, finetune, finetune_eval, attack, tune, crowd, drl_seeds, drl_seeds_bench, tune_window, profile, steprows, wires, algebra, algebra_loop, mpc_step, bench4096, kernels)" >&2
        exit 2 ;;
   esac
 done
@@ -349,6 +356,10 @@ if [ "$algebra" = 1 ]; then
     --out "$out/algebra_mpc_u30" --parts mpc --mpc-variants fixed --batches 16384 --repeats 3 \
     --no-phases --no-ceilings --set run.stage_unroll=30 \
     --set run.stage_algebra=scalar > "$out/algebra_mpc_u30.log" 2>&1
+fi
+if [ "$dedup" = 1 ]; then
+  timeout "${DEDUP_LIMIT:-150}" python -m benchmarks.dedup --out "$out/dedup" --repeats 200 \
+    --guidance-batches 256,4096,16384 > "$out/dedup.log" 2>&1
 fi
 if [ "$branch_rate" = 1 ]; then
   for sc in ${BRANCH_RATE_SCENARIOS:-crossflow corridor}; do
