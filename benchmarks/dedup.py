@@ -3,15 +3,17 @@
     python -m benchmarks.dedup --out DIR [--repeats N] [--single-thread] [--batch B]
                                [--guidance-batches B,B,...]
 
-`shine_jax.homology.first_of_class` (what ships: each H vector packed into ceil(M / 6) int32
-keys, K x K key comparisons) against `first_of_class_pairwise` (its definition and the version
-before: K x K x M rounded comparisons), in the shipped SHINE step on the example scene
-(export.example_inputs, 12 pedestrians, shipped weights). The pairwise version is patched into
-the guidance modules for the second compiled step, so the two programs differ in that one
-function. Checks that every output of the step is the same, times the two in alternating blocks
-(shine_jax.latency's method, paired p50 ratio) and records XLA's cost analysis (FLOPs, bytes)
-per step at batch 1 and per item at --batch. Writes DIR/latency.json in `shine latency
---against`'s schema ("in_process": keys, "against": pairwise) plus "identical" and "cost".
+`shine_jax.homology.same_class_matrix` and `first_of_class` (what ships: each H vector packed
+into ceil(M / 6) int32 keys, K x K key comparisons; the guidance's class deduplication and its
+connector replacement) against `same_class_matrix_pairwise` / `first_of_class_pairwise` (the
+definitions and the versions before: K x K x M rounded comparisons), in the shipped SHINE step
+on the example scene (export.example_inputs, 12 pedestrians, shipped weights). The pairwise
+versions are patched into the guidance modules for the second compiled step, so the two
+programs differ in those functions only. Checks that every output of the step is the same,
+times the two in alternating blocks (shine_jax.latency's method, paired p50 ratio) and records
+XLA's cost analysis (FLOPs, bytes) per step at batch 1 and per item at --batch. Writes
+DIR/latency.json in `shine latency --against`'s schema ("in_process": keys, "against":
+pairwise) plus "identical" and "cost".
 --guidance-batches: also the guidance plan alone, vmapped over that many random crowds
 (benchmarks.profile's scenes, M = 12), both versions interleaved: "guidance" in the JSON, ms per
 batch and plans per second (a GPU's figure for issue 40's guidance row).
@@ -53,8 +55,7 @@ def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
     import numpy as np
 
     from benchmarks.profile import guidance_scenes
-    from shine_jax import guidance, homology, latency
-    from shine_jax.guidance import classes, smoothing
+    from shine_jax import guidance, latency
     from shine_jax.guidance.config import GuidanceConfig
 
     cfg = GuidanceConfig()
@@ -67,12 +68,11 @@ def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
                                               cfg.dt))
         keys = jax.random.split(jax.random.PRNGKey(0), b)
         shipped = jax.jit(jax.vmap(plan)).lower(keys, *args).compile()
-        saved = classes.first_of_class, smoothing.first_of_class
-        classes.first_of_class = smoothing.first_of_class = homology.first_of_class_pairwise
+        undo = _patch_pairwise()
         try:
             pairwise = jax.jit(jax.vmap(lambda *a: plan(*a))).lower(keys, *args).compile()
         finally:
-            classes.first_of_class, smoothing.first_of_class = saved
+            undo()
         same = all(bool(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
                    for x, y in zip(jax.tree.leaves(shipped(keys, *args)),
                                    jax.tree.leaves(pairwise(keys, *args)), strict=True))
@@ -87,6 +87,20 @@ def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
               f"plans/s), pairwise {row['pairwise_ms']:.3f} ms; identical: {same}")
         rows.append(row)
     return rows
+
+
+def _patch_pairwise():
+    """Put the pairwise versions into the guidance modules; returns a function that undoes it."""
+    from shine_jax import homology
+    from shine_jax.guidance import classes, roadmap, smoothing
+
+    saved = classes.first_of_class, smoothing.first_of_class, roadmap.same_class_matrix
+    classes.first_of_class = smoothing.first_of_class = homology.first_of_class_pairwise
+    roadmap.same_class_matrix = homology.same_class_matrix_pairwise
+
+    def undo():
+        classes.first_of_class, smoothing.first_of_class, roadmap.same_class_matrix = saved
+    return undo
 
 
 def _cost(fn, *args) -> dict:
@@ -108,8 +122,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from benchmarks.common import write_report
-    from shine_jax import export, homology
-    from shine_jax.guidance import classes, smoothing
+    from shine_jax import export
 
     planner = export.build_planner("shine", params=None)
     state, obs = export.example_inputs(seed=0, planner=planner)
@@ -118,15 +131,14 @@ def main(argv=None) -> int:
     shipped = jax.jit(step).lower(state, obs).compile()
     cost = {"keys": {"batch_1": _cost(step, state, obs),
                      f"batch_{args.batch}": _cost(jax.vmap(step), *batched)}}
-    saved = classes.first_of_class, smoothing.first_of_class
-    classes.first_of_class = smoothing.first_of_class = homology.first_of_class_pairwise
+    undo = _patch_pairwise()
     try:
         step_b = lambda s, o: planner.step(s, o)  # noqa: E731
         pairwise = jax.jit(step_b).lower(state, obs).compile()
         cost["pairwise"] = {"batch_1": _cost(step_b, state, obs),
                             f"batch_{args.batch}": _cost(jax.vmap(step_b), *batched)}
     finally:
-        classes.first_of_class, smoothing.first_of_class = saved
+        undo()
     same = [bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
             for a, b in zip(jax.tree.leaves(shipped(state, obs)),
                             jax.tree.leaves(pairwise(state, obs)), strict=True)]

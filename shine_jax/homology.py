@@ -170,16 +170,30 @@ def class_keys(h: jax.Array, mask: jax.Array | None = None) -> tuple[jax.Array, 
     return jnp.sum(digits * weights, axis=-1), exact
 
 
+def same_class_matrix_pairwise(h: jax.Array, mask: jax.Array | None = None) -> jax.Array:
+    """same_class_matrix by its definition: same_class on every pair, entry by entry (K x K x M
+    rounded comparisons). The planner uses same_class_matrix, which must equal this on finite
+    H vectors; kept for tests and for timing the two (benchmarks/dedup.py)."""
+    m = None if mask is None else mask[..., None, None, :]
+    return same_class(h[..., :, None, :], h[..., None, :, :], m)
+
+
 def first_of_class_pairwise(h: jax.Array, valid: jax.Array,
                             mask: jax.Array | None = None) -> jax.Array:
-    """first_of_class by its definition: same_class on every pair, entry by entry (K x K x M
-    rounded comparisons). The planner uses first_of_class, which must equal this; kept for
-    tests and for timing the two (benchmarks/dedup.py)."""
+    """first_of_class on same_class_matrix_pairwise (the version before the keys)."""
     k = h.shape[-2]
-    m = None if mask is None else mask[..., None, None, :]
-    eq = same_class(h[..., :, None, :], h[..., None, :, :], m)  # (K, K): eq[i, j] class i == j
+    eq = same_class_matrix_pairwise(h, mask)  # (K, K): eq[i, j] class i == j
     earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
     return valid & ~jnp.any(eq & earlier & valid[..., None, :], axis=-1)
+
+
+def same_class_matrix(h: jax.Array, mask: jax.Array | None = None) -> jax.Array:
+    """(..., K, K) bool: [i, j] True where vectors i and j of h (..., K, M) name the same class
+    (same_class, compared through class_keys; a vector whose key is not exact matches nothing,
+    itself included, as a NaN entry does under same_class). mask (..., M): as class_keys."""
+    keys, exact = class_keys(h, mask)
+    eq = jnp.all(keys[..., :, None, :] == keys[..., None, :, :], axis=-1)
+    return eq & exact[..., :, None] & exact[..., None, :]
 
 
 def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None) -> jax.Array:
@@ -187,12 +201,10 @@ def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None
 
     h: (K, M) H vectors; valid: (K,) bool; mask: (M,) bool obstacles that count.
     Returns (K,) bool, True for valid entries with no earlier valid entry of the same class
-    (same_class; compared through class_keys: a vector whose key is not exact matches nothing).
+    (same_class_matrix).
     """
     k = h.shape[-2]
-    keys, exact = class_keys(h, mask)
-    eq = jnp.all(keys[..., :, None, :] == keys[..., None, :, :], axis=-1)  # (K, K): i == j
-    eq = eq & exact[..., :, None] & exact[..., None, :]
+    eq = same_class_matrix(h, mask)  # (K, K): eq[i, j] class i == j
     earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
     duplicate = jnp.any(eq & earlier & valid[..., None, :], axis=-1)
     return valid & ~duplicate

@@ -15,6 +15,8 @@ from shine_jax.homology import (
     reference_path,
     relative_h,
     same_class,
+    same_class_matrix,
+    same_class_matrix_pairwise,
     shift_path,
 )
 
@@ -245,6 +247,9 @@ def test_first_of_class_keys_match_the_pairwise_test(k, m, masked):
     got = jax.jit(jax.vmap(first_of_class))(*args)
     want = jax.jit(jax.vmap(first_of_class_pairwise))(*args)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    np.testing.assert_array_equal(  # the pair matrix itself (the connectors' replacement rule)
+        np.asarray(jax.jit(jax.vmap(same_class_matrix))(args[0], args[2])),
+        np.asarray(jax.jit(jax.vmap(same_class_matrix_pairwise))(args[0], args[2])))
     if not masked:  # without a mask: the same
         np.testing.assert_array_equal(np.asarray(jax.vmap(first_of_class)(*args[:2])),
                                       np.asarray(want))

@@ -16,7 +16,7 @@ from shine_jax.guidance.fan import pierce_counts, triangle_fan
 from shine_jax.guidance.geometry import first_true, space_time_visible, squared_norm, step_velocity
 from shine_jax.guidance.sampling import Samples
 from shine_jax.guidance.scene import Scene
-from shine_jax.homology import same_class
+from shine_jax.homology import same_class_matrix
 
 
 def pick_goal(fits: jax.Array, score: jax.Array, rule: str) -> jax.Array:
@@ -272,7 +272,7 @@ def admit_connectors(sc: Scene, s: Samples, con: _Connectors, h_sub, h_poly,
     cand, g_from, c_to, smooth = con.cand, con.g_from, con.c_to, con.smooth
     order = jnp.arange(cfg.n_samples)
     same = (cand[:, None] & cand[None] & (g_from[:, None] == g_from[None])
-            & (c_to[:, None] == c_to[None]) & same_class(h_sub[:, None], h_sub[None], sc.mask))
+            & (c_to[:, None] == c_to[None]) & same_class_matrix(h_sub, sc.mask))
     better = ((smooth[None] < smooth[:, None])
               | ((smooth[None] == smooth[:, None]) & (order[None] < order[:, None])))
     best = cand & ~jnp.any(same & better, axis=1)
