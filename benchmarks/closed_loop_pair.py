@@ -3,6 +3,7 @@ side by side: per planner, each run's throughput and success, and the paired suc
 difference on the same episodes.
 
     python -m benchmarks.closed_loop_pair A_DIR B_DIR --out FILE [--labels A,B]
+                                          [--planners PA,PB]
 
 A_DIR and B_DIR each hold a closed_loop.json and its episodes.csv (one batch per planner, e.g.
 the same tree with one setting changed: `--set run.stage_algebra=scalar`), or each a `shine
@@ -12,9 +13,11 @@ for each planner both runs' rows (episodes per minute, ms per control period, th
 batch ran, the first call's seconds) and, on the episodes both ran, the counts of episodes both
 succeed on, only A, only B and neither, McNemar's exact p, B minus A with Newcombe's paired
 interval ("tie" when it holds zero), and the mean time-to-goal difference over the episodes both
-finish. A missing or malformed file, runs of other episodes (scenario, seed, episode count or
-pedestrians differ), of other devices, or with no episode in common are one-line errors
-(exit 2).
+finish. --planners PA,PB pairs planner PA of A_DIR with planner PB of B_DIR instead (two planners
+of the same seeded episodes run in separate calls, e.g. SHINE against Guidance-MPCC); the entry
+is named "PA-vs-PB". A missing or malformed file, runs of other episodes (scenario, seed,
+episode count or pedestrians differ), of other devices, or with no episode in common are
+one-line errors (exit 2).
 """
 
 from __future__ import annotations
@@ -82,6 +85,13 @@ def _row(meta: dict, planner: str) -> dict:
     raise PairError(f"closed_loop.json has no row for {planner}")
 
 
+def _renamed(meta: dict, planner: str, entry: str) -> dict:
+    """meta with planner's closed-loop row named entry (for a cross pairing)."""
+    rows = [dict(r, planner=entry) if r["planner"] == planner else r
+            for r in meta.get("rows", [])]
+    return dict(meta, rows=rows)
+
+
 SAME_EPISODES = ("scenario", "seed", "n_peds")  # config keys two paired runs must share
 
 
@@ -96,10 +106,18 @@ def _check_same_episodes(meta_a: dict, meta_b: dict, a_dir: Path, b_dir: Path) -
                         f"{meta_b.get('device')}: pair runs of one device")
 
 
-def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str]) -> dict:
+def pair(a_dir: Path, b_dir: Path, labels: tuple[str, str],
+         cross: tuple[str, str] | None = None) -> dict:
     meta_a, ep_a = read_run(a_dir)
     meta_b, ep_b = read_run(b_dir)
     _check_same_episodes(meta_a, meta_b, a_dir, b_dir)
+    if cross is not None:  # planner cross[0] of A against planner cross[1] of B, as one entry
+        for run, eps, name in ((a_dir, ep_a, cross[0]), (b_dir, ep_b, cross[1])):
+            if name not in eps:
+                raise PairError(f"{run} has no planner {name!r} (it has {', '.join(eps)})")
+        entry = f"{cross[0]}-vs-{cross[1]}"
+        meta_a, meta_b = _renamed(meta_a, cross[0], entry), _renamed(meta_b, cross[1], entry)
+        ep_a, ep_b = {entry: ep_a[cross[0]]}, {entry: ep_b[cross[1]]}
     planners = [p for p in ep_a if p in ep_b]
     if not planners:
         raise PairError(f"{a_dir} and {b_dir} share no planner")
@@ -148,14 +166,23 @@ def main(argv=None) -> int:
     p.add_argument("b", type=Path, help="the second run's folder")
     p.add_argument("--out", type=Path, required=True, help="output JSON file")
     p.add_argument("--labels", default="a,b", help="names of the two runs (default: a,b)")
+    p.add_argument("--planners", default=None,
+                   help="PA,PB: pair planner PA of the first run with PB of the second")
     args = p.parse_args(argv)
+    cross = None
+    if args.planners is not None:
+        cross = tuple(x.strip() for x in args.planners.split(","))
+        if len(cross) != 2 or not all(cross):
+            print("closed_loop_pair: --planners needs two names, e.g. shine,gmpcc",
+                  file=sys.stderr)
+            return 2
     labels = tuple(x.strip() for x in args.labels.split(","))
     if len(labels) != 2 or not all(labels) or labels[0] == labels[1]:
         print("closed_loop_pair: --labels needs two distinct names, e.g. matrix,scalar",
               file=sys.stderr)
         return 2
     try:
-        result = pair(args.a, args.b, labels)
+        result = pair(args.a, args.b, labels, cross)
     except KeyError as e:
         print(f"closed_loop_pair: {args.a} or {args.b}: not a benchmarks.closed_loop run "
               f"(no field {e})", file=sys.stderr)

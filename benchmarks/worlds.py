@@ -17,8 +17,9 @@ Worlds:
 
 Per world and planner: success and collision rates with Wilson intervals, active and passive
 contacts, time to goal (successful episodes; relative to the replaced human's for replays), and
-SHINE's paired success against each other planner (McNemar's exact test): a difference inside
-its interval is a tie. `--set` is passed to every run (e.g. --set planner.pedestrian_margin=0.05).
+the paired success of SHINE (Guidance-MPCC when SHINE is not run) against each other planner
+(McNemar's exact test): a difference inside its interval is a tie. `--set` is passed to every
+run (e.g. --set planner.pedestrian_margin=0.05).
 """
 
 from __future__ import annotations
@@ -120,14 +121,16 @@ def markdown(table: dict) -> str:
                   "| world | planner | k / n | success [95% CI] |", "|---|---|---|---|"]
         lines += [f"| {w} | {name} | {c['k']} / {c['n']} | {_fmt(c['rate'], c['ci95'])} |"
                   for w, name, c in clear]
-    lines += ["", "SHINE's paired success (same episodes; McNemar's exact test):", "",
-              "| world | against | both | only SHINE | only the other | neither | p |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "Paired success (same episodes; McNemar's exact test) of the run's target "
+              "planner (SHINE, else Guidance-MPCC) against each other one:", "",
+              "| world | planner | against | both | only the planner | only the other | neither "
+              "| p |", "|---|---|---|---|---|---|---|---|"]
     for world, paired in table["paired"].items():
         for other, row in ((paired or {}).get("outcomes") or {}).items():
             target = paired["target"]
-            lines.append(f"| {world} | {other} | {row['both']} | {row['only_' + target]} | "
-                         f"{row['only_other']} | {row['neither']} | {row['mcnemar_p']:.3g} |")
+            lines.append(f"| {world} | {target} | {other} | {row['both']} | "
+                         f"{row['only_' + target]} | {row['only_other']} | {row['neither']} | "
+                         f"{row['mcnemar_p']:.3g} |")
     return "\n".join(lines) + "\n"
 
 

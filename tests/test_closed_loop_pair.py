@@ -91,3 +91,36 @@ def test_pairs_two_shine_bench_runs(tmp_path, capsys):
     chunked = _bench_run(tmp_path / "c", ["success", "success", "collision"], 50.0, 12.0)
     assert closed_loop_pair.main([str(a), str(chunked), "--out", str(out)]) == 0
     assert "12 episodes/min" in capsys.readouterr().out
+
+
+def test_pairs_two_planners_of_separate_runs(tmp_path, capsys):
+    """--planners shine,gmpcc: planner shine of A against gmpcc of B on the same episodes, one
+    entry "shine-vs-gmpcc"; a planner a run lacks, or a malformed flag, is one line."""
+    a = _bench_run(tmp_path / "a", ["success", "collision", "success"], 100.0)
+    b = tmp_path / "b"
+    b.mkdir()
+    rows = [FIELDS] + [f"lmpcc,{e},collision,{10.0 + e}" for e in range(3)] + [
+        f"gmpcc,{e},success,{11.0 + e}" for e in range(3)]
+    (b / "episodes.csv").write_text("\n".join(rows) + "\n")
+    (b / "metrics.json").write_text(json.dumps({
+        "planners": {p: {"n_episodes": 3, "success_rate": r}
+                     for p, r in (("lmpcc", 0.0), ("gmpcc", 1.0))},
+        "timing": {p: {"first_chunk_s": 60.0, "rest_s": 0.0, "episodes_per_minute": None,
+                       "chunk": 3} for p in ("lmpcc", "gmpcc")},
+        "run": {"device": "cpu"}, "config": {"scenario": "corridor", "seed": 0}}))
+    out = tmp_path / "pair.json"
+    assert closed_loop_pair.main([str(a), str(b), "--planners", "shine,gmpcc", "--labels",
+                                  "shine,gmpcc", "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert list(data["planners"]) == ["shine-vs-gmpcc"]
+    v = data["planners"]["shine-vs-gmpcc"]
+    assert (v["paired"]["only_shine"], v["paired"]["only_gmpcc"], v["paired"]["both"]) == (0, 1, 2)
+    assert v["runs"]["gmpcc"]["success_rate"] == 1.0 and v["time_to_goal_difference_s"] == 1.0
+    capsys.readouterr()
+    assert closed_loop_pair.main([str(a), str(b), "--planners", "shine,drl", "--out",
+                                  str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert "has no planner 'drl'" in err and err.count("\n") == 1
+    assert closed_loop_pair.main([str(a), str(b), "--planners", "shine", "--out",
+                                  str(tmp_path / "p.json")]) == 2
+    assert not (tmp_path / "p.json").exists()
