@@ -1,7 +1,7 @@
 """The guidance's class deduplication, packed integer keys against the pairwise test (issue 40).
 
     python -m benchmarks.dedup --out DIR [--repeats N] [--single-thread] [--batch B]
-                               [--guidance-batches B,B,...]
+                               [--guidance-batches B,B,...] [--guidance-only]
 
 `shine_jax.homology.same_class_matrix` and `first_of_class` (what ships: each H vector packed
 into ceil(M / 6) int32 keys, K x K key comparisons; the guidance's class deduplication and its
@@ -16,7 +16,8 @@ DIR/latency.json in `shine latency --against`'s schema ("in_process": keys, "aga
 pairwise) plus "identical" and "cost".
 --guidance-batches: also the guidance plan alone, vmapped over that many random crowds
 (benchmarks.profile's scenes, M = 12), both versions interleaved: "guidance" in the JSON, ms per
-batch and plans per second (a GPU's figure for issue 40's guidance row).
+batch and plans per second (a GPU's figure for issue 40's guidance row); --guidance-only skips
+the step (its four compiles are most of a GPU call's time).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=256, help="batch of the per-item cost analysis")
     p.add_argument("--guidance-batches", default="",
                    help="comma-separated batches of the guidance-alone timing (default: none)")
+    p.add_argument("--guidance-only", action="store_true",
+                   help="time the guidance plan alone (needs --guidance-batches)")
     p.add_argument("--single-thread", action="store_true",
                    help="one XLA CPU thread (set before jax starts)")
     args = p.parse_args(argv)
@@ -46,6 +49,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--guidance-batches: comma-separated integers, got {args.guidance_batches!r}")
     if any(b < 1 for b in args.guidance_batches):
         p.error("--guidance-batches must be >= 1")
+    if args.guidance_only and not args.guidance_batches:
+        p.error("--guidance-only needs --guidance-batches")
     return args
 
 
@@ -124,6 +129,14 @@ def main(argv=None) -> int:
     from benchmarks.common import write_report
     from shine_jax import export
 
+    if args.guidance_only:
+        dev = jax.devices()[0]
+        rows = _guidance_rows(args.guidance_batches, args.repeats, args.warmup)
+        write_report(args.out, "guidance.json", {
+            "device": dev.platform, "device_kind": dev.device_kind, "jax_version": jax.__version__,
+            "timing": f"interleaved blocks of {latency.BLOCK} calls", "guidance": rows,
+            "identical": all(r["identical"] for r in rows)})
+        return 0 if all(r["identical"] for r in rows) else 1
     planner = export.build_planner("shine", params=None)
     state, obs = export.example_inputs(seed=0, planner=planner)
     batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.batch,) + x.shape), (state, obs))

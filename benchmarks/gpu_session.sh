@@ -63,7 +63,9 @@
 #   (issue 37; BRANCH_RATE_LIMIT per family, default 240).
 # dedup: `python -m benchmarks.dedup` alone on the card: the shipped step and the guidance
 #   plan at batch 256 / 4,096 / 16,384 with the packed-key class deduplication against the
-#   pairwise test it replaced, interleaved, outputs compared (issue 40; DEDUP_LIMIT, default 150).
+#   pairwise test it replaced, interleaved, outputs compared (issue 40; DEDUP_LIMIT, default 150;
+#   DEDUP_BATCHES the guidance's batches; DEDUP_GUIDANCE_ONLY=1 skips the step). Measured on one
+#   H100 (2026-12-25 15:45 UTC): in 150 s only the step and the guidance at 256 finished.
 # headroom: `shine branches --oracle` in HEADROOM_SCENARIOS (default "corridor crossflow"),
 #   HEADROOM_EPISODES episodes
 #   (default 4096, the issue's size), one sampled decision per episode (the table is beside the
@@ -359,7 +361,8 @@ if [ "$algebra" = 1 ]; then
 fi
 if [ "$dedup" = 1 ]; then
   timeout "${DEDUP_LIMIT:-150}" python -m benchmarks.dedup --out "$out/dedup" --repeats 200 \
-    --guidance-batches 256,4096,16384 > "$out/dedup.log" 2>&1
+    --guidance-batches "${DEDUP_BATCHES:-256,4096,16384}" ${DEDUP_GUIDANCE_ONLY:+--guidance-only} \
+    > "$out/dedup.log" 2>&1
 fi
 if [ "$branch_rate" = 1 ]; then
   for sc in ${BRANCH_RATE_SCENARIOS:-crossflow corridor}; do
