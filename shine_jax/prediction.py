@@ -30,11 +30,25 @@ def constant_velocity(position: jax.Array, velocity: jax.Array, *, steps: int, d
 @dataclasses.dataclass(frozen=True)
 class KalmanConfig:
     """Constant-velocity Kalman filter. acceleration_std: white-acceleration process noise
-    (m/s^2); measurement_std: position noise (m); initial_velocity_std: prior on a new track."""
+    (m/s^2); measurement_std: position noise (m); initial_velocity_std: prior on a new track.
+
+    Maneuver gate (off while maneuver_acceleration_std is None): a slot whose measurement is
+    unlikely under the filter's own prediction (normalised innovation squared above
+    maneuver_gate, the 2-D chi-square quantile: 9.21 is 99 %) is updated as if its process noise
+    were maneuver_acceleration_std (m/s^2) for that step instead, so a person who turns or
+    stops is followed within a few steps while a steady walker keeps the smooth estimate."""
 
     acceleration_std: float = 1.0
     measurement_std: float = 0.05  # the tracker model's (shine_sim.perception)
     initial_velocity_std: float = 1.5
+    maneuver_acceleration_std: float | None = None
+    maneuver_gate: float = 9.21
+
+    def __post_init__(self):
+        if self.maneuver_acceleration_std is not None and not (
+                self.maneuver_acceleration_std > 0 and self.maneuver_gate > 0):
+            raise ValueError("kalman.maneuver_acceleration_std and kalman.maneuver_gate must "
+                             "be > 0 (maneuver_acceleration_std None: no gate)")
 
 
 @struct.dataclass
@@ -80,6 +94,13 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
     cov = f @ state.cov @ f.T + q
     innovation = z - mean[:, :2]
     s = cov[:, :2, :2] + r
+    if config.maneuver_acceleration_std is not None:  # a measurement beyond the gate: more noise
+        s_inv = inverse(s)
+        nis = jnp.einsum("mi,mij,mj->m", innovation, s_inv, innovation)
+        _, q_maneuver = _transition(dt, config.maneuver_acceleration_std)
+        maneuver = nis > config.maneuver_gate
+        cov = jnp.where(maneuver[:, None, None], cov - q + q_maneuver, cov)
+        s = cov[:, :2, :2] + r
     gain = cov[:, :, :2] @ inverse(s)
     updated_mean = mean + jnp.einsum("mij,mj->mi", gain, innovation)
     updated_cov = (jnp.eye(4) - gain @ h) @ cov

@@ -175,3 +175,57 @@ def test_position_uncertainty_is_the_largest_eigenvalue_and_has_finite_gradients
     assert np.all(np.isfinite(grad))
     with np.testing.assert_raises(ValueError):
         pred.position_uncertainty(fresh, 4, 0.2, confidence=1.0)
+
+
+def _turn(config, *, seed, steps=200, turn_at=100):
+    """One person walking at 1 m/s along x who turns to y at step turn_at, tracked with 0.05 m
+    noise: the filter's velocity error (m/s) per step."""
+    rng = np.random.default_rng(seed)
+    v = np.where(np.arange(steps)[:, None] < turn_at, [1.0, 0.0], [0.0, 1.0])
+    truth = np.cumsum(v * DT, axis=0)
+    z = (truth + rng.normal(0, 0.05, truth.shape))[:, None].astype(np.float32)
+
+    def body(s, zk):
+        s = pred.kalman_step(s, zk, jnp.ones(1, bool), dt=DT, config=config)[0]
+        return s, s.mean[0, 2:]
+
+    _, vel = jax.lax.scan(body, pred.KalmanState.empty(1), jnp.asarray(z))
+    return np.linalg.norm(np.asarray(vel) - v, axis=-1)
+
+
+def test_maneuver_gate_is_smooth_on_a_straight_walk_and_follows_a_turn():
+    """The gated filter (0.25 m/s^2, 2.0 on a maneuver) against the two plain filters over 8
+    walks: on the straight part its velocity error stays near the smooth filter's, well below
+    the agile one's; in the second after the turn it follows like the agile one, where the
+    smooth filter lags."""
+    smooth, agile = pred.KalmanConfig(acceleration_std=0.25), pred.KalmanConfig()
+    gated = pred.KalmanConfig(acceleration_std=0.25, maneuver_acceleration_std=2.0)
+    err = {name: np.mean([_turn(c, seed=s) for s in range(8)], 0)
+           for name, c in (("smooth", smooth), ("agile", agile), ("gated", gated))}
+    steady = {k: e[60:100].mean() for k, e in err.items()}
+    after = {k: e[100:120].mean() for k, e in err.items()}
+    assert steady["gated"] < 0.6 * steady["agile"] and steady["gated"] < 1.6 * steady["smooth"]
+    assert after["gated"] < 0.65 * after["smooth"] and after["gated"] < 1.2 * after["agile"]
+
+
+def test_maneuver_gate_off_is_the_plain_filter_bit_for_bit_and_bad_values_are_refused():
+    truth, noisy, _ = simulate(steps=30)
+    z, present = jnp.asarray(noisy, jnp.float32), jnp.ones(noisy.shape[:2], bool)
+    plain = filter_jit(z, present, DT)
+
+    def body(s, xs):
+        return pred.kalman_step(s, *xs, dt=DT, config=pred.KalmanConfig(
+            maneuver_acceleration_std=None, maneuver_gate=1.0))[0], None
+
+    off = jax.jit(lambda z, p: jax.lax.scan(body, pred.KalmanState.empty(3), (z, p))[0])(
+        z, present)
+    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(off), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for bad in ({"maneuver_acceleration_std": 0.0}, {"maneuver_acceleration_std": 1.0,
+                                                       "maneuver_gate": 0.0}):
+        try:
+            pred.KalmanConfig(**bad)
+        except ValueError as e:
+            assert "maneuver" in str(e)
+        else:
+            raise AssertionError(f"KalmanConfig({bad}) was accepted")
