@@ -40,10 +40,17 @@
 # seed 4, the fine-tune in the corridor) on one H100 (357 s), two failed starts, the same with
 # the filter arms at seed 5 and the crossing on one H200 (341 s), then `ab_worlds` of the
 # smoother filter in four worlds at seed 6 on one H100 (198 s; it shipped).
-# Next, one call each: the new shipped filter for LMPCC and Guidance-MPCC in the four worlds
-# (`worlds` part; the README's rows of those planners predate it), `LOOP_ALGEBRAS="kernel
-# scalar"` algebra_loop (the closed loop's episodes per minute with the kernels), `mpc_step`
-# with `--against run.stage_algebra=kernel`, and the headroom at 4,096 (four calls per family).
+# The session of 2026-12-25 14:33 UTC: ten failed starts (H100 and H200, about 90-180 s each),
+# then one call on one H100 (444 s): `ab_worlds,dedup` with AB_PLANNERS=lmpcc,gmpcc AB_SEED=6
+# AB_ARMS="f10:planner.kalman.acceleration_std=1.0" LIMIT=380 DEDUP_LIMIT=150 (the worlds about
+# 290 s; dedup finished only the step and the guidance at 256 in its 150 s).
+# Next, one call each: `dedup,branch_rate` with DEDUP_GUIDANCE_ONLY=1
+# DEDUP_BATCHES=4096,16384 BRANCH_RATE_SCENARIOS=crossflow BRANCH_RATE_EPISODES=512 (about 300 s;
+# the guidance row with the packed keys, the branch rate after its compile); the maneuver gate
+# in four worlds (`ab_worlds` with AB_PLANNERS=shine AB_SEED=7
+# AB_ARMS="gate:planner.kalman.maneuver_acceleration_std=2.0"); `LOOP_ALGEBRAS="kernel scalar"`
+# algebra_loop; `mpc_step` with `--against run.stage_algebra=kernel`; the headroom at 4,096
+# (four calls per family); finetune_eval with FT_EVAL_SCENARIO="circle_crossing groups".
 #
 #     bash benchmarks/gpu_session.sh worlds,branches DIR
 #     bash benchmarks/gpu_session.sh profile DIR
