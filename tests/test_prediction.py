@@ -177,19 +177,22 @@ def test_position_uncertainty_is_the_largest_eigenvalue_and_has_finite_gradients
         pred.position_uncertainty(fresh, 4, 0.2, confidence=1.0)
 
 
-def _turn(config, *, seed, steps=200, turn_at=100):
-    """One person walking at 1 m/s along x who turns to y at step turn_at, tracked with 0.05 m
-    noise: the filter's velocity error (m/s) per step."""
-    rng = np.random.default_rng(seed)
+def _turn(config, *, seeds, steps=200, turn_at=100):
+    """People walking at 1 m/s along x who turn to y at step turn_at, tracked with 0.05 m noise
+    (one walk per seed, vmapped): the filter's velocity error (m/s) per walk and step."""
+    rng = np.random.default_rng(seeds)
     v = np.where(np.arange(steps)[:, None] < turn_at, [1.0, 0.0], [0.0, 1.0])
     truth = np.cumsum(v * DT, axis=0)
-    z = (truth + rng.normal(0, 0.05, truth.shape))[:, None].astype(np.float32)
+    z = (truth + rng.normal(0, 0.05, (seeds,) + truth.shape))[:, :, None].astype(np.float32)
 
-    def body(s, zk):
-        s = pred.kalman_step(s, zk, jnp.ones(1, bool), dt=DT, config=config)[0]
-        return s, s.mean[0, 2:]
+    def walk(zs):
+        def body(s, zk):
+            s = pred.kalman_step(s, zk, jnp.ones(1, bool), dt=DT, config=config)[0]
+            return s, s.mean[0, 2:]
 
-    _, vel = jax.lax.scan(body, pred.KalmanState.empty(1), jnp.asarray(z))
+        return jax.lax.scan(body, pred.KalmanState.empty(1), zs)[1]
+
+    vel = jax.jit(jax.vmap(walk))(jnp.asarray(z))
     return np.linalg.norm(np.asarray(vel) - v, axis=-1)
 
 
@@ -200,7 +203,7 @@ def test_maneuver_gate_is_smooth_on_a_straight_walk_and_follows_a_turn():
     smooth filter lags."""
     smooth, agile = pred.KalmanConfig(acceleration_std=0.25), pred.KalmanConfig()
     gated = pred.KalmanConfig(acceleration_std=0.25, maneuver_acceleration_std=2.0)
-    err = {name: np.mean([_turn(c, seed=s) for s in range(8)], 0)
+    err = {name: _turn(c, seeds=8).mean(0)
            for name, c in (("smooth", smooth), ("agile", agile), ("gated", gated))}
     steady = {k: e[60:100].mean() for k, e in err.items()}
     after = {k: e[100:120].mean() for k, e in err.items()}
