@@ -90,6 +90,7 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
     # Slots whose old person is gone count as untracked from here on.
     tracked_before = state.tracked if new_track is None else state.tracked & ~new_track
 
+    fuse_now = usable & tracked_before
     mean = state.mean @ f.T
     cov = f @ state.cov @ f.T + q
     innovation = z - mean[:, :2]
@@ -98,7 +99,7 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
         s_inv = inverse(s)
         nis = jnp.einsum("mi,mij,mj->m", innovation, s_inv, innovation)
         _, q_maneuver = _transition(dt, config.maneuver_acceleration_std)
-        maneuver = nis > config.maneuver_gate
+        maneuver = fuse_now & (nis > config.maneuver_gate)  # a measured, tracked slot only
         cov = jnp.where(maneuver[:, None, None], cov - q + q_maneuver, cov)
         s = cov[:, :2, :2] + r
     gain = cov[:, :, :2] @ inverse(s)
@@ -108,9 +109,9 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
     fresh_cov = _fresh_cov(config)
     fresh_mean = jnp.concatenate([z, jnp.zeros_like(z)], -1)
     new = usable & ~tracked_before
-    fuse = usable & tracked_before
-    mean = jnp.where(new[:, None], fresh_mean, jnp.where(fuse[:, None], updated_mean, mean))
-    cov = jnp.where(new[:, None, None], fresh_cov, jnp.where(fuse[:, None, None], updated_cov, cov))
+    mean = jnp.where(new[:, None], fresh_mean, jnp.where(fuse_now[:, None], updated_mean, mean))
+    cov = jnp.where(new[:, None, None], fresh_cov,
+                    jnp.where(fuse_now[:, None, None], updated_cov, cov))
     tracked = tracked_before | usable
     # Untracked slots stay at their neutral values.
     mean = jnp.where(tracked[:, None], mean, 0.0)

@@ -224,6 +224,21 @@ def test_maneuver_gate_off_is_the_plain_filter_bit_for_bit_and_bad_values_are_re
         z, present)
     for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(off), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a slot without a measurement this step is predicted alike, gate or not (its innovation
+    # is not a measurement's), and a first measurement starts the same track
+    gated = pred.KalmanConfig(maneuver_acceleration_std=2.0)
+    present = jnp.array([True, False, True])
+    z = jnp.asarray(noisy[-1], jnp.float32) + jnp.array([[0.0, 0.0], [0.0, 0.0], [5.0, 0.0]])
+    a = pred.kalman_step(plain, z, present, dt=DT)[0]
+    b = pred.kalman_step(plain, z, present, dt=DT, config=gated)[0]
+    np.testing.assert_array_equal(np.asarray(a.cov[1]), np.asarray(b.cov[1]))
+    np.testing.assert_array_equal(np.asarray(a.mean[1]), np.asarray(b.mean[1]))
+    assert float(b.cov[2, 2, 2]) > float(a.cov[2, 2, 2])  # a 5 m jump: the gate opens
+    fresh = pred.KalmanState.empty(3)
+    for x, y in zip(jax.tree.leaves(pred.kalman_step(fresh, z, present, dt=DT)[0]),
+                    jax.tree.leaves(pred.kalman_step(fresh, z, present, dt=DT, config=gated)[0]),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for bad in ({"maneuver_acceleration_std": 0.0}, {"maneuver_acceleration_std": 1.0,
                                                        "maneuver_gate": 0.0}):
         try:
