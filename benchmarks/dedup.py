@@ -72,15 +72,8 @@ def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
         args = jax.device_put(guidance_scenes(np.random.default_rng(b), b, 12, cfg.horizon_steps,
                                               cfg.dt))
         keys = jax.random.split(jax.random.PRNGKey(0), b)
-        shipped = jax.jit(jax.vmap(plan)).lower(keys, *args).compile()
-        undo = _patch_pairwise()
-        try:
-            pairwise = jax.jit(jax.vmap(lambda *a: plan(*a))).lower(keys, *args).compile()
-        finally:
-            undo()
-        same = all(bool(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
-                   for x, y in zip(jax.tree.leaves(shipped(keys, *args)),
-                                   jax.tree.leaves(pairwise(keys, *args)), strict=True))
+        shipped, pairwise, outputs = _both(jax.vmap(plan), keys, *args)
+        same = all(outputs)
         t = latency._time_interleaved([(shipped, (keys, *args)), (pairwise, (keys, *args))],
                                       repeats, warmup)
         row = {"batch": b, "identical": same,
@@ -92,6 +85,24 @@ def _guidance_rows(batches: list[int], repeats: int, warmup: int) -> list[dict]:
               f"plans/s), pairwise {row['pairwise_ms']:.3f} ms; identical: {same}")
         rows.append(row)
     return rows
+
+
+def _both(fn, *args):
+    """fn compiled twice on args: as shipped and with the pairwise versions patched in (each a
+    fresh trace); plus whether every output of the two is the same."""
+    import jax
+    import numpy as np
+
+    shipped = jax.jit(lambda *a: fn(*a)).lower(*args).compile()
+    undo = _patch_pairwise()
+    try:
+        pairwise = jax.jit(lambda *a: fn(*a)).lower(*args).compile()
+    finally:
+        undo()
+    same = [bool(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
+            for x, y in zip(jax.tree.leaves(shipped(*args)), jax.tree.leaves(pairwise(*args)),
+                            strict=True)]
+    return shipped, pairwise, same
 
 
 def _patch_pairwise():
@@ -108,10 +119,8 @@ def _patch_pairwise():
     return undo
 
 
-def _cost(fn, *args) -> dict:
-    import jax
-
-    compiled = jax.jit(fn).lower(*args).compile()
+def _cost(compiled) -> dict:
+    """XLA's FLOP and byte estimates of a compiled program."""
     ca = compiled.cost_analysis()
     ca = ca[0] if isinstance(ca, list) else ca
     return {"flops": float(ca.get("flops", 0.0)), "bytes": float(ca.get("bytes accessed", 0.0))}
@@ -124,7 +133,6 @@ def main(argv=None) -> int:
     threaded = latency.limit_to_one_thread() if args.single_thread else False
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from benchmarks.common import write_report
     from shine_jax import export
@@ -140,21 +148,10 @@ def main(argv=None) -> int:
     planner = export.build_planner("shine", params=None)
     state, obs = export.example_inputs(seed=0, planner=planner)
     batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.batch,) + x.shape), (state, obs))
-    step = lambda s, o: planner.step(s, o)  # noqa: E731  (a fresh function: a fresh trace)
-    shipped = jax.jit(step).lower(state, obs).compile()
-    cost = {"keys": {"batch_1": _cost(step, state, obs),
-                     f"batch_{args.batch}": _cost(jax.vmap(step), *batched)}}
-    undo = _patch_pairwise()
-    try:
-        step_b = lambda s, o: planner.step(s, o)  # noqa: E731
-        pairwise = jax.jit(step_b).lower(state, obs).compile()
-        cost["pairwise"] = {"batch_1": _cost(step_b, state, obs),
-                            f"batch_{args.batch}": _cost(jax.vmap(step_b), *batched)}
-    finally:
-        undo()
-    same = [bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
-            for a, b in zip(jax.tree.leaves(shipped(state, obs)),
-                            jax.tree.leaves(pairwise(state, obs)), strict=True)]
+    shipped, pairwise, same = _both(planner.step, state, obs)
+    wide = _both(jax.vmap(planner.step), *batched)
+    cost = {name: {"batch_1": _cost(one), f"batch_{args.batch}": _cost(many)}
+            for name, one, many in (("keys", shipped, wide[0]), ("pairwise", pairwise, wide[1]))}
     times = latency._time_interleaved([(shipped, (state, obs)), (pairwise, (state, obs))],
                                       args.repeats, args.warmup)
     dev = jax.devices()[0]

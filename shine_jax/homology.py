@@ -178,13 +178,17 @@ def same_class_matrix_pairwise(h: jax.Array, mask: jax.Array | None = None) -> j
     return same_class(h[..., :, None, :], h[..., None, :, :], m)
 
 
+def _first_of(eq: jax.Array, valid: jax.Array) -> jax.Array:
+    """(..., K) bool: valid entries with no earlier valid entry j < i where eq[i, j]."""
+    k = eq.shape[-1]
+    earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
+    return valid & ~jnp.any(eq & earlier & valid[..., None, :], axis=-1)
+
+
 def first_of_class_pairwise(h: jax.Array, valid: jax.Array,
                             mask: jax.Array | None = None) -> jax.Array:
     """first_of_class on same_class_matrix_pairwise (the version before the keys)."""
-    k = h.shape[-2]
-    eq = same_class_matrix_pairwise(h, mask)  # (K, K): eq[i, j] class i == j
-    earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
-    return valid & ~jnp.any(eq & earlier & valid[..., None, :], axis=-1)
+    return _first_of(same_class_matrix_pairwise(h, mask), valid)
 
 
 def same_class_matrix(h: jax.Array, mask: jax.Array | None = None) -> jax.Array:
@@ -203,8 +207,4 @@ def first_of_class(h: jax.Array, valid: jax.Array, mask: jax.Array | None = None
     Returns (K,) bool, True for valid entries with no earlier valid entry of the same class
     (same_class_matrix).
     """
-    k = h.shape[-2]
-    eq = same_class_matrix(h, mask)  # (K, K): eq[i, j] class i == j
-    earlier = jnp.tril(jnp.ones((k, k), bool), -1)  # j < i
-    duplicate = jnp.any(eq & earlier & valid[..., None, :], axis=-1)
-    return valid & ~duplicate
+    return _first_of(same_class_matrix(h, mask), valid)

@@ -92,15 +92,15 @@ def kalman_step(state: KalmanState, measurement: jax.Array, present: jax.Array, 
 
     fuse_now = usable & tracked_before
     mean = state.mean @ f.T
-    cov = f @ state.cov @ f.T + q
+    propagated = f @ state.cov @ f.T
+    cov = propagated + q
     innovation = z - mean[:, :2]
     s = cov[:, :2, :2] + r
     if config.maneuver_acceleration_std is not None:  # a measurement beyond the gate: more noise
-        s_inv = inverse(s)
-        nis = jnp.einsum("mi,mij,mj->m", innovation, s_inv, innovation)
+        nis = jnp.einsum("mi,mij,mj->m", innovation, inverse(s), innovation)
         _, q_maneuver = _transition(dt, config.maneuver_acceleration_std)
         maneuver = fuse_now & (nis > config.maneuver_gate)  # a measured, tracked slot only
-        cov = jnp.where(maneuver[:, None, None], cov - q + q_maneuver, cov)
+        cov = jnp.where(maneuver[:, None, None], propagated + q_maneuver, cov)
         s = cov[:, :2, :2] + r
     gain = cov[:, :, :2] @ inverse(s)
     updated_mean = mean + jnp.einsum("mij,mj->mi", gain, innovation)
